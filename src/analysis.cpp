@@ -67,10 +67,11 @@ Matrix<Scalar> paper_form_closed_loop(const CoupledModel<Scalar>& model, const T
     S.block(po[i], xo[i], Np * n, n) = prediction_S<Scalar>(a.A, Np);        // (14g-h)
     T.block(po[i], po[i], Np * n, Np * n) = prediction_T<Scalar>(a.A, Np);   // (14i-j)
     Cbar.block(yo[i], po[i], Np * q, Np * n) = repeat_diagonal<Scalar>(a.C, Np);
-    for (Index j = 0; j < N; ++j) {
-      const Matrix<Scalar> blk = move_to_state_input<Scalar>(a.B[static_cast<size_t>(j)], Np, Nu);
-      if (j == i) Bbar.block(po[i], uo[j], blk.rows(), blk.cols()) = blk;  // (14k-l)
-      else Bleft.block(po[i], uo[j], blk.rows(), blk.cols()) = blk;        // (14c-d)
+    const Matrix<Scalar> own = move_to_state_input<Scalar>(a.B, Np, Nu);
+    Bbar.block(po[i], uo[i], own.rows(), own.cols()) = own;  // (14k-l)
+    for (const auto& c : a.couplings) {                        // (14c-d)
+      const Matrix<Scalar> blk = move_to_state_input<Scalar>(c.B, Np, Nu);
+      Bleft.block(po[i], uo[c.from], blk.rows(), blk.cols()) = blk;
     }
     const Matrix<Scalar> Ei = planning_set_E<Scalar>(m, Nu, tuning.beta[static_cast<size_t>(i)]);
     E.block(uo[i], doff[i], Nu * m, m) = Ei;  // (14e-f)
@@ -93,8 +94,8 @@ Matrix<Scalar> paper_form_closed_loop(const CoupledModel<Scalar>& model, const T
   }
   const Matrix<Scalar> Theta = -Xi * Cbar * S;           // (24)
   const Matrix<Scalar> Psi = -Xi * Cbar * T * Bleft * Epsi;
-  const Matrix<Scalar>& A = aug.A;
-  const Matrix<Scalar>& B = aug.B;
+  const Matrix<Scalar> A = aug.dense_A();  // an oracle for small plants: dense on purpose
+  const Matrix<Scalar> B = aug.dense_B();
   const Index n = nx + np + 2 * nd;
   Matrix<Scalar> M = Matrix<Scalar>::Zero(n, n);
   // Block rows of (25): x, X(k,Np|k-1), dU(k|k), dU(k-1|k-1).
@@ -120,7 +121,7 @@ SimulationLog<Scalar> simulate(const CoupledModel<Scalar>& plant, Controller<Sca
   if (steps < 0) throw InvalidArgument("steps", "must be >= 0");
   detail::require_size(x0, plant.total_states(), 1, "x0");
   detail::require_size(u0, plant.total_inputs(), 1, "u0");
-  const Matrix<Scalar> A = plant.stacked_A(), B = plant.stacked_B(), C = plant.stacked_C();
+  const SparseMatrix<Scalar> A = plant.sparse_A(), B = plant.sparse_B(), C = plant.sparse_C();
   SimulationLog<Scalar> log;
   log.x.resize(A.rows(), steps + 1);
   log.y.resize(C.rows(), steps + 1);
@@ -131,16 +132,17 @@ SimulationLog<Scalar> simulate(const CoupledModel<Scalar>& plant, Controller<Sca
   Vector<Scalar> u(B.cols());
   log.x.col(0) = x0;
   for (Index k = 0; k < steps; ++k) {
-    log.y.col(k) = C * log.x.col(k);
+    log.y.col(k).noalias() = C * log.x.col(k);
     reference(k, preview);
     log.r.col(k) = preview.col(0);
     controller.step(log.x.col(k), preview, u);
     log.u.col(k) = u;
-    log.x.col(k + 1) = A * log.x.col(k) + B * u;
+    log.x.col(k + 1).noalias() = A * log.x.col(k);
+    log.x.col(k + 1).noalias() += B * u;
     for (const auto& m : controller.last_messages()) log.numbers_sent += m.numbers();
     if (record_messages) log.messages.push_back(controller.last_messages());
   }
-  log.y.col(steps) = C * log.x.col(steps);
+  log.y.col(steps).noalias() = C * log.x.col(steps);
   return log;
 }
 

@@ -6,7 +6,10 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 
+#include <algorithm>
+#include <exception>
 #include <limits>
+#include <thread>
 
 namespace dmpc {
 
@@ -119,6 +122,89 @@ void validate(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& model, S
 }
 
 // ---------------------------------------------------------------------------- local law
+namespace {
+
+/// Response of the tracked quantities z = [y(k+1); ...; y(k+Np); (x(k+Np) with a terminal
+/// cost)] to a move plan [du(k); ...; du(k+Nu-1)] entering through Bx (eqs. 14i-14k, 18):
+/// block (r, c) = C A^(r-c) Bx for r >= c, from the Markov parameters A^l Bx computed by
+/// recursion, so the dense Np*n x Np*n Toeplitz T_i is never formed.
+template <typename Scalar>
+Matrix<Scalar> plan_response(const Matrix<Scalar>& A, const Matrix<Scalar>& C, const Matrix<Scalar>& Bx,
+                             Index Np, Index Nu, bool terminal) {
+  const Index ny = C.rows(), nx = A.rows(), m = Bx.cols();
+  Matrix<Scalar> Z = Matrix<Scalar>::Zero(Np * ny + (terminal ? nx : 0), Nu * m);
+  Matrix<Scalar> P = Bx, CP(ny, m), next(nx, m);
+  for (Index l = 0; l < Np; ++l) {  // P = A^l Bx
+    CP.noalias() = C * P;
+    for (Index c = 0; c < Nu && l + c < Np; ++c) Z.block((l + c) * ny, c * m, ny, m) = CP;
+    if (terminal && Np - 1 - l < Nu) Z.block(Np * ny, (Np - 1 - l) * m, nx, m) = P;
+    if (l + 1 < Np) {
+      next.noalias() = A * P;
+      P.swap(next);
+    }
+  }
+  return Z;
+}
+
+/// The free response of z to the state: [C A; C A^2; ...; C A^Np; (A^Np)] (eq. 14g).
+template <typename Scalar>
+Matrix<Scalar> state_response(const Matrix<Scalar>& A, const Matrix<Scalar>& C, Index Np, bool terminal) {
+  const Index ny = C.rows(), nx = A.rows();
+  Matrix<Scalar> Z(Np * ny + (terminal ? nx : 0), nx);
+  Matrix<Scalar> P = A, next(nx, nx);
+  for (Index l = 0; l < Np; ++l) {  // P = A^(l+1)
+    Z.middleRows(l * ny, ny).noalias() = C * P;
+    if (l + 1 < Np) {
+      next.noalias() = A * P;
+      P.swap(next);
+    }
+  }
+  if (terminal) Z.bottomRows(nx) = P;
+  return Z;
+}
+
+/// Wz Z for the block-diagonal weight Wz = blkdiag(Q, ..., Q, P) of the tracked quantities.
+template <typename Scalar>
+Matrix<Scalar> weigh(const Matrix<Scalar>& Z, const Matrix<Scalar>& Q, const Matrix<Scalar>& P, Index Np) {
+  const Index ny = Q.rows();
+  Matrix<Scalar> W(Z.rows(), Z.cols());
+  for (Index l = 0; l < Np; ++l) W.middleRows(l * ny, ny).noalias() = Q * Z.middleRows(l * ny, ny);
+  if (P.size()) W.bottomRows(P.rows()).noalias() = P * Z.bottomRows(P.rows());
+  return W;
+}
+
+/// The parts of the tuning that belong to controller `id` (and its neighbours' beta).
+template <typename Scalar>
+void validate_local(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& model, Index id, Scheme scheme) {
+  Horizon::make(tuning.horizon.prediction, tuning.horizon.control);
+  const Index N = model.subsystems();
+  const auto ui = static_cast<size_t>(id);
+  if (static_cast<Index>(tuning.weights.size()) != N)
+    throw InvalidArgument("weights", "must have one entry per subsystem (" + std::to_string(N) +
+                                         "), has " + std::to_string(tuning.weights.size()));
+  const auto& w = tuning.weights[ui];
+  const std::string f = detail::indexed("weights", id);
+  detail::require_size(w.Q, model.outputs(id), model.outputs(id), f + ".Q");
+  detail::require_size(w.R, model.inputs(id), model.inputs(id), f + ".R");
+  Weights<Scalar>::make(w.Q, w.R, f);
+  if (!tuning.bounds.empty() && static_cast<Index>(tuning.bounds.size()) != N)
+    throw InvalidArgument("bounds", "must be empty or have one entry per subsystem (" +
+                                        std::to_string(N) + "), has " + std::to_string(tuning.bounds.size()));
+  if (tuning.max_solver_iterations < 1) throw InvalidArgument("max_solver_iterations", "must be >= 1");
+  if (!(std::isfinite(static_cast<double>(tuning.solver_tolerance)) && tuning.solver_tolerance > Scalar(0)))
+    throw InvalidArgument("solver_tolerance", "must be finite and > 0");
+  if (scheme == Scheme::PlanningSet) {
+    if (static_cast<Index>(tuning.beta.size()) != N)
+      throw InvalidArgument("beta", "must have one entry per subsystem (" + std::to_string(N) +
+                                        "), has " + std::to_string(tuning.beta.size()));
+    detail::require_finite_scalar(tuning.beta[ui], detail::indexed("beta", id));
+    for (Index j : model.graph().in(id))
+      detail::require_finite_scalar(tuning.beta[static_cast<size_t>(j)], detail::indexed("beta", j));
+  }
+}
+
+}  // namespace
+
 template <typename Scalar>
 LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>& model, Index id,
                                                       const Tuning<Scalar>& tuning, Scheme scheme) {
@@ -126,8 +212,7 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
     throw InvalidArgument("id", "is not a subsystem of the model");
   if (scheme == Scheme::Centralized && model.subsystems() != 1)
     throw InvalidArgument("scheme", "a centralized law needs the merged one-subsystem model");
-  validate(tuning, model, scheme);
-  const Index N = model.subsystems();
+  validate_local(tuning, model, id, scheme);
   const Index Np = tuning.horizon.prediction, Nu = tuning.horizon.control;
   const bool planning = scheme == Scheme::PlanningSet;
   const auto ui = static_cast<size_t>(id);
@@ -136,9 +221,11 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   c.id_ = id;
   c.scheme_ = scheme;
   c.horizon_ = tuning.horizon;
-  c.sub_ = model.subsystem(id);
-  c.aug_ = augment(c.sub_);
+  c.C_ = model.subsystem(id).C;
+  c.aug_ = augment(model, id);
   c.nu_ = model.inputs(id);
+  c.neighbours_ = model.graph().in(id);
+  c.listeners_ = model.graph().out(id);
   const auto& w = tuning.weights[ui];
 
   // Plan over Nu as a function of the decision: theta itself (DMPC), or E_i d_i (eq. 14e).
@@ -148,52 +235,42 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
     return Matrix<Scalar>::Identity(Nu * nuj, Nu * nuj);
   };
   c.plan_map_ = plan_map_of(id);
-  c.message_size_ = N > 1 ? c.plan_map_.cols() : 0;
+  c.message_size_ = c.listeners_.empty() ? 0 : c.plan_map_.cols();
 
-  // Free response and forced response over Np (eqs. 18-19), outputs via Cbar = diag_Np(C_i).
-  const Matrix<Scalar> S = prediction_S<Scalar>(c.aug_.A, Np);
-  const Matrix<Scalar> T = prediction_T<Scalar>(c.aug_.A, Np);
-  const Matrix<Scalar> Cbar = repeat_diagonal<Scalar>(c.aug_.C, Np);
-  const Matrix<Scalar> Bown = move_to_state_input<Scalar>(c.aug_.B[ui], Np, Nu);
-  c.phi_ = Cbar * T * Bown * c.plan_map_;
-
-  // The tracked quantities: the outputs over Np (11a) and, with a terminal cost, the last
-  // predicted state against [0 ; r(k+Np)]. Mz maps predicted states, Rz the reference, Wz weighs.
+  // The tracked quantities z: the outputs over Np (11a) and, with a terminal cost, the last
+  // predicted state against [0 ; r(k+Np)]; weighted by Wz = blkdiag(Qbar, P).
   const Index nxa = c.aug_.A.rows(), ny = c.outputs(), nxm = c.states();
-  const Matrix<Scalar> Qbar = repeat_diagonal<Scalar>(w.Q, Np);
-  Matrix<Scalar> Mz = Cbar, Rz = Matrix<Scalar>::Identity(Np * ny, Np * ny), Wz = Qbar;
-  if (tuning.terminal_cost == TerminalCost::Riccati) {
-    c.terminal_ = solve_dare<Scalar>(c.aug_.A, c.aug_.B[ui], c.aug_.C.transpose() * w.Q * c.aug_.C, w.R);
-    const Index nz = Np * ny + nxa;
-    Mz = Matrix<Scalar>::Zero(nz, Np * nxa);
-    Mz.topRows(Np * ny) = Cbar;
-    Mz.bottomRightCorner(nxa, nxa).setIdentity();
-    Rz = Matrix<Scalar>::Zero(nz, Np * ny);
-    Rz.topRows(Np * ny).setIdentity();
-    Rz.block(Np * ny + nxm, (Np - 1) * ny, ny, ny).setIdentity();
-    Wz = Matrix<Scalar>::Zero(nz, nz);
-    Wz.topLeftCorner(Np * ny, Np * ny) = Qbar;
-    Wz.bottomRightCorner(nxa, nxa) = c.terminal_;
-  }
-  const Matrix<Scalar> MT = Mz * T;
-  const Matrix<Scalar> phi_z = MT * Bown * c.plan_map_;
+  const bool terminal = tuning.terminal_cost == TerminalCost::Riccati;
+  if (terminal)
+    c.terminal_ = solve_dare<Scalar>(c.aug_.A, c.aug_.B, c.aug_.C.transpose() * w.Q * c.aug_.C, w.R);
+  const Matrix<Scalar> Zown = plan_response<Scalar>(c.aug_.A, c.aug_.C, c.aug_.B, Np, Nu, terminal);
+  const Matrix<Scalar> Zplan = Zown * c.plan_map_;  // Phi (eqs. 18, 21), plus the terminal rows
+  c.phi_ = Zplan.topRows(Np * ny);
 
   // Hessian of (11a): Phi^T Qbar Phi + move penalty (eq. 21; conventions section 3).
-  const Matrix<Scalar> Rbar = repeat_diagonal<Scalar>(w.R, Nu);
   Matrix<Scalar> penalty;
-  if (planning && tuning.move_penalty == MovePenalty::PaperPrinted)
+  if (planning && tuning.move_penalty == MovePenalty::PaperPrinted) {
     penalty = w.R;
-  else
-    penalty = c.plan_map_.transpose() * Rbar * c.plan_map_;
-  c.hessian_ = phi_z.transpose() * Wz * phi_z + penalty;
+  } else {
+    penalty = Matrix<Scalar>::Zero(c.plan_map_.cols(), c.plan_map_.cols());
+    for (Index l = 0; l < Nu; ++l) {  // G^T diag_Nu(R) G, block row by block row
+      const auto Gl = c.plan_map_.middleRows(l * c.nu_, c.nu_);
+      penalty.noalias() += Gl.transpose() * w.R * Gl;
+    }
+  }
+  const Matrix<Scalar> WZ = weigh<Scalar>(Zplan, w.Q, c.terminal_, Np);
+  c.hessian_.noalias() = Zplan.transpose() * WZ;
+  c.hessian_ += penalty;
   Eigen::LLT<Matrix<Scalar>> llt(c.hessian_);
   if (llt.info() != Eigen::Success)
     throw NumericalError("the Hessian of subsystem " + std::to_string(id) +
                          " is not positive definite");
-  // Kbar_i = H^-1 Phi^T Qbar (eq. 23)
-  const Matrix<Scalar> K = llt.solve(phi_z.transpose() * Wz);
-  c.k_ref_ = K * Rz;
-  c.k_state_ = K * Mz * S;
+  // Kbar_i = H^-1 Phi^T Qbar (eq. 23), over all tracked quantities.
+  const Matrix<Scalar> K = llt.solve(WZ.transpose());
+  c.k_ref_ = K.leftCols(Np * ny);
+  if (terminal) c.k_ref_.middleCols((Np - 1) * ny, ny) += K.middleCols(Np * ny + nxm, ny);
+  const Matrix<Scalar> Sz = state_response<Scalar>(c.aug_.A, c.aug_.C, Np, terminal);
+  c.k_state_.noalias() = K * Sz;
   c.zero_gain_ = Matrix<Scalar>::Zero(c.k_ref_.rows(), 0);
 
   // Bounds (conventions section 5), set up once.
@@ -213,25 +290,26 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   cd.tolerance = tuning.solver_tolerance;
   c.constraints_.setup(cd, detail::indexed("bounds", id));
   const bool free_output = c.constraints_.needs_free_output();
-  if (free_output) c.free_state_ = Cbar * S;
+  if (free_output) c.free_state_ = Sz.topRows(Np * ny);
 
   // Interaction prediction (eqs. 15-17, conventions section 3): a message of peer j that is
   // `age` samples old gives du_j(k+l) = [shift by (age - 1 + s)] * plan_map_j * m_j, with s = 1
   // for the shifted reading and s = 0 for the paper-literal CP-DMPC variant.
   const Index s = (planning && tuning.interaction == InteractionPrediction::PaperLiteral) ? 0 : 1;
-  c.links_.resize(static_cast<size_t>(N));
-  for (Index j = 0; j < N; ++j) {
-    auto& link = c.links_[static_cast<size_t>(j)];
-    if (j == id || !model.coupled(id, j)) continue;
-    link.listening = true;
+  c.links_.resize(c.neighbours_.size());
+  for (size_t k = 0; k < c.neighbours_.size(); ++k) {
+    const Index j = c.neighbours_[k];
+    auto& link = c.links_[k];
+    link.peer = j;
     const Matrix<Scalar> Gj = plan_map_of(j);
     link.message_size = Gj.cols();
-    const Matrix<Scalar> TB = T * move_to_state_input<Scalar>(c.aug_.B[static_cast<size_t>(j)], Np, Nu);
-    const Matrix<Scalar> KMTB = K * Mz * TB;
+    const Matrix<Scalar>& Bij = c.aug_.couplings[k].B;  // same order as neighbours_
+    const Matrix<Scalar> Zj = plan_response<Scalar>(c.aug_.A, c.aug_.C, Bij, Np, Nu, terminal);
+    const Matrix<Scalar> KZ = K * Zj;
     for (Index age = 1; age <= Nu; ++age) {
       const Matrix<Scalar> P = plan_shift<Scalar>(model.inputs(j), Nu, age - 1 + s) * Gj;
-      link.gain_by_age.push_back(KMTB * P);
-      if (free_output) link.free_by_age.push_back(Cbar * TB * P);
+      link.gain_by_age.push_back(KZ * P);
+      if (free_output) link.free_by_age.push_back(Zj.topRows(Np * ny) * P);
     }
     link.held.sender = j;
     link.held.payload.setZero(link.message_size);
@@ -241,11 +319,10 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   {
     const Index nref = c.k_ref_.cols(), nx_aug = c.k_state_.cols();
     Index cols = nref + nx_aug;
-    for (auto& link : c.links_)
-      if (link.listening) {
-        link.offset = cols;
-        cols += link.message_size;
-      }
+    for (auto& link : c.links_) {
+      link.offset = cols;
+      cols += link.message_size;
+    }
     c.state_offset_ = nref;
     c.fused_.resize(c.k_ref_.rows(), cols);
     c.fused_.leftCols(nref) = c.k_ref_;
@@ -254,18 +331,16 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
       c.free_fused_.setZero(Np * ny, cols - nref);
       c.free_fused_.leftCols(nx_aug) = c.free_state_;
     }
-    for (auto& link : c.links_)
-      if (link.listening) {
-        c.fused_.middleCols(link.offset, link.message_size) = -link.gain_by_age[0];
-        if (free_output)
-          c.free_fused_.middleCols(link.offset - nref, link.message_size) = link.free_by_age[0];
-      }
+    for (auto& link : c.links_) {
+      c.fused_.middleCols(link.offset, link.message_size) = -link.gain_by_age[0];
+      if (free_output)
+        c.free_fused_.middleCols(link.offset - nref, link.message_size) = link.free_by_age[0];
+    }
     c.input_.setZero(cols);
   }
 
   // Preallocate the online workspace.
   c.x_prev_.setZero(c.states());
-  c.x_aug_.setZero(c.aug_.A.rows());
   c.theta_.setZero(c.k_ref_.rows());
   c.y_free_.setZero(free_output ? Np * ny : 0);
   c.out_.du.setZero(c.nu_);
@@ -276,21 +351,26 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
 }
 
 template <typename Scalar>
-bool LocalController<Scalar>::listens_to(Index j) const {
-  return j >= 0 && j < subsystems() && links_[static_cast<size_t>(j)].listening;
+Index LocalController<Scalar>::slot_of(Index j) const {
+  auto it = std::lower_bound(neighbours_.begin(), neighbours_.end(), j);
+  return (it != neighbours_.end() && *it == j) ? static_cast<Index>(it - neighbours_.begin()) : -1;
 }
 
 template <typename Scalar>
-Inbox<Scalar> LocalController<Scalar>::make_inbox(const std::vector<Index>& message_sizes) const {
-  Inbox<Scalar> inbox(message_sizes.size());
-  for (size_t j = 0; j < message_sizes.size(); ++j) inbox[j].payload.setZero(message_sizes[j]);
+Inbox<Scalar> LocalController<Scalar>::make_inbox() const {
+  Inbox<Scalar> inbox(links_.size());
+  for (size_t k = 0; k < links_.size(); ++k) {
+    inbox[k].sender = links_[k].peer;
+    inbox[k].payload.setZero(links_[k].message_size);
+  }
   return inbox;
 }
 
 template <typename Scalar>
 const Matrix<Scalar>& LocalController<Scalar>::peer_gain(Index j, Index age) const {
-  if (!listens_to(j) || age < 1 || age > horizon_.control) return zero_gain_;
-  return links_[static_cast<size_t>(j)].gain_by_age[static_cast<size_t>(age - 1)];
+  const Index k = slot_of(j);
+  if (k < 0 || age < 1 || age > horizon_.control) return zero_gain_;
+  return links_[static_cast<size_t>(k)].gain_by_age[static_cast<size_t>(age - 1)];
 }
 
 template <typename Scalar>
@@ -307,31 +387,120 @@ void LocalController<Scalar>::reset(const Vector<Scalar>& x_prev, const Vector<S
   for (auto& link : links_) {
     link.held.sample = -1;
     link.held.payload.setZero();
+    input_.segment(link.offset, link.message_size).setZero();
   }
 }
 
 template <typename Scalar>
 void LocalController<Scalar>::absorb(const Inbox<Scalar>& inbox) {
-  const Index N = subsystems();
-  if (static_cast<Index>(inbox.size()) != N && !(N == 1 && inbox.empty()))
-    throw InvalidArgument("inbox", "must have one slot per subsystem (" + std::to_string(N) + ")");
-  for (Index j = 0; j < static_cast<Index>(inbox.size()); ++j) {
-    auto& link = links_[static_cast<size_t>(j)];
-    const auto& m = inbox[static_cast<size_t>(j)];
+  if (inbox.size() != links_.size())
+    throw InvalidArgument("inbox", "must have one slot per neighbour (" +
+                                       std::to_string(links_.size()) + "), has " + std::to_string(inbox.size()));
+  // Check every slot first, so that a bad message leaves the controller as it was.
+  for (size_t k = 0; k < inbox.size(); ++k) {
+    const auto& link = links_[k];
+    const auto& m = inbox[k];
     // Only messages of earlier samples, newer than the one held, are used (noniterative).
-    if (!link.listening || m.sample < reset_sample_ || m.sample >= sample_ ||
-        m.sample <= link.held.sample)
-      continue;
-    if (m.sender != j) throw InvalidArgument(detail::indexed("inbox", j) + ".sender", "mismatch");
+    if (m.sample < reset_sample_ || m.sample >= sample_ || m.sample <= link.held.sample) continue;
+    const std::string f = detail::indexed("inbox", static_cast<Index>(k));
+    if (m.sender != link.peer)
+      throw InvalidArgument(f + ".sender", "is " + std::to_string(m.sender) + ", expected " +
+                                               std::to_string(link.peer));
     if (m.payload.size() != link.message_size)
-      throw InvalidArgument(detail::indexed("inbox", j) + ".payload",
-                            "has " + std::to_string(m.payload.size()) + " numbers, expected " +
-                                std::to_string(link.message_size));
-    if (!m.payload.allFinite())
-      throw InvalidArgument(detail::indexed("inbox", j) + ".payload", "is not finite");
+      throw InvalidArgument(f + ".payload", "has " + std::to_string(m.payload.size()) +
+                                                " numbers, expected " + std::to_string(link.message_size));
+    if (!m.payload.allFinite()) throw InvalidArgument(f + ".payload", "is not finite");
+  }
+  for (size_t k = 0; k < inbox.size(); ++k) {
+    auto& link = links_[k];
+    const auto& m = inbox[k];
+    if (m.sample < reset_sample_ || m.sample >= sample_ || m.sample <= link.held.sample) continue;
     link.held.sample = m.sample;
     link.held.payload = m.payload;
   }
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::load_held_messages() {
+  for (auto& link : links_) {
+    const bool fresh = link.held.sample >= 0 && sample_ - link.held.sample == 1;
+    if (fresh) input_.segment(link.offset, link.message_size) = link.held.payload;
+    else input_.segment(link.offset, link.message_size).setZero();
+  }
+}
+
+template <typename Scalar>
+bool LocalController<Scalar>::compute(const Eigen::Ref<const Vector<Scalar>>& x,
+                                      const Eigen::Ref<const Matrix<Scalar>>& reference) {
+  const Index n = states(), ny = outputs();
+  // x_aug = [x - x_prev ; C x] (eqs. 3, 5, 1b), straight into the law's input vector.
+  if (have_prev_) input_.segment(state_offset_, n) = x - x_prev_;
+  else input_.segment(state_offset_, n).setZero();
+  input_.segment(state_offset_ + n, ny).noalias() = C_ * x;
+  // A column-major (ny x Np) reference is Y^d (eq. 23).
+  Eigen::Map<Matrix<Scalar>>(input_.data(), ny, horizon_.prediction) = reference;
+  return compute_from_input(false);
+}
+
+template <typename Scalar>
+bool LocalController<Scalar>::compute_from_input(bool exchange_path) {
+  // eq. (23): theta = Kbar (Y^d - Cbar S x - Cbar T W), in one product. A controller that
+  // broadcasts nothing (CMPC) needs only the applied move, unless bounds make the plan matter.
+  const bool constrained = constraints_.active();
+  rows_ = (message_size_ > 0 || full_plan_ || constrained) ? theta_.size() : nu_;
+  auto theta = theta_.head(rows_);
+  theta.noalias() = fused_.topRows(rows_) * input_;
+  if (exchange_path) {
+    // Messages older than one sample (lost or late): the peer's plan shifted by their age.
+    for (auto& link : links_) {
+      if (link.held.sample < 0) continue;
+      const std::int64_t age = sample_ - link.held.sample;
+      if (age <= 1 || age > horizon_.control) continue;  // fresh (done) or expired
+      theta.noalias() -= link.gain_by_age[static_cast<size_t>(age - 1)].topRows(rows_) * link.held.payload;
+    }
+  }
+  // Every input entry meets every decision entry in a product (even a zero gain: 0 * NaN and
+  // 0 * inf are NaN), so a finite decision proves finite inputs.
+  if (!theta.allFinite()) return false;
+  if (constrained) {
+    if (constraints_.needs_free_output()) {  // outputs over Np with no own moves (eqs. 18-19)
+      const Index nref = state_offset_;
+      y_free_.noalias() = free_fused_ * input_.tail(input_.size() - nref);
+      if (exchange_path)
+        for (auto& link : links_) {
+          if (link.held.sample < 0) continue;
+          const std::int64_t age = sample_ - link.held.sample;
+          if (age <= 1 || age > horizon_.control) continue;
+          y_free_.noalias() += link.free_by_age[static_cast<size_t>(age - 1)] * link.held.payload;
+        }
+    }
+    out_.report = constraints_.solve(theta_, out_.u, y_free_);
+    if (!theta_.allFinite()) return false;
+  }
+  return true;
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::diagnose(const Eigen::Ref<const Vector<Scalar>>& x,
+                                       const Eigen::Ref<const Matrix<Scalar>>& reference,
+                                       const char* x_field, const char* reference_field) const {
+  for (Index r = 0; r < x.size(); ++r)
+    if (!std::isfinite(static_cast<double>(x(r))))
+      throw InvalidArgument(x_field, "entry " + std::to_string(r) + " is not finite");
+  for (Index c = 0; c < reference.cols(); ++c)
+    for (Index r = 0; r < reference.rows(); ++r)
+      if (!std::isfinite(static_cast<double>(reference(r, c))))
+        throw InvalidArgument(reference_field, "entry (" + std::to_string(r) + ", " +
+                                                   std::to_string(c) + ") is not finite");
+  throw NumericalError("controller " + std::to_string(id_) +
+                       ": the decision is not finite although its inputs are (overflow)");
+}
+
+template <typename Scalar>
+const LocalStep<Scalar>& LocalController<Scalar>::commit(const Eigen::Ref<const Vector<Scalar>>& x) {
+  x_prev_ = x;
+  have_prev_ = true;
+  return finish();
 }
 
 template <typename Scalar>
@@ -339,14 +508,18 @@ const LocalStep<Scalar>& LocalController<Scalar>::step(
     const Eigen::Ref<const Vector<Scalar>>& x, const Eigen::Ref<const Matrix<Scalar>>& reference,
     const Inbox<Scalar>& inbox) {
   detail::require_length(x.size(), states(), "x");
-  if (!x.allFinite()) throw InvalidArgument("x", "is not finite");
-  if (!have_prev_) x_prev_ = x;
-  const Index n = states();
-  x_aug_.head(n) = x - x_prev_;                    // eq. (5)
-  x_aug_.tail(outputs()).noalias() = sub_.C * x;   // eq. (1b)
-  x_prev_ = x;
-  have_prev_ = true;
-  return step_augmented(x_aug_, reference, inbox);
+  if (reference.rows() != outputs() || reference.cols() != horizon_.prediction)
+    throw InvalidArgument("reference", "has size " + detail::dims(reference.rows(), reference.cols()) +
+                                           ", expected " + detail::dims(outputs(), horizon_.prediction));
+  absorb(inbox);
+  load_held_messages();
+  const Index n = states(), ny = outputs();
+  if (have_prev_) input_.segment(state_offset_, n) = x - x_prev_;
+  else input_.segment(state_offset_, n).setZero();
+  input_.segment(state_offset_ + n, ny).noalias() = C_ * x;
+  Eigen::Map<Matrix<Scalar>>(input_.data(), ny, horizon_.prediction) = reference;
+  if (!compute_from_input(true)) diagnose(x, reference, "x", "reference");
+  return commit(x);
 }
 
 template <typename Scalar>
@@ -354,47 +527,14 @@ const LocalStep<Scalar>& LocalController<Scalar>::step_augmented(
     const Eigen::Ref<const Vector<Scalar>>& x_aug, const Eigen::Ref<const Matrix<Scalar>>& reference,
     const Inbox<Scalar>& inbox) {
   detail::require_length(x_aug.size(), aug_.A.rows(), "x_aug");
-  if (!x_aug.allFinite()) throw InvalidArgument("x_aug", "is not finite");
   if (reference.rows() != outputs() || reference.cols() != horizon_.prediction)
     throw InvalidArgument("reference", "has size " + detail::dims(reference.rows(), reference.cols()) +
                                            ", expected " + detail::dims(outputs(), horizon_.prediction));
-  if (!reference.allFinite()) throw InvalidArgument("reference", "is not finite");
   absorb(inbox);
-  // Gather [Y^d; x; fresh messages]: a column-major (ny x Np) reference is Y^d (eq. 23).
-  const Index nref = reference.size();
-  Eigen::Map<Matrix<Scalar>>(input_.data(), outputs(), horizon_.prediction) = reference;
+  load_held_messages();
   input_.segment(state_offset_, x_aug.size()) = x_aug;
-  for (auto& link : links_) {
-    if (!link.listening) continue;
-    const bool fresh = link.held.sample >= 0 && sample_ - link.held.sample == 1;
-    if (fresh) input_.segment(link.offset, link.message_size) = link.held.payload;
-    else input_.segment(link.offset, link.message_size).setZero();
-  }
-  // eq. (23): theta = Kbar (Y^d - Cbar S x - Cbar T W), in one product. A controller that
-  // broadcasts nothing (CMPC) needs only the applied move, unless bounds make the plan matter.
-  const bool constrained = constraints_.active();
-  const Index rows = (message_size_ > 0 || full_plan_ || constrained) ? theta_.size() : nu_;
-  auto theta = theta_.head(rows);
-  theta.noalias() = fused_.topRows(rows) * input_;
-  // Messages older than one sample (lost or late): the peer's plan shifted by their age.
-  for (auto& link : links_) {
-    if (!link.listening || link.held.sample < 0) continue;
-    const std::int64_t age = sample_ - link.held.sample;
-    if (age <= 1 || age > horizon_.control) continue;  // fresh (done) or expired
-    theta.noalias() -= link.gain_by_age[static_cast<size_t>(age - 1)].topRows(rows) * link.held.payload;
-  }
-  if (constrained) {
-    if (constraints_.needs_free_output()) {  // outputs over Np with no own moves (eqs. 18-19)
-      y_free_.noalias() = free_fused_ * input_.tail(input_.size() - nref);
-      for (auto& link : links_) {
-        if (!link.listening || link.held.sample < 0) continue;
-        const std::int64_t age = sample_ - link.held.sample;
-        if (age <= 1 || age > horizon_.control) continue;
-        y_free_.noalias() += link.free_by_age[static_cast<size_t>(age - 1)] * link.held.payload;
-      }
-    }
-    out_.report = constraints_.solve(theta_, out_.u, y_free_);
-  }
+  Eigen::Map<Matrix<Scalar>>(input_.data(), outputs(), horizon_.prediction) = reference;
+  if (!compute_from_input(true)) diagnose(x_aug, reference, "x_aug", "reference");
   return finish();
 }
 
@@ -492,7 +632,12 @@ void CentralizedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
                                   const Eigen::Ref<const Matrix<Scalar>>& reference,
                                   Eigen::Ref<Vector<Scalar>> u) {
   detail::require_length(u.size(), model_.total_inputs(), "u");
-  const auto& out = law_.step(x, reference, inbox_);
+  detail::require_length(x.size(), law_.states(), "x");
+  if (reference.rows() != law_.outputs() || reference.cols() != tuning_.horizon.prediction)
+    throw InvalidArgument("reference", "has size " + detail::dims(reference.rows(), reference.cols()) +
+                                           ", expected " + detail::dims(law_.outputs(), tuning_.horizon.prediction));
+  if (!law_.compute(x, reference)) law_.diagnose(x, reference, "x", "reference");
+  const auto& out = law_.commit(x);
   u = out.u;
   this->reports_[0] = out.report;
 }
@@ -501,35 +646,66 @@ template <typename Scalar>
 Matrix<Scalar> CentralizedMpc<Scalar>::closed_loop_matrix() const {
   // z = x (merged augmented state): x(k+1) = (A - B [I 0] K_x) x(k)
   const auto& a = law_.augmented();
-  return a.A - a.B[0] * law_.state_gain().topRows(law_.inputs());
+  return a.A - a.B * law_.state_gain().topRows(law_.inputs());
+}
+
+template <typename Scalar>
+SparseMatrix<Scalar> CentralizedMpc<Scalar>::closed_loop_sparse() const {
+  return closed_loop_matrix().sparseView();
 }
 
 // ---------------------------------------------------------------------------- DMPC, CP-DMPC
 template <typename Scalar>
 DistributedMpc<Scalar>::DistributedMpc(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning,
-                                       Scheme scheme, std::shared_ptr<Exchange<Scalar>> exchange)
+                                       Scheme scheme, std::shared_ptr<Exchange<Scalar>> exchange,
+                                       unsigned build_threads)
     : model_(model), tuning_(tuning), scheme_(scheme), exchange_(std::move(exchange)) {
   if (scheme == Scheme::Centralized)
     throw InvalidArgument("scheme", "DistributedMpc is for dmpc or cpdmpc; use CentralizedMpc");
-  validate(tuning, model, scheme);
+  validate(tuning, model, scheme);  // once for the whole plant; each local checks only its part
   const Index N = model.subsystems();
-  for (Index i = 0; i < N; ++i) locals_.push_back(LocalController<Scalar>::make(model, i, tuning, scheme));
-  const auto sizes = message_sizes();
-  for (Index i = 0; i < N; ++i) {
-    inboxes_.push_back(locals_[static_cast<size_t>(i)].make_inbox(sizes));
+  locals_.resize(static_cast<size_t>(N));
+  // The controllers are independent: build them in parallel (each touches only its slot).
+  unsigned threads = build_threads;
+  if (threads == 0) threads = N >= 256 ? std::max(1u, std::thread::hardware_concurrency()) : 1u;
+  threads = static_cast<unsigned>(std::min<Index>(threads, N));
+  std::vector<std::exception_ptr> errors(threads);
+  std::vector<Index> failed(threads, N);
+  auto build = [&](unsigned t) {
+    for (Index i = static_cast<Index>(t); i < N; i += static_cast<Index>(threads)) {
+      try {
+        locals_[static_cast<size_t>(i)] = LocalController<Scalar>::make(model_, i, tuning_, scheme);
+      } catch (...) {
+        errors[t] = std::current_exception();
+        failed[t] = i;
+        return;
+      }
+    }
+  };
+  if (threads <= 1) {
+    build(0);
+  } else {
+    std::vector<std::thread> pool;
+    for (unsigned t = 1; t < threads; ++t) pool.emplace_back(build, t);
+    build(0);
+    for (auto& th : pool) th.join();
   }
-  sent_.resize(static_cast<size_t>(N));
+  // Report the failure of the lowest subsystem, whatever the thread count.
+  unsigned first = 0;
+  for (unsigned t = 1; t < threads; ++t)
+    if (failed[t] < failed[first]) first = t;
+  if (errors[first]) std::rethrow_exception(errors[first]);
   this->reports_.resize(static_cast<size_t>(N));
-  for (Index i = 0; i < N; ++i) {
-    sent_[static_cast<size_t>(i)].sender = i;
-    sent_[static_cast<size_t>(i)].payload.setZero(sizes[static_cast<size_t>(i)]);
+  if (exchange_) {
+    inboxes_.reserve(static_cast<size_t>(N));
+    for (const auto& l : locals_) inboxes_.push_back(l.make_inbox());
   }
-  if (!exchange_) exchange_ = std::make_shared<InProcessExchange<Scalar>>(sizes);
 }
 
 template <typename Scalar>
 std::vector<Index> DistributedMpc<Scalar>::message_sizes() const {
   std::vector<Index> sizes;
+  sizes.reserve(locals_.size());
   for (const auto& l : locals_) sizes.push_back(l.message_size());
   return sizes;
 }
@@ -539,6 +715,18 @@ Index DistributedMpc<Scalar>::numbers_sent_per_sample() const {
   Index n = 0;
   for (const auto& l : locals_) n += l.message_size();
   return n;
+}
+
+template <typename Scalar>
+const std::vector<Message<Scalar>>& DistributedMpc<Scalar>::last_messages() const {
+  sent_.resize(locals_.size());
+  for (size_t i = 0; i < locals_.size(); ++i) {
+    const auto& m = locals_[i].message();
+    sent_[i].sender = m.sender;
+    sent_[i].sample = m.sample;
+    sent_[i].payload = m.payload;
+  }
+  return sent_;
 }
 
 template <typename Scalar>
@@ -561,6 +749,52 @@ void DistributedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
     throw InvalidArgument("reference", "has size " + detail::dims(reference.rows(), reference.cols()) +
                                            ", expected " +
                                            detail::dims(model_.total_outputs(), tuning_.horizon.prediction));
+  if (exchange_) step_exchange(x, reference, u);
+  else step_in_process(x, reference, u);
+  ++sample_;
+}
+
+template <typename Scalar>
+void DistributedMpc<Scalar>::step_in_process(const Eigen::Ref<const Vector<Scalar>>& x,
+                                             const Eigen::Ref<const Matrix<Scalar>>& reference,
+                                             Eigen::Ref<Vector<Scalar>> u) {
+  const Index N = model_.subsystems();
+  // 1. Every controller computes from what its neighbours delivered at k-1 (Algorithm 1,
+  //    steps 3-6); nothing changes state yet.
+  bool finite = true;
+  for (Index i = 0; i < N; ++i)
+    finite &= locals_[static_cast<size_t>(i)].compute(
+        x.segment(model_.state_offset(i), model_.states(i)),
+        reference.middleRows(model_.output_offset(i), model_.outputs(i)));
+  if (!finite) {
+    for (Index i = 0; i < N; ++i) {
+      const auto xi = x.segment(model_.state_offset(i), model_.states(i));
+      const auto ri = reference.middleRows(model_.output_offset(i), model_.outputs(i));
+      if (!xi.allFinite() || !ri.allFinite() || !locals_[static_cast<size_t>(i)].compute(xi, ri)) {
+        const std::string xf = detail::indexed("x", i), rf = detail::indexed("reference", i);
+        locals_[static_cast<size_t>(i)].diagnose(xi, ri, xf.c_str(), rf.c_str());
+      }
+    }
+  }
+  // 2. Commit, then deliver each decision to the listeners (one exchange per sample,
+  //    assumption (c) of section 2.2).
+  for (Index i = 0; i < N; ++i) {
+    const auto ui = static_cast<size_t>(i);
+    const auto& out = locals_[ui].commit(x.segment(model_.state_offset(i), model_.states(i)));
+    u.segment(model_.input_offset(i), model_.inputs(i)) = out.u;
+    this->reports_[ui] = out.report;
+  }
+  for (auto& receiver : locals_) {
+    const auto& from = receiver.neighbours();
+    for (size_t k = 0; k < from.size(); ++k)
+      receiver.deliver(static_cast<Index>(k), locals_[static_cast<size_t>(from[k])].message().payload);
+  }
+}
+
+template <typename Scalar>
+void DistributedMpc<Scalar>::step_exchange(const Eigen::Ref<const Vector<Scalar>>& x,
+                                           const Eigen::Ref<const Matrix<Scalar>>& reference,
+                                           Eigen::Ref<Vector<Scalar>> u) {
   const Index N = model_.subsystems();
   // Every controller first collects what was broadcast at k-1, then all step, then all
   // publish: one exchange per sample (assumption (c) of section 2.2).
@@ -572,46 +806,66 @@ void DistributedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
                                        inboxes_[ui]);
     u.segment(model_.input_offset(i), model_.inputs(i)) = out.u;
     this->reports_[ui] = out.report;
-    sent_[ui].sample = out.message.sample;
-    sent_[ui].payload = out.message.payload;
   }
-  for (const auto& m : sent_) exchange_->publish(m);
-  ++sample_;
+  for (const auto& l : locals_)
+    if (l.message_size() > 0) exchange_->publish(l.message());
+}
+
+template <typename Scalar>
+SparseMatrix<Scalar> DistributedMpc<Scalar>::closed_loop_sparse() const {
+  // z = [x ; m_1(k-1) ; ... ; m_N(k-1)] with x the stacked augmented state (eq. 8).
+  //   m(k) = Theta x(k) + Psi m(k-1),  du(k) = F m(k),  x(k+1) = A x(k) + B du(k)
+  //   => z(k+1) = [[A + B F Theta, B F Psi], [Theta, Psi]] z(k)      (conventions section 4)
+  // Block row of subsystem i: x_i(k+1) = A_i x_i + sum_{j in {i} U in(i)} B_ij du_j(k), and
+  // du_j(k) = first n_uj rows of theta_j = -K_x,j x_j - sum_{l in in(j)} K_jl m_l (+ reference).
+  // A controller whose message nobody uses (message size 0) still moves: its decision rows
+  // are taken from its own law, so its message part of z is empty.
+  const Index N = model_.subsystems();
+  std::vector<Index> xo(static_cast<size_t>(N) + 1, 0), mo(static_cast<size_t>(N) + 1, 0);
+  for (Index i = 0; i < N; ++i) {
+    const auto& l = locals_[static_cast<size_t>(i)];
+    xo[static_cast<size_t>(i) + 1] = xo[static_cast<size_t>(i)] + l.augmented().A.rows();
+    mo[static_cast<size_t>(i) + 1] = mo[static_cast<size_t>(i)] + l.message_size();
+  }
+  const Index nx = xo.back(), nm = mo.back(), n = nx + nm;
+  std::vector<Eigen::Triplet<Scalar, Index>> t;
+  auto add = [&](Index r0, Index c0, const Matrix<Scalar>& M, Scalar sign) {
+    for (Index c = 0; c < M.cols(); ++c)
+      for (Index r = 0; r < M.rows(); ++r)
+        if (M(r, c) != Scalar(0)) t.emplace_back(r0 + r, c0 + c, sign * M(r, c));
+  };
+  for (Index i = 0; i < N; ++i) {
+    const auto ui = static_cast<size_t>(i);
+    const auto& li = locals_[ui];
+    const auto& a = li.augmented();
+    add(xo[ui], xo[ui], a.A, Scalar(1));
+    // Inputs acting on x_i: its own (j = i) and its neighbours' moves.
+    auto input_terms = [&](Index j, const Matrix<Scalar>& Bij) {
+      const auto& lj = locals_[static_cast<size_t>(j)];
+      const Index nuj = lj.inputs();
+      // du_j = -Kx_j[first nuj rows] x_j - sum_l K_jl(1)[first nuj rows] m_l
+      add(xo[ui], xo[static_cast<size_t>(j)], Matrix<Scalar>(Bij * lj.state_gain().topRows(nuj)), Scalar(-1));
+      for (Index l : lj.neighbours())
+        add(xo[ui], nx + mo[static_cast<size_t>(l)],
+            Matrix<Scalar>(Bij * lj.peer_gain(l, 1).topRows(nuj)), Scalar(-1));
+    };
+    input_terms(i, a.B);
+    for (const auto& c : a.couplings) input_terms(c.from, c.B);
+    // The message row: m_i(k) = theta_i = -Kx_i x_i - sum_l K_il(1) m_l(k-1).
+    if (li.message_size() > 0) {
+      add(nx + mo[ui], xo[ui], li.state_gain(), Scalar(-1));
+      for (Index l : li.neighbours())
+        add(nx + mo[ui], nx + mo[static_cast<size_t>(l)], li.peer_gain(l, 1), Scalar(-1));
+    }
+  }
+  SparseMatrix<Scalar> M(n, n);
+  M.setFromTriplets(t.begin(), t.end());
+  return M;
 }
 
 template <typename Scalar>
 Matrix<Scalar> DistributedMpc<Scalar>::closed_loop_matrix() const {
-  // z = [x ; m_1(k-1) ; ... ; m_N(k-1)] with x the stacked augmented state (eq. 8).
-  //   m(k) = Theta x(k) + Psi m(k-1),  du(k) = F m(k),  x(k+1) = A x(k) + B du(k)
-  //   => z(k+1) = [[A + B F Theta, B F Psi], [Theta, Psi]] z(k)      (conventions section 4)
-  const auto aug = augment(model_);
-  const Index N = model_.subsystems();
-  const Index nx = aug.A.rows(), nu = model_.total_inputs();
-  Index nm = 0;
-  std::vector<Index> moff;
-  for (const auto& l : locals_) {
-    moff.push_back(nm);
-    nm += l.message_size();
-  }
-  Matrix<Scalar> Theta = Matrix<Scalar>::Zero(nm, nx), Psi = Matrix<Scalar>::Zero(nm, nm),
-                 F = Matrix<Scalar>::Zero(nu, nm);
-  for (Index i = 0; i < N; ++i) {
-    const auto& l = locals_[static_cast<size_t>(i)];
-    const Index mi = l.message_size(), oi = moff[static_cast<size_t>(i)];
-    Theta.block(oi, aug.state_offset(i), mi, aug.states(i)) = -l.state_gain();
-    F.block(model_.input_offset(i), oi, l.inputs(), l.inputs()).setIdentity();
-    for (Index j = 0; j < N; ++j)
-      if (l.listens_to(j))
-        Psi.block(oi, moff[static_cast<size_t>(j)], mi, locals_[static_cast<size_t>(j)].message_size()) =
-            -l.peer_gain(j, 1);
-  }
-  Matrix<Scalar> M(nx + nm, nx + nm);
-  const Matrix<Scalar> BF = aug.B * F;
-  M.topLeftCorner(nx, nx) = aug.A + BF * Theta;
-  M.topRightCorner(nx, nm) = BF * Psi;
-  M.bottomLeftCorner(nm, nx) = Theta;
-  M.bottomRightCorner(nm, nm) = Psi;
-  return M;
+  return Matrix<Scalar>(closed_loop_sparse());
 }
 
 template <typename Scalar>

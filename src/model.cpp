@@ -5,81 +5,97 @@
 
 #include <unsupported/Eigen/MatrixFunctions>
 
+#include <algorithm>
+
 namespace dmpc {
 
+// ---------------------------------------------------------------------------- graph
+CouplingGraph::CouplingGraph(std::vector<std::vector<Index>> in_lists) : in_(std::move(in_lists)) {
+  const Index N = static_cast<Index>(in_.size());
+  std::vector<Index> out_count(static_cast<size_t>(N), 0);
+  for (const auto& list : in_)
+    for (Index j : list) ++out_count[static_cast<size_t>(j)];
+  out_.resize(static_cast<size_t>(N));
+  for (Index j = 0; j < N; ++j) out_[static_cast<size_t>(j)].reserve(static_cast<size_t>(out_count[static_cast<size_t>(j)]));
+  for (Index i = 0; i < N; ++i)  // increasing i: every out-list comes out sorted
+    for (Index j : in_[static_cast<size_t>(i)]) out_[static_cast<size_t>(j)].push_back(i);
+  edges_ = 0;
+  for (const auto& list : in_) edges_ += static_cast<Index>(list.size());
+}
+
+bool CouplingGraph::has_edge(Index j, Index i) const {
+  if (i < 0 || i >= nodes()) return false;
+  const auto& list = in_[static_cast<size_t>(i)];
+  return std::binary_search(list.begin(), list.end(), j);
+}
+
+// ---------------------------------------------------------------------------- model
+template <typename Scalar>
+const Matrix<Scalar>& CoupledModel<Scalar>::own_input(Index i) const {
+  const auto ui = static_cast<size_t>(i);
+  return subs_[ui].couplings[static_cast<size_t>(own_slot_[ui])].B;
+}
+
+template <typename Scalar>
+const Matrix<Scalar>* CoupledModel<Scalar>::input_block(Index i, Index j) const {
+  const auto& c = subsystem(i).couplings;
+  auto it = std::lower_bound(c.begin(), c.end(), j,
+                             [](const Coupling<Scalar>& a, Index v) { return a.from < v; });
+  return (it != c.end() && it->from == j) ? &it->B : nullptr;
+}
+
 namespace {
-template <typename T>
-const T& at(const std::vector<T>& v, Index i) {
-  return v[static_cast<size_t>(i)];
+template <typename Scalar>
+using Triplets = std::vector<Eigen::Triplet<Scalar, Index>>;
+
+template <typename Scalar, typename Derived>
+void add_block(Triplets<Scalar>& t, Index r0, Index c0, const Eigen::MatrixBase<Derived>& M) {
+  for (Index c = 0; c < M.cols(); ++c)
+    for (Index r = 0; r < M.rows(); ++r)
+      if (M(r, c) != Scalar(0)) t.emplace_back(r0 + r, c0 + c, M(r, c));
+}
+
+template <typename Scalar>
+SparseMatrix<Scalar> from_triplets(Index rows, Index cols, const Triplets<Scalar>& t) {
+  SparseMatrix<Scalar> S(rows, cols);
+  S.setFromTriplets(t.begin(), t.end());
+  return S;
 }
 }  // namespace
 
 template <typename Scalar>
-Index CoupledModel<Scalar>::total_states() const {
-  Index n = 0;
-  for (const auto& s : subs_) n += s.A.rows();
-  return n;
+SparseMatrix<Scalar> CoupledModel<Scalar>::sparse_A() const {
+  Triplets<Scalar> t;
+  for (Index i = 0; i < subsystems(); ++i) add_block(t, state_offset(i), state_offset(i), subsystem(i).A);
+  return from_triplets(total_states(), total_states(), t);
 }
 template <typename Scalar>
-Index CoupledModel<Scalar>::total_inputs() const {
-  Index n = 0;
-  for (Index j = 0; j < subsystems(); ++j) n += inputs(j);
-  return n;
-}
-template <typename Scalar>
-Index CoupledModel<Scalar>::total_outputs() const {
-  Index n = 0;
-  for (const auto& s : subs_) n += s.C.rows();
-  return n;
-}
-template <typename Scalar>
-Index CoupledModel<Scalar>::state_offset(Index i) const {
-  Index n = 0;
-  for (Index k = 0; k < i; ++k) n += states(k);
-  return n;
-}
-template <typename Scalar>
-Index CoupledModel<Scalar>::input_offset(Index j) const {
-  Index n = 0;
-  for (Index k = 0; k < j; ++k) n += inputs(k);
-  return n;
-}
-template <typename Scalar>
-Index CoupledModel<Scalar>::output_offset(Index i) const {
-  Index n = 0;
-  for (Index k = 0; k < i; ++k) n += outputs(k);
-  return n;
-}
-
-template <typename Scalar>
-Matrix<Scalar> CoupledModel<Scalar>::stacked_A() const {
-  Matrix<Scalar> A = Matrix<Scalar>::Zero(total_states(), total_states());
+SparseMatrix<Scalar> CoupledModel<Scalar>::sparse_B() const {
+  Triplets<Scalar> t;
   for (Index i = 0; i < subsystems(); ++i)
-    A.block(state_offset(i), state_offset(i), states(i), states(i)) = subsystem(i).A;
-  return A;
+    for (const auto& c : subsystem(i).couplings) add_block(t, state_offset(i), input_offset(c.from), c.B);
+  return from_triplets(total_states(), total_inputs(), t);
 }
 template <typename Scalar>
-Matrix<Scalar> CoupledModel<Scalar>::stacked_B() const {
-  Matrix<Scalar> B = Matrix<Scalar>::Zero(total_states(), total_inputs());
-  for (Index i = 0; i < subsystems(); ++i)
-    for (Index j = 0; j < subsystems(); ++j)
-      B.block(state_offset(i), input_offset(j), states(i), inputs(j)) = at(subsystem(i).B, j);
-  return B;
+SparseMatrix<Scalar> CoupledModel<Scalar>::sparse_C() const {
+  Triplets<Scalar> t;
+  for (Index i = 0; i < subsystems(); ++i) add_block(t, output_offset(i), state_offset(i), subsystem(i).C);
+  return from_triplets(total_outputs(), total_states(), t);
 }
 template <typename Scalar>
-Matrix<Scalar> CoupledModel<Scalar>::stacked_C() const {
-  Matrix<Scalar> C = Matrix<Scalar>::Zero(total_outputs(), total_states());
-  for (Index i = 0; i < subsystems(); ++i)
-    C.block(output_offset(i), state_offset(i), outputs(i), states(i)) = subsystem(i).C;
-  return C;
-}
+Matrix<Scalar> CoupledModel<Scalar>::stacked_A() const { return Matrix<Scalar>(sparse_A()); }
+template <typename Scalar>
+Matrix<Scalar> CoupledModel<Scalar>::stacked_B() const { return Matrix<Scalar>(sparse_B()); }
+template <typename Scalar>
+Matrix<Scalar> CoupledModel<Scalar>::stacked_C() const { return Matrix<Scalar>(sparse_C()); }
 
 template <typename Scalar>
 CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems) {
   using detail::indexed;
   const Index N = static_cast<Index>(subsystems.size());
   if (N < 1) throw InvalidArgument("subsystems", "at least one subsystem is required");
-  // Input sizes come from the diagonal blocks B_m,ii: every subsystem owns >= 1 input.
+  // Pass 1: shapes of A and C, which form each subsystem uses, and its input size (from its
+  // own block): every subsystem owns >= 1 input.
   std::vector<Index> nu(static_cast<size_t>(N));
   for (Index i = 0; i < N; ++i) {
     auto& s = subsystems[static_cast<size_t>(i)];
@@ -88,65 +104,145 @@ CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems) {
       throw InvalidArgument(f + ".A", "must be square and non-empty, has size " +
                                           detail::dims(s.A.rows(), s.A.cols()));
     detail::require_finite(s.A, f + ".A");
-    if (static_cast<Index>(s.B.size()) != N)
-      throw InvalidArgument(f + ".B", "must have one block per subsystem (" + std::to_string(N) +
-                                          "), has " + std::to_string(s.B.size()));
-    const auto& Bii = s.B[static_cast<size_t>(i)];
-    if (Bii.cols() < 1)
-      throw InvalidArgument(indexed(f + ".B", i), "the own input block must have >= 1 column");
-    nu[static_cast<size_t>(i)] = Bii.cols();
-    if (s.C.rows() < 1)
-      throw InvalidArgument(f + ".C", "must have at least one output row");
+    if (s.C.rows() < 1) throw InvalidArgument(f + ".C", "must have at least one output row");
     detail::require_size(s.C, s.C.rows(), s.A.rows(), f + ".C");
     detail::require_finite(s.C, f + ".C");
+    if (!s.B.empty() && !s.couplings.empty())
+      throw InvalidArgument(f, "gives both B (dense form) and couplings (sparse form); use one");
+    if (s.B.empty() && s.couplings.empty())
+      throw InvalidArgument(f + ".couplings", "is empty: the own input (from = " +
+                                                  std::to_string(i) + ") is required");
+    if (!s.B.empty()) {
+      if (static_cast<Index>(s.B.size()) != N)
+        throw InvalidArgument(f + ".B", "must have one block per subsystem (" + std::to_string(N) +
+                                            "), has " + std::to_string(s.B.size()));
+      const auto& Bii = s.B[static_cast<size_t>(i)];
+      if (Bii.cols() < 1)
+        throw InvalidArgument(indexed(f + ".B", i), "the own input block must have >= 1 column");
+      nu[static_cast<size_t>(i)] = Bii.cols();
+    } else {
+      Index own = -1;
+      for (size_t k = 0; k < s.couplings.size(); ++k)
+        if (s.couplings[k].from == i) {
+          if (own >= 0)
+            throw InvalidArgument(indexed(f + ".couplings", static_cast<Index>(k)) + ".from",
+                                  "duplicates couplings[" + std::to_string(own) + "] (from " +
+                                      std::to_string(i) + ")");
+          own = static_cast<Index>(k);
+        }
+      if (own < 0)
+        throw InvalidArgument(f + ".couplings", "has no entry from " + std::to_string(i) +
+                                                    " (the subsystem's own input)");
+      const auto& Bii = s.couplings[static_cast<size_t>(own)].B;
+      if (Bii.cols() < 1)
+        throw InvalidArgument(indexed(f + ".couplings", own) + ".B",
+                              "the own input block must have >= 1 column");
+      nu[static_cast<size_t>(i)] = Bii.cols();
+    }
   }
+  // Pass 2: every block against the sizes, into the sparse form sorted by `from`.
   CoupledModel<Scalar> m;
-  m.coupled_.assign(static_cast<size_t>(N * N), 0);
+  m.own_slot_.resize(static_cast<size_t>(N));
+  std::vector<std::vector<Index>> in_lists(static_cast<size_t>(N));
   for (Index i = 0; i < N; ++i) {
     auto& s = subsystems[static_cast<size_t>(i)];
     const std::string f = indexed("subsystems", i);
-    for (Index j = 0; j < N; ++j) {
-      auto& Bij = s.B[static_cast<size_t>(j)];
-      const std::string fb = indexed(f + ".B", j);
-      if (Bij.size() == 0 && j != i) {
-        Bij = Matrix<Scalar>::Zero(s.A.rows(), nu[static_cast<size_t>(j)]);
-      }
+    std::vector<Coupling<Scalar>> blocks;
+    auto check_block = [&](const Matrix<Scalar>& Bij, Index j, const std::string& fb) {
       detail::require_size(Bij, s.A.rows(), nu[static_cast<size_t>(j)], fb);
       detail::require_finite(Bij, fb);
-      m.coupled_[static_cast<size_t>(i * N + j)] = (Bij.array() != Scalar(0)).any() ? 1 : 0;
+    };
+    if (!s.B.empty()) {
+      for (Index j = 0; j < N; ++j) {
+        auto& Bij = s.B[static_cast<size_t>(j)];
+        if (Bij.size() == 0 && j != i) continue;  // empty: not coupled
+        check_block(Bij, j, indexed(f + ".B", j));
+        if (j != i && (Bij.array() == Scalar(0)).all()) continue;  // a zero block is no coupling
+        blocks.push_back(Coupling<Scalar>{j, std::move(Bij)});
+      }
+    } else {
+      for (size_t k = 0; k < s.couplings.size(); ++k) {
+        auto& c = s.couplings[k];
+        const std::string fc = indexed(f + ".couplings", static_cast<Index>(k));
+        if (c.from < 0 || c.from >= N)
+          throw InvalidArgument(fc + ".from", "is " + std::to_string(c.from) +
+                                                  ", not a subsystem (0.." + std::to_string(N - 1) + ")");
+        check_block(c.B, c.from, fc + ".B");
+      }
+      std::vector<size_t> order(s.couplings.size());
+      for (size_t k = 0; k < order.size(); ++k) order[k] = k;
+      std::sort(order.begin(), order.end(), [&](size_t a, size_t b) {
+        return s.couplings[a].from < s.couplings[b].from;
+      });
+      for (size_t k = 1; k < order.size(); ++k)
+        if (s.couplings[order[k]].from == s.couplings[order[k - 1]].from) {
+          const size_t later = std::max(order[k], order[k - 1]), first = std::min(order[k], order[k - 1]);
+          throw InvalidArgument(indexed(f + ".couplings", static_cast<Index>(later)) + ".from",
+                                "duplicates couplings[" + std::to_string(first) + "] (from " +
+                                    std::to_string(s.couplings[later].from) + ")");
+        }
+      for (size_t k : order) {
+        auto& c = s.couplings[k];
+        if (c.from != i && (c.B.array() == Scalar(0)).all()) continue;
+        blocks.push_back(std::move(c));
+      }
     }
+    auto& in = in_lists[static_cast<size_t>(i)];
+    for (size_t k = 0; k < blocks.size(); ++k) {
+      if (blocks[k].from == i) m.own_slot_[static_cast<size_t>(i)] = static_cast<Index>(k);
+      else in.push_back(blocks[k].from);
+    }
+    s.B.clear();
+    s.B.shrink_to_fit();
+    s.couplings = std::move(blocks);
   }
   m.subs_ = std::move(subsystems);
+  m.graph_ = CouplingGraph(std::move(in_lists));
+  m.state_offsets_.assign(static_cast<size_t>(N) + 1, 0);
+  m.input_offsets_.assign(static_cast<size_t>(N) + 1, 0);
+  m.output_offsets_.assign(static_cast<size_t>(N) + 1, 0);
+  for (Index i = 0; i < N; ++i) {
+    const auto ui = static_cast<size_t>(i);
+    m.state_offsets_[ui + 1] = m.state_offsets_[ui] + m.subs_[ui].A.rows();
+    m.input_offsets_[ui + 1] = m.input_offsets_[ui] + nu[ui];
+    m.output_offsets_[ui + 1] = m.output_offsets_[ui] + m.subs_[ui].C.rows();
+  }
   return m;
 }
 
 template <typename Scalar>
 CoupledModel<Scalar> make_single_model(const Matrix<Scalar>& A, const Matrix<Scalar>& B,
                                        const Matrix<Scalar>& C) {
-  return make_model<Scalar>({Subsystem<Scalar>{A, {B}, C}});
+  Subsystem<Scalar> s;
+  s.A = A;
+  s.C = C;
+  s.couplings.push_back(Coupling<Scalar>{0, B});
+  return make_model<Scalar>({std::move(s)});
 }
 
+// ---------------------------------------------------------------------------- augmented
+namespace {
 template <typename Scalar>
-Index AugmentedModel<Scalar>::state_offset(Index i) const {
-  Index n = 0;
-  for (Index k = 0; k < i; ++k) n += states(k);
-  return n;
+Matrix<Scalar> augment_input(const Matrix<Scalar>& Bm, const Matrix<Scalar>& C) {
+  Matrix<Scalar> B(Bm.rows() + C.rows(), Bm.cols());  // [B_m,ij ; C_m B_m,ij] (eq. 7)
+  B.topRows(Bm.rows()) = Bm;
+  B.bottomRows(C.rows()).noalias() = C * Bm;
+  return B;
 }
+}  // namespace
 
 template <typename Scalar>
-AugmentedSubsystem<Scalar> augment(const Subsystem<Scalar>& s) {
+AugmentedSubsystem<Scalar> augment(const CoupledModel<Scalar>& model, Index i) {
+  const auto& s = model.subsystem(i);
   const Index n = s.A.rows(), q = s.C.rows();
   AugmentedSubsystem<Scalar> a;
   a.A = Matrix<Scalar>::Zero(n + q, n + q);
   a.A.topLeftCorner(n, n) = s.A;
   a.A.bottomLeftCorner(q, n) = s.C * s.A;
   a.A.bottomRightCorner(q, q).setIdentity();
-  a.B.reserve(s.B.size());
-  for (const auto& Bm : s.B) {
-    Matrix<Scalar> Bij(n + q, Bm.cols());
-    Bij.topRows(n) = Bm;
-    Bij.bottomRows(q) = s.C * Bm;
-    a.B.push_back(std::move(Bij));
+  for (const auto& c : s.couplings) {
+    if (c.from == i) a.B = augment_input(c.B, s.C);
+    else a.couplings.push_back(Coupling<Scalar>{c.from, augment_input(c.B, s.C)});
   }
   a.C = Matrix<Scalar>::Zero(q, n + q);
   a.C.rightCols(q).setIdentity();
@@ -157,28 +253,43 @@ template <typename Scalar>
 AugmentedModel<Scalar> augment(const CoupledModel<Scalar>& model) {
   AugmentedModel<Scalar> m;
   const Index N = model.subsystems();
-  Index nx = 0, ny = 0;
+  m.subsystems.reserve(static_cast<size_t>(N));
   for (Index i = 0; i < N; ++i) {
-    m.subsystems.push_back(augment(model.subsystem(i)));
-    nx += m.subsystems.back().A.rows();
-    ny += model.outputs(i);
-  }
-  const Index nu = model.total_inputs();
-  m.A = Matrix<Scalar>::Zero(nx, nx);
-  m.B = Matrix<Scalar>::Zero(nx, nu);
-  m.C = Matrix<Scalar>::Zero(ny, nx);
-  Index xo = 0, yo = 0;
-  for (Index i = 0; i < N; ++i) {
-    const auto& a = m.subsystems[static_cast<size_t>(i)];
-    const Index n = a.A.rows(), q = a.C.rows();
-    m.A.block(xo, xo, n, n) = a.A;
-    m.C.block(yo, xo, q, n) = a.C;
-    for (Index j = 0; j < N; ++j)
-      m.B.block(xo, model.input_offset(j), n, model.inputs(j)) = a.B[static_cast<size_t>(j)];
-    xo += n;
-    yo += q;
+    m.subsystems.push_back(augment(model, i));
+    m.state_offsets.push_back(m.state_offsets.back() + m.subsystems.back().A.rows());
+    m.input_offsets.push_back(m.input_offsets.back() + model.inputs(i));
   }
   return m;
+}
+
+template <typename Scalar>
+SparseMatrix<Scalar> AugmentedModel<Scalar>::sparse_A() const {
+  Triplets<Scalar> t;
+  for (Index i = 0; i < subsystem_count(); ++i)
+    add_block(t, state_offset(i), state_offset(i), subsystems[static_cast<size_t>(i)].A);
+  return from_triplets(total_states(), total_states(), t);
+}
+template <typename Scalar>
+SparseMatrix<Scalar> AugmentedModel<Scalar>::sparse_B() const {
+  Triplets<Scalar> t;
+  for (Index i = 0; i < subsystem_count(); ++i) {
+    const auto& a = subsystems[static_cast<size_t>(i)];
+    add_block(t, state_offset(i), input_offsets[static_cast<size_t>(i)], a.B);
+    for (const auto& c : a.couplings)
+      add_block(t, state_offset(i), input_offsets[static_cast<size_t>(c.from)], c.B);
+  }
+  return from_triplets(total_states(), total_inputs(), t);
+}
+template <typename Scalar>
+SparseMatrix<Scalar> AugmentedModel<Scalar>::sparse_C() const {
+  Triplets<Scalar> t;
+  Index rows = 0;
+  for (Index i = 0; i < subsystem_count(); ++i) {
+    const auto& a = subsystems[static_cast<size_t>(i)];
+    add_block(t, rows, state_offset(i), a.C);
+    rows += a.C.rows();
+  }
+  return from_triplets(rows, total_states(), t);
 }
 
 template <typename Scalar>
@@ -216,20 +327,29 @@ DiscreteSystem<Scalar> discretize_zoh(const Matrix<Scalar>& Ac, const Matrix<Sca
 
 template <typename Scalar>
 CoupledModel<Scalar> discretize_zoh(const CoupledModel<Scalar>& continuous, Scalar Ts) {
+  // Subsystem i needs only A_i and its own input blocks: the exponential of the block
+  // matrix of [A_i, B_i,j1 .. B_i,jm] is exact for each block, and a zero block stays zero.
   std::vector<Subsystem<Scalar>> subs;
   const Index N = continuous.subsystems();
+  subs.reserve(static_cast<size_t>(N));
   for (Index i = 0; i < N; ++i) {
     const auto& s = continuous.subsystem(i);
-    Matrix<Scalar> Bc(s.A.rows(), continuous.total_inputs());
-    for (Index j = 0; j < N; ++j)
-      Bc.middleCols(continuous.input_offset(j), continuous.inputs(j)) = s.B[static_cast<size_t>(j)];
+    Index cols = 0;
+    for (const auto& c : s.couplings) cols += c.B.cols();
+    Matrix<Scalar> Bc(s.A.rows(), cols);
+    Index at = 0;
+    for (const auto& c : s.couplings) {
+      Bc.middleCols(at, c.B.cols()) = c.B;
+      at += c.B.cols();
+    }
     const auto d = discretize_zoh<Scalar>(s.A, Bc, Ts);
-    Subsystem<Scalar> out{d.A, {}, s.C};
-    for (Index j = 0; j < N; ++j) {
-      if (continuous.coupled(i, j) || j == i)
-        out.B.push_back(d.B.middleCols(continuous.input_offset(j), continuous.inputs(j)));
-      else
-        out.B.emplace_back();  // stays uncoupled: exp of a zero input block is zero
+    Subsystem<Scalar> out;
+    out.A = d.A;
+    out.C = s.C;
+    at = 0;
+    for (const auto& c : s.couplings) {
+      out.couplings.push_back(Coupling<Scalar>{c.from, d.B.middleCols(at, c.B.cols())});
+      at += c.B.cols();
     }
     subs.push_back(std::move(out));
   }
@@ -246,8 +366,8 @@ template CoupledModel<float> make_single_model(const Matrix<float>&, const Matri
                                                const Matrix<float>&);
 template struct AugmentedModel<double>;
 template struct AugmentedModel<float>;
-template AugmentedSubsystem<double> augment(const Subsystem<double>&);
-template AugmentedSubsystem<float> augment(const Subsystem<float>&);
+template AugmentedSubsystem<double> augment(const CoupledModel<double>&, Index);
+template AugmentedSubsystem<float> augment(const CoupledModel<float>&, Index);
 template AugmentedModel<double> augment(const CoupledModel<double>&);
 template AugmentedModel<float> augment(const CoupledModel<float>&);
 template Vector<double> augmented_state(const Subsystem<double>&, const Vector<double>&,

@@ -129,12 +129,12 @@ TEST(Io, DiscreteConfigGivesTheWrittenMatrices) {
   const auto& s0 = c.model.subsystem(0);
   const auto& s1 = c.model.subsystem(1);
   EXPECT_TRUE(Same(s0.A, mat(2, 2, {0.9, 0.1, 0.0, 0.8})));
-  EXPECT_TRUE(Same(s0.B[0], mat(2, 1, {0.0, 1.0})));
-  EXPECT_TRUE(Same(s0.B[1], mat(2, 1, {0.2, 0.0})));
+  EXPECT_TRUE(Same(c.model.input_matrix(0, 0), mat(2, 1, {0.0, 1.0})));
+  EXPECT_TRUE(Same(c.model.input_matrix(0, 1), mat(2, 1, {0.2, 0.0})));
   EXPECT_TRUE(Same(s0.C, mat(1, 2, {1.0, 0.0})));
   EXPECT_TRUE(Same(s1.A, mat(1, 1, {0.7})));
-  EXPECT_TRUE(Same(s1.B[0], mat(1, 1, {0.0})));  // missing key: not coupled, a zero block
-  EXPECT_TRUE(Same(s1.B[1], mat(1, 1, {0.5})));
+  EXPECT_TRUE(Same(c.model.input_matrix(1, 0), mat(1, 1, {0.0})));  // missing key: not coupled, a zero block
+  EXPECT_TRUE(Same(c.model.input_matrix(1, 1), mat(1, 1, {0.5})));
   EXPECT_TRUE(Same(s1.C, mat(1, 1, {2.0})));
   EXPECT_TRUE(c.model.coupled(0, 1));
   EXPECT_FALSE(c.model.coupled(1, 0));
@@ -216,8 +216,8 @@ TEST(Io, ContinuousConfigEqualsZohOfTheSameMatrices) {
     EXPECT_TRUE(Same(c.model.subsystem(i).A, expected.subsystem(i).A));
     EXPECT_TRUE(Same(c.model.subsystem(i).C, expected.subsystem(i).C));
     for (Index j = 0; j < 3; ++j) {
-      EXPECT_TRUE(Same(c.model.subsystem(i).B[static_cast<std::size_t>(j)],
-                       expected.subsystem(i).B[static_cast<std::size_t>(j)]));
+      EXPECT_TRUE(Same(c.model.input_matrix(i, static_cast<std::size_t>(j)),
+                       expected.input_matrix(i, static_cast<std::size_t>(j))));
       EXPECT_EQ(c.model.coupled(i, j), expected.coupled(i, j));
     }
   }
@@ -277,7 +277,7 @@ TEST(Io, FileTextAndDocumentGiveTheSameConfig) {
   for (Index i = 0; i < 2; ++i) {
     EXPECT_TRUE(Same(from_file.model.subsystem(i).A, model.subsystem(i).A));
     for (std::size_t j = 0; j < 2; ++j)
-      EXPECT_TRUE(Same(from_file.model.subsystem(i).B[j], model.subsystem(i).B[j]));
+      EXPECT_TRUE(Same(from_file.model.input_matrix(i, j), model.input_matrix(i, j)));
     EXPECT_TRUE(Same(from_file.model.subsystem(i).C, model.subsystem(i).C));
   }
   EXPECT_EQ(from_file.tuning.beta, two_tuning_by_hand().beta);

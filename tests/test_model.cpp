@@ -50,9 +50,9 @@ TEST(Model, SizesOffsetsAndSparseCoupling) {
   EXPECT_FALSE(m.coupled(0, 2));
   EXPECT_FALSE(m.coupled(2, 0));
   EXPECT_TRUE(m.coupled(1, 0));
-  EXPECT_EQ(m.subsystem(0).B[2].rows(), 3);
-  EXPECT_EQ(m.subsystem(0).B[2].cols(), 1);
-  EXPECT_TRUE(m.subsystem(0).B[2].isZero(0.0));
+  EXPECT_EQ(m.input_matrix(0, 2).rows(), 3);
+  EXPECT_EQ(m.input_matrix(0, 2).cols(), 1);
+  EXPECT_TRUE(m.input_matrix(0, 2).isZero(0.0));
 }
 
 // The augmented model driven by du reproduces the original model driven by u (eqs. 2-7).
@@ -125,7 +125,7 @@ TEST(Model, ZohOfCoupledModelKeepsCouplingPattern) {
   Mat Bc(s.A.rows(), 4);
   Bc << s.B[0], s.B[1], s.B[2];
   const auto ref = dmpc::discretize_zoh<double>(s.A, Bc, 0.1);
-  EXPECT_LT((d.subsystem(1).B[1] - ref.B.middleCols(1, 2)).norm(), 1e-14);
+  EXPECT_LT((d.input_matrix(1, 1) - ref.B.middleCols(1, 2)).norm(), 1e-14);
 }
 
 TEST(ModelErrors, NamesTheOffendingField) {

@@ -226,7 +226,7 @@ std::pair<double, double> linear_vs_nonlinear(double rel, int samples) {
   const auto op = pl::operating_point(p);
   const double Ts = 5.0;
   const auto d = pl::centralized_model_zoh(p, Ts);
-  const Mat Ad = d.subsystem(0).A, Bd = d.subsystem(0).B[0];
+  const Mat Ad = d.subsystem(0).A, Bd = d.input_matrix(0, 0);
   FourTankSimulator sim(p);
   Eigen::VectorXd x = Eigen::VectorXd::Zero(4);
   double err = 0, size = 0;
@@ -414,17 +414,18 @@ TEST(FourTankSubsystems, QaToSubsystem1OwnInputActsOnH1) {
     EXPECT_EQ(m.outputs(i), 1);
   }
   const auto& s1 = m.subsystem(0);
-  const auto& s2 = m.subsystem(1);
+  auto B1 = [&](dmpc::Index j) { return m.input_matrix(0, j); };
+  auto B2 = [&](dmpc::Index j) { return m.input_matrix(1, j); };
   // Subsystem 1 (x1, x3): own u_1 = q_a into tank 1 only; neighbour q_b into tank 3.
-  EXPECT_DOUBLE_EQ(s1.B[0](0, 0), ga / S);
-  EXPECT_EQ(s1.B[0](1, 0), 0.0);
-  EXPECT_EQ(s1.B[1](0, 0), 0.0);
-  EXPECT_DOUBLE_EQ(s1.B[1](1, 0), (1 - gb) / S);
+  EXPECT_DOUBLE_EQ(B1(0)(0, 0), ga / S);
+  EXPECT_EQ(B1(0)(1, 0), 0.0);
+  EXPECT_EQ(B1(1)(0, 0), 0.0);
+  EXPECT_DOUBLE_EQ(B1(1)(1, 0), (1 - gb) / S);
   // Subsystem 2 (x2, x4): own u_2 = q_b into tank 2; neighbour q_a into tank 4.
-  EXPECT_DOUBLE_EQ(s2.B[1](0, 0), gb / S);
-  EXPECT_EQ(s2.B[1](1, 0), 0.0);
-  EXPECT_DOUBLE_EQ(s2.B[0](1, 0), (1 - ga) / S);
-  EXPECT_EQ(s2.B[0](0, 0), 0.0);
+  EXPECT_DOUBLE_EQ(B2(1)(0, 0), gb / S);
+  EXPECT_EQ(B2(1)(1, 0), 0.0);
+  EXPECT_DOUBLE_EQ(B2(0)(1, 0), (1 - ga) / S);
+  EXPECT_EQ(B2(0)(0, 0), 0.0);
   EXPECT_TRUE(m.coupled(0, 1));
   EXPECT_TRUE(m.coupled(1, 0));
   EXPECT_EQ(s1.C(0, 0), 1.0);
@@ -438,22 +439,23 @@ TEST(FourTankSubsystems, QbToSubsystem1OwnInputActsOnTank3) {
   const double ga = 0.3, gb = 0.4, S = 0.06;
   const auto m = pl::subsystem_model(p, Pairing::QbToSubsystem1);
   const auto& s1 = m.subsystem(0);
-  const auto& s2 = m.subsystem(1);
+  auto B1 = [&](dmpc::Index j) { return m.input_matrix(0, j); };
+  auto B2 = [&](dmpc::Index j) { return m.input_matrix(1, j); };
   // Subsystem 1 owns q_b: it reaches h1 only through tank 3.
-  EXPECT_EQ(s1.B[0](0, 0), 0.0);
-  EXPECT_DOUBLE_EQ(s1.B[0](1, 0), (1 - gb) / S);
-  EXPECT_DOUBLE_EQ(s1.B[1](0, 0), ga / S);  // neighbour q_a into tank 1
-  EXPECT_EQ(s1.B[1](1, 0), 0.0);
+  EXPECT_EQ(B1(0)(0, 0), 0.0);
+  EXPECT_DOUBLE_EQ(B1(0)(1, 0), (1 - gb) / S);
+  EXPECT_DOUBLE_EQ(B1(1)(0, 0), ga / S);  // neighbour q_a into tank 1
+  EXPECT_EQ(B1(1)(1, 0), 0.0);
   // Subsystem 2 owns q_a: into tank 4; neighbour q_b into tank 2.
-  EXPECT_EQ(s2.B[1](0, 0), 0.0);
-  EXPECT_DOUBLE_EQ(s2.B[1](1, 0), (1 - ga) / S);
-  EXPECT_DOUBLE_EQ(s2.B[0](0, 0), gb / S);
+  EXPECT_EQ(B2(1)(0, 0), 0.0);
+  EXPECT_DOUBLE_EQ(B2(1)(1, 0), (1 - ga) / S);
+  EXPECT_DOUBLE_EQ(B2(0)(0, 0), gb / S);
   EXPECT_EQ(pl::owned_pump(0, Pairing::QbToSubsystem1), 1);
   EXPECT_EQ(pl::owned_pump(1, Pairing::QbToSubsystem1), 0);
   // Discretised, the own input still reaches h1 (through tank 3) within one sample.
   const auto d = pl::subsystem_model_zoh(p, Pairing::QbToSubsystem1, 5.0);
-  EXPECT_GT(d.subsystem(0).B[0](0, 0), 0.0);
-  EXPECT_GT(d.subsystem(0).B[0](1, 0), 0.0);
+  EXPECT_GT(d.input_matrix(0, 0)(0, 0), 0.0);
+  EXPECT_GT(d.input_matrix(0, 0)(1, 0), 0.0);
 }
 
 TEST(FourTankSubsystems, BothPairingsReassembleTheCentralizedPlant) {
@@ -473,7 +475,7 @@ TEST(FourTankSubsystems, BothPairingsReassembleTheCentralizedPlant) {
     // Discrete: the subsystems discretised one by one equal the centralized ZOH model.
     const auto md = pl::subsystem_model_zoh(p, pairing, 5.0);
     const auto cd = pl::centralized_model_zoh(p, 5.0);
-    const Mat Ac = cd.subsystem(0).A, Bc = cd.subsystem(0).B[0];
+    const Mat Ac = cd.subsystem(0).A, Bc = cd.input_matrix(0, 0);
     EXPECT_LT((Px.transpose() * md.stacked_A() * Px - Ac).cwiseAbs().maxCoeff(), 1e-12);
     EXPECT_LT((Px.transpose() * md.stacked_B() * Pu - Bc).cwiseAbs().maxCoeff(), 1e-12);
     // Mapping helpers agree with the permutations and invert each other.

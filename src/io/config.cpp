@@ -146,10 +146,12 @@ Mat read_weight(const json& j, const std::string& path, Index n) {
 }
 
 // B is keyed by the canonical decimal index of the subsystem whose input acts ("0", "1", ...).
-std::vector<Mat> read_coupling(const json& j, const std::string& path, std::size_t N) {
+// The B object {"j": B_ij, ...} as the sparse couplings of the core, sorted by j (a missing
+// key: u_j does not act on this subsystem). Work grows with the keys present, never with N.
+std::vector<Coupling<double>> read_coupling(const json& j, const std::string& path, std::size_t N) {
   if (!j.is_object())
     fail(path, "must be an object keyed by subsystem index (\"0\", \"1\", ...), is " + type_of(j));
-  std::vector<Mat> B(N);  // a missing key stays 0x0: make_model reads it as "not coupled"
+  std::vector<Coupling<double>> couplings;
   for (const auto& item : j.items()) {
     const std::string& key = item.key();
     const std::string kp = key_path(path, key);
@@ -157,26 +159,45 @@ std::vector<Mat> read_coupling(const json& j, const std::string& path, std::size
     for (char ch : key) digits = digits && ch >= '0' && ch <= '9';
     if (!digits || std::stoul(key) >= N)
       fail(kp, "is not a subsystem index (0.." + std::to_string(N - 1) + ")");
-    B[std::stoul(key)] = read_matrix(item.value(), kp);
+    couplings.push_back(Coupling<double>{static_cast<Index>(std::stoul(key)), read_matrix(item.value(), kp)});
   }
-  return B;
+  std::sort(couplings.begin(), couplings.end(),
+            [](const Coupling<double>& a, const Coupling<double>& b) { return a.from < b.from; });
+  return couplings;
 }
 
-// Core field "subsystems[i].B[j]" is the JSON node "model.subsystems[i].B.j" (B is an object).
-std::string model_path(std::string field) {
-  const auto p = field.find(".B[");
-  if (p != std::string::npos && field.back() == ']')
-    field = field.substr(0, p) + ".B." + field.substr(p + 3, field.size() - p - 4);
+// Core field "subsystems[i].couplings[k]..." is the JSON node "model.subsystems[i].B.j", with j
+// the k-th key of that subsystem's B object in increasing order (`froms`).
+std::string model_path(std::string field, const std::vector<std::vector<Index>>& froms = {}) {
+  const std::string marker = ".couplings[";
+  const auto p = field.find(marker);
+  if (p != std::string::npos) {
+    const auto close = field.find(']', p);
+    const auto open_i = field.rfind('[', p);
+    const std::size_t i = std::stoul(field.substr(open_i + 1, p - open_i - 2));
+    const std::size_t k = std::stoul(field.substr(p + marker.size(), close - p - marker.size()));
+    std::string rest = field.substr(close + 1);
+    if (rest == ".B" || rest == ".from") rest.clear();
+    if (i < froms.size() && k < froms[i].size())
+      field = field.substr(0, p) + ".B." + std::to_string(froms[i][k]) + rest;
+    else
+      field = field.substr(0, p) + ".B";
+  } else if (field.size() > 10 && field.compare(field.size() - 10, 10, ".couplings") == 0) {
+    field = field.substr(0, field.size() - 10) + ".B";
+  }
   if (field == "Ts") return "model.sample_time";
   if (field == "Ac" || field == "Bc") return "model.subsystems";  // unreachable after make_model
   return "model." + field;
 }
 
 CoupledModel<double> make_model_at_paths(std::vector<Subsystem<double>> subs) {
+  std::vector<std::vector<Index>> froms(subs.size());
+  for (std::size_t i = 0; i < subs.size(); ++i)
+    for (const auto& c : subs[i].couplings) froms[i].push_back(c.from);
   try {
     return make_model(std::move(subs));
   } catch (const InvalidArgument& e) {
-    throw InvalidArgument(model_path(e.field()), problem_of(e));
+    throw InvalidArgument(model_path(e.field(), froms), problem_of(e));
   }
 }
 
@@ -212,19 +233,22 @@ Config<double> read_model(const json& j, Config<double> config) {
     require_object(s, ip, {"A", "B", "C"});
     Subsystem<double> sub;
     sub.A = read_matrix(member(s, ip, "A"), key_path(ip, "A"));
-    sub.B = read_coupling(member(s, ip, "B"), key_path(ip, "B"), list.size());
+    sub.couplings = read_coupling(member(s, ip, "B"), key_path(ip, "B"), list.size());
     sub.C = read_matrix(member(s, ip, "C"), key_path(ip, "C"));
     subs.push_back(std::move(sub));
   }
   config.model = make_model_at_paths(std::move(subs));
 
   if (config.time == TimeDomain::Continuous) {
+    std::vector<std::vector<Index>> froms(static_cast<std::size_t>(config.model.subsystems()));
+    for (Index i = 0; i < config.model.subsystems(); ++i)
+      for (const auto& c : config.model.subsystem(i).couplings) froms[static_cast<std::size_t>(i)].push_back(c.from);
     try {
       config.model = discretize_zoh(config.model, *config.sample_time);
     } catch (const InvalidArgument& e) {
       // The input was validated above, so a failure here is the discretised model's (overflow).
       const bool input = e.field() == "Ts";
-      throw InvalidArgument(model_path(e.field()),
+      throw InvalidArgument(model_path(e.field(), froms),
                             problem_of(e) + (input ? "" : " (after ZOH discretisation)"));
     }
   }
@@ -461,8 +485,7 @@ json model_summary_to_json(const Config<double>& config) {
     inputs.push_back(m.inputs(i));
     outputs.push_back(m.outputs(i));
     json from = json::array();
-    for (Index k = 0; k < m.subsystems(); ++k)
-      if (k != i && m.coupled(i, k)) from.push_back(k);
+    for (Index k : m.graph().in(i)) from.push_back(k);
     coupled.push_back(std::move(from));
   }
   j["states"] = std::move(states);

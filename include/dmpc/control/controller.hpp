@@ -39,8 +39,12 @@ class Controller {
 
   /// The unconstrained linear closed loop z(k+1) = M z(k) of conventions section 4, in the
   /// controller's own extended state: z = [x ; information last broadcast], x the augmented
-  /// state of eqs. (2)-(9).
+  /// state of eqs. (2)-(9). Dense: memory grows with the square of the state; for large
+  /// plants use closed_loop_sparse().
   virtual Matrix<Scalar> closed_loop_matrix() const = 0;
+  /// The same matrix, sparse: for DMPC and CP-DMPC its nonzeros grow with the number of
+  /// couplings (each block row holds a subsystem, its neighbours and their messages).
+  virtual SparseMatrix<Scalar> closed_loop_sparse() const = 0;
 
  protected:
   std::vector<StepReport<Scalar>> reports_;
@@ -62,6 +66,7 @@ class CentralizedMpc final : public Controller<Scalar> {
   const std::vector<Message<Scalar>>& last_messages() const override { return none_; }
   Index numbers_sent_per_sample() const override { return 0; }
   Matrix<Scalar> closed_loop_matrix() const override;
+  SparseMatrix<Scalar> closed_loop_sparse() const override;
 
   /// The controller on the merged model (state order [dx_m ; y] of the stacked plant).
   const LocalController<Scalar>& law() const { return law_; }
@@ -76,35 +81,50 @@ class CentralizedMpc final : public Controller<Scalar> {
   std::vector<Message<Scalar>> none_;
 };
 
-/// DMPC or CP-DMPC: N local controllers exchanging one message each per sample through an
-/// Exchange (the in-process one unless another is given).
+/// DMPC or CP-DMPC: N local controllers exchanging one message each per sample. Without an
+/// Exchange the messages go straight from each sender to its listeners in process (the
+/// default, allocation-free, O(couplings) per sample); with one, every controller collects
+/// from it and publishes to it (ZeroMQ, a lossy test exchange, ...).
 template <typename Scalar>
 class DistributedMpc final : public Controller<Scalar> {
  public:
+  /// `build_threads`: threads that build the local controllers (0: one per core when there
+  /// are many controllers).
   DistributedMpc(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning, Scheme scheme,
-                 std::shared_ptr<Exchange<Scalar>> exchange = nullptr);
+                 std::shared_ptr<Exchange<Scalar>> exchange = nullptr, unsigned build_threads = 0);
 
   Scheme scheme() const override { return scheme_; }
   const CoupledModel<Scalar>& model() const override { return model_; }
   const Tuning<Scalar>& tuning() const override { return tuning_; }
   void reset(const Vector<Scalar>& x_prev, const Vector<Scalar>& u_prev) override;
+  /// One sample of every local controller. In process, the whole plant is computed, then
+  /// checked (a non-finite measurement or reference names "x[i]" or "reference[i]"), then
+  /// committed: a bad input leaves every controller as it was.
   void step(const Eigen::Ref<const Vector<Scalar>>& x,
             const Eigen::Ref<const Matrix<Scalar>>& reference,
             Eigen::Ref<Vector<Scalar>> u) override;
-  const std::vector<Message<Scalar>>& last_messages() const override { return sent_; }
+  const std::vector<Message<Scalar>>& last_messages() const override;
   Index numbers_sent_per_sample() const override;
   Matrix<Scalar> closed_loop_matrix() const override;
+  SparseMatrix<Scalar> closed_loop_sparse() const override;
 
   const LocalController<Scalar>& local(Index i) const { return locals_.at(static_cast<size_t>(i)); }
   std::vector<Index> message_sizes() const;
 
  private:
+  void step_in_process(const Eigen::Ref<const Vector<Scalar>>& x,
+                       const Eigen::Ref<const Matrix<Scalar>>& reference,
+                       Eigen::Ref<Vector<Scalar>> u);
+  void step_exchange(const Eigen::Ref<const Vector<Scalar>>& x,
+                     const Eigen::Ref<const Matrix<Scalar>>& reference,
+                     Eigen::Ref<Vector<Scalar>> u);
+
   CoupledModel<Scalar> model_;
   Tuning<Scalar> tuning_;
   Scheme scheme_;
   std::vector<LocalController<Scalar>> locals_;
-  std::vector<Inbox<Scalar>> inboxes_;
-  std::vector<Message<Scalar>> sent_;
+  std::vector<Inbox<Scalar>> inboxes_;             // exchange path only
+  mutable std::vector<Message<Scalar>> sent_;      // filled when last_messages() is asked
   std::shared_ptr<Exchange<Scalar>> exchange_;
   std::int64_t sample_ = 0;
 };

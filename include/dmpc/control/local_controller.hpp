@@ -28,32 +28,47 @@ template <typename Scalar>
 class LocalController {
  public:
   /// Controller of subsystem `id` of `model`. `scheme` is Distributed or PlanningSet; a
-  /// Centralized controller is this class on the merged one-subsystem model.
+  /// Centralized controller is this class on the merged one-subsystem model. Checks only the
+  /// parts of `tuning` that belong to this controller and its neighbours (weights[id],
+  /// bounds[id], beta of id and its neighbours), so that building all N controllers costs
+  /// O(N), not O(N^2); validate(tuning, model, scheme) checks the whole tuning once.
+  /// Construction uses the recursion of the prediction matrices (Markov parameters
+  /// C A^l B, eqs. 14g-14k, 18) and never forms the dense Np*n x Np*n Toeplitz T_i.
   static LocalController make(const CoupledModel<Scalar>& model, Index id,
                               const Tuning<Scalar>& tuning, Scheme scheme);
 
   Index id() const { return id_; }
   Scheme scheme() const { return scheme_; }
-  Index states() const { return sub_.A.rows(); }  ///< physical states n_x,i
+  Index states() const { return C_.cols(); }  ///< physical states n_x,i
   Index inputs() const { return nu_; }
-  Index outputs() const { return sub_.C.rows(); }
-  Index subsystems() const { return static_cast<Index>(links_.size()); }
+  Index outputs() const { return C_.rows(); }
   const Horizon& horizon() const { return horizon_; }
-  /// Numbers in each broadcast: Nu * n_ui (DMPC), n_ui (CP-DMPC), 0 for a lone controller.
+  /// Numbers in each broadcast: Nu * n_ui (DMPC), n_ui (CP-DMPC); 0 when nobody listens.
   Index message_size() const { return message_size_; }
+  /// The peers whose messages this controller uses: the j with u_j acting on subsystem i,
+  /// sorted. Slot k of an inbox belongs to neighbours()[k].
+  const std::vector<Index>& neighbours() const { return neighbours_; }
+  /// The peers that use this controller's messages (its out-neighbours), sorted.
+  const std::vector<Index>& listeners() const { return listeners_; }
   /// True when this controller needs the messages of peer j (u_j acts on this subsystem).
-  bool listens_to(Index j) const;
-  /// An inbox with one preallocated slot per subsystem, sized for this controller's peers.
-  Inbox<Scalar> make_inbox(const std::vector<Index>& message_sizes) const;
+  bool listens_to(Index j) const { return slot_of(j) >= 0; }
+  /// Slot of peer j in this controller's inbox, or -1 when it does not listen to j.
+  Index slot_of(Index j) const;
+  /// An inbox with one preallocated slot per neighbour (sender set, payload sized).
+  Inbox<Scalar> make_inbox() const;
 
   /// Sets x_m,i(k-1) and u_i(k-1) and forgets every message received. Sample indices keep
-  /// counting, so messages from before the reset are ignored. Without a reset, the first step takes x_m,i(k-1) = x_m,i(k) and u_i(k-1) = 0.
+  /// counting, so messages from before the reset are ignored. Without a reset, the first step
+  /// takes x_m,i(k-1) = x_m,i(k) and u_i(k-1) = 0.
   void reset(const Vector<Scalar>& x_prev, const Vector<Scalar>& u_prev);
 
   /// One sample, allocation-free: `x` is the measured physical state x_m,i(k), `reference` is
-  /// (n_yi x Np) with column l = r_i(k+l+1), `inbox` what arrived from the peers. Messages in
-  /// the inbox newer than what the controller holds replace it; a payload of the wrong size,
-  /// a wrong sender or a non-finite entry throws InvalidArgument naming "inbox[j]...".
+  /// (n_yi x Np) with column l = r_i(k+l+1), `inbox` what arrived from the peers (slot k from
+  /// neighbours()[k]). Messages in the inbox newer than what the controller holds replace it;
+  /// a wrong sender, a payload of the wrong size or a non-finite entry throws InvalidArgument
+  /// naming "inbox[k]..." and leaves the controller as it was. A non-finite measurement or
+  /// reference throws InvalidArgument naming "x" or "reference" (found from the result: a
+  /// non-finite input always makes the decision non-finite, so valid input costs no scan).
   const LocalStep<Scalar>& step(const Eigen::Ref<const Vector<Scalar>>& x,
                                 const Eigen::Ref<const Matrix<Scalar>>& reference,
                                 const Inbox<Scalar>& inbox);
@@ -62,6 +77,30 @@ class LocalController {
   const LocalStep<Scalar>& step_augmented(const Eigen::Ref<const Vector<Scalar>>& x_aug,
                                           const Eigen::Ref<const Matrix<Scalar>>& reference,
                                           const Inbox<Scalar>& inbox);
+
+  // -- in-process fast path (DistributedMpc with its built-in exchange) -------------------
+  // The peers' messages are written straight into the law's input vector (deliver), the step
+  // is split into compute (no state change) and commit, so that a whole plant is checked
+  // before any controller moves on. Every message delivered is fresh (age 1).
+  /// Writes peer neighbours()[slot]'s message of the sample just computed.
+  void deliver(Index slot, const Eigen::Ref<const Vector<Scalar>>& payload) {
+    const auto& link = links_[static_cast<size_t>(slot)];
+    input_.segment(link.offset, link.message_size) = payload;
+  }
+  /// Computes the decision for measurement x and reference, changing no state. Returns false
+  /// when the decision is not finite (then diagnose() names the bad input).
+  bool compute(const Eigen::Ref<const Vector<Scalar>>& x,
+               const Eigen::Ref<const Matrix<Scalar>>& reference);
+  /// Applies what compute() found: x_m,i(k-1) <- x, u_i(k) = u_i(k-1) + du, sample + 1.
+  const LocalStep<Scalar>& commit(const Eigen::Ref<const Vector<Scalar>>& x);
+  /// After compute() returned false: throws InvalidArgument naming `x_field` or
+  /// `reference_field` if one of them is not finite, else NumericalError.
+  [[noreturn]] void diagnose(const Eigen::Ref<const Vector<Scalar>>& x,
+                             const Eigen::Ref<const Matrix<Scalar>>& reference,
+                             const char* x_field, const char* reference_field) const;
+  /// The message of the last step (its payload is the decision, message_size() numbers).
+  const Message<Scalar>& message() const { return out_.message; }
+  const LocalStep<Scalar>& last_step() const { return out_; }
 
   // -- offline data, for analysis and constrained solvers --------------------------------
   const AugmentedSubsystem<Scalar>& augmented() const { return aug_; }
@@ -88,8 +127,9 @@ class LocalController {
   const Matrix<Scalar>& terminal_weight() const { return terminal_; }
 
  private:
+  using RowMajorMatrix = Eigen::Matrix<Scalar, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   struct PeerLink {
-    bool listening = false;
+    Index peer = -1;
     Index message_size = 0;
     std::vector<Matrix<Scalar>> gain_by_age;  // index age-1, age = 1..Nu
     Message<Scalar> held;                     // newest message received from this peer
@@ -98,6 +138,8 @@ class LocalController {
   };
 
   void absorb(const Inbox<Scalar>& inbox);
+  void load_held_messages();
+  bool compute_from_input(bool exchange_path);
   const LocalStep<Scalar>& finish();
 
   Index id_ = 0;
@@ -105,24 +147,28 @@ class LocalController {
   Horizon horizon_;
   Index nu_ = 0;
   Index message_size_ = 0;
-  Subsystem<Scalar> sub_;
+  Matrix<Scalar> C_;  // C_m,i: x_aug's output part is C_m,i x
   AugmentedSubsystem<Scalar> aug_;
   Matrix<Scalar> plan_map_, phi_, hessian_, k_ref_, k_state_;
   Matrix<Scalar> zero_gain_, terminal_, free_state_;
   // The whole online law as one product theta = fused_ * input_, input_ = [Y^d; x; m_j...]
   // (fresh messages; older ones are corrected with their own gains), and likewise the free
-  // output response y_free = free_fused_ * [x; m_j...].
-  Matrix<Scalar> fused_, free_fused_;
+  // output response y_free = free_fused_ * [x; m_j...]. Row-major: each decision entry is one
+  // contiguous dot product (the law has few rows and many columns).
+  RowMajorMatrix fused_;
+  Matrix<Scalar> free_fused_;
   Vector<Scalar> input_;
   Index state_offset_ = 0;
   detail::ConstrainedSolver<Scalar> constraints_;
-  std::vector<PeerLink> links_;
+  std::vector<Index> neighbours_, listeners_;
+  std::vector<PeerLink> links_;  // one per neighbour, same order
   // online state and workspace (preallocated)
   std::int64_t sample_ = 0;
   std::int64_t reset_sample_ = 0;
   bool have_prev_ = false;
   bool full_plan_ = false;
-  Vector<Scalar> x_prev_, x_aug_, theta_, y_free_;
+  Index rows_ = 0;  // decision rows computed by the last compute()
+  Vector<Scalar> x_prev_, theta_, y_free_;
   LocalStep<Scalar> out_;
 };
 

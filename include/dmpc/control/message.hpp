@@ -22,7 +22,9 @@ struct Message {
   Index numbers() const { return payload.size(); }
 };
 
-/// The messages a controller has received, indexed by sender (its own slot is ignored).
+/// The messages a controller has received: one slot per peer it listens to (its in-neighbours,
+/// in increasing id order), each slot's `sender` set when the inbox is made
+/// (LocalController::make_inbox). A slot with sample < 0 holds nothing yet.
 template <typename Scalar>
 using Inbox = std::vector<Message<Scalar>>;
 

@@ -9,29 +9,40 @@ namespace dmpc {
 
 /// Subsystem i in augmented coordinates x_i = [dx_m,i ; y_i], input du_j (eq. 7):
 ///   A_i = [[A_m, 0], [C_m A_m, I]],  B_ij = [B_m,ij ; C_m B_m,ij],  C_i = [0, I].
+/// `B` is the own block B_ii; `couplings` the B_ij of the neighbours (sorted by `from`).
 template <typename Scalar>
 struct AugmentedSubsystem {
   Matrix<Scalar> A;
-  std::vector<Matrix<Scalar>> B;  // B_ij for every j (zero blocks where not coupled)
+  Matrix<Scalar> B;
+  std::vector<Coupling<Scalar>> couplings;
   Matrix<Scalar> C;
 };
 
-/// The augmented model of every subsystem and the centralized stacked model (eqs. 8-9).
+/// The augmented model of every subsystem; the centralized stacked model (eqs. 8-9) on demand,
+/// sparse (for any N) or dense (small N).
 template <typename Scalar>
 struct AugmentedModel {
   std::vector<AugmentedSubsystem<Scalar>> subsystems;
-  Matrix<Scalar> A;  // blkdiag(A_i)       (eq. 8a)
-  Matrix<Scalar> B;  // [B_ij] full block  (eq. 8a)
-  Matrix<Scalar> C;  // blkdiag(C_i)       (eq. 8b)
+  std::vector<Index> state_offsets{0};  ///< N+1 prefix sums of the augmented state sizes
+  std::vector<Index> input_offsets{0};  ///< N+1 prefix sums of the input sizes
 
   Index subsystem_count() const { return static_cast<Index>(subsystems.size()); }
   Index states(Index i) const { return subsystems[static_cast<size_t>(i)].A.rows(); }
-  Index state_offset(Index i) const;
+  Index state_offset(Index i) const { return state_offsets[static_cast<size_t>(i)]; }
+  Index total_states() const { return state_offsets.back(); }
+  Index total_inputs() const { return input_offsets.back(); }
+
+  SparseMatrix<Scalar> sparse_A() const;  ///< blkdiag(A_i)   (eq. 8a)
+  SparseMatrix<Scalar> sparse_B() const;  ///< [B_ij] blocks  (eq. 8a)
+  SparseMatrix<Scalar> sparse_C() const;  ///< blkdiag(C_i)   (eq. 8b)
+  Matrix<Scalar> dense_A() const { return Matrix<Scalar>(sparse_A()); }
+  Matrix<Scalar> dense_B() const { return Matrix<Scalar>(sparse_B()); }
+  Matrix<Scalar> dense_C() const { return Matrix<Scalar>(sparse_C()); }
 };
 
-/// Eq. (7) for one subsystem.
+/// Eq. (7) for subsystem i of a model.
 template <typename Scalar>
-AugmentedSubsystem<Scalar> augment(const Subsystem<Scalar>& s);
+AugmentedSubsystem<Scalar> augment(const CoupledModel<Scalar>& model, Index i);
 
 /// Eqs. (7)-(9) for the whole model.
 template <typename Scalar>
@@ -44,8 +55,8 @@ Vector<Scalar> augmented_state(const Subsystem<Scalar>& s, const Vector<Scalar>&
 
 extern template struct AugmentedModel<double>;
 extern template struct AugmentedModel<float>;
-extern template AugmentedSubsystem<double> augment(const Subsystem<double>&);
-extern template AugmentedSubsystem<float> augment(const Subsystem<float>&);
+extern template AugmentedSubsystem<double> augment(const CoupledModel<double>&, Index);
+extern template AugmentedSubsystem<float> augment(const CoupledModel<float>&, Index);
 extern template AugmentedModel<double> augment(const CoupledModel<double>&);
 extern template AugmentedModel<float> augment(const CoupledModel<float>&);
 extern template Vector<double> augmented_state(const Subsystem<double>&, const Vector<double>&,

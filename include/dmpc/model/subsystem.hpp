@@ -1,47 +1,107 @@
-// Model layer: N input-coupled subsystems (paper eq. 1), validated.
+// Model layer: N input-coupled subsystems (paper eq. 1), validated, stored sparsely.
 #pragma once
 
 #include <dmpc/core/types.hpp>
+
+#include <Eigen/SparseCore>
 
 #include <vector>
 
 namespace dmpc {
 
+template <typename Scalar>
+using SparseMatrix = Eigen::SparseMatrix<Scalar, Eigen::ColMajor, Index>;
+
+/// One input block acting on a subsystem: u_from enters subsystem i through B (the B_m,ij of
+/// eq. 1a with j = from).
+template <typename Scalar>
+struct Coupling {
+  Index from = -1;
+  Matrix<Scalar> B;
+};
+
 /// One subsystem's physical model, paper eq. (1):
-///   x_m,i(k+1) = A x_m,i(k) + sum_j B[j] u_j(k),   y_i(k) = C x_m,i(k).
-/// `B` has one entry per subsystem j. An empty (0x0) entry means u_j does not act on this
-/// subsystem; `make_model` replaces it with a zero block of the right size.
+///   x_m,i(k+1) = A x_m,i(k) + sum_j B_m,ij u_j(k),   y_i(k) = C x_m,i(k).
+/// Two ways to give the input blocks (use one):
+///  * sparse: `couplings` lists the (j, B_m,ij) pairs that act on this subsystem, its own
+///    input (j = i) included; nothing else is stored or visited;
+///  * dense (small plants): `B` has one entry per subsystem j, an empty (0x0) entry meaning
+///    u_j does not act on this subsystem.
+/// `make_model` turns either into the sparse form: in a validated model `B` is empty and
+/// `couplings` holds the own input and every nonzero neighbour block, sorted by `from`.
 template <typename Scalar>
 struct Subsystem {
   Matrix<Scalar> A;
   std::vector<Matrix<Scalar>> B;
   Matrix<Scalar> C;
+  std::vector<Coupling<Scalar>> couplings;
+};
+
+/// Who influences whom. An edge j -> i means subsystem j acts on subsystem i (today: u_j enters
+/// subsystem i through B_m,ij; coupling through states would add edges of the same kind).
+/// in(i) are the j that act on i, out(j) the i that j acts on; both sorted, self excluded.
+class CouplingGraph {
+ public:
+  CouplingGraph() = default;
+  /// Builds the graph of `nodes` nodes from the in-lists (each sorted, unique, self excluded).
+  explicit CouplingGraph(std::vector<std::vector<Index>> in_lists);
+  Index nodes() const { return static_cast<Index>(in_.size()); }
+  const std::vector<Index>& in(Index i) const { return in_[static_cast<size_t>(i)]; }
+  const std::vector<Index>& out(Index j) const { return out_[static_cast<size_t>(j)]; }
+  /// The number of edges (ordered pairs j -> i, i != j).
+  Index edges() const { return edges_; }
+  /// True when j acts on i (binary search in in(i)); false for i == j.
+  bool has_edge(Index j, Index i) const;
+
+ private:
+  std::vector<std::vector<Index>> in_, out_;
+  Index edges_ = 0;
 };
 
 /// N input-coupled subsystems with consistent sizes. Build with `make_model`, which validates.
+/// Memory and every query grow with the number of couplings, never with N^2 (except the
+/// dense `stacked_*` helpers, which are meant for small plants and oracles).
 template <typename Scalar>
 class CoupledModel {
  public:
   CoupledModel() = default;
 
   Index subsystems() const { return static_cast<Index>(subs_.size()); }
+  /// Subsystem i in the sparse form (see Subsystem): `B` empty, `couplings` sorted by `from`.
   const Subsystem<Scalar>& subsystem(Index i) const { return subs_.at(static_cast<size_t>(i)); }
   Index states(Index i) const { return subsystem(i).A.rows(); }
-  Index inputs(Index j) const { return subsystem(j).B[static_cast<size_t>(j)].cols(); }
+  Index inputs(Index j) const { return own_input(j).cols(); }
   Index outputs(Index i) const { return subsystem(i).C.rows(); }
-  Index total_states() const;
-  Index total_inputs() const;
-  Index total_outputs() const;
+  Index total_states() const { return state_offsets_.back(); }
+  Index total_inputs() const { return input_offsets_.back(); }
+  Index total_outputs() const { return output_offsets_.back(); }
   /// Offsets of subsystem i's block in stacked state, input and output vectors.
-  Index state_offset(Index i) const;
-  Index input_offset(Index j) const;
-  Index output_offset(Index i) const;
-  /// True when B_m,ij has a nonzero entry: u_j acts on subsystem i.
-  bool coupled(Index i, Index j) const {
-    return coupled_.at(static_cast<size_t>(i * subsystems() + j)) != 0;
-  }
+  Index state_offset(Index i) const { return state_offsets_[static_cast<size_t>(i)]; }
+  Index input_offset(Index j) const { return input_offsets_[static_cast<size_t>(j)]; }
+  Index output_offset(Index i) const { return output_offsets_[static_cast<size_t>(i)]; }
 
-  /// The stacked physical model x_m(k+1) = A x_m(k) + B u(k), y = C x_m.
+  /// B_m,ii: subsystem i's own input matrix.
+  const Matrix<Scalar>& own_input(Index i) const;
+  /// B_m,ij, or nullptr when u_j does not act on subsystem i (j == i gives the own block).
+  const Matrix<Scalar>* input_block(Index i, Index j) const;
+  /// B_m,ij as a dense block, zero when uncoupled (a copy: for small plants and tests).
+  Matrix<Scalar> input_matrix(Index i, Index j) const {
+    const Matrix<Scalar>* b = input_block(i, j);
+    return b ? *b : Matrix<Scalar>::Zero(states(i), inputs(j));
+  }
+  /// True when B_m,ij has a nonzero entry (i != j): u_j acts on subsystem i.
+  bool coupled(Index i, Index j) const { return i != j && graph_.has_edge(j, i); }
+  /// The coupling graph: graph().in(i) are the subsystems whose inputs act on i.
+  const CouplingGraph& graph() const { return graph_; }
+  /// The number of couplings i != j.
+  Index couplings() const { return graph_.edges(); }
+
+  /// The stacked physical model x_m(k+1) = A x_m(k) + B u(k), y = C x_m, as sparse matrices
+  /// (nonzeros: the blocks that exist).
+  SparseMatrix<Scalar> sparse_A() const;
+  SparseMatrix<Scalar> sparse_B() const;
+  SparseMatrix<Scalar> sparse_C() const;
+  /// The same, dense (memory grows with N^2: for small plants and tests).
   Matrix<Scalar> stacked_A() const;
   Matrix<Scalar> stacked_B() const;
   Matrix<Scalar> stacked_C() const;
@@ -51,11 +111,14 @@ class CoupledModel {
 
  private:
   std::vector<Subsystem<Scalar>> subs_;
-  std::vector<char> coupled_;
+  std::vector<Index> own_slot_;  // where the own block sits in subs_[i].couplings
+  std::vector<Index> state_offsets_{0}, input_offsets_{0}, output_offsets_{0};
+  CouplingGraph graph_;
 };
 
-/// Validates sizes and finiteness, fills empty coupling blocks with zeros.
-/// Throws InvalidArgument naming the field, e.g. "subsystems[2].B[0]".
+/// Validates sizes and finiteness and stores the model sparsely (zero neighbour blocks are
+/// dropped: they are no coupling). Throws InvalidArgument naming the field, e.g.
+/// "subsystems[2].B[0]" (dense form) or "subsystems[2].couplings[1].from" (sparse form).
 template <typename Scalar>
 CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems);
 

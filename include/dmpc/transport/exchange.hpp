@@ -14,10 +14,11 @@ template <typename Scalar>
 class Exchange {
  public:
   virtual ~Exchange() = default;
-  /// Broadcast a message to every peer.
+  /// Send a message to the peers that listen to its sender (its out-neighbours).
   virtual void publish(const Message<Scalar>& message) = 0;
-  /// Fill `inbox` (one slot per sender, preallocated) with the newest message each peer has
-  /// published so far; slots of peers that published nothing keep sample = -1.
+  /// Fill each slot of `inbox` (preallocated, one per peer the receiver listens to, `sender`
+  /// set) with the newest message that sender has published so far; a slot whose sender
+  /// published nothing keeps sample = -1. Work is proportional to the slots, never to N.
   virtual void collect(Index receiver, std::int64_t sample, Inbox<Scalar>& inbox) = 0;
 };
 
@@ -47,13 +48,16 @@ class InProcessExchange final : public Exchange<Scalar> {
   }
 
   void collect(Index receiver, std::int64_t /*sample*/, Inbox<Scalar>& inbox) override {
-    if (inbox.size() != mailbox_.size())
-      throw InvalidArgument("inbox", "must have one slot per controller");
-    for (size_t j = 0; j < mailbox_.size(); ++j) {
-      if (static_cast<Index>(j) == receiver || mailbox_[j].sample < 0) continue;
-      inbox[j].sender = mailbox_[j].sender;
-      inbox[j].sample = mailbox_[j].sample;
-      inbox[j].payload = mailbox_[j].payload;
+    for (size_t k = 0; k < inbox.size(); ++k) {
+      auto& slot = inbox[k];
+      if (slot.sender < 0 || slot.sender >= static_cast<Index>(mailbox_.size()) ||
+          slot.sender == receiver)
+        throw InvalidArgument(detail::indexed("inbox", static_cast<Index>(k)) + ".sender",
+                              "is not a peer of controller " + std::to_string(receiver));
+      const auto& box = mailbox_[static_cast<size_t>(slot.sender)];
+      if (box.sample < 0) continue;
+      slot.sample = box.sample;
+      slot.payload = box.payload;  // preallocated to the same size: no allocation
     }
   }
 
