@@ -9,6 +9,7 @@ dmpc_add_test(test_qp SOURCES test_qp.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_stability SOURCES test_stability.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_constraints SOURCES test_constraints.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_alloc SOURCES test_alloc.cpp LIBS dmpc::dmpc)
+dmpc_add_test(test_scale SOURCES test_scale.cpp LIBS dmpc::dmpc)
 
 # -- the documented API example compiles and runs ------------------------------
 add_executable(doc_example ${PROJECT_SOURCE_DIR}/docs/example_api.cpp)
