@@ -239,7 +239,7 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
 
   // The tracked quantities z: the outputs over Np (11a) and, with a terminal cost, the last
   // predicted state against [0 ; r(k+Np)]; weighted by Wz = blkdiag(Qbar, P).
-  const Index nxa = c.aug_.A.rows(), ny = c.outputs(), nxm = c.states();
+  const Index ny = c.outputs(), nxm = c.states();
   const bool terminal = tuning.terminal_cost == TerminalCost::Riccati;
   if (terminal)
     c.terminal_ = solve_dare<Scalar>(c.aug_.A, c.aug_.B, c.aug_.C.transpose() * w.Q * c.aug_.C, w.R);
@@ -432,24 +432,55 @@ void LocalController<Scalar>::load_held_messages() {
 template <typename Scalar>
 bool LocalController<Scalar>::compute(const Eigen::Ref<const Vector<Scalar>>& x,
                                       const Eigen::Ref<const Matrix<Scalar>>& reference) {
-  const Index n = states(), ny = outputs();
-  // x_aug = [x - x_prev ; C x] (eqs. 3, 5, 1b), straight into the law's input vector.
-  if (have_prev_) input_.segment(state_offset_, n) = x - x_prev_;
-  else input_.segment(state_offset_, n).setZero();
-  input_.segment(state_offset_ + n, ny).noalias() = C_ * x;
+  return compute(x.data(), reference.data(), reference.outerStride());
+}
+
+template <typename Scalar>
+bool LocalController<Scalar>::compute(const Scalar* x, const Scalar* reference, Index reference_stride) {
+  // Plain loops over contiguous storage: at these sizes (a few states, one output, a few
+  // dozen gains) Eigen's dynamic-size kernels cost more in dispatch than in arithmetic.
+  const Index n = states(), ny = outputs(), Np = horizon_.prediction;
+  Scalar* __restrict in = input_.data();
   // A column-major (ny x Np) reference is Y^d (eq. 23).
-  Eigen::Map<Matrix<Scalar>>(input_.data(), ny, horizon_.prediction) = reference;
+  if (ny == 1) {
+    for (Index c = 0; c < Np; ++c) in[c] = reference[c * reference_stride];
+  } else {
+    for (Index c = 0; c < Np; ++c)
+      for (Index r = 0; r < ny; ++r) in[c * ny + r] = reference[c * reference_stride + r];
+  }
+  // x_aug = [x - x_prev ; C x] (eqs. 3, 5, 1b), straight into the law's input vector.
+  Scalar* __restrict xa = in + state_offset_;
+  const Scalar* __restrict xp = x_prev_.data();
+  if (have_prev_)
+    for (Index r = 0; r < n; ++r) xa[r] = x[r] - xp[r];
+  else
+    for (Index r = 0; r < n; ++r) xa[r] = Scalar(0);
+  const Scalar* __restrict Cm = C_.data();
+  for (Index r = 0; r < ny; ++r) {
+    Scalar y = Scalar(0);
+    for (Index c = 0; c < n; ++c) y += Cm[c * ny + r] * x[c];
+    xa[n + r] = y;
+  }
   return compute_from_input(false);
 }
 
 template <typename Scalar>
-bool LocalController<Scalar>::compute_from_input(bool exchange_path) {
+inline bool LocalController<Scalar>::compute_from_input(bool exchange_path) {
   // eq. (23): theta = Kbar (Y^d - Cbar S x - Cbar T W), in one product. A controller that
   // broadcasts nothing (CMPC) needs only the applied move, unless bounds make the plan matter.
   const bool constrained = constraints_.active();
   rows_ = (message_size_ > 0 || full_plan_ || constrained) ? theta_.size() : nu_;
   auto theta = theta_.head(rows_);
-  theta.noalias() = fused_.topRows(rows_) * input_;
+  if (rows_ == 1 && !exchange_path && !constrained) {  // CP-DMPC with n_ui = 1: one dot product
+    const Scalar d = fused_.row(0).dot(input_.transpose());
+    theta_(0) = d;
+    return std::isfinite(d);
+  }
+  if (rows_ <= 8) {  // a few rows: one contiguous dot product each beats the GEMV dispatch
+    for (Index r = 0; r < rows_; ++r) theta_(r) = fused_.row(r).dot(input_.transpose());
+  } else {
+    theta.noalias() = fused_.topRows(rows_) * input_;
+  }
   if (exchange_path) {
     // Messages older than one sample (lost or late): the peer's plan shifted by their age.
     for (auto& link : links_) {
@@ -461,7 +492,9 @@ bool LocalController<Scalar>::compute_from_input(bool exchange_path) {
   }
   // Every input entry meets every decision entry in a product (even a zero gain: 0 * NaN and
   // 0 * inf are NaN), so a finite decision proves finite inputs.
-  if (!theta.allFinite()) return false;
+  bool finite = true;
+  for (Index r = 0; r < rows_; ++r) finite &= std::isfinite(theta_(r));
+  if (!finite) return false;
   if (constrained) {
     if (constraints_.needs_free_output()) {  // outputs over Np with no own moves (eqs. 18-19)
       const Index nref = state_offset_;
@@ -497,8 +530,9 @@ void LocalController<Scalar>::diagnose(const Eigen::Ref<const Vector<Scalar>>& x
 }
 
 template <typename Scalar>
-const LocalStep<Scalar>& LocalController<Scalar>::commit(const Eigen::Ref<const Vector<Scalar>>& x) {
-  x_prev_ = x;
+const LocalStep<Scalar>& LocalController<Scalar>::commit(const Scalar* x) {
+  Scalar* xp = x_prev_.data();
+  for (Index r = 0; r < x_prev_.size(); ++r) xp[r] = x[r];
   have_prev_ = true;
   return finish();
 }
@@ -540,10 +574,16 @@ const LocalStep<Scalar>& LocalController<Scalar>::step_augmented(
 
 template <typename Scalar>
 const LocalStep<Scalar>& LocalController<Scalar>::finish() {
-  out_.du = theta_.head(nu_);
-  out_.u += out_.du;  // eq. (4)
+  const Scalar* th = theta_.data();
+  Scalar* du = out_.du.data();
+  Scalar* u = out_.u.data();
+  for (Index r = 0; r < nu_; ++r) {
+    du[r] = th[r];
+    u[r] += th[r];  // eq. (4)
+  }
   out_.message.sample = sample_;
-  if (message_size_ > 0) out_.message.payload = theta_;
+  Scalar* m = out_.message.payload.data();
+  for (Index r = 0; r < message_size_; ++r) m[r] = th[r];
   ++sample_;
   return out_;
 }
@@ -636,9 +676,11 @@ void CentralizedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
   if (reference.rows() != law_.outputs() || reference.cols() != tuning_.horizon.prediction)
     throw InvalidArgument("reference", "has size " + detail::dims(reference.rows(), reference.cols()) +
                                            ", expected " + detail::dims(law_.outputs(), tuning_.horizon.prediction));
-  if (!law_.compute(x, reference)) law_.diagnose(x, reference, "x", "reference");
-  const auto& out = law_.commit(x);
-  u = out.u;
+  if (!law_.compute(x.data(), reference.data(), reference.outerStride()))
+    law_.diagnose(x, reference, "x", "reference");
+  const auto& out = law_.commit(x.data());
+  Scalar* ud = u.data();
+  for (Index r = 0; r < out.u.size(); ++r) ud[r] = out.u(r);
   this->reports_[0] = out.report;
 }
 
@@ -761,11 +803,13 @@ void DistributedMpc<Scalar>::step_in_process(const Eigen::Ref<const Vector<Scala
   const Index N = model_.subsystems();
   // 1. Every controller computes from what its neighbours delivered at k-1 (Algorithm 1,
   //    steps 3-6); nothing changes state yet.
+  const Scalar* xd = x.data();
+  const Scalar* rd = reference.data();
+  const Index rstride = reference.outerStride();
   bool finite = true;
   for (Index i = 0; i < N; ++i)
-    finite &= locals_[static_cast<size_t>(i)].compute(
-        x.segment(model_.state_offset(i), model_.states(i)),
-        reference.middleRows(model_.output_offset(i), model_.outputs(i)));
+    finite &= locals_[static_cast<size_t>(i)].compute(xd + model_.state_offset(i),
+                                                      rd + model_.output_offset(i), rstride);
   if (!finite) {
     for (Index i = 0; i < N; ++i) {
       const auto xi = x.segment(model_.state_offset(i), model_.states(i));
@@ -778,10 +822,12 @@ void DistributedMpc<Scalar>::step_in_process(const Eigen::Ref<const Vector<Scala
   }
   // 2. Commit, then deliver each decision to the listeners (one exchange per sample,
   //    assumption (c) of section 2.2).
+  Scalar* ud = u.data();
   for (Index i = 0; i < N; ++i) {
     const auto ui = static_cast<size_t>(i);
-    const auto& out = locals_[ui].commit(x.segment(model_.state_offset(i), model_.states(i)));
-    u.segment(model_.input_offset(i), model_.inputs(i)) = out.u;
+    const auto& out = locals_[ui].commit(xd + model_.state_offset(i));
+    Scalar* to = ud + model_.input_offset(i);
+    for (Index r = 0; r < out.u.size(); ++r) to[r] = out.u(r);
     this->reports_[ui] = out.report;
   }
   for (auto& receiver : locals_) {

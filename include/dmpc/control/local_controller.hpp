@@ -85,14 +85,19 @@ class LocalController {
   /// Writes peer neighbours()[slot]'s message of the sample just computed.
   void deliver(Index slot, const Eigen::Ref<const Vector<Scalar>>& payload) {
     const auto& link = links_[static_cast<size_t>(slot)];
-    input_.segment(link.offset, link.message_size) = payload;
+    Scalar* to = input_.data() + link.offset;
+    const Scalar* from = payload.data();
+    for (Index k = 0; k < link.message_size; ++k) to[k] = from[k];
   }
   /// Computes the decision for measurement x and reference, changing no state. Returns false
   /// when the decision is not finite (then diagnose() names the bad input).
   bool compute(const Eigen::Ref<const Vector<Scalar>>& x,
                const Eigen::Ref<const Matrix<Scalar>>& reference);
+  /// The same on raw storage: x (n_xi numbers), reference column l at reference + l * stride.
+  bool compute(const Scalar* x, const Scalar* reference, Index reference_stride);
   /// Applies what compute() found: x_m,i(k-1) <- x, u_i(k) = u_i(k-1) + du, sample + 1.
-  const LocalStep<Scalar>& commit(const Eigen::Ref<const Vector<Scalar>>& x);
+  const LocalStep<Scalar>& commit(const Eigen::Ref<const Vector<Scalar>>& x) { return commit(x.data()); }
+  const LocalStep<Scalar>& commit(const Scalar* x);
   /// After compute() returned false: throws InvalidArgument naming `x_field` or
   /// `reference_field` if one of them is not finite, else NumericalError.
   [[noreturn]] void diagnose(const Eigen::Ref<const Vector<Scalar>>& x,
