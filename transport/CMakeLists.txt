@@ -17,6 +17,9 @@ dmpc_add_component(dmpc_zmq EXPORT_NAME zmq
 # -- codec unit tests (no processes) -------------------------------------------------------
 if(DMPC_BUILD_TESTS)
   dmpc_add_test(test_zmq_wire SOURCES tests/test_wire.cpp LIBS dmpc::zmq)
+  # A chain of 32 controller nodes (threads) and a plant node over loopback: neighbourhood
+  # links, O(couplings) connections, moves equal to the in-process run.
+  dmpc_add_test(test_zmq_chain SOURCES tests/test_chain.cpp LIBS dmpc::zmq)
 endif()
 
 # -- round-trip benchmark ------------------------------------------------------------------

@@ -31,6 +31,23 @@ void BM_Exchange(benchmark::State& state) {
   const std::vector<dmpc::Index> sizes(static_cast<size_t>(N), numbers);
   std::vector<std::shared_ptr<dmpc::ZmqNode>> nodes;
   std::vector<std::unique_ptr<dmpc::ZmqExchange<double>>> ex;
+  auto others = [N](int i) {
+    std::vector<dmpc::Index> v;
+    for (int j = 0; j < N; ++j)
+      if (j != i) v.push_back(j);
+    return v;
+  };
+  // Inboxes as the core makes them: one slot per sender, sender preset.
+  auto inbox_of = [&](int i) {
+    dmpc::Inbox<double> inbox;
+    for (dmpc::Index j : others(i)) {
+      dmpc::Message<double> slot;
+      slot.sender = j;
+      slot.payload.setZero(numbers);
+      inbox.push_back(slot);
+    }
+    return inbox;
+  };
   for (int i = 0; i < N; ++i) {
     dmpc::NodeSettings s;
     s.id = i;
@@ -39,7 +56,8 @@ void BM_Exchange(benchmark::State& state) {
     s.linger_ms = 0;
     s.log = false;
     nodes.push_back(std::make_shared<dmpc::ZmqNode>(s));
-    ex.push_back(std::make_unique<dmpc::ZmqExchange<double>>(nodes.back(), sizes, std::chrono::milliseconds(2000)));
+    ex.push_back(std::make_unique<dmpc::ZmqExchange<double>>(nodes.back(), sizes,
+                                                             std::chrono::milliseconds(2000), others(i)));
   }
   {
     std::vector<int> everyone;
@@ -66,7 +84,7 @@ void BM_Exchange(benchmark::State& state) {
       dmpc::Message<double> m;
       m.sender = i;
       m.payload = dmpc::Vector<double>::Constant(numbers, 0.5);
-      dmpc::Inbox<double> inbox(static_cast<size_t>(N));
+      dmpc::Inbox<double> inbox = inbox_of(i);
       for (std::int64_t k = 0; !stop.load(); ++k) {
         m.sample = k;
         ex[static_cast<size_t>(i)]->publish(m);
@@ -76,7 +94,7 @@ void BM_Exchange(benchmark::State& state) {
   dmpc::Message<double> m;
   m.sender = 0;
   m.payload = dmpc::Vector<double>::Constant(numbers, 0.5);
-  dmpc::Inbox<double> inbox(static_cast<size_t>(N));
+  dmpc::Inbox<double> inbox = inbox_of(0);
   std::int64_t k = 0;
   for (auto _ : state) {
     m.sample = k;

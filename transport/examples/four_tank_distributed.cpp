@@ -186,10 +186,12 @@ void write_json(const std::string& path, const json& j) {
   std::rename(tmp.c_str(), path.c_str());  // readers never see half a file
 }
 
-dmpc::NodeSettings node_settings(const Options& o, int id, std::vector<Kind> subscribe) {
+// Node `id` of the deployment (controllers 0..N-1, the plant N): linked to its neighbourhood.
+dmpc::NodeSettings node_settings(const Options& o, const Problem& pb, int id, std::vector<Kind> subscribe) {
   dmpc::NodeSettings s;
   s.id = id;
   s.endpoints = o.endpoints;
+  s.links = dmpc::neighbourhood_links(pb.model, id, pb.N);
   s.bind = o.bind;
   s.extra_connect = o.inject;
   if (!o.subscribe_all) s.subscribe = std::move(subscribe);
@@ -227,28 +229,24 @@ int run_controller(const Options& o) {
   }
   auto local = dmpc::LocalController<double>::make(pb.model, me, pb.tuning, pb.scheme);
   const auto sizes = pb.message_sizes();
-  std::vector<bool> listen(static_cast<size_t>(pb.N));
-  for (int j = 0; j < pb.N; ++j) listen[static_cast<size_t>(j)] = local.listens_to(j);
 
   std::shared_ptr<dmpc::ZmqNode> node;
   try {
-    node = std::make_shared<dmpc::ZmqNode>(node_settings(o, me, {Kind::Plan, Kind::Measurement}));
+    node = std::make_shared<dmpc::ZmqNode>(node_settings(o, pb, me, {Kind::Plan, Kind::Measurement}));
   } catch (const dmpc::TransportError& e) {
     std::cerr << e.what() << "\n";
     return kExitBind;
   }
   node->expect(Kind::Measurement, plant, 6);
-  dmpc::ZmqExchange<double> exchange(node, sizes, ms(o.deadline_ms), listen);
-  auto inbox = local.make_inbox(sizes);
+  dmpc::ZmqExchange<double> exchange(node, sizes, ms(o.deadline_ms), local.neighbours());
+  auto inbox = local.make_inbox();
 
   json out = {{"role", "controller"}, {"id", me}, {"scheme", o.scheme}, {"rejoin", o.rejoin}};
-  std::vector<int> peers, controllers;
-  for (int j = 0; j <= pb.N; ++j)
-    if (j != me) peers.push_back(j);
-  for (int j = 0; j < pb.N; ++j)
-    if (j != me) controllers.push_back(j);
+  std::vector<int> controllers;  // the linked ones
+  for (int j : node->links())
+    if (j != plant) controllers.push_back(j);
   const bool through = o.rejoin ? node->handshake({plant}, ms(o.handshake_timeout_ms), controllers, ms(1000))
-                                : node->handshake(peers, ms(o.handshake_timeout_ms));
+                                : node->handshake(ms(o.handshake_timeout_ms));
   if (!through) {
     out["status"] = "handshake_failed";
     write_json(o.out, out);
@@ -335,7 +333,7 @@ int run_plant(const Options& o) {
     Options no_faults = o;  // the plant's measurements are never dropped (see --drop-kinds)
     no_faults.drop = 0.0;
     no_faults.delay_ms = 0.0;
-    node = std::make_shared<dmpc::ZmqNode>(node_settings(no_faults, me, {Kind::Move}));
+    node = std::make_shared<dmpc::ZmqNode>(node_settings(no_faults, pb, me, {Kind::Move}));
   } catch (const dmpc::TransportError& e) {
     std::cerr << e.what() << "\n";
     return kExitBind;
@@ -346,7 +344,7 @@ int run_plant(const Options& o) {
     node->expect(Kind::Move, j, static_cast<std::uint32_t>(pb.model.inputs(j)));
   }
   json out = {{"role", "plant"}, {"scheme", o.scheme}};
-  if (!node->handshake(controllers, ms(o.handshake_timeout_ms))) {
+  if (!node->handshake(ms(o.handshake_timeout_ms))) {  // its links: every controller
     out["status"] = "handshake_failed";
     write_json(o.out, out);
     return kExitHandshake;
@@ -713,15 +711,20 @@ json analyse(const Options& o, const Problem& pb, json run, const Trajectory& ip
     const json& n = it.value()["node"];
     plan_payload += get(n, {"sent", "plan", "payload_bytes"});
     plan_frames += get(n, {"sent", "plan", "bytes"});
+    // The controllers linked to this node (for a controller: its neighbourhood without the
+    // plant; nodes are named "controller<i>[-rejoin]" and "plant").
+    int linked_controllers = pb.N;
+    if (it.key().rfind("controller", 0) == 0)
+      linked_controllers = static_cast<int>(dmpc::neighbourhood_links(pb.model, std::stoi(it.key().substr(10)), pb.N).size()) - 1;
     for (const char* k : {"plan", "measurement", "move"}) {
       const double bytes = get(n, {"sent", k, "bytes"}), frames = get(n, {"sent", k, "frames"});
       all_frames += bytes;
       // ZMTP 3 puts a 2-byte header on a short frame; the publisher sends each frame once per
-      // subscriber of its kind.
+      // subscriber of its kind (its linked peers that take that kind).
       int fanout = 1;
-      if (std::string(k) == "plan") fanout = o.subscribe_all ? pb.N : pb.N - 1;
+      if (std::string(k) == "plan") fanout = linked_controllers + (o.subscribe_all ? 1 : 0);
       if (std::string(k) == "measurement") fanout = pb.N;
-      if (std::string(k) == "move") fanout = o.subscribe_all ? pb.N : 1;
+      if (std::string(k) == "move") fanout = 1 + (o.subscribe_all ? linked_controllers : 0);
       zmtp_model += (bytes + 2.0 * frames) * fanout;
     }
     tcp += get(n, {"tcp", "bytes_sent"});

@@ -1,32 +1,66 @@
-// dmpc::Exchange over a ZmqNode: the plans of Algorithm 1 (step 6) as Plan frames.
+// dmpc::Exchange over a ZmqNode: the plans of Algorithm 1 (step 6) as Plan frames; and the
+// neighbourhood links of a deployment derived from the coupling graph.
 #include <dmpc/transport/zmq_exchange.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 
 namespace dmpc {
 
+std::vector<int> neighbourhood_links(const CouplingGraph& graph, int node, int plant) {
+  const Index N = graph.nodes();
+  if (plant >= 0 && plant < N) throw InvalidArgument("plant", "is one of the controllers");
+  std::vector<int> links;
+  if (plant >= 0 && node == plant) {
+    links.reserve(static_cast<size_t>(N));
+    for (Index j = 0; j < N; ++j) links.push_back(static_cast<int>(j));
+    return links;
+  }
+  if (node < 0 || node >= N) throw InvalidArgument("node", "is neither a controller nor the plant");
+  const auto& in = graph.in(node);
+  const auto& out = graph.out(node);
+  links.reserve(in.size() + out.size() + 1);
+  // Both lists are sorted: merge them without duplicates.
+  size_t a = 0, b = 0;
+  while (a < in.size() || b < out.size()) {
+    Index next;
+    if (b == out.size() || (a < in.size() && in[a] < out[b])) next = in[a++];
+    else if (a == in.size() || out[b] < in[a]) next = out[b++];
+    else { next = in[a]; ++a; ++b; }
+    links.push_back(static_cast<int>(next));
+  }
+  if (plant >= 0) links.push_back(plant);  // plant >= N: after every controller, still sorted
+  return links;
+}
+
 template <typename Scalar>
 ZmqExchange<Scalar>::ZmqExchange(std::shared_ptr<ZmqNode> node, std::vector<Index> message_sizes,
-                                 std::chrono::milliseconds deadline, std::vector<bool> listen)
+                                 std::chrono::milliseconds deadline, std::vector<Index> senders)
     : node_(std::move(node)), sizes_(std::move(message_sizes)), deadline_(deadline) {
   if (!node_) throw InvalidArgument("node", "is null");
   const Index N = static_cast<Index>(sizes_.size());
   const Index me = node_->id();
   if (me >= N) throw InvalidArgument("node.id", "is not a controller (one of message_sizes)");
   if (N > node_->nodes()) throw InvalidArgument("message_sizes", "has more controllers than nodes");
-  if (!listen.empty() && static_cast<Index>(listen.size()) != N)
-    throw InvalidArgument("listen", "must have one entry per controller");
   if (deadline.count() < 0) throw InvalidArgument("deadline", "is negative");
-  for (Index j = 0; j < N; ++j) {
-    const Index n = sizes_[static_cast<size_t>(j)];
-    if (n < 0) throw InvalidArgument(detail::indexed("message_sizes", j), "is negative");
-    if (j == me) continue;
-    if (listen.empty() || listen[static_cast<size_t>(j)]) {
-      from_.push_back(static_cast<int>(j));
-      node_->expect(wire::Kind::Plan, static_cast<int>(j), static_cast<std::uint32_t>(n));
-    }
+  for (Index j = 0; j < N; ++j)
+    if (sizes_[static_cast<size_t>(j)] < 0)
+      throw InvalidArgument(detail::indexed("message_sizes", j), "is negative");
+  for (size_t k = 0; k < senders.size(); ++k) {
+    const Index j = senders[k];
+    const std::string field = detail::indexed("senders", static_cast<Index>(k));
+    if (j < 0 || j >= N || j == me) throw InvalidArgument(field, "is not another controller");
+    if (!node_->linked(static_cast<int>(j)))
+      throw InvalidArgument(field, "controller " + std::to_string(j) +
+                                       " is not linked to this node (NodeSettings::links)");
+    from_.push_back(static_cast<int>(j));
   }
+  std::sort(from_.begin(), from_.end());
+  if (std::adjacent_find(from_.begin(), from_.end()) != from_.end())
+    throw InvalidArgument("senders", "lists a controller twice");
+  for (int j : from_)
+    node_->expect(wire::Kind::Plan, j, static_cast<std::uint32_t>(sizes_[static_cast<size_t>(j)]));
   buffer_.resize(static_cast<size_t>(sizes_[static_cast<size_t>(me)]));
 }
 
@@ -46,18 +80,24 @@ void ZmqExchange<Scalar>::publish(const Message<Scalar>& m) {
 template <typename Scalar>
 void ZmqExchange<Scalar>::collect(Index receiver, std::int64_t sample, Inbox<Scalar>& inbox) {
   if (receiver != node_->id()) throw InvalidArgument("receiver", "is not this node's controller");
-  if (inbox.size() != sizes_.size())
-    throw InvalidArgument("inbox", "must have one slot per controller");
+  // Every slot must belong to a sender (checked before the round: a bad inbox changes nothing).
+  for (size_t k = 0; k < inbox.size(); ++k) {
+    const Index j = inbox[k].sender;
+    if (j < 0 || j > std::numeric_limits<int>::max() ||
+        !std::binary_search(from_.begin(), from_.end(), static_cast<int>(j)))
+      throw InvalidArgument(detail::indexed("inbox", static_cast<Index>(k)) + ".sender",
+                            "is not a sender of this exchange (controller " +
+                                std::to_string(receiver) + ")");
+  }
   const std::int64_t wanted = sample + offset_ - 1;  // the plans broadcast at k-1
-  if (wanted >= 0)
+  if (wanted >= 0 && !from_.empty())
     node_->gather(wire::Kind::Plan, wanted, from_, ZmqNode::Clock::now() + deadline_);
   else
     node_->pump(std::chrono::milliseconds(0));  // nothing due yet; still answer hellos
-  for (int j : from_) {
-    const auto& mail = node_->latest(wire::Kind::Plan, j);
+  for (auto& slot : inbox) {
+    const auto& mail = node_->latest(wire::Kind::Plan, static_cast<int>(slot.sender));
     const std::int64_t local = mail.sample - offset_;
     if (mail.sample < 0 || local < 0) continue;  // nothing yet, or from before this node joined
-    auto& slot = inbox[static_cast<size_t>(j)];
     if (slot.sample == local) continue;  // already delivered
     const Index n = static_cast<Index>(mail.payload.size());
     // A finite double beyond float range is no float message (and casting it would be UB).
@@ -65,7 +105,6 @@ void ZmqExchange<Scalar>::collect(Index receiver, std::int64_t sample, Inbox<Sca
     for (double v : mail.payload)
       representable = representable && std::abs(v) <= static_cast<double>(std::numeric_limits<Scalar>::max());
     if (!representable) continue;
-    slot.sender = j;
     slot.sample = local;
     if (slot.payload.size() != n) slot.payload.resize(n);  // preallocated inboxes: no-op
     for (Index i = 0; i < n; ++i) slot.payload(i) = static_cast<Scalar>(mail.payload[static_cast<size_t>(i)]);

@@ -1,5 +1,7 @@
-// ZmqNode: one PUB bound, one SUB connected to every peer, the hello handshake, rounds with a
-// deadline, per-peer misses and dead-peer detection, fault injection and byte counters.
+// ZmqNode: one PUB bound, one SUB connected to every linked peer, the hello handshake, rounds
+// with a deadline, per-peer misses and dead-peer detection, fault injection and byte counters.
+// Per-peer state that is touched every round (the frame slots) exists for linked peers only,
+// so a node's work per round grows with its neighbourhood, not with the number of nodes.
 #include <dmpc/transport/zmq_exchange.hpp>
 
 #include <zmq.hpp>
@@ -71,6 +73,7 @@ struct ZmqNode::Impl {
   };
   struct Conn {
     int fd = -1;
+    bool accepted = false;  // on the PUB (a subscriber), else the SUB's own connection
     detail::TcpReading last;
   };
 
@@ -95,7 +98,9 @@ struct ZmqNode::Impl {
   Clock::time_point last_hello{}, next_beacon{};
   std::vector<double> hello_payload;
 
-  std::vector<Slot> slots;  // kind * nodes + sender
+  std::vector<int> links;       // linked peers, sorted
+  std::vector<int> link_index;  // per node: its position in links, -1 when not linked
+  std::vector<Slot> slots;      // kind * links.size() + link_index[sender]
   NodeStats stats;
   std::vector<Conn> conns;
   TcpCounters closed;  // connections that went away, as last read
@@ -115,6 +120,24 @@ struct ZmqNode::Impl {
       throw InvalidArgument("settings.faults.drop_probability", "must be in [0, 1]");
     if (s.faults.delay.count() < 0) throw InvalidArgument("settings.faults.delay", "is negative");
     if (s.max_pending < 1) throw InvalidArgument("settings.max_pending", "must be >= 1");
+    link_index.assign(static_cast<std::size_t>(nodes), -1);
+    if (s.links.empty()) {
+      for (int j = 0; j < nodes; ++j)
+        if (j != s.id) links.push_back(j);
+    } else {
+      for (std::size_t n = 0; n < s.links.size(); ++n) {
+        const int j = s.links[n];
+        const std::string field = "settings.links[" + std::to_string(n) + "]";
+        if (j < 0 || j >= nodes) throw InvalidArgument(field, "is not an index into endpoints");
+        if (j == s.id) throw InvalidArgument(field, "is this node itself");
+        links.push_back(j);
+      }
+      std::sort(links.begin(), links.end());
+      if (std::adjacent_find(links.begin(), links.end()) != links.end())
+        throw InvalidArgument("settings.links", "lists a peer twice");
+    }
+    for (std::size_t n = 0; n < links.size(); ++n)
+      link_index[static_cast<std::size_t>(links[n])] = static_cast<int>(n);
     inc = s.incarnation != 0 ? s.incarnation : random_incarnation();
     limits.nodes = static_cast<std::uint32_t>(nodes);
     limits.max_numbers = s.max_numbers;
@@ -128,7 +151,7 @@ struct ZmqNode::Impl {
     stats.peers.resize(static_cast<std::size_t>(nodes));
     heard_me.assign(static_cast<std::size_t>(nodes), 0);
     peer_ready.assign(static_cast<std::size_t>(nodes), false);
-    slots.resize(static_cast<std::size_t>(wire::kKindSlots * nodes));
+    slots.resize(static_cast<std::size_t>(wire::kKindSlots) * links.size());
     hello_payload.assign(static_cast<std::size_t>(nodes) + 1, 0.0);
 
     try {
@@ -168,8 +191,7 @@ struct ZmqNode::Impl {
       throw TransportError("bind " + where + ": " + e.what());
     }
     try {
-      for (int j = 0; j < nodes; ++j)
-        if (j != s.id) sub.connect(s.endpoints[static_cast<std::size_t>(j)]);
+      for (int j : links) sub.connect(s.endpoints[static_cast<std::size_t>(j)]);
       for (const auto& e : s.extra_connect) sub.connect(e);
     } catch (const zmq::error_t& e) {
       throw TransportError(std::string("connect: ") + e.what());
@@ -207,8 +229,13 @@ struct ZmqNode::Impl {
     mon_sub.connect(b);
   }
 
+  bool linked(int j) const {
+    return j >= 0 && j < nodes && link_index[static_cast<std::size_t>(j)] >= 0;
+  }
+  // Only for linked peers.
   Slot& slot(Kind k, int sender) {
-    return slots[kind_index(k) * static_cast<std::size_t>(nodes) + static_cast<std::size_t>(sender)];
+    return slots[kind_index(k) * links.size() +
+                 static_cast<std::size_t>(link_index[static_cast<std::size_t>(sender)])];
   }
 
   void log(const char* what, int peer, std::int64_t sample = -1) const {
@@ -288,7 +315,8 @@ struct ZmqNode::Impl {
         // A restarted process: whatever its old incarnation left pending is void.
         ++p.restarts;
         p.left = false;
-        for (int k = 0; k < wire::kKindSlots; ++k) slot(static_cast<Kind>(k), j).pending.clear();
+        if (linked(j))
+          for (int k = 0; k < wire::kKindSlots; ++k) slot(static_cast<Kind>(k), j).pending.clear();
         log("restarted (new incarnation)", j);
       }
       p.incarnation = d.header.incarnation;
@@ -302,6 +330,10 @@ struct ZmqNode::Impl {
   void on_data(const wire::Decoded& d) {
     const int j = d.header.sender;
     const Kind kind = d.header.kind;
+    if (!linked(j)) {
+      ++stats.ignored;  // only through extra_connect (a tap): no slot for it
+      return;
+    }
     Slot& sl = slot(kind, j);
     if (sl.expected < 0) {
       ++stats.ignored;
@@ -374,7 +406,7 @@ struct ZmqNode::Impl {
   }
 
   // ------------------------------------------------------------------------------ metering
-  void drain_monitor(zmq::socket_t& mon) {
+  void drain_monitor(zmq::socket_t& mon, bool accepting) {
     if (!mon) return;
     zmq::message_t ev, addr;
     while (mon.recv(ev, zmq::recv_flags::dontwait)) {
@@ -387,10 +419,11 @@ struct ZmqNode::Impl {
       if (event == ZMQ_EVENT_ACCEPTED || event == ZMQ_EVENT_CONNECTED) {
         Conn c;
         c.fd = value;
+        c.accepted = accepting;
         conns.push_back(c);
       } else if (event == ZMQ_EVENT_DISCONNECTED) {
         for (auto it = conns.begin(); it != conns.end(); ++it)
-          if (it->fd == value) {
+          if (it->fd == value && it->accepted == accepting) {
             add(closed, it->last);  // as last read: the socket is already gone
             conns.erase(it);
             break;
@@ -411,8 +444,8 @@ struct ZmqNode::Impl {
   // can no longer be read, so what it carried is known only up to the last reading.
   void sample_connections() {
     if (!s.meter_tcp) return;
-    drain_monitor(mon_pub);
-    drain_monitor(mon_sub);
+    drain_monitor(mon_pub, true);
+    drain_monitor(mon_sub, false);
     for (auto& c : conns) {
       detail::TcpReading r;
       if (!detail::read_tcp_info(c.fd, r)) continue;
@@ -428,6 +461,7 @@ struct ZmqNode::Impl {
     TcpCounters t = closed;
     for (const auto& c : conns) add(t, c.last);
     t.connections = static_cast<int>(conns.size());
+    for (const auto& c : conns) ++(c.accepted ? t.accepted : t.connected);
     stats.tcp = t;
   }
 
@@ -457,8 +491,8 @@ struct ZmqNode::Impl {
       if (zmq_poll(items, count, wait_ms) > 0) {
         if (items[0].revents & ZMQ_POLLIN) drain_sub();
         if (count == 3) {
-          if (items[1].revents & ZMQ_POLLIN) drain_monitor(mon_pub);
-          if (items[2].revents & ZMQ_POLLIN) drain_monitor(mon_sub);
+          if (items[1].revents & ZMQ_POLLIN) drain_monitor(mon_pub, true);
+          if (items[2].revents & ZMQ_POLLIN) drain_monitor(mon_sub, false);
         }
       }
       if (last) {
@@ -478,13 +512,19 @@ struct ZmqNode::Impl {
     if (j < 0 || j >= nodes || j == s.id)
       throw InvalidArgument(field, "peer " + std::to_string(j) + " is not another node");
   }
+  // A peer frames are exchanged with: another node and linked.
+  void check_link(int j, const char* field) const {
+    check_peer(j, field);
+    if (!linked(j))
+      throw InvalidArgument(field, "peer " + std::to_string(j) + " is not linked to node " +
+                                       std::to_string(s.id) + " (NodeSettings::links)");
+  }
 };
 
 // ============================================================================== ZmqNode
 
 ZmqNode::ZmqNode(NodeSettings settings) : impl_(std::make_unique<Impl>(std::move(settings))) {
-  for (int j = 0; j < impl_->nodes; ++j)
-    if (j != impl_->s.id) impl_->slot(Kind::Hello, j).expected = impl_->nodes + 1;
+  for (int j : impl_->links) impl_->slot(Kind::Hello, j).expected = impl_->nodes + 1;
 }
 ZmqNode::~ZmqNode() = default;
 
@@ -492,6 +532,8 @@ int ZmqNode::id() const { return impl_->s.id; }
 int ZmqNode::nodes() const { return impl_->nodes; }
 std::uint32_t ZmqNode::incarnation() const { return impl_->inc; }
 const NodeSettings& ZmqNode::settings() const { return impl_->s; }
+const std::vector<int>& ZmqNode::links() const { return impl_->links; }
+bool ZmqNode::linked(int peer) const { return impl_->linked(peer); }
 const NodeStats& ZmqNode::stats() const { return impl_->stats; }
 bool ZmqNode::through(int peer) const {
   impl_->check_peer(peer, "peer");
@@ -504,7 +546,7 @@ bool ZmqNode::alive(int peer) const {
 
 void ZmqNode::expect(wire::Kind kind, int sender, std::uint32_t numbers) {
   if (!wire::is_data(kind)) throw InvalidArgument("kind", "only data kinds carry a payload");
-  impl_->check_peer(sender, "sender");
+  impl_->check_link(sender, "sender");
   if (numbers > impl_->s.max_numbers) throw InvalidArgument("numbers", "exceeds max_numbers");
   impl_->slot(kind, sender).expected = numbers;
 }
@@ -512,8 +554,8 @@ void ZmqNode::expect(wire::Kind kind, int sender, std::uint32_t numbers) {
 bool ZmqNode::handshake(const std::vector<int>& required, std::chrono::milliseconds timeout,
                         const std::vector<int>& optional, std::chrono::milliseconds grace) {
   auto& m = *impl_;
-  for (int j : required) m.check_peer(j, "required");
-  for (int j : optional) m.check_peer(j, "optional");
+  for (int j : required) m.check_link(j, "required");
+  for (int j : optional) m.check_link(j, "optional");
   const auto start = Clock::now();
   const auto end = start + timeout;
   auto all = [&m](const std::vector<int>& peers, bool ready) {
@@ -547,6 +589,10 @@ bool ZmqNode::handshake(const std::vector<int>& required, std::chrono::milliseco
         m.log("not through the handshake, taken as dead", j);
       }
   return ok;
+}
+
+bool ZmqNode::handshake(std::chrono::milliseconds timeout) {
+  return handshake(impl_->links, timeout);
 }
 
 bool ZmqNode::send(wire::Kind kind, std::int64_t sample, const double* payload, std::size_t n) {
@@ -597,7 +643,7 @@ int ZmqNode::gather(wire::Kind kind, std::int64_t sample, const std::vector<int>
                     Clock::time_point deadline) {
   auto& m = *impl_;
   if (!wire::is_data(kind)) throw InvalidArgument("kind", "gather() is for data frames");
-  for (int j : from) m.check_peer(j, "from");
+  for (int j : from) m.check_link(j, "from");
   m.run(deadline, [&] {
     for (int j : from)
       if (m.waits_for(j) && !m.has(kind, j, sample)) return false;
@@ -648,7 +694,7 @@ int ZmqNode::gather(wire::Kind kind, std::int64_t sample, const std::vector<int>
 std::int64_t ZmqNode::gather_newest(wire::Kind kind, int sender, Clock::time_point deadline) {
   auto& m = *impl_;
   if (!wire::is_data(kind)) throw InvalidArgument("kind", "gather_newest() is for data frames");
-  m.check_peer(sender, "sender");
+  m.check_link(sender, "sender");
   auto& sl = m.slot(kind, sender);
   if (!m.run(deadline, [&sl] { return !sl.pending.empty(); })) return -1;
   auto newest = sl.pending.begin();
@@ -666,8 +712,7 @@ std::int64_t ZmqNode::discard_stale(wire::Kind kind, std::int64_t before) {
   auto& m = *impl_;
   if (!wire::is_data(kind)) throw InvalidArgument("kind", "only data kinds are kept");
   std::int64_t n = 0;
-  for (int j = 0; j < m.nodes; ++j) {
-    if (j == m.s.id) continue;
+  for (int j : m.links) {
     auto& sl = m.slot(kind, j);
     for (auto it = sl.pending.begin(); it != sl.pending.end();) {
       if (it->sample < before) {
@@ -684,7 +729,7 @@ std::int64_t ZmqNode::discard_stale(wire::Kind kind, std::int64_t before) {
 
 const ZmqNode::Mail& ZmqNode::latest(wire::Kind kind, int sender) const {
   if (!wire::is_data(kind)) throw InvalidArgument("kind", "only data kinds are kept");
-  impl_->check_peer(sender, "sender");
+  impl_->check_link(sender, "sender");
   return impl_->slot(kind, sender).latest;
 }
 

@@ -254,8 +254,9 @@ TEST(Node, ExchangeDeliversPlansAsTheCoreExpects) {
   auto s = pair_settings();
   auto a = std::make_shared<dmpc::ZmqNode>(s[0]);
   auto b = std::make_shared<dmpc::ZmqNode>(s[1]);
-  dmpc::ZmqExchange<float> ea(a, {1, 3}, std::chrono::milliseconds(2000));
-  dmpc::ZmqExchange<double> eb(b, {1, 3}, std::chrono::milliseconds(2000));
+  dmpc::ZmqExchange<float> ea(a, {1, 3}, std::chrono::milliseconds(2000), {1});
+  dmpc::ZmqExchange<double> eb(b, {1, 3}, std::chrono::milliseconds(2000), {0});
+  EXPECT_EQ(ea.senders(), (std::vector<int>{1}));
   std::thread tb([&] { b->handshake({0}, std::chrono::seconds(10)); });
   ASSERT_TRUE(a->handshake({1}, std::chrono::seconds(10)));
   tb.join();
@@ -265,31 +266,43 @@ TEST(Node, ExchangeDeliversPlansAsTheCoreExpects) {
   m.sample = 0;
   m.payload = dmpc::Vector<double>::Constant(3, 0.5);
   eb.publish(m);
-  dmpc::Inbox<float> inbox(2);
-  inbox[1].payload.setZero(3);
+  // The core's inbox: one slot per neighbour, sender preset (LocalController::make_inbox).
+  dmpc::Inbox<float> inbox(1);
+  inbox[0].sender = 1;
+  inbox[0].payload.setZero(3);
   ea.collect(0, 1, inbox);  // round 1 wants sample 0
-  EXPECT_EQ(inbox[1].sender, 1);
-  EXPECT_EQ(inbox[1].sample, 0);
-  EXPECT_FLOAT_EQ(inbox[1].payload(2), 0.5f);
+  EXPECT_EQ(inbox[0].sender, 1);
+  EXPECT_EQ(inbox[0].sample, 0);
+  EXPECT_FLOAT_EQ(inbox[0].payload(2), 0.5f);
 
   // A double beyond float range is not delivered to a float controller (nor cast: UB).
   m.sample = 1;
   m.payload(0) = 1e300;
   eb.publish(m);
   ea.collect(0, 2, inbox);
-  EXPECT_EQ(inbox[1].sample, 0);
+  EXPECT_EQ(inbox[0].sample, 0);
 
   // A joiner's offset: local sample 0 of a node that joined at global sample 10.
   ea.set_sample_offset(10);
-  inbox[1].sample = -1;  // a joiner starts with a fresh inbox
+  inbox[0].sample = -1;  // a joiner starts with a fresh inbox
   m.sample = 10;
   m.payload.setConstant(0.25);
   eb.publish(m);
   ea.collect(0, 1, inbox);  // local 1 = global 11 wants global 10 = local 0
-  EXPECT_EQ(inbox[1].sample, 0);
-  EXPECT_FLOAT_EQ(inbox[1].payload(0), 0.25f);
+  EXPECT_EQ(inbox[0].sample, 0);
+  EXPECT_FLOAT_EQ(inbox[0].payload(0), 0.25f);
 
   EXPECT_THROW(ea.collect(1, 0, inbox), dmpc::InvalidArgument);
+  // A slot whose sender the exchange does not listen to (here: unset, or itself).
+  for (dmpc::Index bad : {dmpc::Index(-1), dmpc::Index(0), dmpc::Index(7)}) {
+    dmpc::Inbox<float> wrong(1);
+    wrong[0].sender = bad;
+    EXPECT_THROW(ea.collect(0, 3, wrong), dmpc::InvalidArgument) << bad;
+  }
+  EXPECT_THROW(dmpc::ZmqExchange<double>(a, {1, 3}, std::chrono::milliseconds(1), {0}),
+               dmpc::InvalidArgument);  // itself
+  EXPECT_THROW(dmpc::ZmqExchange<double>(a, {1, 3}, std::chrono::milliseconds(1), {1, 1}),
+               dmpc::InvalidArgument);  // twice
   m.sender = 0;
   EXPECT_THROW(eb.publish(m), dmpc::InvalidArgument);
 }
@@ -304,6 +317,12 @@ TEST(Node, SettingsAreValidated) {
   s.faults.drop_probability = 1.5;
   EXPECT_THROW(dmpc::ZmqNode{s}, dmpc::InvalidArgument);
   s.faults.drop_probability = 0;
+  for (const std::vector<int>& links : {std::vector<int>{0}, std::vector<int>{2},
+                                        std::vector<int>{-1}, std::vector<int>{1, 1}}) {
+    s.links = links;
+    EXPECT_THROW(dmpc::ZmqNode{s}, dmpc::InvalidArgument);  // itself, out of range, twice
+  }
+  s.links.clear();
   s.endpoints[0] = "tcp://256.0.0.1:1";
   EXPECT_THROW(dmpc::ZmqNode{s}, dmpc::TransportError);
 }

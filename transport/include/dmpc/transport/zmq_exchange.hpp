@@ -1,5 +1,6 @@
 // The ZeroMQ transport: each local controller (and the plant) is a node with one PUB socket it
-// binds and one SUB socket connected to every peer. Three layers, usable separately:
+// binds and one SUB socket connected to the peers it is linked to (its neighbourhood: by default
+// every other node). Three layers, usable separately:
 //   * dmpc::wire        the versioned binary frame (encode, decode with bounds checks, CRC-32);
 //   * dmpc::ZmqNode     sockets, start-up handshake, rounds with a deadline, misses, dead peers,
 //                       fault injection, byte counters;
@@ -8,6 +9,7 @@
 // ZeroMQ itself stays out of this header (the implementation is behind a pointer).
 #pragma once
 
+#include <dmpc/model/subsystem.hpp>
 #include <dmpc/transport/exchange.hpp>
 
 #include <array>
@@ -150,6 +152,12 @@ struct NodeSettings {
   int id = 0;                          ///< this node, 0 .. endpoints.size()-1
   std::vector<std::string> endpoints;  ///< where each node's PUB is bound, index = node id
   std::string bind;                    ///< what this node binds; empty: endpoints[id]
+  /// The peers this node exchanges frames with, in both directions (symmetric: list i in j's
+  /// links exactly when j is in i's): its SUB connects to their PUBs, and they connect to its
+  /// PUB. Only linked peers can be handshaken with, expected, gathered from. Empty: every other
+  /// node (all-to-all). neighbourhood_links() derives them from a coupling graph, so that N
+  /// nodes open O(couplings) connections instead of O(N^2).
+  std::vector<int> links;
   std::vector<std::string> extra_connect;  ///< more publishers to subscribe to (taps, tests)
   /// Kinds this node subscribes to (a prefix filter applied by the publishers); empty: every
   /// frame, which also lets frames with a wrong magic or version reach the decoder and be
@@ -194,7 +202,9 @@ struct TcpCounters {
   std::int64_t segments_out = 0;    ///< tcpi_segs_out (pure ACKs included)
   std::int64_t segments_in = 0;
   std::int64_t header_bytes_out = 0;  ///< IPv4 + TCP headers of segments_out (20 + 20 + options)
-  int connections = 0;              ///< open connections seen
+  int connections = 0;              ///< open connections seen (accepted + connected)
+  int accepted = 0;   ///< of them, subscribers connected to this node's PUB
+  int connected = 0;  ///< of them, this node's SUB connected to a publisher
 };
 
 struct NodeStats {
@@ -222,11 +232,14 @@ struct NodeStats {
 /// it as well, so nobody is left waiting for an acknowledgement from a node that went quiet.
 /// Hellos of peers still in handshake, or that do not list this node, are answered
 /// (rate-limited) at any time, also during rounds, so late and restarted peers join.
+/// The handshake is per neighbourhood: a node only hears its linked peers, so it waits only
+/// for them (handshake(timeout) takes them all); nodes further away get through with their own
+/// neighbours, concurrently.
 class ZmqNode {
  public:
   using Clock = std::chrono::steady_clock;
 
-  /// Binds, connects to every peer, subscribes. Throws TransportError (bind failure) and
+  /// Binds, connects to every linked peer, subscribes. Throws TransportError (bind failure) and
   /// InvalidArgument (settings).
   explicit ZmqNode(NodeSettings settings);
   ~ZmqNode();
@@ -237,18 +250,23 @@ class ZmqNode {
   int nodes() const;
   std::uint32_t incarnation() const;
   const NodeSettings& settings() const;
+  /// The linked peers, sorted (settings().links, or every other node when that is empty).
+  const std::vector<int>& links() const;
+  bool linked(int peer) const;
 
-  /// Frames of `kind` from `sender` must carry `numbers` numbers; pairs never declared are
-  /// counted as ignored, not delivered.
+  /// Frames of `kind` from `sender` (a linked peer) must carry `numbers` numbers; pairs never
+  /// declared are counted as ignored, not delivered.
   void expect(wire::Kind kind, int sender, std::uint32_t numbers);
 
   /// Runs the handshake until every `required` peer is through, waits up to `grace` more for
   /// the `optional` ones, then until those that are through have announced it. Returns false
   /// on timeout (a required peer missing). Peers not through are marked dead until a frame of
-  /// theirs arrives.
+  /// theirs arrives. Every peer listed must be linked (InvalidArgument otherwise).
   bool handshake(const std::vector<int>& required, std::chrono::milliseconds timeout,
                  const std::vector<int>& optional = {},
                  std::chrono::milliseconds grace = std::chrono::milliseconds(0));
+  /// The handshake with the whole neighbourhood: handshake(links(), timeout).
+  bool handshake(std::chrono::milliseconds timeout);
   /// True when `peer` heard this node's current incarnation and this node heard it.
   bool through(int peer) const;
 
@@ -294,9 +312,11 @@ class ZmqNode {
 };
 
 /// The core's Exchange over a ZmqNode whose id is controller `node->id()`: publish() sends a
-/// Plan frame, collect() runs one round (ZmqNode::gather) for the plans of sample k-1 with a
-/// deadline and fills the inbox with what arrived. A peer whose plan is missing keeps its
-/// older message in the inbox, so the LocalController uses that plan shifted by its age.
+/// Plan frame (ZeroMQ delivers it to the linked peers that subscribe to plans), collect() runs
+/// one round (ZmqNode::gather) for the plans of sample k-1 of every sender with a deadline and
+/// fills each inbox slot from its preset `sender` (slot k <-> LocalController::neighbours()[k]).
+/// A peer whose plan is missing keeps its older message in the inbox, so the LocalController
+/// uses that plan shifted by its age.
 ///
 /// Sample indices: the LocalController counts from 0 when it is created; a controller that
 /// joins a running loop at global sample k0 sets sample_offset = k0, so the wire always carries
@@ -305,9 +325,11 @@ template <typename Scalar>
 class ZmqExchange final : public Exchange<Scalar> {
  public:
   /// message_sizes[j]: numbers controller j broadcasts (controllers are nodes 0..size-1);
-  /// listen[j]: whether to wait for j's plans (default: every other controller).
+  /// senders: the controllers whose plans this one waits for, each linked to the node
+  /// (LocalController::neighbours(); may be empty). Their frame sizes are declared to the node
+  /// here, so build the exchange before the handshake.
   ZmqExchange(std::shared_ptr<ZmqNode> node, std::vector<Index> message_sizes,
-              std::chrono::milliseconds deadline, std::vector<bool> listen = {});
+              std::chrono::milliseconds deadline, std::vector<Index> senders);
 
   void publish(const Message<Scalar>& message) override;
   void collect(Index receiver, std::int64_t sample, Inbox<Scalar>& inbox) override;
@@ -315,6 +337,8 @@ class ZmqExchange final : public Exchange<Scalar> {
   void set_sample_offset(std::int64_t offset) { offset_ = offset; }
   std::int64_t sample_offset() const { return offset_; }
   void set_deadline(std::chrono::milliseconds d) { deadline_ = d; }
+  /// The senders (sorted), as ids of the controllers.
+  const std::vector<int>& senders() const { return from_; }
   ZmqNode& node() { return *node_; }
   const ZmqNode& node() const { return *node_; }
 
@@ -329,6 +353,19 @@ class ZmqExchange final : public Exchange<Scalar> {
 
 extern template class ZmqExchange<double>;
 extern template class ZmqExchange<float>;
+
+/// The links of node `node` in a deployment of the controllers of `graph` (nodes 0..N-1,
+/// N = graph.nodes()) and, when `plant` >= 0, a plant node that talks to every controller:
+/// controller i is linked to every j coupled with it in either direction (graph.in(i) and
+/// graph.out(i): the plans it needs, and the acknowledgements its listeners need to send it),
+/// and to the plant; the plant to every controller. Sorted; symmetric by construction; O(degree)
+/// for a controller. An isolated controller without a plant gets an empty list, which
+/// NodeSettings reads as "every node": give such a controller no node at all.
+std::vector<int> neighbourhood_links(const CouplingGraph& graph, int node, int plant = -1);
+template <typename Scalar>
+std::vector<int> neighbourhood_links(const CoupledModel<Scalar>& model, int node, int plant = -1) {
+  return neighbourhood_links(model.graph(), node, plant);
+}
 
 /// `count` distinct TCP ports on 127.0.0.1 that were free a moment ago (the kernel picks them
 /// by binding port 0; all sockets are held until every port is chosen). For tests and
