@@ -15,3 +15,10 @@ if(TARGET dmpc::plants)
   add_executable(bench_four_tank bench_four_tank.cpp)
   target_link_libraries(bench_four_tank PRIVATE dmpc::plants benchmark::benchmark benchmark::benchmark_main)
 endif()
+
+# How every cost grows with the number of subsystems (docs/scale.md): `bench_scale --sweep DIR`.
+find_package(CLI11 REQUIRED)
+find_package(nlohmann_json 3 REQUIRED)
+add_executable(bench_scale bench_scale.cpp)
+target_link_libraries(bench_scale PRIVATE dmpc::dmpc benchmark::benchmark CLI11::CLI11
+                                          nlohmann_json::nlohmann_json)

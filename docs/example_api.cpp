@@ -39,7 +39,7 @@ int main() {
   // 5. One local CP-DMPC controller as it would run in its own process: it takes its own
   //    measurement and the messages received at k-1, and returns its move and its message.
   auto local = dmpc::LocalController<double>::make(model, 0, tuning, dmpc::Scheme::PlanningSet);
-  auto inbox = local.make_inbox({1, 1});      // one slot per subsystem
+  auto inbox = local.make_inbox();            // one slot per neighbour (here: subsystem 1)
   local.reset(Vec::Zero(2), Vec::Zero(1));    // x_m,0(k-1), u_0(k-1)
   const Mat reference = Mat::Ones(1, 15);     // r_0(k+1) .. r_0(k+Np)
   const auto& out = local.step(Vec::Zero(2), reference, inbox);

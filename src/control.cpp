@@ -847,9 +847,18 @@ void DistributedMpc<Scalar>::step_exchange(const Eigen::Ref<const Vector<Scalar>
   for (Index i = 0; i < N; ++i) exchange_->collect(i, sample_, inboxes_[static_cast<size_t>(i)]);
   for (Index i = 0; i < N; ++i) {
     const auto ui = static_cast<size_t>(i);
-    const auto& out = locals_[ui].step(x.segment(model_.state_offset(i), model_.states(i)),
-                                       reference.middleRows(model_.output_offset(i), model_.outputs(i)),
-                                       inboxes_[ui]);
+    const LocalStep<Scalar>* step = nullptr;
+    try {
+      step = &locals_[ui].step(x.segment(model_.state_offset(i), model_.states(i)),
+                               reference.middleRows(model_.output_offset(i), model_.outputs(i)),
+                               inboxes_[ui]);
+    } catch (const InvalidArgument& e) {  // name the subsystem, as the in-process path does
+      if (e.field() != "x" && e.field() != "reference") throw;
+      const std::string what = e.what();
+      const std::string prefix = "dmpc: " + e.field() + ": ";
+      throw InvalidArgument(detail::indexed(e.field(), i), what.substr(prefix.size()));
+    }
+    const auto& out = *step;
     u.segment(model_.input_offset(i), model_.inputs(i)) = out.u;
     this->reports_[ui] = out.report;
   }

@@ -7,6 +7,7 @@ dmpc_add_test(test_prediction SOURCES test_prediction.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_control SOURCES test_control.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_qp SOURCES test_qp.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_stability SOURCES test_stability.cpp LIBS dmpc::dmpc)
+dmpc_add_test(test_spectral SOURCES test_spectral.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_constraints SOURCES test_constraints.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_alloc SOURCES test_alloc.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_scale SOURCES test_scale.cpp LIBS dmpc::dmpc)
@@ -35,6 +36,8 @@ endif()
 
 # -- four-tank reproduction (paper section 5.1, docs/four_tank.md): closed loop on the CVODE plant
 if(TARGET dmpc::plants)
+  # The sparse certificate against the dense one on controllers (four-tank, chains).
+  dmpc_add_test(test_certificate SOURCES test_certificate.cpp LIBS dmpc::plants)
   find_package(nlohmann_json 3 REQUIRED)
   dmpc_add_test(test_four_tank_closed_loop SOURCES test_four_tank_closed_loop.cpp
                 LIBS dmpc::plants nlohmann_json::nlohmann_json)

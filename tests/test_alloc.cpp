@@ -88,16 +88,16 @@ TEST(Allocation, LocalStepWithMessagesAllocatesNothing) {
   const auto m = three_subsystems();
   const auto t = dmpc::Tuning<double>::uniform(m, dmpc::Horizon::make(15, 4), 1.0, 0.1, 0.7);
   auto local = dmpc::LocalController<double>::make(m, 1, t, Scheme::Distributed);
-  auto inbox = local.make_inbox({4, 8, 4});
+  auto inbox = local.make_inbox();
   const Vec x = Vec::Ones(2);
   const Mat ref = Mat::Zero(2, 15);
   local.step(x, ref, inbox);
   Window w;
   for (int k = 1; k < 100; ++k) {
     for (Index j : {0, 2}) {
-      inbox[j].sender = j;
-      inbox[j].sample = k - 1;
-      inbox[j].payload.setConstant(0.01 * k);
+      auto& slot = inbox[static_cast<size_t>(local.slot_of(j))];
+      slot.sample = k - 1;
+      slot.payload.setConstant(0.01 * k);
     }
     local.step(x, ref, inbox);
   }

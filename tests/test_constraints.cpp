@@ -107,7 +107,7 @@ struct CentralProblem {
         Vec next = s.A * dx;
         if (l < Nu)
           for (Index j = 0; j < m.subsystems(); ++j)
-            next += s.B[j] * th.segment(l * nu + m.input_offset(j), m.inputs(j));
+            next += m.input_matrix(i, j) * th.segment(l * nu + m.input_offset(j), m.inputs(j));
         dx = next;
         y += s.C * dx;
         const Vec e = y - ref.block(m.output_offset(i), l, m.outputs(i), 1);
@@ -176,7 +176,7 @@ TEST(Constraints, CpDmpcClampEqualsAGeneralQpOfTheScalarProblem) {
     const Vec u_prev = random_vector(gen, 1, 0.1).cwiseMax(-0.2).cwiseMin(0.25);
     const Vec x0 = random_vector(gen, 2), x1 = random_vector(gen, 2);
     ctl.reset(x0, u_prev);
-    auto inbox = ctl.make_inbox({1, 1});
+    auto inbox = ctl.make_inbox();
     const Mat ref = random_matrix(gen, 1, 10, 2.0);
     ctl.step(x1, ref, inbox);
     const double d = ctl.decision()(0);
@@ -220,18 +220,19 @@ TEST(Constraints, ScalarSoftPathMinimisesThePenalisedCost) {
   ASSERT_EQ(ctl.constraint_path(), ConstraintPath::Scalar1D);
   const Vec x0 = vec({0.0, 0.0}), x1 = vec({0.05, 0.02});
   ctl.reset(x0, Vec::Zero(1));
-  auto inbox = ctl.make_inbox({1, 1});
+  auto inbox = ctl.make_inbox();
   const Mat ref = Mat::Constant(1, 8, 0.6);  // far above y_max: the soft bound binds
   ctl.step(x1, ref, inbox);
   const double d = ctl.decision()(0);
   const auto& s = m.subsystem(0);
+  const Mat B0 = m.input_matrix(0, 0);
   auto J = [&](double dd) {
     Vec dx = x1 - x0, y = s.C * x1;
     double cost = 0, pw = 1;
     for (Index l = 0; l < 8; ++l) {
       const double du = l < 3 ? pw * dd : 0.0;
       if (l < 3) { cost += 0.05 * du * du; pw *= 0.5; }
-      dx = s.A * dx + s.B[0] * du;
+      dx = s.A * dx + B0 * du;
       y += s.C * dx;
       const double e = y(0) - 0.6;
       const double v = std::max({0.0, y(0) - 0.2, -0.05 - y(0)});
@@ -332,10 +333,10 @@ TEST(Riccati, SolutionSatisfiesTheEquation) {
   for (Index i = 0; i < 3; ++i) {
     const auto& a = aug.subsystems[static_cast<size_t>(i)];
     const Mat Q = a.C.transpose() * a.C, R = Mat::Identity(m.inputs(i), m.inputs(i)) * 0.1;
-    const Mat P = dmpc::solve_dare<double>(a.A, a.B[static_cast<size_t>(i)], Q, R);
+    const Mat P = dmpc::solve_dare<double>(a.A, a.B, Q, R);
     // residual written out here, independently of dare_residual
     const Mat& A = a.A;
-    const Mat& B = a.B[static_cast<size_t>(i)];
+    const Mat& B = a.B;
     const Mat res = A.transpose() * P * A -
                     A.transpose() * P * B * (R + B.transpose() * P * B).inverse() * B.transpose() * P * A + Q - P;
     EXPECT_LT(res.cwiseAbs().maxCoeff() / P.cwiseAbs().maxCoeff(), 1e-9);
@@ -372,13 +373,14 @@ TEST(Riccati, TerminalCostEntersTheGainAndTheStabilityCheck) {
   const Mat& P = term.law().terminal_weight();
   const auto merged = dmpc::merge_subsystems(m);
   const auto& s = merged.subsystem(0);
+  const Mat B0 = merged.input_matrix(0, 0);
   auto J = [&](const Vec& v) {
     Vec dx = x1 - x0, y = s.C * x1;
     double c = 0;
     for (Index l = 0; l < 10; ++l) {
       Vec du = l < 2 ? Vec(v.segment(2 * l, 2)) : Vec::Zero(2);
       if (l < 2) c += 0.1 * du.squaredNorm();
-      dx = s.A * dx + s.B[0] * du;
+      dx = s.A * dx + B0 * du;
       y += s.C * dx;
       c += (y - Vec::Constant(2, 0.3)).squaredNorm();
     }

@@ -24,7 +24,7 @@ double rollout_cost(const dmpc::CoupledModel<double>& m, Index i, const Tuning& 
   double J = 0;
   for (Index l = 0; l < t.horizon.prediction; ++l) {
     Vec next = s.A * dx;
-    for (Index j = 0; j < m.subsystems(); ++j) next += s.B[static_cast<size_t>(j)] * moves[static_cast<size_t>(j)].col(l);
+    for (Index j = 0; j < m.subsystems(); ++j) next += m.input_matrix(i, j) * moves[static_cast<size_t>(j)].col(l);
     dx = next;
     y += s.C * dx;
     const Vec e = y - ref.col(l);
@@ -96,12 +96,14 @@ TEST_P(LocalOptimality, DecisionMinimisesRolloutCost) {
     ctl.reset(x0, random_vector(gen, nu));
     std::vector<Index> sizes;
     for (Index j = 0; j < 3; ++j) sizes.push_back(c.scheme == Scheme::Distributed ? Nu * m.inputs(j) : m.inputs(j));
-    auto inbox = ctl.make_inbox(sizes);
+    auto inbox = ctl.make_inbox();
     ctl.step(x0, Mat::Zero(ny, Np), inbox);  // sample 0: nothing received yet
     for (Index j = 0; j < 3; ++j) {
-      inbox[j].sender = j;
-      inbox[j].sample = 0;
-      inbox[j].payload = random_vector(gen, sizes[j]);
+      const Vec payload = random_vector(gen, sizes[j]);
+      const Index k = ctl.slot_of(j);
+      if (k < 0) continue;  // not a neighbour (or i itself): no slot
+      inbox[k].sample = 0;
+      inbox[k].payload = payload;
     }
     const Mat ref = random_matrix(gen, ny, Np, 1.0);
     ctl.step(x1, ref, inbox);  // sample 1 uses the messages of sample 0
@@ -115,7 +117,7 @@ TEST_P(LocalOptimality, DecisionMinimisesRolloutCost) {
         else if (!m.coupled(i, j))
           moves[j] = Mat::Zero(m.inputs(j), Np);
         else
-          moves[j] = plan_columns(peer_prediction(inbox[j].payload, c.scheme, t.beta[j], literal,
+          moves[j] = plan_columns(peer_prediction(inbox[ctl.slot_of(j)].payload, c.scheme, t.beta[j], literal,
                                                   m.inputs(j), Nu), m.inputs(j), Np);
       }
       const Mat penalised = printed ? Mat(th) : Mat(moves[i].leftCols(Nu));
@@ -306,18 +308,25 @@ TEST(Errors, OnlineInputsAreChecked) {
   Vec u(m.total_inputs());
   const Mat ref = Mat::Zero(m.total_outputs(), 8);
   expect_field([&] { ctl.step(Vec::Zero(3), ref, u); }, "x");
-  expect_field([&] { ctl.step(Vec::Constant(m.total_states(), NAN), ref, u); }, "x");
+  // A non-finite measurement or reference names the subsystem it belongs to.
+  expect_field([&] { ctl.step(Vec::Constant(m.total_states(), NAN), ref, u); }, "x[0]");
   expect_field([&] { ctl.step(Vec::Zero(m.total_states()), Mat::Zero(3, 8), u); }, "reference");
   Mat bad_ref = ref;
-  bad_ref(1, 3) = NAN;
-  expect_field([&] { ctl.step(Vec::Zero(m.total_states()), bad_ref, u); }, "reference");
+  bad_ref(1, 3) = NAN;  // output rows: subsystem 0 has row 0, subsystem 1 rows 1-2
+  expect_field([&] { ctl.step(Vec::Zero(m.total_states()), bad_ref, u); }, "reference[1]");
+  // The same names through an explicit exchange.
+  dmpc::DistributedMpc<double> via(m, t, Scheme::PlanningSet,
+                                   std::make_shared<dmpc::InProcessExchange<double>>(ctl.message_sizes()));
+  expect_field([&] { via.step(Vec::Constant(m.total_states(), NAN), ref, u); }, "x[0]");
+  expect_field([&] { via.step(Vec::Zero(m.total_states()), bad_ref, u); }, "reference[1]");
   Vec short_u(2);
   expect_field([&] { ctl.step(Vec::Zero(m.total_states()), ref, short_u); }, "u");
   expect_field([&] { ctl.reset(Vec::Zero(2), Vec::Zero(4)); }, "x_prev");
 
   // Malformed messages reaching a local controller.
   auto local = dmpc::LocalController<double>::make(m, 1, t, Scheme::PlanningSet);
-  auto inbox = local.make_inbox({1, 2, 1});
+  auto inbox = local.make_inbox();  // slots: neighbours 0 and 2
+  ASSERT_EQ(local.slot_of(0), 0);
   const Mat r1 = Mat::Zero(2, 8);
   local.step(Vec::Zero(2), r1, inbox);
   inbox[0].sender = 0;
@@ -337,7 +346,7 @@ TEST(Errors, FloatControllersWork) {
   for (Index i = 0; i < 3; ++i) {
     const auto& s = m.subsystem(i);
     dmpc::Subsystem<float> f{s.A.cast<float>(), {}, s.C.cast<float>()};
-    for (const auto& B : s.B) f.B.push_back(B.cast<float>());
+    for (Index j = 0; j < 3; ++j) f.B.push_back(m.input_matrix(i, j).cast<float>());
     subs.push_back(f);
   }
   const auto mf = dmpc::make_model(subs);

@@ -60,13 +60,14 @@ TEST(Model, AugmentedModelReproducesOriginalTrajectory) {
   const auto m = three_subsystems();
   const auto aug = dmpc::augment(m);
   const Mat A = m.stacked_A(), B = m.stacked_B(), C = m.stacked_C();
+  const Mat Aa = aug.dense_A(), Ba = aug.dense_B(), Ca = aug.dense_C();
   std::mt19937 gen(3);
   std::normal_distribution<double> n(0.0, 1.0);
   Vec xm = Vec::NullaryExpr(9, [&] { return n(gen); });
   Vec u_prev = Vec::NullaryExpr(4, [&] { return n(gen); });
   // Start the augmented state one step in: x(1) from x_m(0), x_m(1).
   Vec xm_next = A * xm + B * u_prev;
-  Vec z(aug.A.rows());
+  Vec z(Aa.rows());
   for (Index i = 0; i < 3; ++i) {
     const auto& s = m.subsystem(i);
     const Vec xi = dmpc::augmented_state<double>(s, xm_next.segment(m.state_offset(i), s.A.rows()),
@@ -78,9 +79,9 @@ TEST(Model, AugmentedModelReproducesOriginalTrajectory) {
     const Vec u = Vec::NullaryExpr(4, [&] { return n(gen); });
     const Vec du = u - u_prev;
     xm_next = A * xm + B * u;
-    z = aug.A * z + aug.B * du;
+    z = Aa * z + Ba * du;
     // Outputs agree, and so does the state increment of every subsystem.
-    EXPECT_LT((aug.C * z - C * xm_next).norm(), 1e-9 * (1 + xm_next.norm())) << "k=" << k;
+    EXPECT_LT((Ca * z - C * xm_next).norm(), 1e-9 * (1 + xm_next.norm())) << "k=" << k;
     for (Index i = 0; i < 3; ++i) {
       const Index nx = m.states(i);
       const Vec dx = xm_next.segment(m.state_offset(i), nx) - xm.segment(m.state_offset(i), nx);
@@ -123,7 +124,7 @@ TEST(Model, ZohOfCoupledModelKeepsCouplingPattern) {
   // Per subsystem it equals the discretisation of [B_i0 .. B_iN] as one input matrix.
   const auto& s = m.subsystem(1);
   Mat Bc(s.A.rows(), 4);
-  Bc << s.B[0], s.B[1], s.B[2];
+  Bc << m.input_matrix(1, 0), m.input_matrix(1, 1), m.input_matrix(1, 2);
   const auto ref = dmpc::discretize_zoh<double>(s.A, Bc, 0.1);
   EXPECT_LT((d.input_matrix(1, 1) - ref.B.middleCols(1, 2)).norm(), 1e-14);
 }

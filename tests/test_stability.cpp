@@ -125,7 +125,8 @@ TEST(Stability, FloatAgreesWithDouble) {
   std::vector<dmpc::Subsystem<float>> subs;
   for (Index i = 0; i < 2; ++i) {
     const auto& s = m.subsystem(i);
-    subs.push_back({s.A.cast<float>(), {s.B[0].cast<float>(), s.B[1].cast<float>()}, s.C.cast<float>()});
+    subs.push_back({s.A.cast<float>(), {m.input_matrix(i, 0).cast<float>(), m.input_matrix(i, 1).cast<float>()},
+                    s.C.cast<float>()});
   }
   const auto mf = dmpc::make_model(subs);
   const auto tf = dmpc::Tuning<float>::uniform(mf, dmpc::Horizon::make(10, 2), 1.0f, 0.1f, 0.5f);

@@ -183,7 +183,11 @@ std::string model_path(std::string field, const std::vector<std::vector<Index>>&
     else
       field = field.substr(0, p) + ".B";
   } else if (field.size() > 10 && field.compare(field.size() - 10, 10, ".couplings") == 0) {
-    field = field.substr(0, field.size() - 10) + ".B";
+    // Only a missing own input names the whole list: the absent key "i" of that B object.
+    const std::string sub = field.substr(0, field.size() - 10);  // "subsystems[i]"
+    const auto open_i = sub.rfind('[');
+    field = sub + ".B";
+    if (open_i != std::string::npos) field += "." + sub.substr(open_i + 1, sub.size() - open_i - 2);
   }
   if (field == "Ts") return "model.sample_time";
   if (field == "Ac" || field == "Bc") return "model.subsystems";  // unreachable after make_model
