@@ -10,11 +10,11 @@
 //       certificate_s), with the certificate's spectral radius, method and iterations, the
 //       controller's heap (mallinfo2 difference) and the process's peak RSS;
 //   scale_step/<plant>/<scheme>/<N>   one sample of all controllers (Google Benchmark's
-//       timing); counter ns_per_controller.
+//       timing; the sweep divides it by N for the time per controller).
 // `bench_scale --sweep DIR` runs every case in a process of its own (so that each peak RSS
 // is that case's alone) and writes DIR/scale.json and DIR/scale.csv; CMPC stops growing N
 // after the first N whose build takes more than a minute. Other arguments go to Google
-// Benchmark (e.g. --benchmark_filter='scale_.*/chain/cpdmpc/100$').
+// Benchmark (e.g. --benchmark_filter='scale_.*/chain/cpdmpc/100/').
 #include <dmpc/analysis/stability.hpp>
 #include <dmpc/control/controller.hpp>
 #include <dmpc/model/discretize.hpp>
@@ -151,9 +151,7 @@ void step_case(benchmark::State& state, const std::string& name, Scheme scheme, 
     benchmark::DoNotOptimize(u.data());
     benchmark::ClobberMemory();
   }
-  state.counters["ns_per_controller"] = benchmark::Counter(
-      static_cast<double>(N) / 1e9,
-      benchmark::Counter::kIsIterationInvariantRate | benchmark::Counter::kInvert);
+  state.counters["controllers"] = static_cast<double>(N);
   state.counters["peak_rss_bytes"] = peak_rss_bytes();
 }
 
@@ -184,12 +182,23 @@ int sweep(const std::string& dir, const std::string& self) {
          "spectral_radius,converged,sparse,iterations,dimension,nonzeros,controller_bytes,"
          "peak_rss_bytes,numbers_sent\n";
   for (const std::string p : {"chain", "grid"})
-    for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet})
+    for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
+      double last_build = 0;
+      Index last_N = 0;
       for (Index N : (s == Scheme::Centralized ? kCentralizedSizes : kSizes)) {
         const std::string c = case_name(p, s, N);
+        // CMPC's build grows like N^3 (dense gain): skip an N predicted to take over two
+        // minutes from the last one measured.
+        if (s == Scheme::Centralized && last_build > 0) {
+          const double predicted = last_build * std::pow(double(N) / double(last_N), 3.0);
+          if (predicted > 120.0) {
+            std::cerr << "== " << c << " skipped: build predicted to take " << predicted << " s\n";
+            break;
+          }
+        }
         const std::string out = dir + "/case.json";
         const std::string cmd = "'" + self + "' --benchmark_filter='^scale_(setup|step)/" + c +
-                                "$' --benchmark_out='" + out + "' --benchmark_out_format=json" +
+                                "/' --benchmark_out='" + out + "' --benchmark_out_format=json" +
                                 " --benchmark_format=console >&2";
         std::cerr << "== " << c << std::endl;
         if (std::system(cmd.c_str()) != 0) {
@@ -209,7 +218,7 @@ int sweep(const std::string& dir, const std::string& self) {
               row[k] = b.at(k);
           } else {
             row["step_us"] = b.at("real_time");  // microseconds (Unit above)
-            row["ns_per_controller"] = b.at("ns_per_controller");
+            row["ns_per_controller"] = b.at("real_time").get<double>() * 1e3 / static_cast<double>(N);
           }
           rss = std::max(rss, b.at("peak_rss_bytes").get<double>());
         }
@@ -223,8 +232,11 @@ int sweep(const std::string& dir, const std::string& self) {
         csv << "\n" << std::flush;
         std::ofstream(dir + "/scale.json") << nlohmann::json{{"cases", all}}.dump(2) << "\n";
         // CMPC: no larger N once a build takes more than a minute.
-        if (s == Scheme::Centralized && row.at("build_s").get<double>() > 60.0) break;
+        last_build = row.at("build_s").get<double>();
+        last_N = N;
+        if (s == Scheme::Centralized && last_build > 60.0) break;
       }
+    }
   std::remove((dir + "/case.json").c_str());
   // Fitted exponents b of cost ~ N^b (least squares in log-log) over 1000 <= N <= 10000.
   nlohmann::json exponents = nlohmann::json::array();
