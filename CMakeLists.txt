@@ -35,7 +35,7 @@ endif()
 # Core library: links only Eigen. Heavy templates are instantiated for double
 # and float once, in src/.
 set(DMPC_CORE_SOURCES src/model.cpp)
-foreach(part prediction control constrained analysis solvers riccati)
+foreach(part prediction control constrained analysis spectral solvers riccati)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/src/${part}.cpp)
     list(APPEND DMPC_CORE_SOURCES src/${part}.cpp)
   endif()

@@ -8,7 +8,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PACKAGES=(g++ cmake make libeigen3-dev libsundials-dev libcli11-dev nlohmann-json3-dev
-          libgtest-dev libbenchmark-dev libzmq3-dev cppzmq-dev gnuplot-nox)
+          libgtest-dev libbenchmark-dev libzmq3-dev cppzmq-dev gnuplot-nox libspectra-dev)
 
 install_deps() {
   local sudo=""

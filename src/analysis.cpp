@@ -12,29 +12,37 @@
 namespace dmpc {
 
 template <typename Scalar>
-ComplexVector<Scalar> sorted_eigenvalues(const Matrix<Scalar>& M) {
-  if (M.rows() != M.cols()) throw InvalidArgument("matrix", "must be square");
-  if (M.rows() == 0) return ComplexVector<Scalar>();
-  Eigen::EigenSolver<Matrix<Scalar>> es(M, false);
-  if (es.info() != Eigen::Success) throw NumericalError("eigenvalue computation did not converge");
-  ComplexVector<Scalar> ev = es.eigenvalues();
-  std::vector<Index> idx(static_cast<size_t>(ev.size()));
-  std::iota(idx.begin(), idx.end(), Index(0));
-  std::stable_sort(idx.begin(), idx.end(),
-                   [&](Index a, Index b) { return std::abs(ev(a)) > std::abs(ev(b)); });
-  ComplexVector<Scalar> out(ev.size());
-  for (Index k = 0; k < ev.size(); ++k) out(k) = ev(idx[static_cast<size_t>(k)]);
-  return out;
-}
-
-template <typename Scalar>
-StabilityReport<Scalar> check_stability(const Controller<Scalar>& controller) {
+StabilityReport<Scalar> check_stability(const Controller<Scalar>& controller, const SpectralOptions& options) {
   StabilityReport<Scalar> r;
   r.scheme = controller.scheme();
-  r.closed_loop = controller.closed_loop_matrix();
-  r.eigenvalues = sorted_eigenvalues(r.closed_loop);
-  r.spectral_radius = r.eigenvalues.size() ? std::abs(r.eigenvalues(0)) : Scalar(0);
-  r.stable = r.spectral_radius < Scalar(1);
+  const SparseMatrix<Scalar> sparse = controller.closed_loop_sparse();
+  if (sparse.rows() != sparse.cols())
+    throw NumericalError("closed_loop_sparse() is " + detail::dims(sparse.rows(), sparse.cols()) + ", not square");
+  // Decides the method (and refuses a Dense request over the memory limit) before any dense
+  // matrix is built.
+  const MethodChoice choice = choose_method(sparse.rows(), sizeof(Scalar), options);
+  SpectralResult<Scalar> s;
+  if (choice.method == EigenMethod::Dense) {
+    r.closed_loop = controller.closed_loop_matrix();
+    if (r.closed_loop.rows() != sparse.rows() || r.closed_loop.cols() != sparse.cols())
+      throw NumericalError("closed_loop_matrix() is " + detail::dims(r.closed_loop.rows(), r.closed_loop.cols()) +
+                           ", closed_loop_sparse() " + detail::dims(sparse.rows(), sparse.cols()));
+    s = dense_spectral_radius(r.closed_loop);
+    s.note = choice.note;
+  } else {
+    s = spectral_radius(sparse, options);
+  }
+  r.eigenvalues = std::move(s.eigenvalues);
+  r.spectral_radius = s.spectral_radius;
+  r.method = s.method;
+  r.converged = s.converged;
+  r.residual = s.residual;
+  r.iterations = s.iterations;
+  r.tolerance = s.tolerance;
+  r.dimension = sparse.rows();
+  r.nonzeros = sparse.nonZeros();
+  r.note = std::move(s.note);
+  r.stable = r.converged && r.spectral_radius < Scalar(1);
   return r;
 }
 
@@ -147,8 +155,7 @@ SimulationLog<Scalar> simulate(const CoupledModel<Scalar>& plant, Controller<Sca
 }
 
 #define DMPC_INSTANTIATE(S)                                                                   \
-  template ComplexVector<S> sorted_eigenvalues(const Matrix<S>&);                             \
-  template StabilityReport<S> check_stability(const Controller<S>&);                          \
+  template StabilityReport<S> check_stability(const Controller<S>&, const SpectralOptions&);   \
   template Matrix<S> paper_form_closed_loop(const CoupledModel<S>&, const Tuning<S>&);        \
   template SimulationLog<S> simulate(const CoupledModel<S>&, Controller<S>&, const Vector<S>&, \
                                      const Vector<S>&, Index, const ReferenceFunction<S>&, bool);

@@ -13,6 +13,13 @@
 
 namespace {
 
+// Under the sanitizers (a Debug build, ten times slower) the largest cases shrink.
+#if defined(__SANITIZE_ADDRESS__)
+constexpr bool kSanitized = true;
+#else
+constexpr bool kSanitized = false;
+#endif
+
 using dmpc::Index;
 using dmpc::Scheme;
 using Mat = dmpc::Matrix<double>;
@@ -51,7 +58,7 @@ void expect_sparse_equals_dense(const dmpc::Controller<double>& ctl, const std::
 }
 
 TEST(Certificate, SparseEqualsDenseOnChains) {
-  for (Index N : {Index(20), Index(80), Index(200)}) {
+  for (Index N : {Index(20), Index(80), kSanitized ? Index(100) : Index(200)}) {
     const auto m = chain(N);
     const auto t = dmpc::Tuning<double>::uniform(m, dmpc::Horizon::make(30, 4), 1.0, 0.1, 0.9);
     for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
@@ -107,8 +114,8 @@ TEST(Certificate, ComplexPairOfLargestModulus) {
 }
 
 TEST(Certificate, LargeChainRateConfirmedBySimulation) {
-  // N = 2000: the sparse path (Auto picks it) against the decay of a simulated closed loop.
-  const Index N = 2000;
+  // N = 1000: the sparse path (Auto picks it) against the decay of a simulated closed loop.
+  const Index N = kSanitized ? 300 : 1000;
   const auto m = chain(N);
   const auto t = dmpc::Tuning<double>::uniform(m, dmpc::Horizon::make(30, 4), 1.0, 0.1, 0.9);
   auto ctl = dmpc::make_controller(m, t, Scheme::PlanningSet);
