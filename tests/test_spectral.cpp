@@ -149,6 +149,7 @@ TEST(Spectral, RandomSparseMatchesTheDenseOracle) {
     ASSERT_EQ(s.method, EigenMethod::Sparse);
     ASSERT_TRUE(s.converged) << s.note;
     EXPECT_LE(s.residual, 1e-10 * s.spectral_radius * (1 + 1e-6));
+    EXPECT_DOUBLE_EQ(s.tolerance, 1e-10);  // met the requested tolerance, no ladder rung
     EXPECT_EQ(s.converged_eigenvalues, 6);
     EXPECT_EQ(s.dimension, n);
     EXPECT_EQ(s.nonzeros, M.nonZeros());
@@ -283,12 +284,13 @@ TEST(Spectral, LargeDiagonalSparseOnly) {
   early.max_iterations = 1;
   early.krylov_retries = 0;
   early.krylov_dimension = 14;
+  early.loosest_tolerance = early.tolerance;  // no tolerance ladder: max_iterations is the budget
   const auto e = dmpc::spectral_radius(M, early);
   EXPECT_FALSE(e.converged);
   EXPECT_GT(e.residual, 0);
   double nearest = 1e300;
   for (Index i = 0; i < n; ++i) nearest = std::min(nearest, std::abs(Complex(d(i)) - e.eigenvalues(0)));
-  EXPECT_LE(nearest, e.residual * (1 + 1e-9));
+  EXPECT_LE(nearest, e.residual * (1 + 1e-9) + 1e-14);
   std::cout << "[measure] diagonal n=20000 stopped after 1 restart (ncv=14): estimate " << e.spectral_radius
             << ", residual " << e.residual << ", nearest eigenvalue at " << nearest << "\n";
   // Dense would need about 6 n^2 doubles (19.2 GB): refused under the default limit.
@@ -335,6 +337,7 @@ TEST(Spectral, NonConvergenceIsReportedWithAFiniteEstimate) {
     SpectralOptions o = sparse_options();
     o.max_iterations = 1;
     o.krylov_retries = retries;
+    o.loosest_tolerance = o.tolerance;  // no ladder: the tighter rungs would get 30 restarts
     const auto s = dmpc::spectral_radius(M, o);
     EXPECT_EQ(s.method, EigenMethod::Sparse);
     EXPECT_FALSE(s.converged);

@@ -466,7 +466,7 @@ json stability_to_json(const StabilityReport<double>& report, bool eigenvalues) 
   json j;
   j["spectral_radius"] = report.spectral_radius;
   j["stable"] = report.stable;
-  j["closed_loop_size"] = report.closed_loop.rows();
+  j["closed_loop_size"] = report.dimension;
   if (eigenvalues) {
     json list = json::array();
     for (Index k = 0; k < report.eigenvalues.size(); ++k)

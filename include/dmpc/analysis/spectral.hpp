@@ -36,9 +36,9 @@ struct SpectralOptions {
   /// nev: eigenvalues of largest modulus the Krylov solver must converge. More than one, so
   /// that a complex pair or a cluster of nearly equal moduli is resolved as a whole.
   Index eigenvalues = 6;
-  /// ncv: Krylov subspace dimension; 0 = max(2 nev + 1, 40). Capped at n; must exceed nev + 1.
-  /// A cluster of nearly equal moduli needs ncv well above its size: with ncv = 20, a cluster
-  /// of 10 within 1e-6 took 1000+ restarts, with 40 it takes 30 (tests/test_spectral.cpp).
+  /// ncv: Krylov subspace dimension; 0 = max(2 nev + 1, 60). Capped at n; must exceed nev + 1.
+  /// A cluster of nearly equal moduli needs ncv well above its size: a cluster of 10 within
+  /// 1e-6 (tests/test_spectral.cpp) takes 1000+ restarts at ncv = 20, 30 at 40, 13 at 60.
   Index krylov_dimension = 0;
   /// Implicit restarts of the Arnoldi factorization at the loosest tolerance; the tighter
   /// rungs get max_iterations * min(1, 2000 / n) (at least 30).
