@@ -289,6 +289,7 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   cd.max_iterations = tuning.max_solver_iterations;
   cd.tolerance = tuning.solver_tolerance;
   c.constraints_.setup(cd, detail::indexed("bounds", id));
+  c.constrained_ = c.constraints_.active();
   const bool free_output = c.constraints_.needs_free_output();
   if (free_output) c.free_state_ = Sz.topRows(Np * ny);
 
@@ -468,7 +469,7 @@ template <typename Scalar>
 inline bool LocalController<Scalar>::compute_from_input(bool exchange_path) {
   // eq. (23): theta = Kbar (Y^d - Cbar S x - Cbar T W), in one product. A controller that
   // broadcasts nothing (CMPC) needs only the applied move, unless bounds make the plan matter.
-  const bool constrained = constraints_.active();
+  const bool constrained = constrained_;
   rows_ = (message_size_ > 0 || full_plan_ || constrained) ? theta_.size() : nu_;
   auto theta = theta_.head(rows_);
   if (rows_ == 1 && !exchange_path && !constrained) {  // CP-DMPC with n_ui = 1: one dot product
@@ -820,20 +821,22 @@ void DistributedMpc<Scalar>::step_in_process(const Eigen::Ref<const Vector<Scala
       }
     }
   }
-  // 2. Commit, then deliver each decision to the listeners (one exchange per sample,
-  //    assumption (c) of section 2.2).
+  // 2. Commit each controller and deliver to it the decisions its neighbours computed in
+  //    pass 1 (one exchange per sample, assumption (c) of section 2.2): one more pass over
+  //    the plant, not two.
   Scalar* ud = u.data();
   for (Index i = 0; i < N; ++i) {
     const auto ui = static_cast<size_t>(i);
-    const auto& out = locals_[ui].commit(xd + model_.state_offset(i));
+    auto& local = locals_[ui];
+    const auto& out = local.commit(xd + model_.state_offset(i));
     Scalar* to = ud + model_.input_offset(i);
     for (Index r = 0; r < out.u.size(); ++r) to[r] = out.u(r);
     this->reports_[ui] = out.report;
-  }
-  for (auto& receiver : locals_) {
-    const auto& from = receiver.neighbours();
-    for (size_t k = 0; k < from.size(); ++k)
-      receiver.deliver(static_cast<Index>(k), locals_[static_cast<size_t>(from[k])].message().payload);
+    const auto& from = local.neighbours();
+    for (size_t k = 0; k < from.size(); ++k) {
+      const auto& sender = locals_[static_cast<size_t>(from[k])];
+      local.deliver(static_cast<Index>(k), sender.decision().head(sender.message_size()));
+    }
   }
 }
 

@@ -147,34 +147,37 @@ class LocalController {
   bool compute_from_input(bool exchange_path);
   const LocalStep<Scalar>& finish();
 
+  // Hot members first (what every online step reads), so that they share a few cache lines:
+  // a plant of 10,000 controllers does not fit in the caches.
+  std::int64_t sample_ = 0;
+  std::int64_t reset_sample_ = 0;
   Index id_ = 0;
-  Scheme scheme_ = Scheme::Distributed;
-  Horizon horizon_;
   Index nu_ = 0;
   Index message_size_ = 0;
-  Matrix<Scalar> C_;  // C_m,i: x_aug's output part is C_m,i x
-  AugmentedSubsystem<Scalar> aug_;
-  Matrix<Scalar> plan_map_, phi_, hessian_, k_ref_, k_state_;
-  Matrix<Scalar> zero_gain_, terminal_, free_state_;
+  Index state_offset_ = 0;
+  Index rows_ = 0;  // decision rows computed by the last compute()
+  Horizon horizon_;
+  bool have_prev_ = false;
+  bool full_plan_ = false;
+  bool constrained_ = false;  // constraints_.active(), cached
+  Scheme scheme_ = Scheme::Distributed;
   // The whole online law as one product theta = fused_ * input_, input_ = [Y^d; x; m_j...]
   // (fresh messages; older ones are corrected with their own gains), and likewise the free
   // output response y_free = free_fused_ * [x; m_j...]. Row-major: each decision entry is one
   // contiguous dot product (the law has few rows and many columns).
   RowMajorMatrix fused_;
-  Matrix<Scalar> free_fused_;
   Vector<Scalar> input_;
-  Index state_offset_ = 0;
-  detail::ConstrainedSolver<Scalar> constraints_;
-  std::vector<Index> neighbours_, listeners_;
-  std::vector<PeerLink> links_;  // one per neighbour, same order
-  // online state and workspace (preallocated)
-  std::int64_t sample_ = 0;
-  std::int64_t reset_sample_ = 0;
-  bool have_prev_ = false;
-  bool full_plan_ = false;
-  Index rows_ = 0;  // decision rows computed by the last compute()
+  Matrix<Scalar> C_;  // C_m,i: x_aug's output part is C_m,i x
   Vector<Scalar> x_prev_, theta_, y_free_;
   LocalStep<Scalar> out_;
+  std::vector<Index> neighbours_, listeners_;
+  std::vector<PeerLink> links_;  // one per neighbour, same order
+  // offline data
+  AugmentedSubsystem<Scalar> aug_;
+  Matrix<Scalar> plan_map_, phi_, hessian_, k_ref_, k_state_;
+  Matrix<Scalar> zero_gain_, terminal_, free_state_;
+  Matrix<Scalar> free_fused_;
+  detail::ConstrainedSolver<Scalar> constraints_;
 };
 
 extern template class LocalController<double>;
