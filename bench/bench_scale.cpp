@@ -164,13 +164,15 @@ void register_all() {
     for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet})
       for (Index N : (s == Scheme::Centralized ? kCentralizedSizes : kSizes)) {
         const std::string c = case_name(p, s, N);
+        // The step first, on a fresh heap: after the setup case has built and freed a plant,
+        // the controllers built again are scattered over its holes and the step gets slower.
+        benchmark::RegisterBenchmark(("scale_step/" + c).c_str(), step_case, p, s, N)
+            ->Unit(benchmark::kMicrosecond)
+            ->MinTime(N >= 1000 ? 2.0 : 0.5);
         benchmark::RegisterBenchmark(("scale_setup/" + c).c_str(), setup_case, p, s, N)
             ->Iterations(1)
             ->UseManualTime()
             ->Unit(benchmark::kSecond);
-        benchmark::RegisterBenchmark(("scale_step/" + c).c_str(), step_case, p, s, N)
-            ->Unit(benchmark::kMicrosecond)
-            ->MinTime(N >= 1000 ? 2.0 : 0.5);
       }
 }
 
