@@ -88,37 +88,53 @@ Tuning<Scalar> Tuning<Scalar>::uniform(const CoupledModel<Scalar>& model, Horizo
   return t;
 }
 
+namespace {
+/// What every check of a tuning starts with: horizons, one entry per subsystem in every list,
+/// solver settings. O(1) work whatever N is.
 template <typename Scalar>
-void validate(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& model, Scheme scheme) {
+void validate_shape(const Tuning<Scalar>& tuning, Index N, Scheme scheme) {
   Horizon::make(tuning.horizon.prediction, tuning.horizon.control);
-  const Index N = model.subsystems();
-  if (static_cast<Index>(tuning.weights.size()) != N)
-    throw InvalidArgument("weights", "must have one entry per subsystem (" + std::to_string(N) +
-                                         "), has " + std::to_string(tuning.weights.size()));
-  for (Index i = 0; i < N; ++i) {
-    const auto& w = tuning.weights[static_cast<size_t>(i)];
-    const std::string f = detail::indexed("weights", i);
-    detail::require_size(w.Q, model.outputs(i), model.outputs(i), f + ".Q");
-    detail::require_size(w.R, model.inputs(i), model.inputs(i), f + ".R");
-    Weights<Scalar>::make(w.Q, w.R, f);  // symmetry and definiteness
-  }
+  auto per_subsystem = [N](size_t size, const char* field) {
+    if (static_cast<Index>(size) != N)
+      throw InvalidArgument(field, "must have one entry per subsystem (" + std::to_string(N) +
+                                       "), has " + std::to_string(size));
+  };
+  per_subsystem(tuning.weights.size(), "weights");
   if (!tuning.bounds.empty() && static_cast<Index>(tuning.bounds.size()) != N)
     throw InvalidArgument("bounds", "must be empty or have one entry per subsystem (" +
                                         std::to_string(N) + "), has " + std::to_string(tuning.bounds.size()));
-  for (size_t i = 0; i < tuning.bounds.size(); ++i)
-    detail::check_bounds(tuning.bounds[i], model.inputs(static_cast<Index>(i)),
-                         model.outputs(static_cast<Index>(i)), detail::indexed("bounds", static_cast<Index>(i)));
   if (tuning.max_solver_iterations < 1) throw InvalidArgument("max_solver_iterations", "must be >= 1");
   if (!(std::isfinite(static_cast<double>(tuning.solver_tolerance)) && tuning.solver_tolerance > Scalar(0)))
     throw InvalidArgument("solver_tolerance", "must be finite and > 0");
-  if (scheme == Scheme::PlanningSet) {
-    if (static_cast<Index>(tuning.beta.size()) != N)
-      throw InvalidArgument("beta", "must have one entry per subsystem (" + std::to_string(N) +
-                                        "), has " + std::to_string(tuning.beta.size()));
-    for (Index i = 0; i < N; ++i)
-      detail::require_finite_scalar(tuning.beta[static_cast<size_t>(i)],
-                                    detail::indexed("beta", i));
-  }
+  if (scheme == Scheme::PlanningSet) per_subsystem(tuning.beta.size(), "beta");
+}
+
+/// The weights of subsystem i: sizes, symmetry, definiteness.
+template <typename Scalar>
+void validate_weights(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& model, Index i) {
+  const auto& w = tuning.weights[static_cast<size_t>(i)];
+  const std::string f = detail::indexed("weights", i);
+  detail::require_size(w.Q, model.outputs(i), model.outputs(i), f + ".Q");
+  detail::require_size(w.R, model.inputs(i), model.inputs(i), f + ".R");
+  Weights<Scalar>::make(w.Q, w.R, f);
+}
+
+template <typename Scalar>
+void validate_beta(const Tuning<Scalar>& tuning, Index i) {
+  detail::require_finite_scalar(tuning.beta[static_cast<size_t>(i)], detail::indexed("beta", i));
+}
+}  // namespace
+
+template <typename Scalar>
+void validate(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& model, Scheme scheme) {
+  const Index N = model.subsystems();
+  validate_shape(tuning, N, scheme);
+  for (Index i = 0; i < N; ++i) validate_weights(tuning, model, i);
+  for (size_t i = 0; i < tuning.bounds.size(); ++i)
+    detail::check_bounds(tuning.bounds[i], model.inputs(static_cast<Index>(i)),
+                         model.outputs(static_cast<Index>(i)), detail::indexed("bounds", static_cast<Index>(i)));
+  if (scheme == Scheme::PlanningSet)
+    for (Index i = 0; i < N; ++i) validate_beta(tuning, i);
 }
 
 // ---------------------------------------------------------------------------- local law
@@ -173,33 +189,15 @@ Matrix<Scalar> weigh(const Matrix<Scalar>& Z, const Matrix<Scalar>& Q, const Mat
   return W;
 }
 
-/// The parts of the tuning that belong to controller `id` (and its neighbours' beta).
+/// The parts of the tuning that belong to controller `id` (and its neighbours' beta); its
+/// bounds are checked when the constrained step is set up.
 template <typename Scalar>
 void validate_local(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& model, Index id, Scheme scheme) {
-  Horizon::make(tuning.horizon.prediction, tuning.horizon.control);
-  const Index N = model.subsystems();
-  const auto ui = static_cast<size_t>(id);
-  if (static_cast<Index>(tuning.weights.size()) != N)
-    throw InvalidArgument("weights", "must have one entry per subsystem (" + std::to_string(N) +
-                                         "), has " + std::to_string(tuning.weights.size()));
-  const auto& w = tuning.weights[ui];
-  const std::string f = detail::indexed("weights", id);
-  detail::require_size(w.Q, model.outputs(id), model.outputs(id), f + ".Q");
-  detail::require_size(w.R, model.inputs(id), model.inputs(id), f + ".R");
-  Weights<Scalar>::make(w.Q, w.R, f);
-  if (!tuning.bounds.empty() && static_cast<Index>(tuning.bounds.size()) != N)
-    throw InvalidArgument("bounds", "must be empty or have one entry per subsystem (" +
-                                        std::to_string(N) + "), has " + std::to_string(tuning.bounds.size()));
-  if (tuning.max_solver_iterations < 1) throw InvalidArgument("max_solver_iterations", "must be >= 1");
-  if (!(std::isfinite(static_cast<double>(tuning.solver_tolerance)) && tuning.solver_tolerance > Scalar(0)))
-    throw InvalidArgument("solver_tolerance", "must be finite and > 0");
+  validate_shape(tuning, model.subsystems(), scheme);
+  validate_weights(tuning, model, id);
   if (scheme == Scheme::PlanningSet) {
-    if (static_cast<Index>(tuning.beta.size()) != N)
-      throw InvalidArgument("beta", "must have one entry per subsystem (" + std::to_string(N) +
-                                        "), has " + std::to_string(tuning.beta.size()));
-    detail::require_finite_scalar(tuning.beta[ui], detail::indexed("beta", id));
-    for (Index j : model.graph().in(id))
-      detail::require_finite_scalar(tuning.beta[static_cast<size_t>(j)], detail::indexed("beta", j));
+    validate_beta(tuning, id);
+    for (Index j : model.graph().in(id)) validate_beta(tuning, j);
   }
 }
 
