@@ -431,6 +431,10 @@ void LocalController<Scalar>::load_held_messages() {
 template <typename Scalar>
 bool LocalController<Scalar>::compute(const Eigen::Ref<const Vector<Scalar>>& x,
                                       const Eigen::Ref<const Matrix<Scalar>>& reference) {
+  detail::require_length(x.size(), states(), "x");
+  if (reference.rows() != outputs() || reference.cols() != horizon_.prediction)
+    throw InvalidArgument("reference", "has size " + detail::dims(reference.rows(), reference.cols()) +
+                                           ", expected " + detail::dims(outputs(), horizon_.prediction));
   return compute(x.data(), reference.data(), reference.outerStride());
 }
 

@@ -83,8 +83,12 @@ class LocalController {
   // is split into compute (no state change) and commit, so that a whole plant is checked
   // before any controller moves on. Every message delivered is fresh (age 1).
   /// Writes peer neighbours()[slot]'s message of the sample just computed.
+  /// Throws InvalidArgument for a slot out of range or a payload of the wrong size.
   void deliver(Index slot, const Eigen::Ref<const Vector<Scalar>>& payload) {
+    if (slot < 0 || slot >= static_cast<Index>(links_.size()))
+      throw InvalidArgument("slot", "is not a neighbour slot of controller " + std::to_string(id_));
     const auto& link = links_[static_cast<size_t>(slot)];
+    detail::require_length(payload.size(), link.message_size, "payload");
     Scalar* to = input_.data() + link.offset;
     const Scalar* from = payload.data();
     for (Index k = 0; k < link.message_size; ++k) to[k] = from[k];
@@ -93,10 +97,14 @@ class LocalController {
   /// when the decision is not finite (then diagnose() names the bad input).
   bool compute(const Eigen::Ref<const Vector<Scalar>>& x,
                const Eigen::Ref<const Matrix<Scalar>>& reference);
-  /// The same on raw storage: x (n_xi numbers), reference column l at reference + l * stride.
+  /// The same on raw storage, unchecked (the caller guarantees the sizes): x (n_xi numbers),
+  /// reference column l at reference + l * stride.
   bool compute(const Scalar* x, const Scalar* reference, Index reference_stride);
   /// Applies what compute() found: x_m,i(k-1) <- x, u_i(k) = u_i(k-1) + du, sample + 1.
-  const LocalStep<Scalar>& commit(const Eigen::Ref<const Vector<Scalar>>& x) { return commit(x.data()); }
+  const LocalStep<Scalar>& commit(const Eigen::Ref<const Vector<Scalar>>& x) {
+    detail::require_length(x.size(), states(), "x");
+    return commit(x.data());
+  }
   const LocalStep<Scalar>& commit(const Scalar* x);
   /// After compute() returned false: throws InvalidArgument naming `x_field` or
   /// `reference_field` if one of them is not finite, else NumericalError.
