@@ -58,7 +58,8 @@ void expect_sparse_equals_dense(const dmpc::Controller<double>& ctl, const std::
 }
 
 TEST(Certificate, SparseEqualsDenseOnChains) {
-  for (Index N : {Index(20), Index(80), kSanitized ? Index(100) : Index(200)}) {
+  const std::vector<Index> sizes = kSanitized ? std::vector<Index>{10, 30} : std::vector<Index>{20, 80, 200};
+  for (Index N : sizes) {
     const auto m = chain(N);
     const auto t = dmpc::Tuning<double>::uniform(m, dmpc::Horizon::make(30, 4), 1.0, 0.1, 0.9);
     for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
@@ -115,7 +116,7 @@ TEST(Certificate, ComplexPairOfLargestModulus) {
 
 TEST(Certificate, LargeChainRateConfirmedBySimulation) {
   // N = 1000: the sparse path (Auto picks it) against the decay of a simulated closed loop.
-  const Index N = kSanitized ? 300 : 1000;
+  const Index N = kSanitized ? 150 : 1000;
   const auto m = chain(N);
   const auto t = dmpc::Tuning<double>::uniform(m, dmpc::Horizon::make(30, 4), 1.0, 0.1, 0.9);
   auto ctl = dmpc::make_controller(m, t, Scheme::PlanningSet);
@@ -123,9 +124,9 @@ TEST(Certificate, LargeChainRateConfirmedBySimulation) {
   ASSERT_EQ(report.method, dmpc::EigenMethod::Sparse);
   ASSERT_TRUE(report.converged) << report.note;
   EXPECT_TRUE(report.stable);
-  // The same radius as the N = 200 chain's dense certificate (the chain's loop barely
+  // The same radius as a shorter chain's dense certificate (the chain's loop barely
   // depends on N) within the spread of its band of eigenvalues.
-  const auto small = chain(200);
+  const auto small = chain(kSanitized ? 40 : 200);
   auto small_ctl = dmpc::make_controller(
       small, dmpc::Tuning<double>::uniform(small, dmpc::Horizon::make(30, 4), 1.0, 0.1, 0.9), Scheme::PlanningSet);
   const auto dense = dmpc::check_stability(*small_ctl, method(dmpc::EigenMethod::Dense));

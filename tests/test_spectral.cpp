@@ -20,6 +20,14 @@
 
 namespace {
 
+// Under the sanitizers (a Debug build, many times slower) the problems shrink.
+#if defined(__SANITIZE_ADDRESS__)
+constexpr bool kSanitized = true;
+#else
+constexpr bool kSanitized = false;
+#endif
+
+
 using dmpc::EigenMethod;
 using dmpc::Index;
 using dmpc::SpectralOptions;
@@ -142,6 +150,7 @@ TEST(Spectral, RandomSparseMatchesTheDenseOracle) {
   std::mt19937 g(42);
   const std::pair<Index, double> cases[] = {{50, 3}, {50, 8}, {150, 3}, {150, 8}, {300, 8}, {600, 3}};
   for (const auto& [n, per_column] : cases) {
+    if (kSanitized && n > 150) continue;
     const Sparse M = random_sparse(n, per_column, g);
     const std::vector<Complex> ev = oracle(Eigen::MatrixXd(M));
     const double rho = std::abs(ev.front());
@@ -189,10 +198,10 @@ TEST(Spectral, RandomSparseMatchesTheDenseOracle) {
 TEST(Spectral, ComplexPairOfLargestModulusJustAboveARealEigenvalue) {
   std::mt19937 g(7);
   std::vector<Eigen::MatrixXd> blocks{rotation_block(0.95, 0.3), scalar_block(0.9499999)};
-  add_bulk(blocks, 397, 0.8, g);
+  add_bulk(blocks, kSanitized ? 97 : 397, 0.8, g);
   std::shuffle(blocks.begin(), blocks.end(), g);
   const Sparse M = similar(block_diagonal(blocks), g);
-  ASSERT_EQ(M.rows(), 400);
+  ASSERT_EQ(M.rows(), kSanitized ? 100 : 400);
   const auto s = dmpc::spectral_radius(M, sparse_options());
   ASSERT_TRUE(s.converged) << s.note;
   EXPECT_NEAR(s.spectral_radius, 0.95, 1e-9);
@@ -211,7 +220,7 @@ TEST(Spectral, ClusterOfTenNearlyEqualModuli) {
   std::mt19937 g(11);
   std::vector<Eigen::MatrixXd> blocks;
   for (int k = 0; k < 10; ++k) blocks.push_back(scalar_block(0.97 + 1e-7 * k));  // spread 9e-7
-  add_bulk(blocks, 490, 0.7, g);
+  add_bulk(blocks, kSanitized ? 90 : 490, 0.7, g);
   std::shuffle(blocks.begin(), blocks.end(), g);
   const Sparse M = similar(block_diagonal(blocks), g);
   const double expected = 0.97 + 9e-7;
@@ -234,7 +243,7 @@ TEST(Spectral, NonNormalJordanLikeBlocks) {
   J3 << 0.85, 1, 0, 0, 0.85, 1, 0, 0, 0.85;
   blocks.push_back(J2);
   blocks.push_back(J3);
-  for (int b = 0; b < 30; ++b) {
+  for (int b = 0; b < (kSanitized ? 8 : 30); ++b) {
     Eigen::MatrixXd T = Eigen::MatrixXd::Zero(10, 10);
     for (int i = 0; i < 10; ++i) T(i, i) = U(g);
     for (int i = 0; i + 1 < 10; ++i) T(i, i + 1) = 0.3;
@@ -357,7 +366,7 @@ TEST(Spectral, NonConvergenceIsReportedWithAFiniteEstimate) {
 
 TEST(Spectral, FloatAgreesWithTheDoubleOracle) {
   std::mt19937 g(9);
-  for (Index n : {80, 250}) {
+  for (Index n : {Index(80), kSanitized ? Index(120) : Index(250)}) {
     const Sparse M = random_sparse(n, 4, g);
     const double rho = oracle_radius(M);
     const dmpc::SparseMatrix<float> Mf = M.cast<float>();
@@ -487,7 +496,7 @@ dmpc::CoupledModel<double> ring(Index N, double coupling) {
 
 TEST(Spectral, CheckStabilitySparseAgreesWithDense) {
   const auto small = dmpc_test::three_subsystems();
-  const auto big = ring(40, 0.3);
+  const auto big = ring(kSanitized ? 15 : 40, 0.3);
   for (const auto* m : {&small, &big}) {
     const auto t = dmpc::Tuning<double>::uniform(*m, dmpc::Horizon::make(10, 3), 1.0, 0.1, 0.7);
     for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
