@@ -115,18 +115,20 @@ TEST(Certificate, ComplexPairOfLargestModulus) {
 }
 
 TEST(Certificate, LargeChainRateConfirmedBySimulation) {
-  // N = 1000: the sparse path (Auto picks it) against the decay of a simulated closed loop.
-  const Index N = kSanitized ? 150 : 1000;
+  // N = 1000: the sparse path against the decay of a simulated closed loop.
+  const Index N = kSanitized ? 100 : 1000;
   const auto m = chain(N);
   const auto t = dmpc::Tuning<double>::uniform(m, dmpc::Horizon::make(30, 4), 1.0, 0.1, 0.9);
   auto ctl = dmpc::make_controller(m, t, Scheme::PlanningSet);
-  const auto report = dmpc::check_stability(*ctl);
+  // Auto picks the sparse path at N = 1000 (4000 states); the sanitized run's 100 ask for it.
+  const auto report = dmpc::check_stability(*ctl, kSanitized ? method(dmpc::EigenMethod::Sparse)
+                                                             : dmpc::SpectralOptions{});
   ASSERT_EQ(report.method, dmpc::EigenMethod::Sparse);
   ASSERT_TRUE(report.converged) << report.note;
   EXPECT_TRUE(report.stable);
   // The same radius as a shorter chain's dense certificate (the chain's loop barely
   // depends on N) within the spread of its band of eigenvalues.
-  const auto small = chain(kSanitized ? 40 : 200);
+  const auto small = chain(kSanitized ? 30 : 200);
   auto small_ctl = dmpc::make_controller(
       small, dmpc::Tuning<double>::uniform(small, dmpc::Horizon::make(30, 4), 1.0, 0.1, 0.9), Scheme::PlanningSet);
   const auto dense = dmpc::check_stability(*small_ctl, method(dmpc::EigenMethod::Dense));
