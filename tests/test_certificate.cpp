@@ -11,14 +11,11 @@
 
 #include <random>
 
+#include "support/sanitized.hpp"
+
 namespace {
 
-// Under the sanitizers (a Debug build, ten times slower) the largest cases shrink.
-#if defined(__SANITIZE_ADDRESS__)
-constexpr bool kSanitized = true;
-#else
-constexpr bool kSanitized = false;
-#endif
+using dmpc_test::kSanitized;  // smaller cases under the sanitizers
 
 using dmpc::Index;
 using dmpc::Scheme;

@@ -16,17 +16,12 @@
 #include <random>
 #include <vector>
 
+#include "support/sanitized.hpp"
 #include "test_systems.hpp"
 
 namespace {
 
-// Under the sanitizers (a Debug build, many times slower) the problems shrink.
-#if defined(__SANITIZE_ADDRESS__)
-constexpr bool kSanitized = true;
-#else
-constexpr bool kSanitized = false;
-#endif
-
+using dmpc_test::kSanitized;  // smaller cases under the sanitizers
 
 using dmpc::EigenMethod;
 using dmpc::Index;
