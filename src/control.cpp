@@ -432,9 +432,7 @@ template <typename Scalar>
 bool LocalController<Scalar>::compute(const Eigen::Ref<const Vector<Scalar>>& x,
                                       const Eigen::Ref<const Matrix<Scalar>>& reference) {
   detail::require_length(x.size(), states(), "x");
-  if (reference.rows() != outputs() || reference.cols() != horizon_.prediction)
-    throw InvalidArgument("reference", "has size " + detail::dims(reference.rows(), reference.cols()) +
-                                           ", expected " + detail::dims(outputs(), horizon_.prediction));
+  detail::require_size(reference, outputs(), horizon_.prediction, "reference");
   return compute(x.data(), reference.data(), reference.outerStride());
 }
 
@@ -545,9 +543,7 @@ const LocalStep<Scalar>& LocalController<Scalar>::step(
     const Eigen::Ref<const Vector<Scalar>>& x, const Eigen::Ref<const Matrix<Scalar>>& reference,
     const Inbox<Scalar>& inbox) {
   detail::require_length(x.size(), states(), "x");
-  if (reference.rows() != outputs() || reference.cols() != horizon_.prediction)
-    throw InvalidArgument("reference", "has size " + detail::dims(reference.rows(), reference.cols()) +
-                                           ", expected " + detail::dims(outputs(), horizon_.prediction));
+  detail::require_size(reference, outputs(), horizon_.prediction, "reference");
   absorb(inbox);
   load_held_messages();
   const Index n = states(), ny = outputs();
@@ -564,9 +560,7 @@ const LocalStep<Scalar>& LocalController<Scalar>::step_augmented(
     const Eigen::Ref<const Vector<Scalar>>& x_aug, const Eigen::Ref<const Matrix<Scalar>>& reference,
     const Inbox<Scalar>& inbox) {
   detail::require_length(x_aug.size(), aug_.A.rows(), "x_aug");
-  if (reference.rows() != outputs() || reference.cols() != horizon_.prediction)
-    throw InvalidArgument("reference", "has size " + detail::dims(reference.rows(), reference.cols()) +
-                                           ", expected " + detail::dims(outputs(), horizon_.prediction));
+  detail::require_size(reference, outputs(), horizon_.prediction, "reference");
   absorb(inbox);
   load_held_messages();
   input_.segment(state_offset_, x_aug.size()) = x_aug;
@@ -676,9 +670,7 @@ void CentralizedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
                                   Eigen::Ref<Vector<Scalar>> u) {
   detail::require_length(u.size(), model_.total_inputs(), "u");
   detail::require_length(x.size(), law_.states(), "x");
-  if (reference.rows() != law_.outputs() || reference.cols() != tuning_.horizon.prediction)
-    throw InvalidArgument("reference", "has size " + detail::dims(reference.rows(), reference.cols()) +
-                                           ", expected " + detail::dims(law_.outputs(), tuning_.horizon.prediction));
+  detail::require_size(reference, law_.outputs(), tuning_.horizon.prediction, "reference");
   if (!law_.compute(x.data(), reference.data(), reference.outerStride()))
     law_.diagnose(x, reference, "x", "reference");
   const auto& out = law_.commit(x.data());
@@ -790,10 +782,7 @@ void DistributedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
                                   Eigen::Ref<Vector<Scalar>> u) {
   detail::require_length(x.size(), model_.total_states(), "x");
   detail::require_length(u.size(), model_.total_inputs(), "u");
-  if (reference.rows() != model_.total_outputs() || reference.cols() != tuning_.horizon.prediction)
-    throw InvalidArgument("reference", "has size " + detail::dims(reference.rows(), reference.cols()) +
-                                           ", expected " +
-                                           detail::dims(model_.total_outputs(), tuning_.horizon.prediction));
+  detail::require_size(reference, model_.total_outputs(), tuning_.horizon.prediction, "reference");
   if (exchange_) step_exchange(x, reference, u);
   else step_in_process(x, reference, u);
   ++sample_;
