@@ -23,6 +23,7 @@ endif()
 include(GNUInstallDirs)
 include(CMakePackageConfigHelpers)
 include(cmake/DmpcComponent.cmake)
+include(cmake/DmpcWarnings.cmake)
 
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 
@@ -34,12 +35,15 @@ endif()
 # ---------------------------------------------------------------------------
 # Core library: links only Eigen. Heavy templates are instantiated for double
 # and float once, in src/.
-set(DMPC_CORE_SOURCES src/model.cpp)
-foreach(part prediction control constrained analysis spectral solvers riccati)
-  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/src/${part}.cpp)
-    list(APPEND DMPC_CORE_SOURCES src/${part}.cpp)
-  endif()
-endforeach()
+set(DMPC_CORE_SOURCES
+  src/model.cpp
+  src/prediction.cpp
+  src/control.cpp
+  src/constrained.cpp
+  src/analysis.cpp
+  src/spectral.cpp
+  src/solvers.cpp
+  src/riccati.cpp)
 add_library(dmpc ${DMPC_CORE_SOURCES})
 add_library(dmpc::dmpc ALIAS dmpc)
 target_compile_features(dmpc PUBLIC cxx_std_17)
@@ -48,9 +52,13 @@ target_include_directories(dmpc PUBLIC
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_link_libraries(dmpc PUBLIC Eigen3::Eigen)
 set_target_properties(dmpc PROPERTIES POSITION_INDEPENDENT_CODE ON EXPORT_NAME dmpc)
-dmpc_warnings(dmpc)
 set(DMPC_EXPORT_TARGETS dmpc)
 set(DMPC_CONFIG_DEPENDENCIES "find_dependency(Eigen3 3.4 NO_MODULE)\n")
+
+# The generated <dmpc/version.hpp> (from project(VERSION)), in the build tree's include/.
+set(DMPC_GENERATED_INCLUDE_DIR ${CMAKE_CURRENT_BINARY_DIR}/include)
+configure_file(cmake/version.hpp.in ${DMPC_GENERATED_INCLUDE_DIR}/dmpc/version.hpp @ONLY)
+target_include_directories(dmpc PUBLIC $<BUILD_INTERFACE:${DMPC_GENERATED_INCLUDE_DIR}>)
 
 # Further exported targets register themselves with dmpc_add_component (cmake/), which
 # records them for install(EXPORT) and their find_dependency lines for the config file.
@@ -58,33 +66,30 @@ if(DMPC_BUILD_TESTS)
   enable_testing()
 endif()
 option(DMPC_BUILD_PLANTS "Build the plant modules (four-tank needs SUNDIALS CVODE)" ${DMPC_MASTER_PROJECT})
-if(DMPC_BUILD_PLANTS AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/plants/CMakeLists.txt)
+if(DMPC_BUILD_PLANTS)
   add_subdirectory(plants)
 endif()
 # After plants/: the distributed launcher drives the four-tank plant.
 option(DMPC_BUILD_ZMQ "Build the ZeroMQ transport (needs libzmq and cppzmq)" ${DMPC_MASTER_PROJECT})
-if(DMPC_BUILD_ZMQ AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/transport/CMakeLists.txt)
+if(DMPC_BUILD_ZMQ)
   add_subdirectory(transport)
 endif()
 
 if(DMPC_BUILD_TOOLS)
-  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/tools/CMakeLists.txt)
-    add_subdirectory(tools)
-  endif()
+  add_subdirectory(tools)
 endif()
 if(DMPC_BUILD_EXAMPLES)
-  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/examples/CMakeLists.txt)
-    add_subdirectory(examples)
-  endif()
+  add_subdirectory(examples)
 endif()
 if(DMPC_BUILD_TESTS)
   add_subdirectory(tests)
 endif()
 if(DMPC_BUILD_BENCHMARKS)
-  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/CMakeLists.txt)
-    add_subdirectory(bench)
-  endif()
+  add_subdirectory(bench)
 endif()
+
+# The warning set on every target of this tree (every subdirectory has been added above).
+dmpc_apply_warnings(${CMAKE_CURRENT_SOURCE_DIR})
 
 # ---------------------------------------------------------------------------
 if(DMPC_INSTALL)
@@ -99,6 +104,9 @@ if(DMPC_INSTALL)
     LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
     RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
   install(DIRECTORY include/dmpc DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+  install(FILES ${DMPC_GENERATED_INCLUDE_DIR}/dmpc/version.hpp
+          DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/dmpc)
+  install(FILES LICENSE DESTINATION ${CMAKE_INSTALL_DOCDIR})
   install(EXPORT dmpcTargets NAMESPACE dmpc:: DESTINATION ${DMPC_CMAKE_DIR})
   configure_package_config_file(cmake/dmpcConfig.cmake.in
     ${CMAKE_CURRENT_BINARY_DIR}/dmpcConfig.cmake

@@ -43,7 +43,8 @@ void run_step(benchmark::State& state, dmpc::Scheme scheme) {
   state.counters["numbers_sent"] = static_cast<double>(ctl->numbers_sent_per_sample());
 }
 
-// The floor: y = K v with K of (decision rows) x (reference + augmented state + messages).
+// The floor: y = K v with K of (decision rows) x (reference + augmented state + messages), the
+// shape of each scheme's fused law.
 void run_floor(benchmark::State& state) {
   const Mat K = Mat::Random(state.range(0), state.range(1));
   const Vec v = Vec::Random(state.range(1));

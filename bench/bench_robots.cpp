@@ -7,7 +7,8 @@
 
 namespace {
 
-using namespace dmpc::robots;
+using namespace dmpc::plants::robots;
+using dmpc::Scheme;
 
 struct Problem {
   TrackingCost cost;
@@ -16,7 +17,7 @@ struct Problem {
 };
 
 // Runs the closed loop to sample k, then captures robot `id`'s problem of sample k.
-Problem capture(Variant v, dmpc::Index horizon, std::int64_t k, dmpc::Index id) {
+Problem capture(Scheme v, dmpc::Index horizon, std::int64_t k, dmpc::Index id) {
   const Scenario sc;
   ControllerSettings s;
   s.Np = s.Nu = horizon;
@@ -42,7 +43,7 @@ Problem capture(Variant v, dmpc::Index horizon, std::int64_t k, dmpc::Index id) 
   }
   Problem p{ctl[static_cast<size_t>(id)].cost(), before, {}, {}, lipschitz};
   // The controller's warm start: shift (DMPC) or scale by beta (CP-DMPC) the previous solution.
-  if (v == Variant::Dmpc)
+  if (v == Scheme::Distributed)
     for (dmpc::Index l = 0; l + 1 < s.Nu; ++l) p.z0.segment<2>(2 * l) = p.z0.segment<2>(2 * l + 2);
   else
     p.z0 *= s.beta;
@@ -52,7 +53,7 @@ Problem capture(Variant v, dmpc::Index horizon, std::int64_t k, dmpc::Index id) 
   return p;
 }
 
-void local_solve(benchmark::State& state, Variant v) {
+void local_solve(benchmark::State& state, Scheme v) {
   const dmpc::Index horizon = state.range(0);
   Problem p = capture(v, horizon, 5, 1);
   ControllerSettings s;
@@ -71,8 +72,8 @@ void local_solve(benchmark::State& state, Variant v) {
   state.counters["converged"] = r.status == FgmStatus::Converged ? 1 : 0;
 }
 
-void BM_LocalSolveDmpc(benchmark::State& state) { local_solve(state, Variant::Dmpc); }
-void BM_LocalSolveCpDmpc(benchmark::State& state) { local_solve(state, Variant::CpDmpc); }
+void BM_LocalSolveDmpc(benchmark::State& state) { local_solve(state, Scheme::Distributed); }
+void BM_LocalSolveCpDmpc(benchmark::State& state) { local_solve(state, Scheme::PlanningSet); }
 
 BENCHMARK(BM_LocalSolveDmpc)->Arg(4)->Arg(12)->Arg(20)->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_LocalSolveCpDmpc)->Arg(4)->Arg(12)->Arg(20)->Unit(benchmark::kMicrosecond);

@@ -4,13 +4,15 @@
 // continuous model below, ZOH at Ts = 5 s, Np = 30, Nu = 4, Q = 1, R = 0.1, beta = 0.9:
 //   chain: input i acts on subsystem i and on its two neighbours i-1, i+1;
 //   grid:  subsystems on a rows x cols grid, input i acts on i and its four neighbours.
-// For each plant, scheme and N, two benchmarks:
+// For each plant, scheme and N, three benchmarks:
 //   scale_setup/<plant>/<scheme>/<N>  one run (Iterations(1)) of model + ZOH, controller
 //       build and stability certificate, each timed on its own (counters model_s, build_s,
 //       certificate_s), with the certificate's spectral radius, method and iterations, the
 //       controller's heap (mallinfo2 difference) and the process's peak RSS;
 //   scale_step/<plant>/<scheme>/<N>   one sample of all controllers (Google Benchmark's
-//       timing; the sweep divides it by N for the time per controller).
+//       timing; the sweep divides it by N for the time per controller);
+//   scale_floor/<plant>/<scheme>/<N>  the bare products of gains of the same sizes, laid out
+//       contiguously: the memory traffic any implementation of the law must pay.
 // `bench_scale --sweep DIR` runs every case in a process of its own (so that each peak RSS
 // is that case's alone) and writes DIR/scale.json and DIR/scale.csv; CMPC stops growing N
 // after the first N whose build takes more than a minute. Other arguments go to Google
@@ -155,6 +157,50 @@ void step_case(benchmark::State& state, const std::string& name, Scheme scheme, 
   state.counters["peak_rss_bytes"] = peak_rss_bytes();
 }
 
+// The floor at scale: the bare products y_i = K_i v_i of gains of the sizes the controllers
+// use online (decision rows computed per sample x law inputs: references, augmented state,
+// neighbours' messages), all gains and vectors contiguous, nothing else: what any
+// implementation of the same law must stream through memory once per sample.
+void floor_case(benchmark::State& state, const std::string& name, Scheme scheme, Index N) {
+  const auto m = plant(name, N);
+  const auto t = tuning(m);
+  std::vector<std::pair<Index, Index>> shapes;  // (rows, cols) per local law
+  auto shape_of = [&](const dmpc::LocalController<double>& l) {
+    Index cols = t.horizon.prediction * l.outputs() + l.augmented().A.rows();
+    for (Index j : l.neighbours())
+      cols += scheme == Scheme::PlanningSet ? m.inputs(j) : t.horizon.control * m.inputs(j);
+    const Index rows = l.message_size() > 0 ? l.decision().size() : l.inputs();
+    shapes.emplace_back(rows, cols);
+  };
+  if (scheme == Scheme::Centralized) {
+    shape_of(dmpc::CentralizedMpc<double>(m, t).law());
+  } else {
+    const dmpc::DistributedMpc<double> ctl(m, t, scheme);
+    for (Index i = 0; i < N; ++i) shape_of(ctl.local(i));
+  }
+  Index nk = 0, nv = 0, ny = 0;
+  for (const auto& [r, c] : shapes) nk += r * c, nv += c, ny += r;
+  const Vec K = Vec::Random(nk), v = Vec::Random(nv);
+  Vec y(ny);
+  using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  for (auto _ : state) {
+    const double* k = K.data();
+    const double* vi = v.data();
+    double* yi = y.data();
+    for (const auto& [r, c] : shapes) {
+      const Eigen::Map<const RowMajor> Ki(k, r, c);
+      const Eigen::Map<const Vec> vv(vi, c);
+      for (Index q = 0; q < r; ++q) yi[q] = Ki.row(q).dot(vv.transpose());
+      k += r * c;
+      vi += c;
+      yi += r;
+    }
+    benchmark::DoNotOptimize(y.data());
+    benchmark::ClobberMemory();
+  }
+  state.counters["gain_bytes"] = static_cast<double>(nk) * sizeof(double);
+}
+
 std::string case_name(const std::string& plant_name, Scheme scheme, Index N) {
   return plant_name + "/" + dmpc::to_string(scheme) + "/" + std::to_string(N);
 }
@@ -173,6 +219,10 @@ void register_all() {
             ->Iterations(1)
             ->UseManualTime()
             ->Unit(benchmark::kSecond);
+        // Last, so that its buffers do not count in the case's peak RSS.
+        benchmark::RegisterBenchmark(("scale_floor/" + c).c_str(), floor_case, p, s, N)
+            ->Unit(benchmark::kMicrosecond)
+            ->MinTime(N >= 1000 ? 2.0 : 0.5);
       }
 }
 
@@ -182,7 +232,7 @@ int sweep(const std::string& dir, const std::string& self) {
   std::ofstream csv(dir + "/scale.csv");
   csv << "plant,scheme,N,couplings,model_s,build_s,certificate_s,step_us,ns_per_controller,"
          "spectral_radius,converged,sparse,iterations,dimension,nonzeros,controller_bytes,"
-         "peak_rss_bytes,numbers_sent\n";
+         "peak_rss_bytes,numbers_sent,floor_us,step_over_floor,gain_bytes\n";
   for (const std::string p : {"chain", "grid"})
     for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
       double last_build = 0;
@@ -218,6 +268,10 @@ int sweep(const std::string& dir, const std::string& self) {
                                   "sparse", "iterations", "dimension", "nonzeros", "couplings",
                                   "controller_bytes", "numbers_sent"})
               row[k] = b.at(k);
+          } else if (n.rfind("scale_floor/", 0) == 0) {
+            row["floor_us"] = b.at("real_time");
+            row["gain_bytes"] = b.at("gain_bytes");
+            continue;
           } else {
             row["step_us"] = b.at("real_time");  // microseconds (Unit above)
             row["ns_per_controller"] = b.at("real_time").get<double>() * 1e3 / static_cast<double>(N);
@@ -225,11 +279,13 @@ int sweep(const std::string& dir, const std::string& self) {
           rss = std::max(rss, b.at("peak_rss_bytes").get<double>());
         }
         row["peak_rss_bytes"] = rss;
+        row["step_over_floor"] = row.at("step_us").get<double>() / row.at("floor_us").get<double>();
         all.push_back(row);
         csv << p << "," << dmpc::to_string(s) << "," << N;
         for (const char* k : {"couplings", "model_s", "build_s", "certificate_s", "step_us", "ns_per_controller",
                               "spectral_radius", "converged", "sparse", "iterations", "dimension", "nonzeros",
-                              "controller_bytes", "peak_rss_bytes", "numbers_sent"})
+                              "controller_bytes", "peak_rss_bytes", "numbers_sent", "floor_us",
+                              "step_over_floor", "gain_bytes"})
           csv << "," << row.at(k).dump();
         csv << "\n" << std::flush;
         std::ofstream(dir + "/scale.json") << nlohmann::json{{"cases", all}}.dump(2) << "\n";
@@ -245,7 +301,8 @@ int sweep(const std::string& dir, const std::string& self) {
   for (const std::string p : {"chain", "grid"})
     for (const std::string s : {"cmpc", "dmpc", "cpdmpc"}) {
       nlohmann::json e = {{"plant", p}, {"scheme", s}};
-      for (const char* k : {"model_s", "build_s", "certificate_s", "step_us", "controller_bytes", "peak_rss_bytes"}) {
+      for (const char* k : {"model_s", "build_s", "certificate_s", "step_us", "floor_us",
+                            "controller_bytes", "peak_rss_bytes"}) {
         std::vector<double> lx, ly;
         for (const auto& r : all)
           if (r.at("plant") == p && r.at("scheme") == s && r.at("N").get<Index>() >= 1000 &&
@@ -255,7 +312,7 @@ int sweep(const std::string& dir, const std::string& self) {
           }
         if (lx.size() < 2) continue;
         double mx = 0, my = 0;
-        for (size_t i = 0; i < lx.size(); ++i) mx += lx[i] / lx.size(), my += ly[i] / ly.size();
+        for (size_t i = 0; i < lx.size(); ++i) mx += lx[i] / static_cast<double>(lx.size()), my += ly[i] / static_cast<double>(ly.size());
         double sxy = 0, sxx = 0;
         for (size_t i = 0; i < lx.size(); ++i) sxy += (lx[i] - mx) * (ly[i] - my), sxx += (lx[i] - mx) * (lx[i] - mx);
         e[k] = sxy / sxx;

@@ -3,8 +3,9 @@
 # dmpc_add_component(<target> EXPORT_NAME <name> SOURCES <src>...
 #                    [INCLUDE_DIR <dir>] [PUBLIC_LIBS <lib>...] [PRIVATE_LIBS <lib>...]
 #                    [DEPENDENCY "<find_dependency(...) line>"])
-#   A library exported as dmpc::<name>: C++17, PIC, warnings, headers of INCLUDE_DIR installed,
+#   A library exported as dmpc::<name>: C++17, PIC, headers of INCLUDE_DIR installed,
 #   registered for install(EXPORT) and, with DEPENDENCY, for the package config file.
+#   (Warnings: every target gets dmpc_warnings from cmake/DmpcWarnings.cmake.)
 function(dmpc_add_component target)
   cmake_parse_arguments(C "" "EXPORT_NAME;INCLUDE_DIR;DEPENDENCY" "SOURCES;PUBLIC_LIBS;PRIVATE_LIBS" ${ARGN})
   add_library(${target} ${C_SOURCES})
@@ -20,17 +21,9 @@ function(dmpc_add_component target)
   endif()
   target_link_libraries(${target} PUBLIC ${C_PUBLIC_LIBS} PRIVATE ${C_PRIVATE_LIBS})
   set_target_properties(${target} PROPERTIES POSITION_INDEPENDENT_CODE ON EXPORT_NAME ${C_EXPORT_NAME})
-  dmpc_warnings(${target})
   set_property(GLOBAL APPEND PROPERTY DMPC_EXPORT_TARGETS ${target})
   if(C_DEPENDENCY)
     set_property(GLOBAL APPEND_STRING PROPERTY DMPC_CONFIG_DEPENDENCIES "${C_DEPENDENCY}\n")
-  endif()
-endfunction()
-
-# dmpc_warnings(<target>): the project's warning flags, for its own code only.
-function(dmpc_warnings target)
-  if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
-    target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic)
   endif()
 endfunction()
 

@@ -13,9 +13,6 @@ if(TARGET dmpc::robots)
   target_compile_definitions(multirobot PRIVATE
     DMPC_MULTIROBOT_GP="${CMAKE_CURRENT_SOURCE_DIR}/plots/multirobot.gp"
     DMPC_GNUPLOT="$<$<BOOL:${GNUPLOT}>:${GNUPLOT}>")
-  if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
-    target_compile_options(multirobot PRIVATE -Wall -Wextra -Wpedantic)
-  endif()
   # The figures of docs/multirobot.md (writes into docs/figures/multirobot/).
   add_custom_target(figures_multirobot
     COMMAND multirobot --out ${PROJECT_SOURCE_DIR}/docs/figures/multirobot
@@ -37,9 +34,6 @@ if(TARGET dmpc::plants)
   find_package(nlohmann_json 3 REQUIRED)
   add_executable(four_tank four_tank.cpp)
   target_link_libraries(four_tank PRIVATE dmpc::plants CLI11::CLI11 nlohmann_json::nlohmann_json)
-  if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
-    target_compile_options(four_tank PRIVATE -Wall -Wextra -Wpedantic)
-  endif()
   # Figures 6-9 (docs/four_tank.md) into ${CMAKE_BINARY_DIR}/four_tank/<run>/: the paper's
   # tuning under both pairings and the certified tuning. Nothing is written into the source
   # tree; docs/figures/four_tank/ holds copies made by hand (command in docs/four_tank.md).

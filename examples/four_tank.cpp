@@ -11,7 +11,7 @@
 // Exit status: 0 success, 1 bad command line, 3 a closed-loop run failed (integration error or
 // an exception from a controller) or the output could not be written.
 #include <dmpc/dmpc.hpp>
-#include <dmpc/plants/four_tank.hpp>
+#include <dmpc/plants/four_tank.hpp>  // the plant and its closed-loop driver
 
 #include <CLI/CLI.hpp>
 #include <nlohmann/json.hpp>
@@ -31,7 +31,7 @@
 
 namespace {
 
-namespace pl = dmpc::plants;
+namespace pl = dmpc::plants::four_tank;
 using Vec = dmpc::Vector<double>;
 using Mat = dmpc::Matrix<double>;
 using json = nlohmann::ordered_json;  // summary.json keeps the order written
@@ -60,29 +60,19 @@ pl::Pairing parse_pairing(const std::string& s) {
   return s == "qb-to-1" ? pl::Pairing::QbToSubsystem1 : pl::Pairing::QaToSubsystem1;
 }
 
-// Bounds in the controllers' units: u = q - q0 of the pump each subsystem owns, so the pump
-// range q_min <= q <= q_max becomes q_min - q0 <= u <= q_max - q0 (conventions sections 5, 6).
-std::vector<dmpc::Bounds<double>> pump_bounds(const pl::OperatingPoint& op,
-                                              const pl::FourTankLimits& lim, pl::Pairing pairing) {
-  std::vector<dmpc::Bounds<double>> b(2);
-  const pl::Flows qmax = lim.q_max();
-  for (int i = 0; i < 2; ++i) {
-    const int pump = pl::owned_pump(i, pairing);
-    b[static_cast<size_t>(i)].u_min = Vec::Constant(1, lim.q_min - op.q(pump));
-    b[static_cast<size_t>(i)].u_max = Vec::Constant(1, qmax(pump) - op.q(pump));
-  }
-  return b;
-}
-
-dmpc::Tuning<double> make_tuning(const dmpc::CoupledModel<double>& model, const Settings& s,
-                                 const pl::OperatingPoint& op, const pl::FourTankLimits& lim) {
-  auto t = dmpc::Tuning<double>::uniform(model, dmpc::Horizon::make(s.np, s.nu), s.q, s.r, s.beta);
+pl::TuningOptions tuning_options(const Settings& s, const pl::FourTankLimits& lim) {
+  pl::TuningOptions t;
+  t.pairing = parse_pairing(s.pairing);
+  t.np = s.np;
+  t.nu = s.nu;
+  t.q = s.q;
+  t.r = s.r;
+  t.beta = s.beta;
   t.terminal_cost = s.terminal_cost == "riccati" ? dmpc::TerminalCost::Riccati : dmpc::TerminalCost::None;
-  if (s.constraints != "none") {
-    t.bounds = pump_bounds(op, lim, parse_pairing(s.pairing));
-    t.constraint_handling = s.constraints == "saturate" ? dmpc::ConstraintHandling::Saturate
-                                                        : dmpc::ConstraintHandling::Exact;
-  }
+  t.pump_limits = s.constraints != "none";
+  t.constraint_handling = s.constraints == "saturate" ? dmpc::ConstraintHandling::Saturate
+                                                      : dmpc::ConstraintHandling::Exact;
+  t.limits = lim;
   return t;
 }
 
@@ -90,93 +80,26 @@ const dmpc::StepStatus kStatuses[] = {dmpc::StepStatus::Unconstrained, dmpc::Ste
                                       dmpc::StepStatus::SoftViolated,  dmpc::StepStatus::Saturated,
                                       dmpc::StepStatus::IterationLimit, dmpc::StepStatus::Infeasible};
 
-// One closed-loop sample as logged to the CSV.
-struct Row {
-  double t_s;
-  pl::Levels h;    // levels at t_s [m]
-  pl::Flows q;     // flows applied over (t_s, t_s + Ts] [m^3/h]
-  Eigen::Vector2d r;   // set-point at t_s [m]
-  pl::Flows dq;    // move q(k) - q(k-1) [m^3/h]
-  double solve_us; // NaN for the last row (no step)
-  long numbers_sent;
-};
-
-struct RunResult {
-  std::vector<Row> rows;
-  std::vector<double> solve_us;
-  long status_counts[6] = {0, 0, 0, 0, 0, 0};
-  double max_bound_violation = 0;  // [m^3/h]
-  long flow_violation_steps = 0, level_violation_steps = 0;
-  bool completed = true;
-  std::string error;
-};
-
-// The reference the controller sees at sample k (conventions section 6): column l is
-// r(k+l+1). Without preview every column is r(k+1), the set-point of the coming sample.
-void fill_reference(Mat& ref, long k, bool preview, const pl::OperatingPoint& op) {
-  for (Eigen::Index l = 0; l < ref.cols(); ++l) {
-    const double t = kTs * static_cast<double>(k + 1 + (preview ? l : 0));
-    const Eigen::Vector2d r = pl::setpoint(t);
-    ref(0, l) = r(0) - op.h(0);  // y1 = x1 = h1 - h1^0
-    ref(1, l) = r(1) - op.h(1);  // y2 = x2 = h2 - h2^0
-  }
-}
-
-RunResult run_closed_loop(dmpc::Controller<double>& c, const pl::FourTankParameters& p,
-                          const pl::FourTankLimits& lim, pl::Pairing pairing, long samples,
-                          bool preview, const std::string& label) {
-  RunResult res;
-  const pl::OperatingPoint op = pl::operating_point(p);
-  pl::SimulatorSettings ss;
-  ss.limits = lim;
-  pl::FourTankSimulator plant(p, op.h, ss);
-  // At rest at the operating point: x(-1) = 0, u(-1) = 0 (q = q0).
-  c.reset(Vec::Zero(4), Vec::Zero(2));
-  const Eigen::Index np = c.tuning().horizon.prediction;
-  Mat ref(2, np);
-  Vec x(4), u(2);
-  pl::Flows q_prev = op.q;
-  const pl::Flows qmax = lim.q_max();
-  res.rows.reserve(static_cast<size_t>(samples) + 1);
-  res.solve_us.reserve(static_cast<size_t>(samples));
+// The shared four-tank closed loop (plants/four_tank), with a progress line on stderr.
+pl::ClosedLoopResult run_closed_loop(dmpc::Controller<double>& c, const pl::FourTankParameters& p,
+                                     const pl::FourTankLimits& lim, pl::Pairing pairing,
+                                     long samples, bool preview, const std::string& label) {
+  pl::ClosedLoopOptions o;
+  o.parameters = p;
+  o.simulator.limits = lim;
+  o.pairing = pairing;
+  o.Ts_seconds = kTs;
+  o.samples = samples;
+  o.preview = preview;
   const long progress_every = std::max(1L, samples / 20);
-  long k = 0;
-  try {
-    for (; k < samples; ++k) {
-      const double t = kTs * static_cast<double>(k);
-      const pl::Levels h = plant.levels();
-      x = pl::states_to_subsystem_order(h - op.h);
-      fill_reference(ref, k, preview, op);
-      const auto t0 = std::chrono::steady_clock::now();
-      c.step(x, ref, u);
-      const auto t1 = std::chrono::steady_clock::now();
-      const double us = std::chrono::duration<double, std::micro>(t1 - t0).count();
-      for (const auto& rep : c.last_reports()) ++res.status_counts[static_cast<int>(rep.status)];
-      long sent = 0;
-      for (const auto& m : c.last_messages()) sent += static_cast<long>(m.numbers());
-      const pl::Flows q = op.q + pl::inputs_to_plant_order(Eigen::Vector2d(u(0), u(1)), pairing);
-      for (int j = 0; j < 2; ++j)
-        res.max_bound_violation = std::max({res.max_bound_violation, lim.q_min - q(j), q(j) - qmax(j)});
-      res.rows.push_back(Row{t, h, q, pl::setpoint(t), q - q_prev, us, sent});
-      res.solve_us.push_back(us);
-      q_prev = q;
-      plant.step(q, kTs);
-      if ((k + 1) % progress_every == 0 || k + 1 == samples)
-        std::cerr << "\r  " << std::left << std::setw(7) << label << std::right << " t = "
-                  << std::setw(5) << static_cast<long>(kTs * static_cast<double>(k + 1)) << " / "
-                  << static_cast<long>(kTs * static_cast<double>(samples)) << " s" << std::flush;
-    }
-    std::cerr << "\n";
-  } catch (const std::exception& e) {
-    std::cerr << "\n";
-    res.completed = false;
-    res.error = "at sample " + std::to_string(k) + ": " + e.what();
-  }
-  const double t_end = kTs * static_cast<double>(k);
-  res.rows.push_back(Row{t_end, plant.levels(), q_prev, pl::setpoint(t_end), pl::Flows::Zero(),
-                         std::numeric_limits<double>::quiet_NaN(), 0});
-  res.flow_violation_steps = plant.flow_violation_steps();
-  res.level_violation_steps = plant.level_violation_steps();
+  o.on_sample = [&](const pl::ClosedLoopSample& s, const dmpc::Controller<double>&) {
+    if ((s.k + 1) % progress_every == 0 || s.k + 1 == samples)
+      std::cerr << "\r  " << std::left << std::setw(7) << label << std::right << " t = "
+                << std::setw(5) << static_cast<long>(kTs * static_cast<double>(s.k + 1)) << " / "
+                << static_cast<long>(kTs * static_cast<double>(samples)) << " s" << std::flush;
+  };
+  pl::ClosedLoopResult res = pl::run_closed_loop(c, o);
+  std::cerr << "\n";
   return res;
 }
 
@@ -191,15 +114,15 @@ json levels_json(const pl::Levels& h) { return json::array({h(0), h(1), h(2), h(
 
 json json_number(double v) { return std::isfinite(v) ? json(v) : json(nullptr); }
 
-void write_csv(const std::string& path, const RunResult& res) {
+void write_csv(const std::string& path, const pl::ClosedLoopResult& res) {
   std::ofstream f(path, std::ios::binary);
   f << "t_s,h1_m,h2_m,h3_m,h4_m,qa_m3h,qb_m3h,r1_m,r2_m,dqa_m3h,dqb_m3h,solve_time_us,numbers_sent\n";
   f << std::setprecision(10);
-  for (const Row& w : res.rows) {
-    f << w.t_s << ',' << w.h(0) << ',' << w.h(1) << ',' << w.h(2) << ',' << w.h(3) << ','
-      << w.q(0) << ',' << w.q(1) << ',' << w.r(0) << ',' << w.r(1) << ',' << w.dq(0) << ','
-      << w.dq(1) << ',';
-    if (std::isfinite(w.solve_us)) f << w.solve_us;  // empty on the last row: no step there
+  for (const pl::ClosedLoopSample& w : res.samples) {
+    f << w.t_seconds << ',' << w.h_m(0) << ',' << w.h_m(1) << ',' << w.h_m(2) << ',' << w.h_m(3)
+      << ',' << w.q_m3_per_h(0) << ',' << w.q_m3_per_h(1) << ',' << w.r_m(0) << ',' << w.r_m(1)
+      << ',' << w.dq_m3_per_h(0) << ',' << w.dq_m3_per_h(1) << ',';
+    if (std::isfinite(w.step_us)) f << w.step_us;  // empty on the last row: no step there
     f << ',' << w.numbers_sent << '\n';
   }
   f.close();
@@ -207,39 +130,36 @@ void write_csv(const std::string& path, const RunResult& res) {
 }
 
 // Performance of a run against the set-points at the sampling instants k = 1..K (the initial
-// state k = 0 is the operating point and excluded). Each sample weighs Ts = 5 s.
-void add_performance(json& j, const RunResult& res) {
-  double iae = 0, ise = 0;
-  for (size_t k = 1; k < res.rows.size(); ++k) {
-    const Row& w = res.rows[k];
-    const double e1 = w.h(0) - w.r(0), e2 = w.h(1) - w.r(1);
-    iae += (std::abs(e1) + std::abs(e2)) * kTs;
-    ise += (e1 * e1 + e2 * e2) * kTs;
-  }
-  j["iae"] = json_number(iae);
-  j["ise"] = json_number(ise);
+// state k = 0 is the operating point and excluded; the driver computes IAE and ISE so). Each
+// sample weighs Ts = 5 s.
+void add_performance(json& j, const pl::ClosedLoopResult& res) {
+  std::vector<double> step_us;  // the K steps (the last record has none)
+  for (const auto& w : res.samples)
+    if (std::isfinite(w.step_us)) step_us.push_back(w.step_us);
+  j["iae"] = json_number(res.iae);
+  j["ise"] = json_number(res.ise);
   j["max_bound_violation"] = res.max_bound_violation;
   j["flow_violation_steps"] = res.flow_violation_steps;
   j["level_limit_violation_steps"] = res.level_violation_steps;
-  j["solve_time_us"] = {{"median", json_number(percentile(res.solve_us, 0.5))},
-                        {"p99", json_number(percentile(res.solve_us, 0.99))},
-                        {"max", json_number(percentile(res.solve_us, 1.0))}};
-  j["final_levels"] = levels_json(res.rows.back().h);
-  j["final_time_s"] = res.rows.back().t_s;
+  j["solve_time_us"] = {{"median", json_number(percentile(step_us, 0.5))},
+                        {"p99", json_number(percentile(step_us, 0.99))},
+                        {"max", json_number(percentile(step_us, 1.0))}};
+  j["final_levels"] = levels_json(res.samples.back().h_m);
+  j["final_time_s"] = res.samples.back().t_seconds;
   // Error h - r at the end of each set-point phase that the run reaches (the set-point at a
   // boundary is still the one of the phase that ends there).
   json phases = json::array();
   for (double t_end : {1000.0, 3000.0, 6000.0}) {
     const auto k = static_cast<size_t>(std::llround(t_end / kTs));
-    if (k >= res.rows.size()) break;
-    const Row& w = res.rows[k];
-    phases.push_back({{"t_s", w.t_s},
-                      {"e1_m", w.h(0) - w.r(0)},
-                      {"e2_m", w.h(1) - w.r(1)}});
+    if (k >= res.samples.size()) break;
+    const pl::ClosedLoopSample& w = res.samples[k];
+    phases.push_back({{"t_s", w.t_seconds},
+                      {"e1_m", w.h_m(0) - w.r_m(0)},
+                      {"e2_m", w.h_m(1) - w.r_m(1)}});
   }
   j["phase_end_errors"] = std::move(phases);
   json counts = json::object();
-  for (auto s : kStatuses) counts[dmpc::to_string(s)] = res.status_counts[static_cast<int>(s)];
+  for (auto s : kStatuses) counts[dmpc::to_string(s)] = res.status_count(s);
   j["status_counts"] = std::move(counts);
   j["completed"] = res.completed;
   if (!res.completed) j["error"] = res.error;
@@ -354,7 +274,7 @@ int main(int argc, char** argv) {
     const pl::OperatingPoint op = pl::operating_point(params);
     // Every controller uses the same two-subsystem model (eqs. 33-34); CMPC merges it.
     const auto model = pl::subsystem_model_zoh(params, pairing, kTs);
-    const auto tuning = make_tuning(model, s, op, limits);
+    const auto tuning = pl::make_tuning(model, tuning_options(s, limits), params);
     summary["scenario"] = scenario_json(s, op, limits, samples);
     json controllers = json::object();
     for (const auto& name : names) {
@@ -373,7 +293,7 @@ int main(int argc, char** argv) {
                 << (report.stable ? "  stable  " : "  UNSTABLE") << std::defaultfloat;
       if (!s.stability_only) {
         std::cout << std::endl;
-        const RunResult res = run_closed_loop(*c, params, limits, pairing, samples, s.preview, name);
+        const pl::ClosedLoopResult res = run_closed_loop(*c, params, limits, pairing, samples, s.preview, name);
         write_csv((std::filesystem::path(s.out) / (name + ".csv")).string(), res);
         add_performance(j, res);
         if (!res.completed) {

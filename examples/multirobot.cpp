@@ -23,6 +23,7 @@
 #include <fstream>
 #include <iomanip>
 #include <iostream>
+#include <random>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -36,7 +37,8 @@
 
 namespace fs = std::filesystem;
 using json = nlohmann::json;
-using namespace dmpc::robots;
+using namespace dmpc::plants::robots;
+using dmpc::Scheme;
 using dmpc::Index;
 
 namespace {
@@ -135,11 +137,66 @@ void write_trajectories(const fs::path& file, const RunResult& r, double Ts, dou
 // Wall times are noisy on a shared machine (preemption adds tens of microseconds to a solve of
 // a few). The closed loop is deterministic, so it is run `repeats` times and each solve keeps the
 // minimum of its times; everything else is identical between the repeats.
-RunResult simulate_timed(const Scenario& s, const ControllerSettings& c, Variant v,
+RunResult simulate_timed(const Scenario& s, const ControllerSettings& c, Scheme v,
                          const RadioSettings& radio, int repeats) {
   RunResult r = simulate(s, c, v, radio);
   for (int k = 1; k < repeats; ++k) r.solve_time = r.solve_time.cwiseMin(simulate(s, c, v, radio).solve_time);
   return r;
+}
+
+// --local-minima N: the local problem is not convex, so the warm-started FGM may stop in a
+// local minimum that is worse than another one. After each solve of one closed loop, the same
+// problem is solved again from N starts drawn uniformly in its box; a solve counts as "in a
+// worse local minimum" when a converged restart is lower by more than 1e-6 max(1, |f|). The
+// closed loop itself is not changed. The draws are std::mt19937_64 bits, so the same everywhere.
+struct LocalMinima {
+  Index solves = 0;        // solves that ended above a lower local minimum
+  double largest_gap = 0;  // f(warm-started solve) - f(best restart), the largest
+  double largest_gap_relative = 0;
+  Index sample = -1, robot = -1;  // where the largest gap was
+};
+
+LocalMinima check_local_minima(const Scenario& s, const ControllerSettings& c, Scheme v,
+                               const RadioSettings& radio, int starts, std::uint64_t seed) {
+  LocalMinima out;
+  std::mt19937_64 rng(seed);
+  auto uniform01 = [&rng]() { return static_cast<double>(rng() >> 11) * 0x1.0p-53; };
+  ProjectedFgm fgm;
+  Eigen::VectorXd lower, upper, z;
+  simulate(s, c, v, radio, [&](Index k, Index i, LocalController& ctl, const SolveInfo& info) {
+    TrackingCost& f = ctl.cost();
+    const Index n = f.size();
+    if (fgm.size() != n) fgm.setup(n, c.fgm);
+    lower.resize(n);
+    upper.resize(n);
+    z.resize(n);
+    f.bounds(s.v_max, lower, upper);
+    double best = info.objective;
+    for (int t = 0; t < starts; ++t) {
+      for (Index j = 0; j < n; ++j) z[j] = lower[j] + (upper[j] - lower[j]) * uniform01();
+      const FgmResult r = fgm.solve(f, lower, upper, z);
+      if (r.status == FgmStatus::Converged) best = std::min(best, r.objective);
+    }
+    const double gap = info.objective - best;
+    if (gap > 1e-6 * std::max(1.0, std::abs(info.objective))) {
+      ++out.solves;
+      if (gap > out.largest_gap) {
+        out.largest_gap = gap;
+        out.largest_gap_relative = gap / info.objective;
+        out.sample = k;
+        out.robot = i;
+      }
+    }
+  });
+  return out;
+}
+
+json to_json(const LocalMinima& m) {
+  return {{"solves_in_worse_minimum", m.solves},
+          {"largest_gap", m.largest_gap},
+          {"largest_gap_relative", m.largest_gap_relative},
+          {"largest_gap_sample", m.sample},
+          {"largest_gap_robot", m.robot + 1}};
 }
 
 void progress(const std::string& what, int done, int total) {
@@ -160,7 +217,7 @@ std::string shell_quote(const std::string& s) {
 int main(int argc, char** argv) {
   std::string out = "multirobot-out", controllers = "dmpc,cpdmpc", gnuplot = DMPC_GNUPLOT,
               script = DMPC_MULTIROBOT_GP;
-  int runs = 50, horizon_min = 2, horizon_max = 20, repeats = 3;
+  int runs = 50, horizon_min = 2, horizon_max = 20, repeats = 3, local_minima = 0;
   std::uint64_t seed = 1;
   Index bits = 64;
   double beta = 1.0;
@@ -184,17 +241,25 @@ int main(int argc, char** argv) {
   app.add_option("--bits-per-number", bits, "Bits per transmitted number")->check(CLI::PositiveNumber)->capture_default_str();
   app.add_option("--beta", beta, "CP-DMPC planning-set ratio beta (eq. 13)")->capture_default_str();
   app.add_flag("--beta-once", beta_once, "CP-DMPC sends beta only in its first message");
+  app.add_option("--local-minima", local_minima,
+                 "Re-solve every local problem of the default scenario and the Monte-Carlo runs "
+                 "from this many random starts and report the solves that ended in a worse local "
+                 "minimum (0: off)")
+      ->check(CLI::Range(0, 100000))->capture_default_str();
   app.add_flag("--no-plots", no_plots, "Do not run gnuplot");
   app.add_option("--gnuplot", gnuplot, "gnuplot executable")->capture_default_str();
   app.add_option("--script", script, "gnuplot script (examples/plots/multirobot.gp)")->capture_default_str();
   CLI11_PARSE(app, argc, argv);
 
-  std::vector<Variant> variants;
+  std::vector<Scheme> variants;
   try {
     std::stringstream ss(controllers);
     std::string item;
     while (std::getline(ss, item, ','))
-      if (!item.empty()) variants.push_back(parse_variant(item));
+      if (!item.empty()) {
+        variants.push_back(dmpc::parse_scheme(item, "controllers"));
+        validate_scheme(variants.back(), "controllers");
+      }
     if (variants.empty()) throw dmpc::InvalidArgument("controllers", "is empty");
     if (horizon_min > horizon_max)
       throw dmpc::InvalidArgument("horizon-min", "exceeds --horizon-max");
@@ -269,11 +334,11 @@ int main(int argc, char** argv) {
                   {"per_solve", "minimum over the repeats"}};
   js["horizon_sweep"] = {{"Np_equals_Nu_from", horizon_min}, {"to", horizon_max}, {"scenario", "default"}};
   js["controllers"] = json::array();
-  for (Variant v : variants) js["controllers"].push_back(to_string(v));
+  for (Scheme v : variants) js["controllers"].push_back(to_string(v));
 
   try {
     // 1. Default scenario (Figures 10 and 11).
-    for (Variant v : variants) {
+    for (Scheme v : variants) {
       progress(std::string("default scenario ") + to_string(v), 0, 1);
       const RunResult r = simulate_timed(scenario, settings, v, radio, repeats);
       write_trajectories(dir / (std::string("trajectories_") + to_string(v) + ".csv"), r, scenario.Ts,
@@ -294,11 +359,14 @@ int main(int argc, char** argv) {
         snaps.push_back(s);
       }
       d["snapshots"] = snaps;
+      if (local_minima > 0)
+        d["local_minima"] = to_json(check_local_minima(scenario, settings, v, radio, local_minima, seed));
       summary["default_scenario"][to_string(v)] = d;
     }
 
     // 2. Monte-Carlo study (Figure 12).
     std::vector<std::vector<RunNumbers>> mc(variants.size());
+    std::vector<std::vector<LocalMinima>> minima(variants.size());
     json perturbed_runs = json::array();
     for (int run = 0; run < runs; ++run) {
       progress("monte carlo run", run, runs);
@@ -309,7 +377,12 @@ int main(int argc, char** argv) {
                  {"robot_start_m", json::array()}};
       for (const auto& p : s.robot_start) pr["robot_start_m"].push_back({p.x(), p.y()});
       perturbed_runs.push_back(pr);
-      for (size_t c = 0; c < variants.size(); ++c) mc[c].push_back(numbers(simulate_timed(s, settings, variants[c], radio, repeats)));
+      for (size_t c = 0; c < variants.size(); ++c) {
+        mc[c].push_back(numbers(simulate_timed(s, settings, variants[c], radio, repeats)));
+        if (local_minima > 0)
+          minima[c].push_back(check_local_minima(s, settings, variants[c], radio, local_minima,
+                                                 seed * 0x9E3779B97F4A7C15ULL + static_cast<std::uint64_t>(run) + 1));
+      }
     }
     progress("monte carlo run", runs, runs);
     summary["montecarlo"]["scenarios"] = perturbed_runs;
@@ -348,10 +421,25 @@ int main(int argc, char** argv) {
       m["min_pair_distance_m"] = to_json(stats(D));
       m["runs_with_collision"] = collided;
       m["solves_not_converged"] = not_converged;
+      if (local_minima > 0) {
+        json lm = {{"starts_per_solve", local_minima}, {"runs", json::array()}};
+        Index affected = 0, solves = 0;
+        for (int run = 0; run < runs; ++run) {
+          const LocalMinima& x = minima[c][static_cast<size_t>(run)];
+          json e = to_json(x);
+          e["run"] = run;
+          lm["runs"].push_back(e);
+          affected += x.solves > 0;
+          solves += x.solves;
+        }
+        lm["runs_with_a_worse_minimum"] = affected;
+        lm["solves_in_worse_minimum"] = solves;
+        m["local_minima"] = lm;
+      }
     }
     if (variants.size() == 2 && variants[0] != variants[1]) {
       // Paired comparison, run by run: how often is CP-DMPC lower than DMPC?
-      const size_t d = variants[0] == Variant::Dmpc ? 0 : 1, c = 1 - d;
+      const size_t d = variants[0] == Scheme::Distributed ? 0 : 1, c = 1 - d;
       Index j_lower = 0, e_lower = 0, t_lower = 0, ev_lower = 0;
       for (int run = 0; run < runs; ++run) {
         const auto& a = mc[d][static_cast<size_t>(run)];
@@ -424,7 +512,7 @@ int main(int argc, char** argv) {
     plots = "skipped (script not found)";
   } else {
     std::string ctrls;
-    for (Variant v : variants) ctrls += std::string(ctrls.empty() ? "" : " ") + to_string(v);
+    for (Scheme v : variants) ctrls += std::string(ctrls.empty() ? "" : " ") + to_string(v);
     std::ostringstream vars;
     vars << "outdir='" << dir.string() << "'; N=" << scenario.robots() << "; Rs=" << settings.standoff_radius
          << "; T=" << scenario.steps << "; ctrls='" << ctrls << "'";

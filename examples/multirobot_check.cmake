@@ -2,7 +2,7 @@
 # exists, parses, and holds the sections the figures need.
 #   cmake -DEXE=... -DOUT=... -P multirobot_check.cmake
 file(REMOVE_RECURSE ${OUT})
-execute_process(COMMAND ${EXE} --out ${OUT} --runs 3 --horizon-min 2 --horizon-max 5
+execute_process(COMMAND ${EXE} --out ${OUT} --runs 3 --horizon-min 2 --horizon-max 5 --local-minima 5
                 RESULT_VARIABLE rc)
 if(NOT rc EQUAL 0)
   message(FATAL_ERROR "multirobot exited with ${rc}")
@@ -26,6 +26,10 @@ foreach(c dmpc cpdmpc)
   string(JSON n ERROR_VARIABLE err LENGTH "${text}" horizon_sweep ${c})
   if(err OR NOT n EQUAL 4)
     message(FATAL_ERROR "summary.json: horizon_sweep.${c} missing or not 4 long (${err})")
+  endif()
+  string(JSON n ERROR_VARIABLE err LENGTH "${text}" montecarlo ${c} local_minima runs)
+  if(err OR NOT n EQUAL 3)
+    message(FATAL_ERROR "summary.json: montecarlo.${c}.local_minima.runs missing or not 3 long (${err})")
   endif()
   string(JSON e ERROR_VARIABLE err GET "${text}" default_scenario ${c} energy_mJ)
   if(err)

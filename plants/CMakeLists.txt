@@ -1,15 +1,5 @@
-# Plant modules on top of the core: the four-tank plant (paper section 5.1), simulated with
-# SUNDIALS CVODE. SUNDIALS stays a private dependency: no public header includes it.
-find_package(SUNDIALS 6 REQUIRED)
-
-# A static dmpc_plants carries $<LINK_ONLY:SUNDIALS::cvode_shared> in its interface, so
-# consumers of the installed package need SUNDIALS found too, hence the find_dependency.
-dmpc_add_component(dmpc_plants EXPORT_NAME plants SOURCES src/four_tank.cpp
-  INCLUDE_DIR ${CMAKE_CURRENT_SOURCE_DIR}/include
-  PUBLIC_LIBS dmpc::dmpc PRIVATE_LIBS SUNDIALS::cvode_shared
-  DEPENDENCY "find_dependency(SUNDIALS 6)")
-
-if(DMPC_BUILD_TESTS)
-  dmpc_add_test(test_four_tank SOURCES tests/test_four_tank.cpp LIBS dmpc::plants)
-endif()
+# Plant modules on top of the core, one directory each with include/, src/ and tests/:
+#   four_tank/  dmpc::plants (namespace dmpc::plants::four_tank), paper section 5.1, needs CVODE
+#   robots/     dmpc::robots (namespace dmpc::plants::robots), paper section 5.2
+add_subdirectory(four_tank)
 add_subdirectory(robots)

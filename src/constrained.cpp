@@ -232,11 +232,14 @@ bool ConstrainedSolver<Scalar>::decision_box(const Eigen::Ref<const Vector<Scala
 template <typename Scalar>
 bool ConstrainedSolver<Scalar>::saturate_first_move(Eigen::Ref<Vector<Scalar>> theta,
                                                     const Eigen::Ref<const Vector<Scalar>>& u_prev) const {
+  // The move is changed only where a bound is active: recomputing du as (u_prev + du) - u_prev
+  // would round it, and report a clip, even when nothing was clipped.
   bool clipped = false;
   for (Index c = 0; c < d_.nu; ++c) {
     Scalar du = std::min(std::max(theta(c), du_lo_(c)), du_hi_(c));
-    const Scalar u = std::min(std::max(u_prev(c) + du, u_lo_(c)), u_hi_(c));  // input limits win
-    du = u - u_prev(c);
+    const Scalar u = u_prev(c) + du;
+    if (u < u_lo_(c)) du = u_lo_(c) - u_prev(c);  // input limits win
+    else if (u > u_hi_(c)) du = u_hi_(c) - u_prev(c);
     if (du != theta(c)) clipped = true;
     theta(c) = du;
   }
@@ -311,10 +314,12 @@ StepReport<Scalar> ConstrainedSolver<Scalar>::solve(Eigen::Ref<Vector<Scalar>> t
   const Index nu = d_.nu, Nu = d_.Nu;
   const Scalar inf = std::numeric_limits<Scalar>::infinity();
   theta_unc_ = theta;
-  auto fallback = [&](StepStatus status) {  // a defined answer: the unconstrained move, clipped
+  // A defined answer: the unconstrained decision with its first move clipped. What is applied
+  // and what is broadcast stay one plan (see the Saturate case): DMPC keeps the unconstrained
+  // tail du_i(k+1..k+Nu-1|k), CP-DMPC broadcasts the clipped d_i = du_i(k|k).
+  auto fallback = [&](StepStatus status) {
     theta = theta_unc_;
     saturate_first_move(theta, u_prev);
-    if (!d_.planning_set) theta.tail(theta.size() - nu).setZero();
     rep.status = status;
     return rep;
   };
@@ -343,8 +348,17 @@ StepReport<Scalar> ConstrainedSolver<Scalar>::solve(Eigen::Ref<Vector<Scalar>> t
       rep.status = StepStatus::Unconstrained;
       return rep;
     case ConstraintPath::Saturate:
+      // Only the applied move is clipped; theta is both the applied move (its first n_ui rows)
+      // and the broadcast, so the broadcast must be the plan of the move actually applied,
+      // else the peers predict an input that the plant never gets (conventions section 3).
+      // DMPC: the plan is theta itself, so the message is the clipped du_i(k|k) followed by
+      // the unconstrained optimum's tail du_i(k+1..k+Nu-1|k), unchanged.
+      // CP-DMPC: the plan is du_i(k+l|k) = beta_i^l d_i with d_i = du_i(k|k) (eqs. 13, 14e), so
+      // the broadcast d_i is the clipped first move itself, and the plan a receiver rebuilds
+      // from it, beta_j^l d_j (eq. 13; used shifted one sample in eqs. 15-17), is the plan whose
+      // first move was applied. (The unclipped d_i would keep the optimal tail but announce a
+      // first move that never happened; a planning-set plan cannot carry both.)
       rep.status = saturate_first_move(theta, u_prev) ? StepStatus::Saturated : StepStatus::Unconstrained;
-      if (!d_.planning_set && rep.status == StepStatus::Saturated) theta.tail(theta.size() - nu).setZero();
       return rep;
     case ConstraintPath::Clamp: {
       // n_ui = 1: the cost is a convex parabola in d, so its minimiser over an interval is the

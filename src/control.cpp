@@ -7,6 +7,7 @@
 #include <Eigen/Eigenvalues>
 
 #include <algorithm>
+#include <cstdint>
 #include <exception>
 #include <limits>
 #include <thread>
@@ -219,7 +220,9 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   c.id_ = id;
   c.scheme_ = scheme;
   c.horizon_ = tuning.horizon;
-  c.C_ = model.subsystem(id).C;
+  const Matrix<Scalar>& Cm = model.subsystem(id).C;
+  c.nx_ = Cm.cols();
+  c.ny_ = Cm.rows();
   c.aug_ = augment(model, id);
   c.nu_ = model.inputs(id);
   c.neighbours_ = model.graph().in(id);
@@ -286,9 +289,9 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   cd.handling = tuning.constraint_handling;
   cd.max_iterations = tuning.max_solver_iterations;
   cd.tolerance = tuning.solver_tolerance;
-  c.constraints_.setup(cd, detail::indexed("bounds", id));
-  c.constrained_ = c.constraints_.active();
-  const bool free_output = c.constraints_.needs_free_output();
+  c.constraints_->setup(cd, detail::indexed("bounds", id));
+  c.constrained_ = c.constraints_->active();
+  const bool free_output = c.constraints_->needs_free_output();
   if (free_output) c.free_state_ = Sz.topRows(Np * ny);
 
   // Interaction prediction (eqs. 15-17, conventions section 3): a message of peer j that is
@@ -314,33 +317,45 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
     link.held.payload.setZero(link.message_size);
   }
 
-  // Fuse the law into one matrix over [Y^d; x; fresh messages] (one product online).
-  {
-    const Index nref = c.k_ref_.cols(), nx_aug = c.k_state_.cols();
-    Index cols = nref + nx_aug;
-    for (auto& link : c.links_) {
-      link.offset = cols;
-      cols += link.message_size;
-    }
-    c.state_offset_ = nref;
-    c.fused_.resize(c.k_ref_.rows(), cols);
-    c.fused_.leftCols(nref) = c.k_ref_;
-    c.fused_.middleCols(nref, nx_aug) = -c.k_state_;
-    if (free_output) {
-      c.free_fused_.setZero(Np * ny, cols - nref);
-      c.free_fused_.leftCols(nx_aug) = c.free_state_;
-    }
-    for (auto& link : c.links_) {
-      c.fused_.middleCols(link.offset, link.message_size) = -link.gain_by_age[0];
-      if (free_output)
-        c.free_fused_.middleCols(link.offset - nref, link.message_size) = link.free_by_age[0];
-    }
-    c.input_.setZero(cols);
+  // Fuse the law into one matrix over [Y^d; x_aug; fresh messages] (one product online), and
+  // lay out everything the online step touches in one block.
+  const Index nref = c.k_ref_.cols(), nx_aug = c.k_state_.cols();
+  Index cols = nref + nx_aug;
+  for (auto& link : c.links_) {
+    link.offset = cols;
+    cols += link.message_size;
   }
+  c.state_offset_ = nref;
+  c.cols_ = cols;
+  c.theta_rows_ = c.k_ref_.rows();
+  // Each part starts aligned as Eigen's own heap blocks do, packed, so that a step touches
+  // few cache lines.
+  auto& L = c.layout_;
+  auto after = [](Index start, Index n) { return detail::online_round_up<Scalar>(start + n); };
+  L.input = 0;
+  L.fused = after(L.input, cols);
+  L.theta = after(L.fused, c.theta_rows_ * cols);
+  L.x_prev = after(L.theta, c.theta_rows_);
+  L.C = after(L.x_prev, c.nx_);
+  L.u = after(L.C, c.ny_ * c.nx_);
+  L.last = after(L.u, c.nu_);
+  L.size = after(L.last, std::max(c.nu_, c.message_size_));
+  c.online_ = detail::OnlineStorage<Scalar>(L.size);
+  Eigen::Map<RowMajorMatrix> fused(c.online_.data() + L.fused, c.theta_rows_, cols);
+  fused.leftCols(nref) = c.k_ref_;
+  fused.middleCols(nref, nx_aug) = -c.k_state_;
+  if (free_output) {
+    c.free_fused_.setZero(Np * ny, cols - nref);
+    c.free_fused_.leftCols(nx_aug) = c.free_state_;
+  }
+  for (auto& link : c.links_) {
+    fused.middleCols(link.offset, link.message_size) = -link.gain_by_age[0];
+    if (free_output)
+      c.free_fused_.middleCols(link.offset - nref, link.message_size) = link.free_by_age[0];
+  }
+  Eigen::Map<Matrix<Scalar>>(c.online_.data() + L.C, c.ny_, c.nx_) = Cm;
 
   // Preallocate the online workspace.
-  c.x_prev_.setZero(c.states());
-  c.theta_.setZero(c.k_ref_.rows());
   c.y_free_.setZero(free_output ? Np * ny : 0);
   c.out_.du.setZero(c.nu_);
   c.out_.u.setZero(c.nu_);
@@ -378,7 +393,9 @@ void LocalController<Scalar>::reset(const Vector<Scalar>& x_prev, const Vector<S
   detail::require_size(u_prev, inputs(), 1, "u_prev");
   detail::require_finite(x_prev, "x_prev");
   detail::require_finite(u_prev, "u_prev");
-  x_prev_ = x_prev;
+  last_step();  // bring out_ up to date before the state changes
+  this->x_prev() = x_prev;
+  applied() = u_prev;
   out_.u = u_prev;
   have_prev_ = true;
   // The sample counter keeps running, so messages from before the reset are never used.
@@ -386,7 +403,7 @@ void LocalController<Scalar>::reset(const Vector<Scalar>& x_prev, const Vector<S
   for (auto& link : links_) {
     link.held.sample = -1;
     link.held.payload.setZero();
-    input_.segment(link.offset, link.message_size).setZero();
+    input().segment(link.offset, link.message_size).setZero();
   }
 }
 
@@ -423,8 +440,8 @@ template <typename Scalar>
 void LocalController<Scalar>::load_held_messages() {
   for (auto& link : links_) {
     const bool fresh = link.held.sample >= 0 && sample_ - link.held.sample == 1;
-    if (fresh) input_.segment(link.offset, link.message_size) = link.held.payload;
-    else input_.segment(link.offset, link.message_size).setZero();
+    if (fresh) input().segment(link.offset, link.message_size) = link.held.payload;
+    else input().segment(link.offset, link.message_size).setZero();
   }
 }
 
@@ -438,10 +455,16 @@ bool LocalController<Scalar>::compute(const Eigen::Ref<const Vector<Scalar>>& x,
 
 template <typename Scalar>
 bool LocalController<Scalar>::compute(const Scalar* x, const Scalar* reference, Index reference_stride) {
+  return compute_in_place(x, reference, reference_stride);
+}
+
+template <typename Scalar>
+DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_in_place(const Scalar* x, const Scalar* reference,
+                                                                  Index reference_stride) {
   // Plain loops over contiguous storage: at these sizes (a few states, one output, a few
   // dozen gains) Eigen's dynamic-size kernels cost more in dispatch than in arithmetic.
-  const Index n = states(), ny = outputs(), Np = horizon_.prediction;
-  Scalar* __restrict in = input_.data();
+  const Index n = nx_, ny = ny_, Np = horizon_.prediction;
+  Scalar* __restrict in = online_.data() + layout_.input;
   // A column-major (ny x Np) reference is Y^d (eq. 23).
   if (ny == 1) {
     for (Index c = 0; c < Np; ++c) in[c] = reference[c * reference_stride];
@@ -450,13 +473,14 @@ bool LocalController<Scalar>::compute(const Scalar* x, const Scalar* reference, 
       for (Index r = 0; r < ny; ++r) in[c * ny + r] = reference[c * reference_stride + r];
   }
   // x_aug = [x - x_prev ; C x] (eqs. 3, 5, 1b), straight into the law's input vector.
+  Scalar* const block = online_.data();
   Scalar* __restrict xa = in + state_offset_;
-  const Scalar* __restrict xp = x_prev_.data();
+  const Scalar* __restrict xp = block + layout_.x_prev;
   if (have_prev_)
     for (Index r = 0; r < n; ++r) xa[r] = x[r] - xp[r];
   else
     for (Index r = 0; r < n; ++r) xa[r] = Scalar(0);
-  const Scalar* __restrict Cm = C_.data();
+  const Scalar* __restrict Cm = block + layout_.C;
   for (Index r = 0; r < ny; ++r) {
     Scalar y = Scalar(0);
     for (Index c = 0; c < n; ++c) y += Cm[c * ny + r] * x[c];
@@ -466,40 +490,40 @@ bool LocalController<Scalar>::compute(const Scalar* x, const Scalar* reference, 
 }
 
 template <typename Scalar>
-inline bool LocalController<Scalar>::compute_from_input(bool exchange_path) {
+DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_from_input(bool exchange_path) {
   // eq. (23): theta = Kbar (Y^d - Cbar S x - Cbar T W), in one product. A controller that
   // broadcasts nothing (CMPC) needs only the applied move, unless bounds make the plan matter.
   const bool constrained = constrained_;
-  rows_ = (message_size_ > 0 || full_plan_ || constrained) ? theta_.size() : nu_;
-  auto theta = theta_.head(rows_);
-  if (rows_ == 1 && !exchange_path && !constrained) {  // CP-DMPC with n_ui = 1: one dot product
-    const Scalar d = fused_.row(0).dot(input_.transpose());
-    theta_(0) = d;
-    return std::isfinite(d);
-  }
+  rows_ = (message_size_ > 0 || full_plan_ || constrained) ? theta_rows_ : nu_;
+  Scalar* const block = online_.data();
+  const Eigen::Map<const Vector<Scalar>> in(block + layout_.input, cols_);
+  const Eigen::Map<const RowMajorMatrix> K(block + layout_.fused, theta_rows_, cols_);
+  Scalar* __restrict th = block + layout_.theta;
   if (rows_ <= 8) {  // a few rows: one contiguous dot product each beats the GEMV dispatch
-    for (Index r = 0; r < rows_; ++r) theta_(r) = fused_.row(r).dot(input_.transpose());
+    for (Index r = 0; r < rows_; ++r) th[r] = K.row(r).dot(in.transpose());
   } else {
-    theta.noalias() = fused_.topRows(rows_) * input_;
+    theta().head(rows_).noalias() = K.topRows(rows_) * in;
   }
+  auto theta_rows = theta().head(rows_);
   if (exchange_path) {
     // Messages older than one sample (lost or late): the peer's plan shifted by their age.
     for (auto& link : links_) {
       if (link.held.sample < 0) continue;
       const std::int64_t age = sample_ - link.held.sample;
       if (age <= 1 || age > horizon_.control) continue;  // fresh (done) or expired
-      theta.noalias() -= link.gain_by_age[static_cast<size_t>(age - 1)].topRows(rows_) * link.held.payload;
+      theta_rows.noalias() -=
+          link.gain_by_age[static_cast<size_t>(age - 1)].topRows(rows_) * link.held.payload;
     }
   }
   // Every input entry meets every decision entry in a product (even a zero gain: 0 * NaN and
   // 0 * inf are NaN), so a finite decision proves finite inputs.
   bool finite = true;
-  for (Index r = 0; r < rows_; ++r) finite &= std::isfinite(theta_(r));
+  for (Index r = 0; r < rows_; ++r) finite &= std::isfinite(th[r]);
   if (!finite) return false;
   if (constrained) {
-    if (constraints_.needs_free_output()) {  // outputs over Np with no own moves (eqs. 18-19)
-      const Index nref = state_offset_;
-      y_free_.noalias() = free_fused_ * input_.tail(input_.size() - nref);
+    auto input_vector = input();
+    if (constraints_->needs_free_output()) {  // outputs over Np with no own moves (eqs. 18-19)
+      y_free_.noalias() = free_fused_ * input_vector.tail(cols_ - state_offset_);
       if (exchange_path)
         for (auto& link : links_) {
           if (link.held.sample < 0) continue;
@@ -508,8 +532,8 @@ inline bool LocalController<Scalar>::compute_from_input(bool exchange_path) {
           y_free_.noalias() += link.free_by_age[static_cast<size_t>(age - 1)] * link.held.payload;
         }
     }
-    out_.report = constraints_.solve(theta_, out_.u, y_free_);
-    if (!theta_.allFinite()) return false;
+    out_.report = constraints_->solve(theta(), applied(), y_free_);
+    if (!theta().allFinite()) return false;
   }
   return true;
 }
@@ -531,11 +555,16 @@ void LocalController<Scalar>::diagnose(const Eigen::Ref<const Vector<Scalar>>& x
 }
 
 template <typename Scalar>
-const LocalStep<Scalar>& LocalController<Scalar>::commit(const Scalar* x) {
-  Scalar* xp = x_prev_.data();
-  for (Index r = 0; r < x_prev_.size(); ++r) xp[r] = x[r];
+void LocalController<Scalar>::commit(const Scalar* x) {
+  commit_in_place(x);
+}
+
+template <typename Scalar>
+DMPC_ALWAYS_INLINE void LocalController<Scalar>::commit_in_place(const Scalar* x) {
+  Scalar* xp = online_.data() + layout_.x_prev;
+  for (Index r = 0; r < nx_; ++r) xp[r] = x[r];
   have_prev_ = true;
-  return finish();
+  finish();
 }
 
 template <typename Scalar>
@@ -546,13 +575,14 @@ const LocalStep<Scalar>& LocalController<Scalar>::step(
   detail::require_size(reference, outputs(), horizon_.prediction, "reference");
   absorb(inbox);
   load_held_messages();
-  const Index n = states(), ny = outputs();
-  if (have_prev_) input_.segment(state_offset_, n) = x - x_prev_;
-  else input_.segment(state_offset_, n).setZero();
-  input_.segment(state_offset_ + n, ny).noalias() = C_ * x;
-  Eigen::Map<Matrix<Scalar>>(input_.data(), ny, horizon_.prediction) = reference;
+  auto in = input();
+  if (have_prev_) in.segment(state_offset_, nx_) = x - x_prev();
+  else in.segment(state_offset_, nx_).setZero();
+  in.segment(state_offset_ + nx_, ny_).noalias() = output_matrix() * x;
+  Eigen::Map<Matrix<Scalar>>(in.data(), ny_, horizon_.prediction) = reference;
   if (!compute_from_input(true)) diagnose(x, reference, "x", "reference");
-  return commit(x);
+  commit(x.data());
+  return last_step();
 }
 
 template <typename Scalar>
@@ -563,26 +593,39 @@ const LocalStep<Scalar>& LocalController<Scalar>::step_augmented(
   detail::require_size(reference, outputs(), horizon_.prediction, "reference");
   absorb(inbox);
   load_held_messages();
-  input_.segment(state_offset_, x_aug.size()) = x_aug;
-  Eigen::Map<Matrix<Scalar>>(input_.data(), outputs(), horizon_.prediction) = reference;
+  auto in = input();
+  in.segment(state_offset_, x_aug.size()) = x_aug;
+  Eigen::Map<Matrix<Scalar>>(in.data(), outputs(), horizon_.prediction) = reference;
   if (!compute_from_input(true)) diagnose(x_aug, reference, "x_aug", "reference");
-  return finish();
+  finish();
+  return last_step();
 }
 
 template <typename Scalar>
-const LocalStep<Scalar>& LocalController<Scalar>::finish() {
-  const Scalar* th = theta_.data();
-  Scalar* du = out_.du.data();
-  Scalar* u = out_.u.data();
-  for (Index r = 0; r < nu_; ++r) {
-    du[r] = th[r];
-    u[r] += th[r];  // eq. (4)
-  }
-  out_.message.sample = sample_;
-  Scalar* m = out_.message.payload.data();
-  for (Index r = 0; r < message_size_; ++r) m[r] = th[r];
+void LocalController<Scalar>::finish() {
+  // Only the online block changes; out_ is filled from it when asked for (last_step()).
+  Scalar* const block = online_.data();
+  const Scalar* th = block + layout_.theta;
+  Scalar* u = block + layout_.u;
+  Scalar* last = block + layout_.last;
+  for (Index r = 0; r < nu_; ++r) u[r] += th[r];  // eq. (4)
+  const Index kept = std::max(nu_, message_size_);
+  for (Index r = 0; r < kept; ++r) last[r] = th[r];
+  out_stale_ = true;
   ++sample_;
-  return out_;
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::refresh_last_step() const {
+  const Scalar* const block = online_.data();
+  const Scalar* last = block + layout_.last;
+  for (Index r = 0; r < nu_; ++r) {
+    out_.du(r) = last[r];
+    out_.u(r) = block[layout_.u + r];
+  }
+  out_.message.sample = sample_ - 1;
+  for (Index r = 0; r < message_size_; ++r) out_.message.payload(r) = last[r];
+  out_stale_ = false;
 }
 
 // ---------------------------------------------------------------------------- CMPC
@@ -673,10 +716,11 @@ void CentralizedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
   detail::require_size(reference, law_.outputs(), tuning_.horizon.prediction, "reference");
   if (!law_.compute(x.data(), reference.data(), reference.outerStride()))
     law_.diagnose(x, reference, "x", "reference");
-  const auto& out = law_.commit(x.data());
+  law_.commit(x.data());
+  const Scalar* applied = law_.online_.data() + law_.layout_.u;
   Scalar* ud = u.data();
-  for (Index r = 0; r < out.u.size(); ++r) ud[r] = out.u(r);
-  this->reports_[0] = out.report;
+  for (Index r = 0; r < law_.nu_; ++r) ud[r] = applied[r];
+  this->reports_[0] = law_.out_.report;
 }
 
 template <typename Scalar>
@@ -733,6 +777,7 @@ DistributedMpc<Scalar>::DistributedMpc(const CoupledModel<Scalar>& model, const 
     if (failed[t] < failed[first]) first = t;
   if (errors[first]) std::rethrow_exception(errors[first]);
   this->reports_.resize(static_cast<size_t>(N));
+  place_online_storage();
   if (exchange_) {
     inboxes_.reserve(static_cast<size_t>(N));
     for (const auto& l : locals_) inboxes_.push_back(l.make_inbox());
@@ -800,8 +845,8 @@ void DistributedMpc<Scalar>::step_in_process(const Eigen::Ref<const Vector<Scala
   const Index rstride = reference.outerStride();
   bool finite = true;
   for (Index i = 0; i < N; ++i)
-    finite &= locals_[static_cast<size_t>(i)].compute(xd + model_.state_offset(i),
-                                                      rd + model_.output_offset(i), rstride);
+    finite &= locals_[static_cast<size_t>(i)].compute_in_place(xd + model_.state_offset(i),
+                                                               rd + model_.output_offset(i), rstride);
   if (!finite) {
     for (Index i = 0; i < N; ++i) {
       const auto xi = x.segment(model_.state_offset(i), model_.states(i));
@@ -814,21 +859,70 @@ void DistributedMpc<Scalar>::step_in_process(const Eigen::Ref<const Vector<Scala
   }
   // 2. Commit each controller and deliver to it the decisions its neighbours computed in
   //    pass 1 (one exchange per sample, assumption (c) of section 2.2): one more pass over
-  //    the plant, not two.
+  //    the plant, not two, reading and writing only the arena.
+  Scalar* const arena = arena_.data() + arena_start_;
   Scalar* ud = u.data();
+  const Delivery* d = deliveries_.data();
   for (Index i = 0; i < N; ++i) {
     const auto ui = static_cast<size_t>(i);
     auto& local = locals_[ui];
-    const auto& out = local.commit(xd + model_.state_offset(i));
+    local.commit_in_place(xd + model_.state_offset(i));
+    const Scalar* applied = arena + placement_[ui] + local.layout_.u;
     Scalar* to = ud + model_.input_offset(i);
-    for (Index r = 0; r < out.u.size(); ++r) to[r] = out.u(r);
-    this->reports_[ui] = out.report;
-    const auto& from = local.neighbours();
-    for (size_t k = 0; k < from.size(); ++k) {
-      const auto& sender = locals_[static_cast<size_t>(from[k])];
-      local.deliver(static_cast<Index>(k), sender.decision().head(sender.message_size()));
-    }
+    for (Index r = 0; r < local.nu_; ++r) to[r] = applied[r];
+    if (local.constrained_) this->reports_[ui] = local.out_.report;
+    for (const Delivery* end = deliveries_.data() + delivery_end_[ui]; d != end; ++d)
+      for (Index r = 0; r < d->size; ++r) arena[d->to + r] = arena[d->from + r];
   }
+}
+
+template <typename Scalar>
+void DistributedMpc<Scalar>::place_online_storage() {
+  // One arena for every controller's online block, in controller order and each on a cache
+  // line of its own, and the in-process deliveries as (to, from, size) triples in it.
+  constexpr Index line = 64;
+  const size_t N = locals_.size();
+  placement_.assign(N, 0);
+  Index total = 0;
+  for (size_t i = 0; i < N; ++i) {
+    placement_[i] = total;
+    total = detail::online_round_up<Scalar>(total + locals_[i].online_.size(), line);
+  }
+  const Index pad = detail::online_round_up<Scalar>(1, line);
+  arena_.assign(static_cast<size_t>(total + pad), Scalar(0));
+  const auto misalign = reinterpret_cast<std::uintptr_t>(arena_.data()) % line;
+  arena_start_ = misalign == 0 ? 0 : static_cast<Index>((line - misalign) / sizeof(Scalar));
+  Scalar* const arena = arena_.data() + arena_start_;
+  for (size_t i = 0; i < N; ++i) locals_[i].online_.place_at(arena + placement_[i]);
+  deliveries_.clear();
+  delivery_end_.assign(N, 0);
+  for (size_t i = 0; i < N; ++i) {
+    const auto& li = locals_[i];
+    for (const auto& link : li.links_) {
+      const auto uj = static_cast<size_t>(link.peer);
+      const auto& lj = locals_[uj];
+      if (link.message_size != lj.message_size_)
+        throw NumericalError("controller " + std::to_string(i) + ": message size of peer " +
+                             std::to_string(link.peer) + " does not match its sender");
+      deliveries_.push_back(Delivery{placement_[i] + li.layout_.input + link.offset,
+                                     placement_[uj] + lj.layout_.theta, link.message_size});
+    }
+    delivery_end_[i] = static_cast<Index>(deliveries_.size());
+  }
+}
+
+template <typename Scalar>
+DistributedMpc<Scalar>::DistributedMpc(const DistributedMpc& other)
+    : Controller<Scalar>(other),
+      model_(other.model_),
+      tuning_(other.tuning_),
+      scheme_(other.scheme_),
+      locals_(other.locals_),
+      inboxes_(other.inboxes_),
+      sent_(other.sent_),
+      exchange_(other.exchange_),
+      sample_(other.sample_) {
+  place_online_storage();
 }
 
 template <typename Scalar>

@@ -11,6 +11,8 @@ dmpc_add_test(test_spectral SOURCES test_spectral.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_constraints SOURCES test_constraints.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_alloc SOURCES test_alloc.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_scale SOURCES test_scale.cpp LIBS dmpc::dmpc)
+dmpc_add_test(test_version SOURCES test_version.cpp LIBS dmpc::dmpc)
+target_compile_definitions(test_version PRIVATE DMPC_TEST_PROJECT_VERSION="${PROJECT_VERSION}")
 
 # -- the documented API example compiles and runs ------------------------------
 add_executable(doc_example ${PROJECT_SOURCE_DIR}/docs/example_api.cpp)
@@ -19,9 +21,21 @@ add_test(NAME doc_example COMMAND doc_example)
 
 # -- a downstream project against the installed package and via add_subdirectory
 if(DMPC_INSTALL)
+  # With the plant modules built, the consumer also links them from the installed package.
+  if(TARGET dmpc_plants AND TARGET dmpc_robots)
+    set(_with_plants ON)
+  else()
+    set(_with_plants OFF)
+  endif()
+  if(TARGET dmpc_zmq)
+    set(_with_zmq ON)
+  else()
+    set(_with_zmq OFF)
+  endif()
   add_test(NAME consumer_find_package
            COMMAND ${CMAKE_COMMAND} -DMODE=installed -DDMPC_BUILD_DIR=${PROJECT_BINARY_DIR}
                    -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer-installed
+                   -DWITH_PLANTS=${_with_plants} -DWITH_ZMQ=${_with_zmq}
                    -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake)
   set_tests_properties(consumer_find_package PROPERTIES TIMEOUT 600)
 endif()

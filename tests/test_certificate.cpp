@@ -5,7 +5,7 @@
 #include <dmpc/analysis/simulation.hpp>
 #include <dmpc/analysis/stability.hpp>
 #include <dmpc/model/discretize.hpp>
-#include <dmpc/plants/four_tank.hpp>
+#include <dmpc/plants/four_tank/plant.hpp>
 
 #include <gtest/gtest.h>
 
@@ -71,7 +71,7 @@ TEST(Certificate, SparseEqualsDenseOnChains) {
 }
 
 TEST(Certificate, SparseEqualsDenseOnTheFourTank) {
-  namespace pl = dmpc::plants;
+  namespace pl = dmpc::plants::four_tank;
   const pl::FourTankParameters p;
   for (auto pairing : {pl::Pairing::QaToSubsystem1, pl::Pairing::QbToSubsystem1}) {
     const auto m = pl::subsystem_model_zoh(p, pairing, 5.0);

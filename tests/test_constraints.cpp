@@ -288,6 +288,115 @@ TEST(Constraints, SaturateModeIsNamedAndClipsOnlyTheAppliedMove) {
   EXPECT_STREQ(dmpc::to_string(dmpc::ConstraintHandling::Saturate), "saturate");
 }
 
+// Saturate mode broadcasts the plan of the move it applies (issue 10): the clipped first move,
+// then the tail of the unconstrained optimum. Both are computed here without the constrained
+// step: the unconstrained plan by a second controller of the same tuning without bounds, fed
+// the same measurements, references and peer messages (the velocity-form law does not read
+// u(k-1)), and the clipped move by hand from the input range and u(k-1) tracked in the test.
+struct SaturatedPair {
+  dmpc::LocalController<double> sat, free;
+  dmpc::Inbox<double> inbox;
+};
+
+SaturatedPair saturated_pair(const dmpc::CoupledModel<double>& m, const Tuning& t, Scheme s) {
+  Tuning tf = t;
+  tf.bounds.clear();
+  Tuning ts = t;
+  ts.constraint_handling = dmpc::ConstraintHandling::Saturate;
+  auto sat = dmpc::LocalController<double>::make(m, 0, ts, s);
+  auto free = dmpc::LocalController<double>::make(m, 0, tf, s);
+  auto inbox = sat.make_inbox();
+  return {std::move(sat), std::move(free), std::move(inbox)};
+}
+
+void check_saturated_broadcast(Scheme s) {
+  const auto m = two_tanks(0.4);
+  Tuning t = Tuning::uniform(m, dmpc::Horizon::make(12, 3), 1.0, 0.05, 0.7);
+  const double umin = -0.3, umax = 0.35;
+  t.bounds = {box(umin, umax), box(umin, umax)};
+  auto p = saturated_pair(m, t, s);
+  ASSERT_EQ(p.sat.constraint_path(), ConstraintPath::Saturate);
+  ASSERT_EQ(p.free.constraint_path(), ConstraintPath::None);
+  ASSERT_EQ(p.inbox.size(), 1u);
+  const Index Nu = 3, msg = s == Scheme::Distributed ? Nu : 1;
+  ASSERT_EQ(p.sat.message_size(), msg);
+  std::mt19937 gen(5);
+  const Mat ref = Mat::Constant(1, 12, 1.0);  // far above what u <= 0.35 can reach
+  double u_prev = 0;
+  p.sat.reset(Vec::Zero(2), Vec::Zero(1));
+  p.free.reset(Vec::Zero(2), Vec::Zero(1));
+  Index clipped = 0, clipped_with_tail = 0;
+  for (Index k = 0; k < 40; ++k) {
+    const auto kd = static_cast<double>(k);
+    const Vec x = vec({0.02 * kd, 0.01 * kd}) + random_vector(gen, 2, 0.05);
+    p.inbox[0].sample = k - 1;  // peer 1's message of the previous sample
+    p.inbox[0].payload = random_vector(gen, msg, 0.2);
+    const auto& fs = p.free.step(x, ref, p.inbox);
+    const Vec plan = fs.message.payload;  // the unconstrained decision
+    const auto& ss = p.sat.step(x, ref, p.inbox);
+    const double du = std::min(std::max(u_prev + plan(0), umin), umax) - u_prev;
+    const bool clip = std::abs(du - plan(0)) > 1e-9;
+    clipped += clip;
+    EXPECT_EQ(ss.report.status, clip ? dmpc::StepStatus::Saturated : dmpc::StepStatus::Unconstrained) << k;
+    EXPECT_NEAR(ss.du(0), du, 1e-12) << k;
+    EXPECT_NEAR(ss.u(0), u_prev + du, 1e-12) << k;
+    ASSERT_EQ(ss.message.payload.size(), msg);
+    EXPECT_EQ(ss.message.sample, fs.message.sample);
+    // The broadcast: the applied move first (for CP-DMPC that is all of d_i = du_i(k|k),
+    // eq. 13), then, for DMPC, the unconstrained plan's tail unchanged.
+    EXPECT_NEAR(ss.message.payload(0), du, 1e-12) << k;
+    for (Index l = 1; l < msg; ++l) EXPECT_NEAR(ss.message.payload(l), plan(l), 1e-12) << k << " " << l;
+    if (clip && msg > 1 && plan.tail(msg - 1).cwiseAbs().maxCoeff() > 1e-6) ++clipped_with_tail;
+    // What a peer rebuilds from the message (plan_map times the message, eq. 14e) starts with
+    // the move that was applied.
+    EXPECT_NEAR((p.sat.plan_map() * ss.message.payload)(0), ss.du(0), 1e-12) << k;
+    u_prev += du;
+  }
+  EXPECT_GE(clipped, 10);  // the case is about clipped moves
+  if (s == Scheme::Distributed) {
+    EXPECT_GE(clipped_with_tail, 10);  // with a tail that is not 0
+  }
+}
+
+TEST(Constraints, SaturateModeDmpcBroadcastsTheClippedMoveThenTheUnconstrainedTail) {
+  check_saturated_broadcast(Scheme::Distributed);
+}
+
+TEST(Constraints, SaturateModeCpDmpcBroadcastsTheClippedDecision) {
+  check_saturated_broadcast(Scheme::PlanningSet);
+}
+
+TEST(Constraints, InfeasibleFallbackBroadcastsTheClippedMoveThenTheUnconstrainedTail) {
+  // The hard problem is infeasible (u(k-1) = 2 above u_max = 0.5, |du| <= 0.01): the fallback
+  // applies the unconstrained move clipped (input range wins: du = 0.5 - 2), and broadcasts
+  // that move followed by the unconstrained plan's tail.
+  const auto m = two_tanks(0.4);
+  for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
+    Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 3), 1.0, 0.05, 0.7);
+    t.bounds = {box(-0.5, 0.5, -0.01, 0.01), box(-0.5, 0.5, -0.01, 0.01)};
+    Tuning tf = t;
+    tf.bounds.clear();
+    auto con = dmpc::LocalController<double>::make(m, 0, t, s);
+    auto free = dmpc::LocalController<double>::make(m, 0, tf, s);
+    con.reset(Vec::Zero(2), vec({2.0}));
+    free.reset(Vec::Zero(2), vec({2.0}));
+    auto inbox = con.make_inbox();
+    const Vec x = vec({0.1, -0.05});
+    const Mat ref = Mat::Constant(1, 10, 0.3);
+    const Vec plan = free.step(x, ref, inbox).message.payload;
+    const auto& st = con.step(x, ref, inbox);
+    EXPECT_EQ(st.report.status, dmpc::StepStatus::Infeasible) << dmpc::to_string(s);
+    EXPECT_NEAR(st.du(0), 0.5 - 2.0, 1e-12) << dmpc::to_string(s);
+    ASSERT_EQ(st.message.payload.size(), plan.size());
+    EXPECT_NEAR(st.message.payload(0), 0.5 - 2.0, 1e-12) << dmpc::to_string(s);
+    for (Index l = 1; l < plan.size(); ++l)
+      EXPECT_NEAR(st.message.payload(l), plan(l), 1e-12) << dmpc::to_string(s) << " " << l;
+    if (s == Scheme::Distributed) {
+      EXPECT_GT(plan.tail(plan.size() - 1).cwiseAbs().maxCoeff(), 1e-4);
+    }
+  }
+}
+
 TEST(Constraints, InfeasibleBoundsGiveAStatusAndNoNaN) {
   const auto m = two_tanks(0.4);
   // u(k-1) = 2 lies far above u_max = 0.5 and the move bound 0.01 cannot bring it back within

@@ -340,6 +340,65 @@ TEST(Errors, OnlineInputsAreChecked) {
   expect_field([&] { local.step(Vec::Zero(2), r1, inbox); }, "inbox[0].sender");
 }
 
+// The controllers' online numbers live in one arena owned by DistributedMpc: a copy must get
+// its own, a LocalController copied out of it must own its numbers, and the last step and
+// message (filled lazily from the arena) must be those of the last committed sample.
+TEST(Storage, CopiesAreIndependentAndLastStepsAreCommitted) {
+  const auto m = three_subsystems();
+  const auto t = Tuning::uniform(m, dmpc::Horizon::make(8, 2), 1.0, 0.1, 0.5);
+  std::mt19937 gen(5);
+  const Index nx = m.total_states(), nu = m.total_inputs(), ny = m.total_outputs();
+  for (const Scheme scheme : {Scheme::Distributed, Scheme::PlanningSet}) {
+    SCOPED_TRACE(scheme == Scheme::Distributed ? "dmpc" : "cpdmpc");
+    dmpc::DistributedMpc<double> a(m, t, scheme);
+    std::vector<Vec> xs;
+    std::vector<Mat> refs;
+    for (int k = 0; k < 8; ++k) {
+      xs.push_back(random_vector(gen, nx));
+      refs.push_back(random_matrix(gen, ny, 8, 1.0));
+    }
+    Vec u(nu), u_prev = Vec::Zero(nu), ub(nu), uc(nu);
+    for (int k = 0; k < 3; ++k) {
+      a.step(xs[k], refs[k], u);
+      // last_step() agrees with what the plant received, and du with the change of u.
+      for (Index i = 0; i < 3; ++i) {
+        const auto& s = a.local(i).last_step();
+        const Index o = m.input_offset(i), n = m.inputs(i);
+        EXPECT_EQ(s.u, u.segment(o, n));
+        EXPECT_LT((s.du - (u - u_prev).segment(o, n)).norm(), 1e-14);
+        EXPECT_EQ(s.message.sample, k);
+      }
+      u_prev = u;
+    }
+    dmpc::DistributedMpc<double> b(a), c(a);  // copies with arenas of their own
+    b.step(xs[5], refs[5], ub);                // b takes another path
+    a.step(xs[3], refs[3], u);
+    c.step(xs[3], refs[3], uc);
+    EXPECT_EQ(u, uc);  // b's step changed neither a nor c
+    // A failed step (non-finite measurement of the last subsystem) leaves every controller's
+    // committed step as it was, although subsystems 0 and 1 computed new decisions.
+    const auto before = a.local(0).last_step();
+    Vec bad = xs[4];
+    bad(nx - 1) = NAN;
+    EXPECT_THROW(a.step(bad, refs[4], u), dmpc::InvalidArgument);
+    const auto& after = a.local(0).last_step();
+    EXPECT_EQ(after.du, before.du);
+    EXPECT_EQ(after.message.payload, before.message.payload);
+    EXPECT_EQ(after.message.sample, before.message.sample);
+    a.step(xs[4], refs[4], u);
+    c.step(xs[4], refs[4], uc);
+    EXPECT_EQ(u, uc);
+    // A local controller copied out owns its numbers: stepping it leaves a unchanged.
+    auto local = a.local(1);
+    auto inbox = local.make_inbox();
+    local.step(xs[6].segment(m.state_offset(1), m.states(1)),
+               refs[6].middleRows(m.output_offset(1), m.outputs(1)), inbox);
+    a.step(xs[5], refs[5], u);
+    c.step(xs[5], refs[5], uc);
+    EXPECT_EQ(u, uc);
+  }
+}
+
 TEST(Errors, FloatControllersWork) {
   const auto m = three_subsystems();
   std::vector<dmpc::Subsystem<float>> subs;

@@ -2,8 +2,11 @@
 // controllers on the NONLINEAR plant (CVODE) under the pump limits, the stability verdicts the
 // doc reports, and the `four_tank` program's summary.json.
 //
-// The closed loop is written out again here (not shared with examples/four_tank.cpp), so that
-// the program's IAE can be checked against an independent computation.
+// The closed loop is the plant module's driver (dmpc::plants::four_tank::run_closed_loop), the
+// one the program uses too; the driver itself is checked against a replay in
+// plants/four_tank/tests/test_driver.cpp. Here the program's IAE and final levels are checked
+// against a driver run with the tuning the test states itself, and the IAE is summed by the
+// test from the recorded levels.
 #include <dmpc/dmpc.hpp>
 #include <dmpc/plants/four_tank.hpp>
 
@@ -40,7 +43,7 @@ inline void PrintTo(Scheme s, std::ostream* os) { *os << to_string(s); }
 
 namespace {
 
-namespace pl = dmpc::plants;
+namespace pl = dmpc::plants::four_tank;
 using Vec = dmpc::Vector<double>;
 using Mat = dmpc::Matrix<double>;
 using json = nlohmann::json;
@@ -65,53 +68,43 @@ TuningSpec certified() {
 const dmpc::Scheme kSchemes[] = {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed,
                                  dmpc::Scheme::PlanningSet};
 
-// Pump limits as absolute bounds on u = q - q0 of the pump each subsystem owns.
+// The spec, with the pump limits as exact hard bounds on u = q - q0 of the pump each subsystem
+// owns.
 dmpc::Tuning<double> make_tuning(const dmpc::CoupledModel<double>& model, const TuningSpec& s) {
-  const pl::OperatingPoint op = pl::operating_point(pl::FourTankParameters{});
-  const pl::FourTankLimits lim;
-  auto t = dmpc::Tuning<double>::uniform(model, dmpc::Horizon::make(s.np, s.nu), s.q, s.r, s.beta);
+  pl::TuningOptions t;
+  t.pairing = s.pairing;
+  t.np = s.np;
+  t.nu = s.nu;
+  t.q = s.q;
+  t.r = s.r;
+  t.beta = s.beta;
   t.terminal_cost = s.terminal;
-  t.bounds.resize(2);
-  for (int i = 0; i < 2; ++i) {
-    const int pump = pl::owned_pump(i, s.pairing);
-    t.bounds[static_cast<size_t>(i)].u_min = Vec::Constant(1, lim.q_min - op.q(pump));
-    t.bounds[static_cast<size_t>(i)].u_max = Vec::Constant(1, lim.q_max()(pump) - op.q(pump));
-  }
-  return t;
+  return pl::make_tuning(model, t);
 }
 
 struct LoopResult {
   std::vector<pl::Levels> h;      // levels at t = 0, Ts, ..., K Ts
   double max_pump_violation = 0;  // [m^3/h]
-  double iae = 0;                 // sum_{k=1..K} (|e1| + |e2|) Ts [m s]
+  double iae = 0;                 // sum_{k=1..K} (|e1| + |e2|) Ts [m s], summed here
 };
 
 LoopResult closed_loop(const TuningSpec& s, dmpc::Scheme scheme, long samples) {
   const pl::FourTankParameters p;
-  const pl::FourTankLimits lim;
-  const pl::OperatingPoint op = pl::operating_point(p);
   const auto model = pl::subsystem_model_zoh(p, s.pairing, kTs);
   auto c = dmpc::make_controller(model, make_tuning(model, s), scheme);
-  pl::FourTankSimulator plant(p);
-  c->reset(Vec::Zero(4), Vec::Zero(2));  // at rest at the operating point, q = q0
-  Mat ref(2, s.np);
-  Vec u(2);
+  pl::ClosedLoopOptions o;
+  o.pairing = s.pairing;
+  o.Ts_seconds = kTs;
+  o.samples = samples;
+  const pl::ClosedLoopResult res = pl::run_closed_loop(*c, o);
+  EXPECT_TRUE(res.completed) << res.error;
   LoopResult run;
-  run.h.push_back(plant.levels());
-  for (long k = 0; k < samples; ++k) {
-    const Vec x = pl::states_to_subsystem_order(plant.levels() - op.h);
-    const Eigen::Vector2d r_next = pl::setpoint(kTs * static_cast<double>(k + 1));  // no preview
-    ref.row(0).setConstant(r_next(0) - op.h(0));
-    ref.row(1).setConstant(r_next(1) - op.h(1));
-    c->step(x, ref, u);
-    const pl::Flows q = op.q + pl::inputs_to_plant_order(Eigen::Vector2d(u(0), u(1)), s.pairing);
-    for (int j = 0; j < 2; ++j)
-      run.max_pump_violation =
-          std::max({run.max_pump_violation, lim.q_min - q(j), q(j) - lim.q_max()(j)});
-    plant.step(q, kTs);
-    run.h.push_back(plant.levels());
-    const Eigen::Vector2d r = pl::setpoint(kTs * static_cast<double>(k + 1));
-    run.iae += (std::abs(plant.levels()(0) - r(0)) + std::abs(plant.levels()(1) - r(1))) * kTs;
+  run.max_pump_violation = res.max_bound_violation;
+  for (const auto& w : res.samples) run.h.push_back(w.h_m);
+  for (long k = 1; k <= samples && k < static_cast<long>(res.samples.size()); ++k) {
+    const Eigen::Vector2d r = pl::setpoint(kTs * static_cast<double>(k));
+    const pl::Levels& h = run.h[static_cast<size_t>(k)];
+    run.iae += (std::abs(h(0) - r(0)) + std::abs(h(1) - r(1))) * kTs;
   }
   return run;
 }
@@ -173,7 +166,9 @@ TEST_P(FourTankClosedLoop, CertifiedTuningSettlesWithinOneMillimetreAndRespectsP
 }
 
 INSTANTIATE_TEST_SUITE_P(AllControllers, FourTankClosedLoop, ::testing::ValuesIn(kSchemes),
-                         [](const auto& info) { return std::string(dmpc::to_string(info.param)); });
+                         [](const auto& case_info) {
+                           return std::string(dmpc::to_string(case_info.param));
+                         });
 
 // -------------------------------------------------------------------------------------------
 // The program: a shortened run writes the documented summary.json.
@@ -253,7 +248,8 @@ TEST(FourTankProgram, ShortRunWritesTheDocumentedSummary) {
     EXPECT_EQ(total, 300L * (std::string(name) == "cmpc" ? 1 : 2));
     EXPECT_TRUE(c.at("completed").get<bool>());
 
-    // The program's IAE equals the one of the closed loop written out in this test.
+    // The program's IAE and final levels equal those of the driver run with the paper's tuning
+    // as this test states it (the IAE summed here from the recorded levels).
     const LoopResult run = closed_loop(paper(pl::Pairing::QaToSubsystem1), dmpc::parse_scheme(name), 300);
     EXPECT_NEAR(c.at("iae").get<double>(), run.iae, 1e-9 * (1.0 + run.iae));
     for (int i = 0; i < 4; ++i)

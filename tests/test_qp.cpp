@@ -529,7 +529,6 @@ TEST(DenseQp, BadInputNamesTheField) {
 // The float instantiation against a double brute-force reference.
 TEST(QpSolvers, FloatInstantiationSolvesSmallProblems) {
   std::mt19937 gen(18);
-  using MatF = dmpc::Matrix<float>;
   using VecF = dmpc::Vector<float>;
   for (int trial = 0; trial < 10; ++trial) {
     Problem p = random_general(4, 5, gen, false);

@@ -227,7 +227,9 @@ TEST(Scale, GainsEqualTheDenseConstruction) {
         for (Index j = 0; j < N; ++j) {
           ASSERT_EQ(ctl.listens_to(j), !law.peer[j].empty());
           for (Index age = 1; age <= t.horizon.control; ++age)
-            if (ctl.listens_to(j)) EXPECT_LT(rel(ctl.peer_gain(j, age), law.peer[j][age - 1]), 1e-12);
+            if (ctl.listens_to(j)) {
+              EXPECT_LT(rel(ctl.peer_gain(j, age), law.peer[j][age - 1]), 1e-12);
+            }
         }
         // Neighbour-only: the inbox has a slot per neighbour, nothing for the others.
         EXPECT_EQ(ctl.make_inbox().size(), m.graph().in(i).size());

@@ -222,7 +222,7 @@ TEST(Spectral, ClusterOfTenNearlyEqualModuli) {
   const auto s = dmpc::spectral_radius(M, sparse_options());
   ASSERT_TRUE(s.converged) << s.note;
   EXPECT_NEAR(s.spectral_radius, expected, 1e-9 * expected);
-  for (Index k = 0; k < 6; ++k) EXPECT_NEAR(s.eigenvalues(k).real(), 0.97 + 1e-7 * (9 - k), 1e-9) << "k=" << k;
+  for (Index k = 0; k < 6; ++k) EXPECT_NEAR(s.eigenvalues(k).real(), 0.97 + 1e-7 * static_cast<double>(9 - k), 1e-9) << "k=" << k;
   EXPECT_NEAR(oracle_radius(M), expected, 1e-9 * expected);
   print("cluster of 10 within 1e-6", s, std::abs(s.spectral_radius - expected) / expected);
 }
@@ -303,8 +303,8 @@ TEST(Spectral, LargeDiagonalSparseOnly) {
   try {
     dmpc::spectral_radius(M, dense);
     ADD_FAILURE() << "dense n=20000 ran";
-  } catch (const dmpc::InvalidArgument& e) {
-    EXPECT_EQ(e.field(), "method");
+  } catch (const dmpc::InvalidArgument& err) {
+    EXPECT_EQ(err.field(), "method");
   }
 }
 
@@ -374,7 +374,8 @@ TEST(Spectral, FloatAgreesWithTheDoubleOracle) {
     const auto d = dmpc::spectral_radius(Mf, dense);
     EXPECT_NEAR(d.spectral_radius, rho, 1e-4 * rho);
     std::cout << "[measure] float n=" << n << ": iterations=" << s.iterations
-              << " relative error " << std::abs(s.spectral_radius - rho) / rho << "\n";
+              << " relative error " << std::abs(static_cast<double>(s.spectral_radius) - rho) / rho
+              << "\n";
   }
 }
 
@@ -531,7 +532,9 @@ TEST(Spectral, CheckStabilitySparseAgreesWithDense) {
       o.krylov_retries = 0;
       o.tolerance = 1e-14;
       const auto u = dmpc::check_stability(*c, o);
-      if (!u.converged) EXPECT_FALSE(u.stable);
+      if (!u.converged) {
+        EXPECT_FALSE(u.stable);
+      }
     }
     // A refused dense request names the field; Auto under the same limit goes sparse.
     const auto c = dmpc::make_controller(*m, t, dmpc::Scheme::PlanningSet);

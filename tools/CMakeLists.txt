@@ -11,7 +11,6 @@ dmpc_add_component(dmpc_io EXPORT_NAME io SOURCES ${PROJECT_SOURCE_DIR}/src/io/c
 
 add_executable(dmpc-stability dmpc_stability.cpp)
 target_link_libraries(dmpc-stability PRIVATE dmpc::io CLI11::CLI11)
-dmpc_warnings(dmpc-stability)
 if(DMPC_INSTALL)
   install(TARGETS dmpc-stability RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 endif()

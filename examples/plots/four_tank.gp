@@ -1,7 +1,8 @@
 # Figures 6-9 of the paper's section 5.1 from the files `four_tank --out DIR` writes.
 #   gnuplot -e "dir='DIR'" -e "label='paper tuning, qa-to-1'" examples/plots/four_tank.gp
 # Writes DIR/fig6_cmpc.png, DIR/fig7_dmpc.png, DIR/fig8_cpdmpc.png (dynamic response: levels
-# with set-points, flows) and DIR/fig9_solve_time.png (Controller::step time per sample).
+# with set-points, flows), DIR/fig9_solve_time.png (Controller::step time per sample) and
+# DIR/outputs.png (the outputs h1, h2 of every controller against the set-points).
 # A controller whose CSV is missing is skipped.
 if (!exists("dir")) dir = "."
 if (!exists("label")) label = ""
@@ -65,5 +66,31 @@ do for [i = 1:3] {
 if (present ne "") {
   plot for [w in present] dir . "/" . word(names, w + 0) . ".csv" \
        using 1:12 with points pt 7 ps 0.3 lc rgb word(colors, w + 0) title word(titles, w + 0)
+}
+set output
+
+# The outputs of the three controllers against the set-points (not a figure of the paper).
+set terminal pngcairo size 900,720 enhanced font "Sans,10"
+set output dir . "/outputs.png"
+unset title
+unset logscale y
+set yrange [*:*]
+set xrange [0:*]
+set grid
+set key outside right top
+if (present ne "") {
+  set multiplot layout 2,1 title "Four-tank outputs against the set-points" . (label eq "" ? "" : " (" . label . ")")
+  first = dir . "/" . word(names, word(present, 1) + 0) . ".csv"
+  unset xlabel
+  set ylabel "h_1 [m]"
+  plot for [w in present] dir . "/" . word(names, w + 0) . ".csv" \
+       using 1:2 with lines lw 2 lc rgb word(colors, w + 0) title word(titles, w + 0), \
+       first using 1:8 with lines lw 1 dt 2 lc rgb "black" title "r_1"
+  set xlabel "t [s]"
+  set ylabel "h_2 [m]"
+  plot for [w in present] dir . "/" . word(names, w + 0) . ".csv" \
+       using 1:3 with lines lw 2 lc rgb word(colors, w + 0) title word(titles, w + 0), \
+       first using 1:9 with lines lw 1 dt 2 lc rgb "black" title "r_2"
+  unset multiplot
 }
 set output

@@ -14,3 +14,4 @@
 #include <dmpc/transport/exchange.hpp>
 #include <dmpc/analysis/stability.hpp>
 #include <dmpc/analysis/simulation.hpp>
+#include <dmpc/version.hpp>

@@ -11,3 +11,19 @@ endif()
 
 add_executable(consumer main.cpp)
 target_link_libraries(consumer PRIVATE dmpc::dmpc)
+# The version find_package read from dmpcConfigVersion.cmake; main.cpp compares the header's.
+if(NOT DMPC_SOURCE_DIR)
+  target_compile_definitions(consumer PRIVATE DMPC_CONSUMER_PACKAGE_VERSION="${dmpc_VERSION}")
+endif()
+
+# The plant modules, when the package has them (headers under dmpc/plants/).
+if(TARGET dmpc::plants AND TARGET dmpc::robots)
+  add_executable(consumer_plants main_plants.cpp)
+  target_link_libraries(consumer_plants PRIVATE dmpc::plants dmpc::robots)
+endif()
+
+# The ZeroMQ transport, when the package has it (headers under dmpc/transport/).
+if(TARGET dmpc::zmq)
+  add_executable(consumer_zmq main_zmq.cpp)
+  target_link_libraries(consumer_zmq PRIVATE dmpc::zmq)
+endif()

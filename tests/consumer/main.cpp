@@ -2,11 +2,21 @@
 // plant x(k+1) = a x(k) + b u(k), y = x, at rest (dx = 0) the velocity form predicts
 // y(k+1) = y(k) + b du(k); with Np = Nu = 1 and R -> 0 the optimal move is (r - y(k)) / b.
 #include <dmpc/dmpc.hpp>
+#include <dmpc/version.hpp>
 
 #include <cmath>
+#include <cstring>
 #include <iostream>
 
 int main() {
+  std::cout << "dmpc " << dmpc::version_string() << "\n";
+#ifdef DMPC_CONSUMER_PACKAGE_VERSION
+  // The installed header and the package's version file must agree (both from project()).
+  if (std::strcmp(dmpc::version_string(), DMPC_CONSUMER_PACKAGE_VERSION) != 0) {
+    std::cout << "package version " << DMPC_CONSUMER_PACKAGE_VERSION << " differs\n";
+    return 1;
+  }
+#endif
   using Mat = dmpc::Matrix<double>;
   using Vec = dmpc::Vector<double>;
   const double a = 0.8, b = 0.5, r = 1.0;

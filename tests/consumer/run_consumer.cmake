@@ -1,5 +1,7 @@
 # ctest driver: configure, build and run the consumer project.
-#   -DMODE=installed -DDMPC_BUILD_DIR=... -DWORK_DIR=...   install dmpc, then find_package
+#   -DMODE=installed -DDMPC_BUILD_DIR=... -DWORK_DIR=... [-DWITH_PLANTS=ON] [-DWITH_ZMQ=ON]
+#                                     install dmpc, then find_package (and use the plant modules,
+#                                     the ZeroMQ transport)
 #   -DMODE=subdirectory -DDMPC_SOURCE_DIR=... -DWORK_DIR=...
 file(REMOVE_RECURSE ${WORK_DIR})
 set(consumer_src ${CMAKE_CURRENT_LIST_DIR})
@@ -9,6 +11,12 @@ if(MODE STREQUAL "installed")
   if(rc)
     message(FATAL_ERROR "install failed: ${rc}")
   endif()
+  # Installed beside the headers and the libraries: the generated version header, the licence.
+  foreach(f include/dmpc/version.hpp share/doc/dmpc/LICENSE)
+    if(NOT EXISTS ${WORK_DIR}/prefix/${f})
+      message(FATAL_ERROR "the installed package has no ${f}")
+    endif()
+  endforeach()
   set(args -DCMAKE_PREFIX_PATH=${WORK_DIR}/prefix)
 else()
   # Debug: this rebuilds the core from source, and -O0 compiles it fastest.
@@ -27,4 +35,24 @@ endif()
 execute_process(COMMAND ${WORK_DIR}/build/consumer RESULT_VARIABLE rc)
 if(rc)
   message(FATAL_ERROR "consumer failed: ${rc}")
+endif()
+# The plant modules, installed with the package when they were built (the add_subdirectory mode
+# builds without them).
+if(MODE STREQUAL "installed" AND WITH_PLANTS)
+  if(NOT EXISTS ${WORK_DIR}/build/consumer_plants)
+    message(FATAL_ERROR "the installed package has no dmpc::plants / dmpc::robots")
+  endif()
+  execute_process(COMMAND ${WORK_DIR}/build/consumer_plants RESULT_VARIABLE rc)
+  if(rc)
+    message(FATAL_ERROR "consumer_plants failed: ${rc}")
+  endif()
+endif()
+if(MODE STREQUAL "installed" AND WITH_ZMQ)
+  if(NOT EXISTS ${WORK_DIR}/build/consumer_zmq)
+    message(FATAL_ERROR "the installed package has no dmpc::zmq")
+  endif()
+  execute_process(COMMAND ${WORK_DIR}/build/consumer_zmq RESULT_VARIABLE rc)
+  if(rc)
+    message(FATAL_ERROR "consumer_zmq failed: ${rc}")
+  endif()
 endif()

@@ -40,7 +40,7 @@ std::uint32_t random_incarnation() {
                     static_cast<unsigned>(Clock::now().time_since_epoch().count())};
   std::mt19937 gen(seq);
   std::uint32_t v = 0;
-  while (v == 0) v = gen();
+  while (v == 0) v = static_cast<std::uint32_t>(gen());  // mt19937 yields 32 bits
   return v;
 }
 

@@ -9,6 +9,8 @@
 
 #include <gtest/gtest.h>
 
+#include "chain_plant.hpp"
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -27,40 +29,10 @@ using ms = std::chrono::milliseconds;
 
 constexpr int kChain = 32;
 
-// Subsystem i: a stable 2-state model, y = first state; u_i acts on i (B_own) and on both
-// neighbours (small blocks), given in the sparse form (couplings, from = the acting input).
 dmpc::CoupledModel<double> chain_model(int n) {
-  std::vector<dmpc::Subsystem<double>> subs(static_cast<size_t>(n));
-  for (int i = 0; i < n; ++i) {
-    auto& s = subs[static_cast<size_t>(i)];
-    s.A.resize(2, 2);
-    s.A << 0.9, 0.1 + 0.002 * i, -0.05, 0.8;
-    s.C.resize(1, 2);
-    s.C << 1.0, 0.0;
-    auto block = [](double a, double b) {
-      dmpc::Matrix<double> B(2, 1);
-      B << a, b;
-      return B;
-    };
-    if (i > 0) s.couplings.push_back({i - 1, block(0.02, 0.01)});
-    s.couplings.push_back({i, block(0.1, 0.05 + 0.001 * i)});
-    if (i + 1 < n) s.couplings.push_back({i + 1, block(0.015, -0.01)});
-  }
-  return dmpc::make_model(std::move(subs));
+  return dmpc_transport_test::chain_model(n, 0.002, 0.001);
 }
-
-// The linear plant x(k+1) = A x(k) + B u(k), block by block (O(couplings)).
-dmpc::Vector<double> plant_step(const dmpc::CoupledModel<double>& m, const dmpc::Vector<double>& x,
-                                const dmpc::Vector<double>& u) {
-  dmpc::Vector<double> next(x.size());
-  for (Index i = 0; i < m.subsystems(); ++i) {
-    const auto& s = m.subsystem(i);
-    auto xi = next.segment(m.state_offset(i), m.states(i));
-    xi = s.A * x.segment(m.state_offset(i), m.states(i));
-    for (const auto& c : s.couplings) xi += c.B * u.segment(m.input_offset(c.from), m.inputs(c.from));
-  }
-  return next;
-}
+using dmpc_transport_test::plant_step;
 
 double reference_of(int i) { return 0.2 + 0.5 * std::sin(0.7 * i); }
 
@@ -254,9 +226,10 @@ void check_chain(dmpc::Scheme scheme) {
     worst = std::max(worst, d);
     for (int i = 0; i < kChain; ++i) {
       const auto& u = run.controllers[static_cast<size_t>(i)].u;
-      if (static_cast<int>(u.size()) > k)
+      if (static_cast<int>(u.size()) > k) {
         EXPECT_LE(std::abs(u[static_cast<size_t>(k)] - expected[static_cast<size_t>(k)](i)), 1e-12)
             << "controller " << i << " sample " << k;
+      }
     }
   }
   EXPECT_GT(expected.back().cwiseAbs().maxCoeff(), 1e-3);  // the loop does move

@@ -52,7 +52,9 @@ class ConstrainedSolver {
   /// True when solve() needs the free output response (output bounds configured).
   bool needs_free_output() const { return needs_free_output_; }
 
-  /// theta: in, the unconstrained optimum; out, the constrained decision. u_prev = u_i(k-1);
+  /// theta: in, the unconstrained optimum; out, the constrained decision, which the controller
+  /// both applies (first n_ui entries) and broadcasts; a clipped first move keeps the rest of
+  /// the unconstrained decision (Saturate mode, Infeasible fallback). u_prev = u_i(k-1);
   /// y_free = predicted outputs over Np with no own moves (only read if needs_free_output()).
   StepReport<Scalar> solve(Eigen::Ref<Vector<Scalar>> theta, const Eigen::Ref<const Vector<Scalar>>& u_prev,
                            const Eigen::Ref<const Vector<Scalar>>& y_free);

@@ -33,7 +33,9 @@ struct Bounds {
 enum class ConstraintHandling {
   Exact,     ///< solve the constrained problem (closed-form clamp, box FGM or dense QP)
   Saturate,  ///< NOT a constrained MPC: compute the unconstrained law, then clip the applied
-             ///< move and input to the bounds (output bounds are ignored)
+             ///< move and input to the bounds (output bounds are ignored). The broadcast plan
+             ///< is the one of the applied move: DMPC sends the clipped first move followed by
+             ///< the unconstrained plan's tail, CP-DMPC the clipped d_i (eq. 13)
 };
 const char* to_string(ConstraintHandling h);
 
@@ -46,7 +48,8 @@ enum class StepStatus {
   IterationLimit, ///< the solver stopped at its limit; its best feasible iterate is applied
   Infeasible,     ///< the hard bounds cannot all be met; the unconstrained move is applied,
                   ///< clipped to the move bounds and then to the input bounds (the input
-                  ///< range wins), and the rest of the plan is dropped
+                  ///< range wins); the broadcast plan is that clipped move followed by the
+                  ///< unconstrained plan's tail (DMPC), or the clipped d_i (CP-DMPC)
 };
 const char* to_string(StepStatus s);
 

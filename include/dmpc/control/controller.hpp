@@ -92,6 +92,11 @@ class DistributedMpc final : public Controller<Scalar> {
   /// are many controllers).
   DistributedMpc(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning, Scheme scheme,
                  std::shared_ptr<Exchange<Scalar>> exchange = nullptr, unsigned build_threads = 0);
+  /// A copy has its own arena (the controllers' online storage is laid out again).
+  DistributedMpc(const DistributedMpc& other);
+  DistributedMpc& operator=(const DistributedMpc&) = delete;
+  DistributedMpc(DistributedMpc&&) = default;  // the arena moves with its storage
+  DistributedMpc& operator=(DistributedMpc&&) = default;
 
   Scheme scheme() const override { return scheme_; }
   const CoupledModel<Scalar>& model() const override { return model_; }
@@ -119,10 +124,23 @@ class DistributedMpc final : public Controller<Scalar> {
                      const Eigen::Ref<const Matrix<Scalar>>& reference,
                      Eigen::Ref<Vector<Scalar>> u);
 
+  void place_online_storage();
+
+  // One in-process delivery: arena[to + r] = arena[from + r], r < size (a sender's decision
+  // head into a listener's law input).
+  struct Delivery {
+    Index to, from, size;
+  };
+
   CoupledModel<Scalar> model_;
   Tuning<Scalar> tuning_;
   Scheme scheme_;
   std::vector<LocalController<Scalar>> locals_;
+  std::vector<Scalar> arena_;          // every controller's online block, in order
+  Index arena_start_ = 0;              // first cache-line-aligned number of arena_
+  std::vector<Index> placement_;       // where controller i's block starts (from arena_start_)
+  std::vector<Delivery> deliveries_;   // in-process exchange, grouped by listener
+  std::vector<Index> delivery_end_;    // deliveries of listener i end at delivery_end_[i]
   std::vector<Inbox<Scalar>> inboxes_;             // exchange path only
   mutable std::vector<Message<Scalar>> sent_;      // filled when last_messages() is asked
   std::shared_ptr<Exchange<Scalar>> exchange_;

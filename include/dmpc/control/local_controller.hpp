@@ -6,9 +6,85 @@
 #include <dmpc/control/tuning.hpp>
 #include <dmpc/model/augmented.hpp>
 
+#include <algorithm>
+#include <memory>
+#include <utility>
 #include <vector>
 
 namespace dmpc {
+
+namespace detail {
+/// n rounded up to whole `bytes` (a power of two): where the parts of an online block start.
+template <typename Scalar>
+constexpr Index online_round_up(Index n, Index bytes = EIGEN_DEFAULT_ALIGN_BYTES) {
+  const Index per = bytes >= static_cast<Index>(sizeof(Scalar)) ? bytes / static_cast<Index>(sizeof(Scalar)) : 1;
+  return (n + per - 1) / per * per;
+}
+
+/// The numbers a local controller's online step reads and writes, in one block: its own, or a
+/// slice of a plant-wide arena (DistributedMpc places its controllers' blocks in a row, so that
+/// a large plant streams through memory in controller order). Copying makes an owning copy;
+/// moving keeps the block where it is.
+template <typename Scalar>
+class OnlineStorage {
+ public:
+  OnlineStorage() = default;
+  explicit OnlineStorage(Index size)
+      : own_(static_cast<size_t>(size), Scalar(0)), data_(own_.data()), size_(size) {}
+  OnlineStorage(const OnlineStorage& o)
+      : own_(o.data_, o.data_ + o.size_), data_(own_.data()), size_(o.size_) {}
+  OnlineStorage(OnlineStorage&& o) noexcept
+      : own_(std::move(o.own_)), data_(o.data_), size_(o.size_) {
+    o.data_ = nullptr;
+    o.size_ = 0;
+  }
+  OnlineStorage& operator=(OnlineStorage o) noexcept {
+    swap(o);
+    return *this;
+  }
+  void swap(OnlineStorage& o) noexcept {
+    own_.swap(o.own_);
+    std::swap(data_, o.data_);
+    std::swap(size_, o.size_);
+  }
+  /// Moves the block to `where` (size() numbers, owned by the caller, outliving this).
+  void place_at(Scalar* where) {
+    std::copy(data_, data_ + size_, where);
+    std::vector<Scalar>().swap(own_);
+    data_ = where;
+  }
+  Scalar* data() { return data_; }
+  const Scalar* data() const { return data_; }
+  Index size() const { return size_; }
+
+ private:
+  std::vector<Scalar> own_;
+  Scalar* data_ = nullptr;
+  Index size_ = 0;
+};
+
+/// A value on the heap with value semantics (copying copies the value): keeps large, rarely
+/// used members out of an object that many of its kind are stepped through in a row.
+template <typename T>
+class Boxed {
+ public:
+  Boxed() : p_(std::make_unique<T>()) {}
+  Boxed(const Boxed& o) : p_(std::make_unique<T>(*o.p_)) {}
+  Boxed(Boxed&&) noexcept = default;
+  Boxed& operator=(const Boxed& o) {
+    if (this != &o) p_ = std::make_unique<T>(*o.p_);
+    return *this;
+  }
+  Boxed& operator=(Boxed&&) noexcept = default;
+  T& operator*() { return *p_; }
+  const T& operator*() const { return *p_; }
+  T* operator->() { return p_.get(); }
+  const T* operator->() const { return p_.get(); }
+
+ private:
+  std::unique_ptr<T> p_;
+};
+}  // namespace detail
 
 /// What one local step produces.
 template <typename Scalar>
@@ -39,9 +115,9 @@ class LocalController {
 
   Index id() const { return id_; }
   Scheme scheme() const { return scheme_; }
-  Index states() const { return C_.cols(); }  ///< physical states n_x,i
+  Index states() const { return nx_; }  ///< physical states n_x,i
   Index inputs() const { return nu_; }
-  Index outputs() const { return C_.rows(); }
+  Index outputs() const { return ny_; }
   const Horizon& horizon() const { return horizon_; }
   /// Numbers in each broadcast: Nu * n_ui (DMPC), n_ui (CP-DMPC); 0 when nobody listens.
   Index message_size() const { return message_size_; }
@@ -78,10 +154,11 @@ class LocalController {
                                           const Eigen::Ref<const Matrix<Scalar>>& reference,
                                           const Inbox<Scalar>& inbox);
 
-  // -- in-process fast path (DistributedMpc with its built-in exchange) -------------------
+  // -- in-process pieces (a caller that runs its own exchange in one process) --------------
   // The peers' messages are written straight into the law's input vector (deliver), the step
   // is split into compute (no state change) and commit, so that a whole plant is checked
-  // before any controller moves on. Every message delivered is fresh (age 1).
+  // before any controller moves on. Every message delivered is fresh (age 1). DistributedMpc
+  // does the same with precomputed deliveries into its arena.
   /// Writes peer neighbours()[slot]'s message of the sample just computed.
   /// Throws InvalidArgument for a slot out of range or a payload of the wrong size.
   void deliver(Index slot, const Eigen::Ref<const Vector<Scalar>>& payload) {
@@ -89,7 +166,7 @@ class LocalController {
       throw InvalidArgument("slot", "is not a neighbour slot of controller " + std::to_string(id_));
     const auto& link = links_[static_cast<size_t>(slot)];
     detail::require_length(payload.size(), link.message_size, "payload");
-    Scalar* to = input_.data() + link.offset;
+    Scalar* to = online_.data() + layout_.input + link.offset;
     const Scalar* from = payload.data();
     for (Index k = 0; k < link.message_size; ++k) to[k] = from[k];
   }
@@ -103,17 +180,25 @@ class LocalController {
   /// Applies what compute() found: x_m,i(k-1) <- x, u_i(k) = u_i(k-1) + du, sample + 1.
   const LocalStep<Scalar>& commit(const Eigen::Ref<const Vector<Scalar>>& x) {
     detail::require_length(x.size(), states(), "x");
-    return commit(x.data());
+    commit(x.data());
+    return last_step();
   }
-  const LocalStep<Scalar>& commit(const Scalar* x);
+  /// The same on raw storage, unchecked (x holds n_xi numbers); last_step() is brought up to
+  /// date only when asked for, so that a plant of many controllers touches nothing else.
+  void commit(const Scalar* x);
   /// After compute() returned false: throws InvalidArgument naming `x_field` or
   /// `reference_field` if one of them is not finite, else NumericalError.
   [[noreturn]] void diagnose(const Eigen::Ref<const Vector<Scalar>>& x,
                              const Eigen::Ref<const Matrix<Scalar>>& reference,
                              const char* x_field, const char* reference_field) const;
   /// The message of the last step (its payload is the decision, message_size() numbers).
-  const Message<Scalar>& message() const { return out_.message; }
-  const LocalStep<Scalar>& last_step() const { return out_; }
+  const Message<Scalar>& message() const { return last_step().message; }
+  /// The last committed step (du, u, message, report). Filled from the online storage when
+  /// asked for after a raw commit: a const call that writes, so not for concurrent readers.
+  const LocalStep<Scalar>& last_step() const {
+    if (out_stale_) refresh_last_step();
+    return out_;
+  }
 
   // -- offline data, for analysis and constrained solvers --------------------------------
   const AugmentedSubsystem<Scalar>& augmented() const { return aug_; }
@@ -129,17 +214,24 @@ class LocalController {
   const Matrix<Scalar>& peer_gain(Index j, Index age) const;
   /// The sample index the next step will carry.
   std::int64_t sample() const { return sample_; }
-  /// The decision of the last step (before truncation to the applied move). A controller that
-  /// broadcasts nothing computes only its first n_ui entries online, unless full plans are on.
-  const Vector<Scalar>& decision() const { return theta_; }
+  /// The decision of the last compute (before truncation to the applied move). A controller
+  /// that broadcasts nothing computes only its first n_ui entries online, unless full plans
+  /// are on. A view into the controller's online storage.
+  Eigen::Map<const Vector<Scalar>> decision() const {
+    return Eigen::Map<const Vector<Scalar>>(online_.data() + layout_.theta, theta_rows_);
+  }
   /// Compute the whole plan at every step even when nobody receives it (for logging, tests).
   void set_full_plan(bool on) { full_plan_ = on; }
   /// How the bounds are met (ConstraintPath::None without bounds).
-  detail::ConstraintPath constraint_path() const { return constraints_.path(); }
+  detail::ConstraintPath constraint_path() const { return constraints_->path(); }
   /// The terminal weight P (empty without a terminal cost).
   const Matrix<Scalar>& terminal_weight() const { return terminal_; }
 
  private:
+  template <typename>
+  friend class DistributedMpc;  // lays the controllers' online storage out in one arena
+  template <typename>
+  friend class CentralizedMpc;  // reads the applied input straight from the online block
   using RowMajorMatrix = Eigen::Matrix<Scalar, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   struct PeerLink {
     Index peer = -1;
@@ -147,45 +239,72 @@ class LocalController {
     std::vector<Matrix<Scalar>> gain_by_age;  // index age-1, age = 1..Nu
     Message<Scalar> held;                     // newest message received from this peer
     std::vector<Matrix<Scalar>> free_by_age;  // its share of the free output response
-    Index offset = 0;                         // where its payload sits in input_
+    Index offset = 0;                         // where its payload sits in the law's input
+  };
+  // Where each online quantity sits in online_ (in numbers): everything a step reads or
+  // writes is in one block, so that N controllers laid out in a row stream through memory.
+  struct OnlineLayout {
+    Index input = 0;   // [Y^d ; x_aug ; fresh messages...], cols_ numbers
+    Index fused = 0;   // the fused law, theta_rows_ x cols_, row-major
+    Index theta = 0;   // the decision, theta_rows_
+    Index x_prev = 0;  // x_m,i(k-1), nx_
+    Index C = 0;       // C_m,i, ny_ x nx_ column-major
+    Index u = 0;       // u_i(k-1), nu_
+    Index last = 0;    // the committed decision's head: du_i(k|k), then the message
+    Index size = 0;
   };
 
   void absorb(const Inbox<Scalar>& inbox);
   void load_held_messages();
-  bool compute_from_input(bool exchange_path);
-  const LocalStep<Scalar>& finish();
+  // The step's pieces, inlined into the in-process loop of DistributedMpc (src/control.cpp).
+  DMPC_ALWAYS_INLINE bool compute_in_place(const Scalar* x, const Scalar* reference,
+                                           Index reference_stride);
+  DMPC_ALWAYS_INLINE bool compute_from_input(bool exchange_path);
+  DMPC_ALWAYS_INLINE void commit_in_place(const Scalar* x);
+  DMPC_ALWAYS_INLINE void finish();  // u_i += du, keeps the committed decision, sample + 1
+  void refresh_last_step() const;
+  Eigen::Map<Vector<Scalar>> input() { return {online_.data() + layout_.input, cols_}; }
+  Eigen::Map<Vector<Scalar>> theta() { return {online_.data() + layout_.theta, theta_rows_}; }
+  Eigen::Map<const Matrix<Scalar>> output_matrix() const {
+    return {online_.data() + layout_.C, ny_, nx_};
+  }
+  Eigen::Map<Vector<Scalar>> x_prev() { return {online_.data() + layout_.x_prev, nx_}; }
+  Eigen::Map<Vector<Scalar>> applied() { return {online_.data() + layout_.u, nu_}; }
 
   // Hot members first (what every online step reads), so that they share a few cache lines:
   // a plant of 10,000 controllers does not fit in the caches.
   std::int64_t sample_ = 0;
   std::int64_t reset_sample_ = 0;
   Index id_ = 0;
-  Index nu_ = 0;
+  Index nu_ = 0, nx_ = 0, ny_ = 0;
   Index message_size_ = 0;
-  Index state_offset_ = 0;
-  Index rows_ = 0;  // decision rows computed by the last compute()
+  Index state_offset_ = 0;  // where x_aug starts in the law's input (after Y^d)
+  Index cols_ = 0;          // length of the law's input
+  Index theta_rows_ = 0;    // rows of the decision
+  Index rows_ = 0;          // decision rows computed by the last compute()
   Horizon horizon_;
   bool have_prev_ = false;
   bool full_plan_ = false;
-  bool constrained_ = false;  // constraints_.active(), cached
+  bool constrained_ = false;  // constraints_->active(), cached
+  mutable bool out_stale_ = false;
   Scheme scheme_ = Scheme::Distributed;
-  // The whole online law as one product theta = fused_ * input_, input_ = [Y^d; x; m_j...]
-  // (fresh messages; older ones are corrected with their own gains), and likewise the free
-  // output response y_free = free_fused_ * [x; m_j...]. Row-major: each decision entry is one
-  // contiguous dot product (the law has few rows and many columns).
-  RowMajorMatrix fused_;
-  Vector<Scalar> input_;
-  Matrix<Scalar> C_;  // C_m,i: x_aug's output part is C_m,i x
-  Vector<Scalar> x_prev_, theta_, y_free_;
-  LocalStep<Scalar> out_;
+  OnlineLayout layout_;
+  // The whole online law as one product theta = fused * input, input = [Y^d; x_aug; m_j...]
+  // (fresh messages; older ones are corrected with their own gains). Row-major: each decision
+  // entry is one contiguous dot product (the law has few rows and many columns).
+  detail::OnlineStorage<Scalar> online_;
+  mutable LocalStep<Scalar> out_;
   std::vector<Index> neighbours_, listeners_;
   std::vector<PeerLink> links_;  // one per neighbour, same order
   // offline data
   AugmentedSubsystem<Scalar> aug_;
+  Vector<Scalar> y_free_;
   Matrix<Scalar> plan_map_, phi_, hessian_, k_ref_, k_state_;
   Matrix<Scalar> zero_gain_, terminal_, free_state_;
+  // The free output response y_free = free_fused_ * [x; m_j...] (output bounds only).
   Matrix<Scalar> free_fused_;
-  detail::ConstrainedSolver<Scalar> constraints_;
+  // About 1.3 KB, used only with bounds: boxed, so that a plant's controllers stay dense.
+  detail::Boxed<detail::ConstrainedSolver<Scalar>> constraints_;
 };
 
 extern template class LocalController<double>;

@@ -9,6 +9,14 @@
 #include <stdexcept>
 #include <string>
 
+/// Forces inlining of the few small functions of an online step (a plant of many controllers
+/// calls them once per controller per sample).
+#if defined(__GNUC__) || defined(__clang__)
+#define DMPC_ALWAYS_INLINE inline __attribute__((always_inline))
+#else
+#define DMPC_ALWAYS_INLINE inline
+#endif
+
 namespace dmpc {
 
 using Index = Eigen::Index;

@@ -1,15 +1,23 @@
-// Projected fast gradient method with backtracking and monotone restart, see robots.hpp.
-#include <dmpc/plants/robots.hpp>
+// Projected fast gradient method with backtracking and monotone restart, see fgm.hpp (a
+// robot-side adapter until the core's solver takes a non-quadratic cost).
+#include <dmpc/plants/robots/fgm.hpp>
+
+#include "checks.hpp"
 
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <sstream>
 #include <stdexcept>
 
 namespace dmpc {
+namespace plants {
 namespace robots {
 
 namespace {
+
+using checks::num;
+using checks::require_positive;
 
 using ConstRef = Eigen::Ref<const Eigen::VectorXd>;
 
@@ -41,6 +49,30 @@ double slack(double f) {
 double band(double f) { return 1e-12 * std::max(1.0, std::abs(f)); }
 
 }  // namespace
+
+const char* to_string(FgmStatus status) noexcept {
+  switch (status) {
+    case FgmStatus::Converged: return "Converged";
+    case FgmStatus::IterationLimit: return "IterationLimit";
+    case FgmStatus::NumericalFailure: return "NumericalFailure";
+  }
+  return "Unknown";
+}
+
+void FgmSettings::validate(const std::string& prefix) const {
+  if (max_iterations < 1)
+    throw InvalidArgument(prefix + ".max_iterations",
+                          "must be >= 1, is " + std::to_string(max_iterations));
+  require_positive(tolerance, prefix + ".tolerance");
+  require_positive(initial_lipschitz, prefix + ".initial_lipschitz");
+  if (!std::isfinite(lipschitz_shrink) || !(lipschitz_shrink > 0) || !(lipschitz_shrink <= 1))
+    throw InvalidArgument(prefix + ".lipschitz_shrink", "must be in (0, 1], is " + num(lipschitz_shrink));
+  if (!std::isfinite(lipschitz_grow) || !(lipschitz_grow > 1))
+    throw InvalidArgument(prefix + ".lipschitz_grow", "must be > 1 and finite, is " + num(lipschitz_grow));
+  if (max_backtracks < 1)
+    throw InvalidArgument(prefix + ".max_backtracks",
+                          "must be >= 1, is " + std::to_string(max_backtracks));
+}
 
 void ProjectedFgm::setup(Index n, const FgmSettings& settings) {
   settings.validate("fgm");
@@ -200,4 +232,5 @@ FgmResult ProjectedFgm::solve(SmoothObjective& f, const ConstRef& lower, const C
 }
 
 }  // namespace robots
+}  // namespace plants
 }  // namespace dmpc

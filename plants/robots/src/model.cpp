@@ -1,6 +1,8 @@
 // Robot and target models (eqs. 35-37), radio energy (eq. 39), settings validation and the
 // Monte-Carlo perturbation of the multirobot scenario.
-#include <dmpc/plants/robots.hpp>
+#include <dmpc/plants/robots/tracking.hpp>
+
+#include "checks.hpp"
 
 #include <cmath>
 #include <limits>
@@ -8,20 +10,13 @@
 #include <sstream>
 
 namespace dmpc {
+namespace plants {
 namespace robots {
 
 namespace {
 
-std::string num(double v) {
-  std::ostringstream s;
-  s.precision(6);
-  s << v;
-  return s.str();
-}
-
-void require_positive(double v, const std::string& field) {
-  if (!std::isfinite(v) || !(v > 0)) throw InvalidArgument(field, "must be > 0 and finite, is " + num(v));
-}
+using checks::num;
+using checks::require_positive;
 void require_nonnegative(double v, const std::string& field) {
   if (!std::isfinite(v) || !(v >= 0))
     throw InvalidArgument(field, "must be >= 0 and finite, is " + num(v));
@@ -105,42 +100,10 @@ void Scenario::validate() const {
   require_nonnegative(collision_distance, "scenario.collision_distance");
 }
 
-const char* to_string(Variant variant) noexcept {
-  switch (variant) {
-    case Variant::Dmpc: return "dmpc";
-    case Variant::CpDmpc: return "cpdmpc";
-  }
-  return "unknown";
-}
-
-Variant parse_variant(const std::string& name) {
-  if (name == "dmpc") return Variant::Dmpc;
-  if (name == "cpdmpc") return Variant::CpDmpc;
-  throw InvalidArgument("variant", "must be \"dmpc\" or \"cpdmpc\", is \"" + name + "\"");
-}
-
-const char* to_string(FgmStatus status) noexcept {
-  switch (status) {
-    case FgmStatus::Converged: return "Converged";
-    case FgmStatus::IterationLimit: return "IterationLimit";
-    case FgmStatus::NumericalFailure: return "NumericalFailure";
-  }
-  return "Unknown";
-}
-
-void FgmSettings::validate(const std::string& prefix) const {
-  if (max_iterations < 1)
-    throw InvalidArgument(prefix + ".max_iterations",
-                          "must be >= 1, is " + std::to_string(max_iterations));
-  require_positive(tolerance, prefix + ".tolerance");
-  require_positive(initial_lipschitz, prefix + ".initial_lipschitz");
-  if (!std::isfinite(lipschitz_shrink) || !(lipschitz_shrink > 0) || !(lipschitz_shrink <= 1))
-    throw InvalidArgument(prefix + ".lipschitz_shrink", "must be in (0, 1], is " + num(lipschitz_shrink));
-  if (!std::isfinite(lipschitz_grow) || !(lipschitz_grow > 1))
-    throw InvalidArgument(prefix + ".lipschitz_grow", "must be > 1 and finite, is " + num(lipschitz_grow));
-  if (max_backtracks < 1)
-    throw InvalidArgument(prefix + ".max_backtracks",
-                          "must be >= 1, is " + std::to_string(max_backtracks));
+void validate_scheme(Scheme scheme, const std::string& field) {
+  if (scheme == Scheme::Distributed || scheme == Scheme::PlanningSet) return;
+  throw InvalidArgument(field, std::string("must be dmpc or cpdmpc (the robots have no ") +
+                                   to_string(scheme) + ")");
 }
 
 void ControllerSettings::validate() const {
@@ -190,4 +153,5 @@ Scenario perturbed(const Scenario& base, const Perturbation& perturbation, std::
 }
 
 }  // namespace robots
+}  // namespace plants
 }  // namespace dmpc

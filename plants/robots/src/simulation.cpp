@@ -1,15 +1,17 @@
 // Closed-loop multirobot simulation with one in-process exchange per sample (Algorithm 1).
-#include <dmpc/plants/robots.hpp>
+#include <dmpc/plants/robots/tracking.hpp>
 
 #include <chrono>
 #include <cmath>
 #include <limits>
 
 namespace dmpc {
+namespace plants {
 namespace robots {
 
-RunResult simulate(const Scenario& scenario, const ControllerSettings& settings, Variant variant,
-                   const RadioSettings& radio) {
+RunResult simulate(const Scenario& scenario, const ControllerSettings& settings, Scheme scheme,
+                   const RadioSettings& radio, const SolveObserver& observer) {
+  validate_scheme(scheme);
   scenario.validate();
   settings.validate();
   radio.validate();
@@ -20,10 +22,10 @@ RunResult simulate(const Scenario& scenario, const ControllerSettings& settings,
 
   std::vector<LocalController> ctl;
   ctl.reserve(static_cast<size_t>(N));
-  for (Index i = 0; i < N; ++i) ctl.emplace_back(i, scenario, settings, variant);
+  for (Index i = 0; i < N; ++i) ctl.emplace_back(i, scenario, settings, scheme);
 
   RunResult res;
-  res.variant = variant;
+  res.scheme = scheme;
   res.robots = N;
   res.steps = T;
   res.positions.setZero(T + 1, 2 * N);
@@ -66,6 +68,7 @@ RunResult simulate(const Scenario& scenario, const ControllerSettings& settings,
         case FgmStatus::IterationLimit: ++res.iteration_limit; break;
         case FgmStatus::NumericalFailure: ++res.numerical_failure; break;
       }
+      if (observer) observer(k, i, ctl[static_cast<size_t>(i)], info);
     }
     // The exchange: each broadcast reaches the N-1 others; energy at today's distances (eq. 39).
     for (Index i = 0; i < N; ++i) {
@@ -104,4 +107,5 @@ RunResult simulate(const Scenario& scenario, const ControllerSettings& settings,
 }
 
 }  // namespace robots
+}  // namespace plants
 }  // namespace dmpc

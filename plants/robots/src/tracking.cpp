@@ -1,38 +1,50 @@
 // The nonlinear local cost of robot i and its local controller (DMPC and CP-DMPC), see
-// robots.hpp and docs/conventions.md section 7.
-#include <dmpc/plants/robots.hpp>
+// tracking.hpp and docs/conventions.md section 7.
+#include <dmpc/plants/robots/tracking.hpp>
+
+#include <dmpc/prediction/prediction.hpp>
 
 #include <algorithm>
 #include <cmath>
 #include <limits>
 
 namespace dmpc {
+namespace plants {
 namespace robots {
+
+namespace {
+// c_l = sum_{m=0..l} beta^m, l = 0..Nu-1, into c (size Nu): the planning set dv(k+l) = beta^l d
+// of eq. (13), whose moves are the core's E_i (eq. 14e, planning_set_E), accumulated into the
+// velocities v(k+l) = v(k-1) + c_l d.
+void accumulate_planning_set(double beta, Index Nu, Eigen::Ref<Eigen::VectorXd> c) {
+  const Matrix<double> E = planning_set_E<double>(1, Nu, beta);
+  double sum = 0;
+  for (Index l = 0; l < Nu; ++l) {
+    sum += E(l, 0);
+    c[l] = sum;
+  }
+}
+}  // namespace
 
 // ---------------------------------------------------------------------------------------------
 // TrackingCost
 
 TrackingCost::TrackingCost(const ControllerSettings& settings, double Ts, Index peers,
-                           Variant variant)
-    : s_(settings), Ts_(Ts), peers_(peers), variant_(variant) {
+                           Scheme scheme)
+    : s_(settings), Ts_(Ts), peers_(peers), scheme_(scheme) {
   settings.validate();
+  validate_scheme(scheme);
   if (!std::isfinite(Ts) || !(Ts > 0)) throw InvalidArgument("Ts", "must be > 0 and finite");
   if (peers < 0) throw InvalidArgument("peers", "must be >= 0");
   const Index Np = s_.Np, Nu = s_.Nu;
-  n_ = variant == Variant::Dmpc ? 2 * Nu : 2;
+  n_ = scheme == Scheme::Distributed ? 2 * Nu : 2;
   target_.setZero(2, Np);
   peers_pred_.setZero(2, Np * peers_);
   gP_.setZero(2, Np);
   V_.setZero(2 * Nu);
   gV_.setZero(2 * Nu);
-  // c_l = sum_{m<=l} beta^m: v(k+l) = v(k-1) + c_l d under dv(k+l) = beta^l d (eqs. 13, 14e).
   c_.resize(Nu);
-  double power = 1, sum = 0;
-  for (Index l = 0; l < Nu; ++l) {
-    sum += power;
-    c_[l] = sum;
-    power *= s_.beta;
-  }
+  accumulate_planning_set(s_.beta, Nu, c_);
 }
 
 void TrackingCost::set_state(const Vec2& position, const Vec2& previous_velocity) {
@@ -53,7 +65,7 @@ Eigen::Ref<Eigen::Matrix2Xd> TrackingCost::peer_prediction(Index p) {
 
 void TrackingCost::velocities(const Eigen::Ref<const Eigen::VectorXd>& z,
                               Eigen::Ref<Eigen::VectorXd> V) const {
-  if (variant_ == Variant::Dmpc) {
+  if (scheme_ == Scheme::Distributed) {
     V = z;
     return;
   }
@@ -62,7 +74,7 @@ void TrackingCost::velocities(const Eigen::Ref<const Eigen::VectorXd>& z,
 
 void TrackingCost::bounds(double v_max, Eigen::Ref<Eigen::VectorXd> lower,
                           Eigen::Ref<Eigen::VectorXd> upper) const {
-  if (variant_ == Variant::Dmpc) {
+  if (scheme_ == Scheme::Distributed) {
     lower.setConstant(-v_max);
     upper.setConstant(v_max);
     return;
@@ -139,7 +151,7 @@ double TrackingCost::rollout(const Eigen::Ref<const Eigen::VectorXd>& z, bool wi
 double TrackingCost::evaluate(const Eigen::Ref<const Eigen::VectorXd>& z,
                               Eigen::Ref<Eigen::VectorXd> gradient) {
   const double J = rollout(z, true, nullptr);
-  if (variant_ == Variant::Dmpc) {
+  if (scheme_ == Scheme::Distributed) {
     gradient = gV_;
   } else {
     // Chain rule through v(k+l) = v(k-1) + c_l d.
@@ -167,20 +179,20 @@ const ControllerSettings& validated(const Scenario& scenario, const ControllerSe
   return settings;
 }
 
-Index payload_size(const ControllerSettings& s, Variant v, bool with_beta) {
-  return v == Variant::Dmpc ? 2 + 2 * s.Nu : (with_beta ? 5 : 4);
+Index payload_size(const ControllerSettings& s, Scheme scheme, bool with_beta) {
+  return scheme == Scheme::Distributed ? 2 + 2 * s.Nu : (with_beta ? 5 : 4);
 }
 }  // namespace
 
 LocalController::LocalController(Index id, const Scenario& scenario,
-                                 const ControllerSettings& settings, Variant variant)
+                                 const ControllerSettings& settings, Scheme scheme)
     : id_(id),
       N_(scenario.robots()),
       scenario_(scenario),
       s_(settings),
-      variant_(variant),
+      scheme_(scheme),
       cost_(validated(scenario, settings), scenario.Ts, std::max<Index>(scenario.robots() - 1, 0),
-            variant) {
+            scheme) {
   if (id < 0 || id >= N_)
     throw InvalidArgument("id", "must be in [0, " + std::to_string(N_) + "), is " + std::to_string(id));
   fgm_.setup(cost_.size(), s_.fgm);
@@ -192,7 +204,10 @@ LocalController::LocalController(Index id, const Scenario& scenario,
   prev_peer_pos_.setZero(2, N_);
   last_peer_sample_.assign(static_cast<size_t>(N_), -1);
   prev_peer_valid_.assign(static_cast<size_t>(N_), 0);
-  peer_c_.setZero(s_.Nu);
+  // Until a peer says otherwise, its beta is taken to be this robot's own (known from set-up).
+  peer_beta_.assign(static_cast<size_t>(N_), s_.beta);
+  peer_c_.resize(s_.Nu, N_);
+  peer_c_.colwise() = cost_.planning_coefficients();
   reset();
 }
 
@@ -206,7 +221,7 @@ void LocalController::reset() {
   std::fill(prev_peer_valid_.begin(), prev_peer_valid_.end(), 0);
   msg_.sender = id_;
   msg_.sample = -1;
-  msg_.payload.setZero(payload_size(s_, variant_, true));
+  msg_.payload.setZero(payload_size(s_, scheme_, true));
 }
 
 void LocalController::predict_peer(Index j, Index slot, std::int64_t k, const Message<double>& m) {
@@ -222,7 +237,7 @@ void LocalController::predict_peer(Index j, Index slot, std::int64_t k, const Me
                           "must be " + std::to_string(k - 1) + " (the previous sample), is " +
                               std::to_string(m.sample));
   const Index n = m.payload.size();
-  const bool ok = variant_ == Variant::Dmpc ? n == 2 + 2 * Nu : (n == 4 || n == 5);
+  const bool ok = scheme_ == Scheme::Distributed ? n == 2 + 2 * Nu : (n == 4 || n == 5);
   if (!ok)
     throw InvalidArgument(detail::indexed("inbox", j) + ".payload",
                           "has " + std::to_string(n) + " numbers");
@@ -238,23 +253,25 @@ void LocalController::predict_peer(Index j, Index slot, std::int64_t k, const Me
   // The peer's plan starts from v_j(k-2), which is not in the message: for a single integrator
   // it is the difference of its last two broadcast positions over Ts (0 before that: v(-1) = 0).
   const Vec2 base = prev_peer_valid_[js] ? Vec2((pos - prev_peer_pos_.col(j)) / scenario_.Ts) : Vec2::Zero();
-  if (variant_ == Variant::CpDmpc) {
-    const double beta = n == 5 ? m.payload[4] : s_.beta;
-    double power = 1, sum = 0;
-    for (Index l = 0; l < Nu; ++l) {
-      sum += power;
-      peer_c_[l] = sum;
-      power *= beta;
+  if (scheme_ == Scheme::PlanningSet && n == 5) {
+    // A peer that sends beta only once (send_beta_every_sample = false) keeps the last one.
+    const double beta = m.payload[4];
+    if (!std::isfinite(beta) || beta < 0)
+      throw InvalidArgument(detail::indexed("inbox", j) + ".payload",
+                            "carries beta = " + std::to_string(beta) + " (must be >= 0 and finite)");
+    if (beta != peer_beta_[js]) {
+      accumulate_planning_set(beta, Nu, peer_c_.col(j));
+      peer_beta_[js] = beta;
     }
   }
   // v_j(k-1+l) from the plan made at k-1 (held beyond it), then P_j(k+l) = P_j(k+l-1) + Ts v_j(k-1+l).
   Vec2 v = base, P = pos;
   for (Index l = 0; l <= Np; ++l) {
     const Index m_idx = std::min(l, Nu - 1);
-    if (variant_ == Variant::Dmpc) {
+    if (scheme_ == Scheme::Distributed) {
       if (l < Nu) v += m.payload.segment<2>(2 + 2 * l);
     } else {
-      v = base + peer_c_[m_idx] * m.payload.segment<2>(2);
+      v = base + peer_c_(m_idx, j) * m.payload.segment<2>(2);
     }
     P += scenario_.Ts * v;
     if (l >= 1) pred.col(l - 1) = P;
@@ -277,11 +294,11 @@ const SolveInfo& LocalController::step(std::int64_t k, const Vec2& position, con
 
   // Warm start: the previous solution shifted by one sample.
   if (first_) {
-    if (variant_ == Variant::Dmpc)
+    if (scheme_ == Scheme::Distributed)
       for (Index l = 0; l < Nu; ++l) z_.segment<2>(2 * l) = v_prev_;  // zero moves
     else
       z_.setZero();
-  } else if (variant_ == Variant::Dmpc) {
+  } else if (scheme_ == Scheme::Distributed) {
     for (Index l = 0; l + 1 < Nu; ++l) z_.segment<2>(2 * l) = z_.segment<2>(2 * l + 2);
   } else {
     // Plan made at k-1 re-expressed from v(k-1): v(k+l|k-1) = v(k-1) + beta c_l d(k-1).
@@ -296,10 +313,10 @@ const SolveInfo& LocalController::step(std::int64_t k, const Vec2& position, con
 
   msg_.sender = id_;
   msg_.sample = k;
-  if (variant_ == Variant::CpDmpc && !s_.send_beta_every_sample && !first_ && msg_.payload.size() == 5)
+  if (scheme_ == Scheme::PlanningSet && !s_.send_beta_every_sample && !first_ && msg_.payload.size() == 5)
     msg_.payload.conservativeResize(4);  // beta went out with the first message
   msg_.payload.head<2>() = position;
-  if (variant_ == Variant::Dmpc) {
+  if (scheme_ == Scheme::Distributed) {
     for (Index l = 0; l < Nu; ++l)
       msg_.payload.segment<2>(2 + 2 * l) =
           V_.segment<2>(2 * l) - (l == 0 ? v_prev_ : Vec2(V_.segment<2>(2 * l - 2)));
@@ -313,4 +330,5 @@ const SolveInfo& LocalController::step(std::int64_t k, const Vec2& position, con
 }
 
 }  // namespace robots
+}  // namespace plants
 }  // namespace dmpc

@@ -15,7 +15,8 @@
 
 namespace {
 
-using namespace dmpc::robots;
+using namespace dmpc::plants::robots;
+using dmpc::Scheme;
 using dmpc::Index;
 using Eigen::VectorXd;
 
@@ -24,13 +25,13 @@ using Eigen::VectorXd;
 
 // The local cost of conventions section 7 written out independently: velocities from the
 // decision, positions by eq. (35), stand-off (38), squared hinge collision, move penalty.
-double reference_cost(const ControllerSettings& s, Variant variant, double Ts, const Vec2& P0,
+double reference_cost(const ControllerSettings& s, Scheme variant, double Ts, const Vec2& P0,
                       const Vec2& v_prev, const Vec4& target,
                       const std::vector<Eigen::Matrix2Xd>& peers, const VectorXd& z) {
   const Index Np = s.Np, Nu = s.Nu;
   std::vector<Vec2> v(static_cast<size_t>(Nu));
   for (Index l = 0; l < Nu; ++l) {
-    if (variant == Variant::Dmpc) {
+    if (variant == Scheme::Distributed) {
       v[static_cast<size_t>(l)] = z.segment<2>(2 * l);
     } else {
       double c = 0;
@@ -62,21 +63,22 @@ double reference_cost(const ControllerSettings& s, Variant variant, double Ts, c
 // A TrackingCost with the target and two peers placed so that every term is active.
 struct CostFixture {
   ControllerSettings s;
-  Variant variant;
+  Scheme variant;
   double Ts = 1.0;
   Vec2 P0{1.0, -2.0}, v_prev{0.7, -1.1};
   Vec4 target{3.0, 1.0, 0.6, 0.4};
   std::vector<Eigen::Matrix2Xd> peers;
   TrackingCost cost;
 
-  explicit CostFixture(Variant v, double beta = 1.0)
+  explicit CostFixture(Scheme v, double beta = 1.0)
       : s(with_beta(beta)), variant(v), cost(s, 1.0, 2, v) {
     cost.set_state(P0, v_prev);
     cost.set_target(target);
     for (Index p = 0; p < 2; ++p) {
       Eigen::Matrix2Xd Pj(2, s.Np);
       for (Index l = 0; l < s.Np; ++l)
-        Pj.col(l) = P0 + Vec2(0.8 * static_cast<double>(l) + 1.0 + p, 0.3 - 1.5 * p);
+        Pj.col(l) = P0 + Vec2(0.8 * static_cast<double>(l) + 1.0 + static_cast<double>(p),
+                                 0.3 - 1.5 * static_cast<double>(p));
       peers.push_back(Pj);
       cost.peer_prediction(p) = Pj;
     }
@@ -192,7 +194,7 @@ TEST(RobotModels, TargetPropagatesExactlyPerEq36And37) {
 
 TEST(RobotModels, SimulatedTargetFollowsTheConstantVelocityModel) {
   Scenario sc;
-  const RunResult r = simulate(sc, ControllerSettings(), Variant::CpDmpc);
+  const RunResult r = simulate(sc, ControllerSettings(), Scheme::PlanningSet);
   for (Index k = 0; k <= sc.steps; ++k) {
     const double t = static_cast<double>(k) * sc.Ts;
     EXPECT_NEAR(r.target(k, 0), sc.target_start.x() + t * sc.target_velocity.x(), 1e-12);
@@ -227,8 +229,8 @@ TEST(RobotRadio, FirstExchangeOfTheDefaultScenarioEqualsHandComputation) {
   // DMPC: 2 + 2 * 4 = 10 numbers = 640 bit per message:
   //   640 * (6 * 45e-9 + 52e-9 + 6 * 135e-9) = 640 * 1132e-9 = 724.48e-6 J.
   // CP-DMPC: position, d_i, beta_i = 5 numbers = 320 bit: 362.24e-6 J.
-  const RunResult d = simulate(Scenario(), ControllerSettings(), Variant::Dmpc);
-  const RunResult c = simulate(Scenario(), ControllerSettings(), Variant::CpDmpc);
+  const RunResult d = simulate(Scenario(), ControllerSettings(), Scheme::Distributed);
+  const RunResult c = simulate(Scenario(), ControllerSettings(), Scheme::PlanningSet);
   EXPECT_NEAR(d.energy_per_sample[0], 724.48e-6, 1e-14);
   EXPECT_NEAR(c.energy_per_sample[0], 362.24e-6, 1e-14);
   EXPECT_TRUE((d.numbers_sent.array() == 10).all());
@@ -239,7 +241,7 @@ TEST(RobotRadio, FirstExchangeOfTheDefaultScenarioEqualsHandComputation) {
 TEST(RobotRadio, BetaSentOnceShrinksLaterMessages) {
   ControllerSettings s;
   s.send_beta_every_sample = false;
-  const RunResult c = simulate(Scenario(), s, Variant::CpDmpc);
+  const RunResult c = simulate(Scenario(), s, Scheme::PlanningSet);
   EXPECT_TRUE((c.numbers_sent.row(0).array() == 5).all());
   EXPECT_TRUE((c.numbers_sent.bottomRows(c.steps - 1).array() == 4).all());
 }
@@ -247,7 +249,7 @@ TEST(RobotRadio, BetaSentOnceShrinksLaterMessages) {
 // ---------------------------------------------------------------------------------------------
 // Closed loop, default scenario
 
-class RobotDefaultScenario : public ::testing::TestWithParam<Variant> {};
+class RobotDefaultScenario : public ::testing::TestWithParam<Scheme> {};
 
 TEST_P(RobotDefaultScenario, NoCollisionAndEndsOnTheStandOffCircle) {
   const Scenario sc;
@@ -266,8 +268,8 @@ TEST_P(RobotDefaultScenario, NoCollisionAndEndsOnTheStandOffCircle) {
 }
 
 INSTANTIATE_TEST_SUITE_P(BothControllers, RobotDefaultScenario,
-                         ::testing::Values(Variant::Dmpc, Variant::CpDmpc),
-                         [](const auto& info) { return std::string(to_string(info.param)); });
+                         ::testing::Values(Scheme::Distributed, Scheme::PlanningSet),
+                         [](const auto& case_info) { return std::string(to_string(case_info.param)); });
 
 // ---------------------------------------------------------------------------------------------
 // The fast gradient method on convex problems: KKT to tolerance
@@ -374,11 +376,11 @@ TEST(RobotFgm, StatusesAndCounts) {
 
 TEST(RobotTrackingCost, ValueMatchesReferenceAndGradientMatchesFiniteDifferences) {
   std::mt19937_64 rng(11);
-  for (Variant v : {Variant::Dmpc, Variant::CpDmpc}) {
+  for (Scheme v : {Scheme::Distributed, Scheme::PlanningSet}) {
     for (double beta : {1.0, 0.6}) {
       CostFixture fx(v, beta);
       const Index n = fx.cost.size();
-      EXPECT_EQ(n, v == Variant::Dmpc ? 8 : 2);
+      EXPECT_EQ(n, v == Scheme::Distributed ? 8 : 2);
       for (int trial = 0; trial < 20; ++trial) {
         const VectorXd z = random_vector(rng, n, -1.5, 1.5);
         VectorXd g(n);
@@ -408,7 +410,7 @@ TEST(RobotTrackingCost, PlanningSetBoxIsExact) {
   std::mt19937_64 rng(3);
   const double vmax = 2.0;
   for (double beta : {1.0, 0.5, 0.0, 1.3}) {
-    CostFixture fx(Variant::CpDmpc, beta);
+    CostFixture fx(Scheme::PlanningSet, beta);
     for (int trial = 0; trial < 20; ++trial) {
       const Vec2 vp = random_vector(rng, 2, -vmax, vmax);
       fx.cost.set_state(fx.P0, vp);
@@ -438,7 +440,7 @@ TEST(RobotTrackingCost, EveryAcceptedStepDecreasesTheCost) {
   std::mt19937_64 rng(5);
   Index restarts = 0;
   size_t accepted = 0;
-  for (Variant v : {Variant::Dmpc, Variant::CpDmpc}) {
+  for (Scheme v : {Scheme::Distributed, Scheme::PlanningSet}) {
     CostFixture fx(v);
     FgmSettings fs;
     fs.initial_lipschitz = 1e-3;
@@ -504,7 +506,7 @@ TEST(RobotFgm, RestartKeepsANonconvexValleyMonotone) {
 TEST(RobotMessages, ReceiverRebuildsTheSendersPredictedPositions) {
   // At sample k robot 1 must predict exactly the positions robot 0 planned at k-1:
   // P_0(k+l) = P_0(k-1) + Ts sum_{m=0..l} v_0(k-1+m), l = 1..Np, velocity held beyond Nu.
-  for (Variant v : {Variant::Dmpc, Variant::CpDmpc}) {
+  for (Scheme v : {Scheme::Distributed, Scheme::PlanningSet}) {
     Scenario sc;
     ControllerSettings s;
     s.Np = 6;
@@ -531,7 +533,7 @@ TEST(RobotMessages, ReceiverRebuildsTheSendersPredictedPositions) {
       }
       plan0_prev = ctl[0].plan();
       P0_prev = P[0];
-      EXPECT_EQ(ctl[0].message().numbers(), v == Variant::Dmpc ? 2 + 2 * s.Nu : 5);
+      EXPECT_EQ(ctl[0].message().numbers(), v == Scheme::Distributed ? 2 + 2 * s.Nu : 5);
       EXPECT_EQ(ctl[0].message().payload.head<2>(), P[0]);  // the position goes out too
       for (Index i = 0; i < 3; ++i) inbox[static_cast<size_t>(i)] = ctl[static_cast<size_t>(i)].message();
       for (Index i = 0; i < 3; ++i)
@@ -547,7 +549,7 @@ TEST(RobotMessages, ReceiverRebuildsTheSendersPredictedPositions) {
 TEST(RobotValidation, BadSettingsNameTheField) {
   const Scenario sc;
   const ControllerSettings cs;
-  auto run = [](const Scenario& s, const ControllerSettings& c) { simulate(s, c, Variant::Dmpc); };
+  auto run = [](const Scenario& s, const ControllerSettings& c) { simulate(s, c, Scheme::Distributed); };
   {
     ControllerSettings c = cs;
     c.standoff_radius = -1;
@@ -598,7 +600,7 @@ TEST(RobotValidation, BadSettingsNameTheField) {
   {
     RadioSettings radio;
     radio.bits_per_number = 0;
-    expect_field([&] { simulate(sc, cs, Variant::CpDmpc, radio); }, "radio.bits_per_number");
+    expect_field([&] { simulate(sc, cs, Scheme::PlanningSet, radio); }, "radio.bits_per_number");
   }
   // Bad bounds given to the solver.
   Quadratic q;
@@ -613,16 +615,74 @@ TEST(RobotValidation, BadSettingsNameTheField) {
   expect_field([&] { fgm.solve(q, -ok, nan_upper, z); }, "upper[1]");
   expect_field([&] { fgm.solve(q, -VectorXd::Ones(3), ok, z); }, "lower");
   expect_field([&] { ProjectedFgm(0); }, "n");
-  expect_field([&] { LocalController(3, sc, cs, Variant::Dmpc); }, "id");
-  expect_field([&] { parse_variant("mpc"); }, "variant");
+  expect_field([&] { LocalController(3, sc, cs, Scheme::Distributed); }, "id");
+  // The robots run the core's two distributed schemes only.
+  expect_field([&] { validate_scheme(Scheme::Centralized); }, "scheme");
+  expect_field([&] { LocalController(0, sc, cs, Scheme::Centralized); }, "scheme");
+  expect_field([&] { simulate(sc, cs, Scheme::Centralized); }, "scheme");
+  expect_field([&] { TrackingCost(cs, 1.0, 2, Scheme::Centralized); }, "scheme");
+  EXPECT_EQ(dmpc::parse_scheme("cpdmpc"), Scheme::PlanningSet);
+  EXPECT_STREQ(to_string(Scheme::Distributed), "dmpc");
+  {  // A CP-DMPC message whose beta is not a planning-set ratio.
+    LocalController cp(0, sc, cs, Scheme::PlanningSet);
+    dmpc::Inbox<double> in(3);
+    in[1].sender = 1;
+    in[1].sample = 1;
+    in[1].payload = VectorXd::Zero(5);
+    in[1].payload[4] = -0.5;
+    expect_field([&] { cp.step(2, sc.robot_start[0], Vec4::Zero(), in); }, "inbox[1].payload");
+    in[1].payload[4] = std::numeric_limits<double>::quiet_NaN();
+    expect_field([&] { cp.step(2, sc.robot_start[0], Vec4::Zero(), in); }, "inbox[1].payload");
+  }
   // A message from the wrong sample.
-  LocalController c(0, sc, cs, Variant::Dmpc);
+  LocalController c(0, sc, cs, Scheme::Distributed);
   dmpc::Inbox<double> inbox(3);
   inbox[1].sender = 1;
   inbox[1].sample = 4;
   inbox[1].payload = VectorXd::Zero(10);
   expect_field([&] { c.step(2, sc.robot_start[0], Vec4::Zero(), inbox); }, "inbox[1].sample");
   expect_field([&] { c.step(2, sc.robot_start[0], Vec4::Zero(), dmpc::Inbox<double>(2)); }, "inbox");
+}
+
+TEST(RobotMessages, BetaSentOnceIsKeptForThatPeer) {
+  // Robot 0 plans with beta = 0.8 and sends it only in its first message; robots 1 and 2 use
+  // beta = 1 themselves. From k = 2 on robot 0's messages carry no beta, and robot 1 must keep
+  // using the 0.8 it announced (not its own 1) to rebuild robot 0's plan.
+  const Scenario sc;
+  ControllerSettings s0, s1;
+  s0.Np = s1.Np = 6;
+  s0.beta = 0.8;
+  s0.send_beta_every_sample = false;
+  std::vector<LocalController> ctl;
+  ctl.emplace_back(0, sc, s0, Scheme::PlanningSet);
+  ctl.emplace_back(1, sc, s1, Scheme::PlanningSet);
+  ctl.emplace_back(2, sc, s1, Scheme::PlanningSet);
+  std::vector<Vec2> P(sc.robot_start);
+  Vec4 xt;
+  xt << sc.target_start, sc.target_velocity;
+  dmpc::Inbox<double> inbox(3);
+  VectorXd plan0_prev;
+  Vec2 P0_prev = Vec2::Zero();  // set at k = 0, read from k = 2 on
+  for (std::int64_t k = 0; k < 8; ++k) {
+    for (Index i = 0; i < 3; ++i) ctl[static_cast<size_t>(i)].step(k, P[static_cast<size_t>(i)], xt, inbox);
+    if (k >= 2) {
+      ASSERT_EQ(inbox[0].numbers(), 4);  // no beta in robot 0's message of k-1
+      const Eigen::Matrix2Xd pred = ctl[1].cost().peer_prediction(0);
+      Vec2 Pp = P0_prev;
+      for (Index m = 0; m <= s1.Np; ++m) {
+        Pp += sc.Ts * plan0_prev.segment<2>(2 * std::min(m, s1.Nu - 1));
+        if (m >= 1) {
+          EXPECT_LT((pred.col(m - 1) - Pp).norm(), 1e-12) << "k " << k << " l " << m;
+        }
+      }
+    }
+    plan0_prev = ctl[0].plan();
+    P0_prev = P[0];
+    for (Index i = 0; i < 3; ++i) inbox[static_cast<size_t>(i)] = ctl[static_cast<size_t>(i)].message();
+    for (Index i = 0; i < 3; ++i)
+      P[static_cast<size_t>(i)] = robot_step(P[static_cast<size_t>(i)], ctl[static_cast<size_t>(i)].velocity(), sc.Ts);
+    xt = target_step(xt, sc.Ts);
+  }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -643,7 +703,7 @@ TEST(RobotPerturbation, IsSeededAndReproducible) {
 
 TEST(RobotAllocation, OnlineStepsAndSolvesDoNotAllocate) {
   if (!DMPC_COUNT_ALLOCATIONS) GTEST_SKIP() << "allocation counting is off under ASan";
-  for (Variant v : {Variant::Dmpc, Variant::CpDmpc}) {
+  for (Scheme v : {Scheme::Distributed, Scheme::PlanningSet}) {
     const Scenario sc;
     const ControllerSettings s;
     std::vector<LocalController> ctl;

@@ -1,7 +1,7 @@
 // Tests of the four-tank plant module. Each check uses something the code under test does not:
 // the paper's formulas re-typed here, finite differences, closed-form drain solutions, the
 // equilibrium condition itself, or a second route through the model.
-#include <dmpc/plants/four_tank.hpp>
+#include <dmpc/plants/four_tank/plant.hpp>
 
 #include <gtest/gtest.h>
 
@@ -15,15 +15,15 @@
 namespace {
 
 using dmpc::InvalidArgument;
-using dmpc::plants::FourTankLimits;
-using dmpc::plants::FourTankParameters;
-using dmpc::plants::FourTankSimulator;
-using dmpc::plants::Flows;
-using dmpc::plants::IntegrationError;
-using dmpc::plants::Levels;
-using dmpc::plants::Pairing;
-using dmpc::plants::SimulatorSettings;
-namespace pl = dmpc::plants;
+using dmpc::plants::four_tank::FourTankLimits;
+using dmpc::plants::four_tank::FourTankParameters;
+using dmpc::plants::four_tank::FourTankSimulator;
+using dmpc::plants::four_tank::Flows;
+using dmpc::plants::four_tank::IntegrationError;
+using dmpc::plants::four_tank::Levels;
+using dmpc::plants::four_tank::Pairing;
+using dmpc::plants::four_tank::SimulatorSettings;
+namespace pl = dmpc::plants::four_tank;
 using Mat = dmpc::Matrix<double>;
 
 constexpr double kG = 9.8 * 3600.0 * 3600.0;  // Table 2 [m/h^2]
@@ -438,7 +438,6 @@ TEST(FourTankSubsystems, QbToSubsystem1OwnInputActsOnTank3) {
   const FourTankParameters p;
   const double ga = 0.3, gb = 0.4, S = 0.06;
   const auto m = pl::subsystem_model(p, Pairing::QbToSubsystem1);
-  const auto& s1 = m.subsystem(0);
   auto B1 = [&](dmpc::Index j) { return m.input_matrix(0, j); };
   auto B2 = [&](dmpc::Index j) { return m.input_matrix(1, j); };
   // Subsystem 1 owns q_b: it reaches h1 only through tank 3.

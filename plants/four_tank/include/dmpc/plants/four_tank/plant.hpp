@@ -22,6 +22,7 @@
 
 namespace dmpc {
 namespace plants {
+namespace four_tank {
 
 using Levels = Eigen::Vector4d;  ///< (h1, h2, h3, h4) [m]
 using Flows = Eigen::Vector2d;   ///< (q_a, q_b) [m^3/h]
@@ -246,5 +247,6 @@ class FourTankSimulator {
   std::unique_ptr<Impl> impl_;
 };
 
+}  // namespace four_tank
 }  // namespace plants
 }  // namespace dmpc

@@ -1,5 +1,5 @@
-// Four-tank plant (paper section 5.1, eqs. 29-34), see four_tank.hpp for units and conventions.
-#include <dmpc/plants/four_tank.hpp>
+// Four-tank plant (paper section 5.1, eqs. 29-34), see plant.hpp for units and conventions.
+#include <dmpc/plants/four_tank/plant.hpp>
 
 #include <dmpc/model/discretize.hpp>
 
@@ -20,6 +20,7 @@
 
 namespace dmpc {
 namespace plants {
+namespace four_tank {
 
 namespace {
 
@@ -359,14 +360,14 @@ using CvodePtr = std::unique_ptr<void, CvodeDeleter>;
 
 void check_setup(int flag, const char* call) {
   if (flag < 0)
-    throw std::runtime_error(std::string("dmpc::plants: CVODE setup: ") + call +
+    throw std::runtime_error(std::string("dmpc::plants::four_tank: CVODE setup: ") + call +
                              " failed with flag " + std::to_string(flag));
 }
 
 template <typename T>
 T* check_created(T* p, const char* call) {
   if (p == nullptr)
-    throw std::runtime_error(std::string("dmpc::plants: CVODE setup: ") + call + " returned NULL");
+    throw std::runtime_error(std::string("dmpc::plants::four_tank: CVODE setup: ") + call + " returned NULL");
   return p;
 }
 
@@ -476,7 +477,7 @@ struct FourTankSimulator::Impl {
                          double t_end_s, const Flows& q_now) {
     need_reinit = true;  // CVODE's history no longer matches the (unchanged) state
     std::ostringstream m;
-    m << std::setprecision(12) << "dmpc::plants: four-tank integration failed at t = " << t_fail_s
+    m << std::setprecision(12) << "dmpc::plants::four_tank: integration failed at t = " << t_fail_s
       << " s (interval [" << t_s << ", " << t_end_s << "] s): " << why << "; state h = "
       << vec(state) << " m; flows q = [" << q_now(0) << ", " << q_now(1) << "] m^3/h";
     if (!cvode_message.empty()) m << "; CVODE says: " << cvode_message;
@@ -572,5 +573,6 @@ long FourTankSimulator::level_violation_steps() const { return impl_->level_viol
 long FourTankSimulator::steps() const { return impl_->steps; }
 long FourTankSimulator::cvode_steps() const { return impl_->cvode_steps; }
 
+}  // namespace four_tank
 }  // namespace plants
 }  // namespace dmpc

@@ -1,0 +1,133 @@
+// The four-tank closed loop of the paper's section 5.1: one driver for every program that runs
+// a controller on the nonlinear plant (the `four_tank` example, the in-process run of
+// `four_tank_distributed`, the closed-loop tests and `bench_four_tank`). Binding readings:
+// docs/conventions.md section 6.
+//
+// The controllers work in deviation variables (eq. 30) in subsystem order: state
+// x = (x1, x3 | x2, x4) with x = h - h0, output reference r - (h1^0, h2^0), input u = q - q0 of
+// the pump each subsystem owns (Pairing). The maps below convert between the plant and them.
+// Units: times in SECONDS, levels in m, flows in m^3/h.
+#pragma once
+
+#include <dmpc/control/controller.hpp>
+#include <dmpc/plants/four_tank/plant.hpp>
+
+#include <functional>
+#include <map>
+#include <string>
+#include <vector>
+
+namespace dmpc {
+namespace plants {
+namespace four_tank {
+
+// ---------------------------------------------------------------------------------------------
+// Between the plant and the controllers
+
+/// The controllers' state x = h - h0 in subsystem order (x1, x3, x2, x4) [m].
+Eigen::Vector4d controller_state(const OperatingPoint& op, const Levels& h_m);
+/// The controllers' output reference at t_seconds: setpoint(t) - (h1^0, h2^0) [m].
+Eigen::Vector2d controller_reference(const OperatingPoint& op, double t_seconds);
+/// The flows for a controller output u (subsystem order, deviation): q0 + u in plant order
+/// [m^3/h].
+Flows plant_flows(const OperatingPoint& op, const Eigen::Vector2d& u_subsystem, Pairing pairing);
+
+/// The pump range as hard input bounds of each subsystem, in the controllers' units:
+/// q_min - q0 <= u_i <= q_max - q0 for the pump subsystem i owns (conventions sections 5, 6).
+std::vector<Bounds<double>> pump_bounds(const OperatingPoint& op, const FourTankLimits& limits,
+                                        Pairing pairing);
+
+// ---------------------------------------------------------------------------------------------
+// Tuning
+
+/// A four-tank tuning; the defaults are the paper's section 5.1.2 as printed, with the pump
+/// limits as exact hard bounds.
+struct TuningOptions {
+  Pairing pairing = Pairing::QaToSubsystem1;  ///< must be the pairing of the model
+  Index np = 15;                              ///< prediction horizon [samples]
+  Index nu = 4;                               ///< control horizon [samples], <= np
+  double q = 1.0;      ///< Q_i of (11a), per step [1/m^2]
+  double r = 0.01;     ///< R_i of (11a), per step [1/(m^3/h)^2]
+  double beta = 0.1;   ///< CP-DMPC planning-set parameter (eq. 13)
+  TerminalCost terminal_cost = TerminalCost::None;
+  /// Pump limits as hard bounds on every local problem (false: unconstrained).
+  bool pump_limits = true;
+  /// How they are met: Exact (the constrained problem) or Saturate (clip; not a constrained MPC).
+  ConstraintHandling constraint_handling = ConstraintHandling::Exact;
+  FourTankLimits limits{};  ///< the pump range used for the bounds
+};
+
+/// Tuning::uniform(model, {np, nu}, q, r, beta) with the terminal cost and, if asked, the pump
+/// bounds of options.limits around the operating point of `p`. Validates the horizons.
+Tuning<double> make_tuning(const CoupledModel<double>& model, const TuningOptions& options,
+                           const FourTankParameters& p = {});
+
+// ---------------------------------------------------------------------------------------------
+// The closed loop
+
+/// One sampling instant t = k Ts.
+struct ClosedLoopSample {
+  long k = 0;
+  double t_seconds = 0;
+  Levels h_m = Levels::Zero();           ///< measured levels at t
+  Flows q_m3_per_h = Flows::Zero();      ///< flows applied over (t, t + Ts]
+  Eigen::Vector2d u = Eigen::Vector2d::Zero();  ///< controller output (subsystem order, deviation)
+  Eigen::Vector2d r_m = Eigen::Vector2d::Zero(); ///< set-point at t (setpoint(t)) [m]
+  Flows dq_m3_per_h = Flows::Zero();     ///< q(k) - q(k-1), q(-1) = q0
+  double step_us = 0;     ///< wall time of Controller::step [us] (steady_clock)
+  long numbers_sent = 0;  ///< numbers in the messages of this sample
+};
+
+/// What the driver needs besides the controller. Defaults: the paper's scenario (Table 2,
+/// Ts = 5 s, 6000 s, no preview).
+struct ClosedLoopOptions {
+  FourTankParameters parameters{};
+  /// CVODE settings, and the rig limits the simulator counts violations against (also used
+  /// for ClosedLoopResult::max_bound_violation).
+  SimulatorSettings simulator{};
+  Pairing pairing = Pairing::QaToSubsystem1;  ///< must be the pairing of the controller's model
+  double Ts_seconds = 5.0;                    ///< sampling time [s], > 0
+  long samples = 1200;                        ///< K samples k = 0..K-1, >= 1
+  /// false (default): at sample k every controller holds r(k+1) over its horizon; true: column
+  /// l of the reference is r(k+l+1) (the schedule is previewed).
+  bool preview = false;
+  /// Called after each sample k (the plant has been stepped), with its record and the
+  /// controller (its last messages and reports are those of sample k). May be empty.
+  std::function<void(const ClosedLoopSample&, const Controller<double>&)> on_sample;
+  /// Throws InvalidArgument naming "Ts_seconds", "samples", or the field of parameters or
+  /// simulator (as FourTankParameters::validate and SimulatorSettings::validate name them).
+  void validate() const;
+};
+
+struct ClosedLoopResult {
+  /// Samples 0..K-1, then one more record at t = K Ts (or at the sample that failed) with the
+  /// final levels, the last flows and input held, a zero move, step_us NaN, nothing sent.
+  std::vector<ClosedLoopSample> samples;
+  std::map<StepStatus, long> status_counts;  ///< local problems per status (absent: none)
+  double max_bound_violation = 0;  ///< largest excess of an applied flow over the pump range [m^3/h]
+  long flow_violation_steps = 0;   ///< the simulator's counts (SimulatorSettings::limits)
+  long level_violation_steps = 0;
+  long cvode_steps = 0;
+  /// sum_{k=1..K} (|h1 - r1| + |h2 - r2|) Ts over the records after the first [m s], and the
+  /// same with squares [m^2 s] (levels and set-points at the sampling instants).
+  double iae = 0, ise = 0;
+  bool completed = true;  ///< false: an exception stopped the run (`error` says where and why)
+  std::string error;
+
+  long status_count(StepStatus s) const {
+    const auto it = status_counts.find(s);
+    return it == status_counts.end() ? 0 : it->second;
+  }
+};
+
+/// Runs `controller` on the nonlinear plant: starts at the operating point with q = q0 and the
+/// controller reset to rest (x(-1) = 0, u(-1) = 0); at each sample measures the levels, steps
+/// the controller (timed), applies q0 + u over Ts. The controller must be built on the
+/// two-subsystem model of options.pairing (or CMPC on it). An exception from the controller,
+/// the plant or on_sample ends the run: it is reported in the result, not thrown. Throws
+/// InvalidArgument only for bad options (before anything runs).
+ClosedLoopResult run_closed_loop(Controller<double>& controller, const ClosedLoopOptions& options);
+
+}  // namespace four_tank
+}  // namespace plants
+}  // namespace dmpc

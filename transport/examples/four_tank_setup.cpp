@@ -1,0 +1,429 @@
+// four_tank_distributed's options, problem and report (four_tank_setup.hpp).
+#include "four_tank_setup.hpp"
+
+#include <CLI/CLI.hpp>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <fstream>
+#include <stdexcept>
+
+#include <signal.h>
+
+namespace four_tank_example {
+
+Problem::Problem(const ProblemSettings& o, const std::string& scheme_name) {
+  pairing = o.pairing == "qb" ? pl::Pairing::QbToSubsystem1 : pl::Pairing::QaToSubsystem1;
+  scheme = dmpc::parse_scheme(scheme_name, "scheme");
+  model = pl::subsystem_model_zoh(p, pairing, Ts);
+  pl::TuningOptions t;  // the paper's Nu = 4, Q = 1, beta = 0.1; unconstrained
+  t.pairing = pairing;
+  t.np = o.np;
+  t.r = o.r;
+  if (o.terminal_cost == "riccati") t.terminal_cost = dmpc::TerminalCost::Riccati;
+  t.pump_limits = false;
+  tuning = pl::make_tuning(model, t, p);
+  op = pl::operating_point(p);
+  N = static_cast<int>(model.subsystems());
+}
+
+std::vector<dmpc::Index> Problem::message_sizes() const {
+  std::vector<dmpc::Index> s;
+  for (int j = 0; j < N; ++j) s.push_back(dmpc::LocalController<double>::make(model, j, tuning, scheme).message_size());
+  return s;
+}
+
+void add_options(CLI::App& app, Options& o) {
+  app.option_defaults()->always_capture_default();
+  app.add_option("--role", o.role, "launcher (default), plant or controller (started by the launcher)")
+      ->check(CLI::IsMember({"launcher", "plant", "controller"}));
+  app.add_option("--id", o.id, "controller index (role controller)");
+  app.add_option("--scheme", o.scheme, "cpdmpc, dmpc or both (launcher)")
+      ->check(CLI::IsMember({"cpdmpc", "dmpc", "both"}));
+  app.add_option("--pairing", o.problem.pairing, "pump of subsystem 1: qa or qb")->check(CLI::IsMember({"qa", "qb"}));
+  app.add_option("--np", o.problem.np, "prediction horizon Np (the paper: 15; Nu = 4 always)")->check(CLI::Range(4, 1000));
+  app.add_option("--r", o.problem.r, "move weight R (the paper: 0.01; Q = 1, beta = 0.1 always)")->check(CLI::PositiveNumber);
+  app.add_option("--terminal-cost", o.problem.terminal_cost, "none (the paper) or riccati")
+      ->check(CLI::IsMember({"none", "riccati"}));
+  app.add_option("--samples", o.samples, "samples of Ts = 5 s (1200 = the 6000 s schedule)")->check(CLI::Range(1, 100000));
+  app.add_option("--base-port", o.base_port, "first port tried; free ones are taken upwards (127.0.0.1)")->check(CLI::Range(1024, 65000));
+  app.add_option("--endpoints", o.endpoints, "every node's PUB endpoint, controllers then plant (node roles)")->delimiter(',');
+  app.add_option("--bind", o.bind, "(node roles) what to bind instead of this node's own --endpoints entry");
+  app.add_option("--deadline-ms", o.deadline_ms, "a controller's wait for its peers' plans per round")->check(CLI::Range(0, 60000));
+  app.add_option("--move-deadline-ms", o.move_deadline_ms, "the plant's wait for the moves (-1: deadline + 100)");
+  app.add_option("--plant-timeout-ms", o.plant_timeout_ms, "a controller gives up after this long without a measurement");
+  app.add_option("--handshake-timeout-ms", o.handshake_timeout_ms, "start-up handshake limit");
+  app.add_option("--dead-after", o.dead_after, "consecutive missed rounds before a peer is dead")->check(CLI::Range(1, 1000000));
+  app.add_option("--drop", o.drop, "probability that a controller's frame is dropped (fault injection)")->check(CLI::Range(0.0, 1.0));
+  app.add_option("--drop-kinds", o.drop_kinds, "frames subject to --drop and --delay-ms: plan, move")->delimiter(',');
+  app.add_option("--seed", o.seed, "seed of the drop decisions (combined with the node id)");
+  app.add_option("--delay-ms", o.delay_ms, "latency added to those frames")->check(CLI::Range(0.0, 60000.0));
+  app.add_option("--die-at", o.die_at, "controller:sample, that controller kills itself (SIGKILL) there")->delimiter(',');
+  app.add_option("--die-at-sample", o.die_at_sample, "(role controller) SIGKILL itself at this sample");
+  app.add_option("--restart-after-ms", o.restart_after_ms, "restart a SIGKILLed controller after this delay (-1: never)");
+  app.add_option("--inject", o.inject, "extra publisher endpoints every node subscribes to (tests)")->delimiter(',');
+  app.add_flag("--subscribe-all", o.subscribe_all, "subscribe to every frame (no per-kind prefix filter)");
+  app.add_option("--period-ms", o.period_ms, "the plant paces samples to this wall-clock period (0: as fast as possible)");
+  app.add_option("--timeout-s", o.timeout_s, "every process ends by itself after this")->check(CLI::Range(1, 3600));
+  app.add_option("--workdir", o.workdir, "where the processes write their results (default: a new /tmp dir)");
+  app.add_option("--out", o.out, "(node roles) result file");
+  app.add_option("--report", o.report, "write the launcher's report as JSON here");
+  app.add_flag("--rejoin", o.rejoin, "(role controller) join a running loop");
+  app.add_flag("--quiet", o.quiet, "no summary, no per-peer log lines");
+}
+
+std::vector<std::string> node_args(const Options& o, const std::string& scheme) {
+  auto exact = [](double v) {  // a double as text that parses back to the same double
+    char buf[32];
+    std::snprintf(buf, sizeof buf, "%.17g", v);
+    return std::string(buf);
+  };
+  auto list = [](const std::vector<std::string>& v) {
+    std::string s;
+    for (const auto& x : v) s += (s.empty() ? "" : ",") + x;
+    return s;
+  };
+  std::vector<std::string> a = {
+      "--scheme", scheme, "--pairing", o.problem.pairing, "--np", std::to_string(o.problem.np),
+      "--r", exact(o.problem.r), "--terminal-cost", o.problem.terminal_cost,
+      "--samples", std::to_string(o.samples), "--deadline-ms", std::to_string(o.deadline_ms),
+      "--move-deadline-ms", std::to_string(o.move_deadline_ms),
+      "--plant-timeout-ms", std::to_string(o.plant_timeout_ms),
+      "--handshake-timeout-ms", std::to_string(o.handshake_timeout_ms),
+      "--dead-after", std::to_string(o.dead_after), "--drop", exact(o.drop),
+      "--drop-kinds", list(o.drop_kinds), "--seed", std::to_string(o.seed),
+      "--delay-ms", exact(o.delay_ms), "--period-ms", exact(o.period_ms),
+      "--timeout-s", std::to_string(o.timeout_s)};
+  if (!o.inject.empty()) a.insert(a.end(), {"--inject", list(o.inject)});
+  if (o.subscribe_all) a.push_back("--subscribe-all");
+  if (o.quiet) a.push_back("--quiet");
+  return a;
+}
+
+std::vector<std::vector<std::string>> controller_args(const Options& o, int N) {
+  std::vector<std::vector<std::string>> args(static_cast<size_t>(N));
+  for (const auto& d : o.die_at) {
+    const auto c = d.find(':');
+    if (c == std::string::npos) throw dmpc::InvalidArgument("die-at", "'" + d + "' is not controller:sample");
+    const int i = std::stoi(d.substr(0, c));
+    if (i < 0 || i >= N) throw dmpc::InvalidArgument("die-at", "'" + d + "' names no controller");
+    args[static_cast<size_t>(i)] = {"--die-at-sample", std::to_string(std::stoll(d.substr(c + 1)))};
+  }
+  return args;
+}
+
+json run_record(const std::string& scheme, int samples, const dmpc::LocalDeployment& plan,
+                const dmpc::LaunchResult& launched) {
+  json r = {{"scheme", scheme}, {"samples", samples}, {"endpoints", plan.endpoints},
+            {"timed_out", launched.timed_out}, {"wall_s", launched.wall_seconds}, {"processes", json::array()}};
+  for (const auto& p : launched.processes) {
+    const json j = read_json(p.result_file);
+    r["processes"].push_back({{"name", p.name}, {"exit_code", p.exit_code}, {"signal", p.signal},
+                              {"status", j.is_object() && j.contains("status") ? j["status"] : json(nullptr)}});
+    r["nodes"][p.name] = j;
+  }
+  return r;
+}
+
+bool ended_as_intended(const json& run, bool kills_intended) {
+  bool ok = true;
+  for (const auto& p : run["processes"]) {
+    const bool intended_kill = p["signal"].get<int>() == SIGKILL && kills_intended && !run["timed_out"].get<bool>();
+    if (!intended_kill && (p["exit_code"].get<int>() != 0 || p["signal"].get<int>() != 0)) ok = false;
+  }
+  return ok;
+}
+
+dmpc::PlantNodeOptions plant_options(const Options& o, const Problem& pb) {
+  using ms = std::chrono::milliseconds;
+  dmpc::PlantNodeOptions p;
+  for (int j = 0; j < pb.N; ++j) p.input_sizes.push_back(pb.model.inputs(j));
+  p.measurement_size = 6;
+  p.samples = o.samples;
+  p.move_deadline = ms(o.move_deadline_ms >= 0 ? o.move_deadline_ms : o.deadline_ms + 100);
+  p.handshake_timeout = ms(o.handshake_timeout_ms);
+  p.period = std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::duration<double, std::milli>(o.period_ms));
+  p.drain = std::min(p.move_deadline, ms(250));
+  return p;
+}
+
+dmpc::ControllerNodeOptions controller_options(const Options& o) {
+  using ms = std::chrono::milliseconds;
+  dmpc::ControllerNodeOptions c;
+  c.measurement_size = 6;
+  c.samples = o.samples;
+  c.plan_deadline = ms(o.deadline_ms);
+  c.measurement_timeout = ms(o.plant_timeout_ms);
+  c.handshake_timeout = ms(o.handshake_timeout_ms);
+  c.rejoin = o.rejoin;
+  c.drain = std::min(c.plan_deadline, ms(250));
+  return c;
+}
+
+dmpc::NodeSettings node_settings(const Options& o, const Problem& pb, int id) {
+  using dmpc::wire::Kind;
+  dmpc::NodeSettings s;
+  s.id = id;
+  s.endpoints = o.endpoints;
+  s.links = dmpc::neighbourhood_links(pb.model, id, pb.N);
+  s.bind = o.bind;
+  s.extra_connect = o.inject;
+  if (!o.subscribe_all)
+    s.subscribe = id == pb.N ? std::vector<Kind>{Kind::Move} : std::vector<Kind>{Kind::Plan, Kind::Measurement};
+  s.dead_after = o.dead_after;
+  s.faults.kinds.clear();
+  for (const auto& k : o.drop_kinds) {
+    if (k == "plan") s.faults.kinds.push_back(Kind::Plan);
+    else if (k == "move") s.faults.kinds.push_back(Kind::Move);
+    else throw dmpc::InvalidArgument("drop-kinds", "'" + k + "' is not plan or move");
+  }
+  s.faults.seed = o.seed;
+  if (id < pb.N) {  // the plant's measurements are never dropped (see --drop-kinds)
+    s.faults.drop_probability = o.drop;
+    s.faults.delay = std::chrono::microseconds(static_cast<std::int64_t>(o.delay_ms * 1000.0));
+  }
+  s.log = !o.quiet;
+  return s;
+}
+
+void write_json(const std::string& path, const json& j) {
+  if (path.empty()) return;
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream f(tmp);
+    f << j.dump(1) << "\n";
+  }
+  std::rename(tmp.c_str(), path.c_str());  // readers never see half a file
+}
+
+json read_json(const std::string& path) {
+  std::ifstream f(path);
+  if (!f) return nullptr;
+  try {
+    return json::parse(f);
+  } catch (...) {
+    return nullptr;
+  }
+}
+
+Trajectory run_in_process(const Problem& pb, int samples) {
+  dmpc::DistributedMpc<double> c(pb.model, pb.tuning, pb.scheme);
+  pl::ClosedLoopOptions o;
+  o.parameters = pb.p;
+  o.pairing = pb.pairing;
+  o.Ts_seconds = pb.Ts;
+  o.samples = samples;
+  Trajectory t;
+  t.numbers_per_sample = c.numbers_sent_per_sample();
+  o.on_sample = [&t](const pl::ClosedLoopSample&, const dmpc::Controller<double>& ctl) {
+    Eigen::Vector2d du;  // each controller's first move (DMPC) or d_i (CP-DMPC) of the sample
+    for (int i = 0; i < 2; ++i) du(i) = ctl.last_messages()[static_cast<size_t>(i)].payload(0);
+    t.du.push_back(du);
+  };
+  const pl::ClosedLoopResult r = pl::run_closed_loop(c, o);
+  if (!r.completed) throw std::runtime_error("in-process run failed " + r.error);
+  for (const auto& w : r.samples) t.h.push_back(w.h_m);  // K + 1 levels
+  for (int k = 0; k < samples; ++k) t.u.push_back(r.samples[static_cast<size_t>(k)].u);
+  return t;
+}
+
+namespace {
+double get(const json& j, std::initializer_list<const char*> path, double fallback = 0.0) {
+  const json* p = &j;
+  for (const char* k : path) {
+    if (!p->is_object() || !p->contains(k)) return fallback;
+    p = &(*p)[k];
+  }
+  return p->is_number() ? p->get<double>() : fallback;
+}
+}  // namespace
+
+json analyse(const Problem& pb, int samples, bool subscribe_all, json run, const Trajectory& ip) {
+  const int K = samples;
+  const json& nodes = run["nodes"];
+  const json& plant = nodes.contains("plant") ? nodes["plant"] : json(nullptr);
+  json a;
+  // -- equality with the in-process run
+  double du_diff = 0, u_diff = 0, u_ctrl_diff = 0, h_diff = 0;
+  int compared = 0, first_divergence = -1;
+  if (plant.is_object() && plant.contains("u")) {
+    const auto& u = plant["u"];
+    const auto& lv = plant["levels"];
+    for (int k = 0; k < K && k < static_cast<int>(u.size()); ++k) {
+      for (int i = 0; i < 2; ++i) {
+        const double d = std::abs(u[static_cast<size_t>(k)][static_cast<size_t>(i)].get<double>() - ip.u[static_cast<size_t>(k)](i));
+        u_diff = std::max(u_diff, d);
+        if (d > 1e-12 && first_divergence < 0) first_divergence = k;
+      }
+      ++compared;
+    }
+    for (int k = 0; k <= K && k < static_cast<int>(lv.size()); ++k)
+      for (int i = 0; i < 4; ++i)
+        h_diff = std::max(h_diff, std::abs(lv[static_cast<size_t>(k)][static_cast<size_t>(i)].get<double>() - ip.h[static_cast<size_t>(k)](i)));
+  }
+  int ctrl_compared = 0;
+  for (int i = 0; i < pb.N; ++i) {
+    const std::string name = "controller" + std::to_string(i);
+    if (!nodes.contains(name) || !nodes[name].is_object() || !nodes[name].contains("u")) continue;
+    const auto& c = nodes[name];
+    const auto k0 = c["first_sample"].get<std::int64_t>();
+    for (size_t n = 0; n < c["u"].size(); ++n) {
+      const auto k = static_cast<size_t>(k0) + n;
+      u_ctrl_diff = std::max(u_ctrl_diff, std::abs(c["u"][n][0].get<double>() - ip.u[k](i)));
+      du_diff = std::max(du_diff, std::abs(c["du"][n][0].get<double>() - ip.du[k](i)));
+      ++ctrl_compared;
+    }
+  }
+  // Tracking: RMS of (h1, h2) - set-point over samples 1..K, both loops.
+  auto rms = [&](auto level_at) {
+    double s = 0;
+    for (int k = 1; k <= K; ++k) {
+      const Eigen::Vector2d r = pl::setpoint(static_cast<double>(k) * pb.Ts);
+      for (int i = 0; i < 2; ++i) s += std::pow(level_at(k, i) - r(i), 2);
+    }
+    return std::sqrt(s / (2.0 * K));
+  };
+  a["comparison"] = {{"max_abs_u_applied_diff", u_diff}, {"max_abs_u_controller_diff", u_ctrl_diff},
+                     {"max_abs_du_diff", du_diff}, {"max_abs_level_diff_m", h_diff},
+                     {"plant_samples_compared", compared}, {"controller_samples_compared", ctrl_compared},
+                     {"first_divergence", first_divergence}};
+  a["tracking_rms_m"] = {{"in_process", rms([&](int k, int i) { return ip.h[static_cast<size_t>(k)](i); })}};
+  if (plant.is_object() && plant.contains("levels") && static_cast<int>(plant["levels"].size()) == K + 1)
+    a["tracking_rms_m"]["multi_process"] = rms([&](int k, int i) { return plant["levels"][static_cast<size_t>(k)][static_cast<size_t>(i)].get<double>(); });
+
+  // -- bytes per sample
+  const double payload_ip = 8.0 * static_cast<double>(ip.numbers_per_sample);
+  double plan_payload = 0, plan_frames = 0, all_frames = 0, tcp = 0, hdr = 0, segs = 0, zmtp_model = 0;
+  for (auto it = nodes.begin(); it != nodes.end(); ++it) {
+    if (!it.value().is_object() || !it.value().contains("node")) continue;
+    const json& n = it.value()["node"];
+    plan_payload += get(n, {"sent", "plan", "payload_bytes"});
+    plan_frames += get(n, {"sent", "plan", "bytes"});
+    // The controllers linked to this node (for a controller: its neighbourhood without the
+    // plant; nodes are named "controller<i>[-rejoin]" and "plant").
+    int linked_controllers = pb.N;
+    if (it.key().rfind("controller", 0) == 0)
+      linked_controllers = static_cast<int>(dmpc::neighbourhood_links(pb.model, std::stoi(it.key().substr(10)), pb.N).size()) - 1;
+    for (const char* k : {"plan", "measurement", "move"}) {
+      const double bytes = get(n, {"sent", k, "bytes"}), frames = get(n, {"sent", k, "frames"});
+      all_frames += bytes;
+      // ZMTP 3 puts a 2-byte header on a short frame; the publisher sends each frame once per
+      // subscriber of its kind (its linked peers that take that kind).
+      int fanout = 1;
+      if (std::string(k) == "plan") fanout = linked_controllers + (subscribe_all ? 1 : 0);
+      if (std::string(k) == "measurement") fanout = pb.N;
+      if (std::string(k) == "move") fanout = 1 + (subscribe_all ? linked_controllers : 0);
+      zmtp_model += (bytes + 2.0 * frames) * fanout;
+    }
+    tcp += get(n, {"tcp", "bytes_sent"});
+    hdr += get(n, {"tcp", "header_bytes_out"});
+    segs += get(n, {"tcp", "segments_out"});
+  }
+  a["bytes_per_sample"] = {
+      {"in_process_payload", payload_ip},
+      {"plan_payload", plan_payload / K},
+      {"plan_frames", plan_frames / K},
+      {"all_frames", all_frames / K},
+      {"zmtp_model", zmtp_model / K},
+      {"tcp_payload_measured", tcp / K},
+      {"ip_measured", (tcp + hdr) / K},
+      {"tcp_segments", segs / K}};
+
+  // -- faults: what the senders dropped against what the receivers missed
+  std::int64_t drops_plan = 0, drops_move = 0, drops_plan_needed = 0, misses_ctrl = 0, misses_plant = 0, stale = 0, rejected = 0;
+  for (auto it = nodes.begin(); it != nodes.end(); ++it) {
+    if (!it.value().is_object() || !it.value().contains("node")) continue;
+    const json& n = it.value()["node"];
+    for (const auto& d : n["drop_log"]) {
+      if (d[0] == "plan") {
+        ++drops_plan;
+        if (d[1].get<std::int64_t>() <= K - 2) ++drops_plan_needed;  // the last plan is never collected
+      } else if (d[0] == "move") {
+        ++drops_move;
+      }
+    }
+    rejected += n["rejected_total"].get<std::int64_t>();
+    const bool is_plant = it.key() == "plant";
+    for (const auto& p : n["peers"]) {
+      if (p.is_null()) continue;
+      (is_plant ? misses_plant : misses_ctrl) += p["misses"].get<std::int64_t>();
+      stale += p["stale"].get<std::int64_t>();
+    }
+  }
+  // A controller also gathers measurements from the plant, which are never dropped: count the
+  // misses of plans only (controller peers) there.
+  misses_ctrl = 0;
+  for (int i = 0; i < pb.N; ++i)
+    for (const std::string suffix : {"", "-rejoin"}) {
+      const std::string name = "controller" + std::to_string(i) + suffix;
+      if (!nodes.contains(name) || !nodes[name].is_object() || !nodes[name].contains("node")) continue;
+      const auto& peers = nodes[name]["node"]["peers"];
+      for (int j = 0; j < pb.N; ++j)
+        if (!peers[static_cast<size_t>(j)].is_null()) misses_ctrl += peers[static_cast<size_t>(j)]["misses"].get<std::int64_t>();
+    }
+  a["faults"] = {{"drops_plan", drops_plan}, {"drops_plan_needed", drops_plan_needed},
+                 {"drops_move", drops_move}, {"misses_plan", misses_ctrl},
+                 {"misses_move", misses_plant}, {"stale", stale}, {"rejected", rejected}};
+  run["analysis"] = a;
+  return run;
+}
+
+void print_summary(const json& r, int samples) {
+  const auto& a = r["analysis"];
+  const auto& c = a["comparison"];
+  const auto& b = a["bytes_per_sample"];
+  const auto& f = a["faults"];
+  std::printf("\n== %s: %d samples, plant + %zu controllers as processes on 127.0.0.1 (%.2f s wall)\n",
+              r["scheme"].get<std::string>().c_str(), samples, r["processes"].size() - 1,
+              r["wall_s"].get<double>());
+  for (const auto& p : r["processes"])
+    std::printf("   %-20s exit %d signal %d status %s\n", p["name"].get<std::string>().c_str(),
+                p["exit_code"].get<int>(), p["signal"].get<int>(),
+                p["status"].is_string() ? p["status"].get<std::string>().c_str() : "-");
+  std::printf("   vs in-process DistributedMpc: max |u diff| applied %.3g, controllers %.3g, |du diff| %.3g, levels %.3g m"
+              " (first sample differing: %d)\n",
+              c["max_abs_u_applied_diff"].get<double>(), c["max_abs_u_controller_diff"].get<double>(),
+              c["max_abs_du_diff"].get<double>(), c["max_abs_level_diff_m"].get<double>(),
+              c["first_divergence"].get<int>());
+  std::printf("   tracking RMS (h1, h2 - r): in-process %.4f m, multi-process %.4f m\n",
+              a["tracking_rms_m"]["in_process"].get<double>(),
+              a["tracking_rms_m"].contains("multi_process") ? a["tracking_rms_m"]["multi_process"].get<double>()
+                                                           : std::numeric_limits<double>::quiet_NaN());
+  std::printf("   bytes per sample: in-process payload %.0f | plan payload %.1f, plan frames %.1f, all frames %.1f,"
+              " ZMTP model %.1f, TCP measured %.1f, IP measured %.1f (%.1f segments)\n",
+              b["in_process_payload"].get<double>(), b["plan_payload"].get<double>(),
+              b["plan_frames"].get<double>(), b["all_frames"].get<double>(), b["zmtp_model"].get<double>(),
+              b["tcp_payload_measured"].get<double>(), b["ip_measured"].get<double>(),
+              b["tcp_segments"].get<double>());
+  std::printf("   faults: plan drops %lld (needed %lld), move drops %lld | misses: plans %lld, moves %lld | stale %lld | rejected frames %lld\n",
+              static_cast<long long>(f["drops_plan"].get<std::int64_t>()),
+              static_cast<long long>(f["drops_plan_needed"].get<std::int64_t>()),
+              static_cast<long long>(f["drops_move"].get<std::int64_t>()),
+              static_cast<long long>(f["misses_plan"].get<std::int64_t>()),
+              static_cast<long long>(f["misses_move"].get<std::int64_t>()),
+              static_cast<long long>(f["stale"].get<std::int64_t>()),
+              static_cast<long long>(f["rejected"].get<std::int64_t>()));
+  const auto& nodes = r["nodes"];
+  for (auto it = nodes.begin(); it != nodes.end(); ++it) {
+    if (!it.value().is_object() || !it.value().contains("node")) continue;
+    const auto& peers = it.value()["node"]["peers"];
+    for (size_t j = 0; j < peers.size(); ++j) {
+      const auto& p = peers[j];
+      if (p.is_null() || p["dead_events"].get<int>() == 0) continue;
+      std::printf("   %s: peer %zu dead at sample %lld (%lld misses, revived %lld times, last at %lld)\n",
+                  it.key().c_str(), j, static_cast<long long>(p["dead_at"].get<std::int64_t>()),
+                  static_cast<long long>(p["misses"].get<std::int64_t>()),
+                  static_cast<long long>(p["revivals"].get<std::int64_t>()),
+                  static_cast<long long>(p["revived_at"].get<std::int64_t>()));
+    }
+  }
+  if (nodes.contains("plant") && nodes["plant"].is_object() && nodes["plant"].contains("round_us")) {
+    const auto& ru = nodes["plant"]["round_us"];
+    std::printf("   plant round (measurement out -> every move in): mean %.0f us, p50 %.0f, p99 %.0f, max %.0f\n",
+                ru["mean"].get<double>(), ru["p50"].get<double>(), ru["p99"].get<double>(), ru["max"].get<double>());
+  }
+}
+
+}  // namespace four_tank_example

@@ -1,0 +1,117 @@
+// What four_tank_distributed.cpp builds on besides dmpc::zmq: its options and command line,
+// the four-tank problem every process builds, and the launcher's report (the in-process run on
+// the plant module's driver, the comparison with it, bytes per sample, drops against misses,
+// the printed summary). The report is JSON (nlohmann), which is why it is the example's and
+// not dmpc::zmq's.
+#pragma once
+
+#include <dmpc/plants/four_tank.hpp>
+#include <dmpc/transport/local_launch.hpp>
+#include <dmpc/transport/zmq_exchange.hpp>
+#include <dmpc/transport/zmq_nodes.hpp>
+
+#include <nlohmann/json.hpp>
+
+#include <string>
+#include <vector>
+
+namespace CLI {
+class App;
+}
+
+namespace four_tank_example {
+
+using json = nlohmann::json;
+namespace pl = dmpc::plants::four_tank;
+
+/// The tuning options every node and the in-process run share (set-up knowledge).
+struct ProblemSettings {
+  std::string pairing = "qa";  // pump of subsystem 1: qa or qb
+  int np = 15;
+  double r = 0.01;
+  std::string terminal_cost = "none";
+};
+
+/// The command line (add_options has the help text of each).
+struct Options {
+  std::string role = "launcher", scheme = "both", bind, workdir, out, report;
+  int id = 0, samples = 1200, base_port = 5600, deadline_ms = 200, move_deadline_ms = -1,
+      plant_timeout_ms = 5000, handshake_timeout_ms = 10000, dead_after = 5, restart_after_ms = -1,
+      timeout_s = 60;
+  ProblemSettings problem;
+  std::vector<std::string> endpoints, drop_kinds{"plan"}, die_at, inject;
+  double drop = 0.0, delay_ms = 0.0, period_ms = 0.0;
+  std::uint64_t seed = 1;
+  std::int64_t die_at_sample = -1;
+  bool subscribe_all = false, rejoin = false, quiet = false;
+};
+void add_options(CLI::App& app, Options& o);
+/// What the launcher passes on to every node process of a run of `scheme`.
+std::vector<std::string> node_args(const Options& o, const std::string& scheme);
+/// Controller i's extra arguments (--die-at i:k becomes --die-at-sample k), N lists.
+std::vector<std::vector<std::string>> controller_args(const Options& o, int N);
+/// One scheme's run: its processes (name, exit code, signal, status) and what each wrote
+/// ("nodes"), before the analysis.
+json run_record(const std::string& scheme, int samples, const dmpc::LocalDeployment& plan,
+                const dmpc::LaunchResult& launched);
+/// Every process of the run exited 0, except the controllers --die-at killed (kills_intended).
+bool ended_as_intended(const json& run, bool kills_intended);
+
+struct Problem {
+  pl::FourTankParameters p;
+  pl::Pairing pairing = pl::Pairing::QaToSubsystem1;
+  dmpc::Scheme scheme = dmpc::Scheme::PlanningSet;
+  double Ts = 5.0;
+  dmpc::CoupledModel<double> model;
+  dmpc::Tuning<double> tuning;
+  pl::OperatingPoint op;
+  int N = 0;
+
+  Problem(const ProblemSettings& s, const std::string& scheme_name);
+  // Deviation state in subsystem order (x1, x3 | x2, x4), as the plant header defines it.
+  Eigen::Vector4d state(const Eigen::Vector4d& h) const { return pl::controller_state(op, h); }
+  // Output reference of sample k: r(k+1) (conventions section 6), as a deviation.
+  Eigen::Vector2d reference(std::int64_t k) const {
+    return pl::controller_reference(op, static_cast<double>(k + 1) * Ts);
+  }
+  Eigen::Vector2d flows(const Eigen::Vector2d& u_subsystem) const {
+    return pl::plant_flows(op, u_subsystem, pairing);
+  }
+  // Controller i's part of the state and of the held input u = q - q0 (subsystem order), from
+  // a measurement [h1..h4, q_a, q_b].
+  dmpc::Vector<double> local_state(const std::vector<double>& m, int i) const {
+    return state(Eigen::Vector4d(m[0], m[1], m[2], m[3])).segment(model.state_offset(i), model.states(i));
+  }
+  dmpc::Vector<double> held_input(const std::vector<double>& m, int i) const {
+    const Eigen::Vector2d u = pl::inputs_to_subsystem_order(Eigen::Vector2d(m[4], m[5]) - op.q, pairing);
+    return u.segment(model.input_offset(i), model.inputs(i));
+  }
+  std::vector<dmpc::Index> message_sizes() const;
+};
+
+/// The same loop in one process (dmpc::DistributedMpc on the plant module's driver).
+struct Trajectory {
+  std::vector<Eigen::Vector4d> h;  // K + 1 levels
+  std::vector<Eigen::Vector2d> u;  // K moves (subsystem order, deviation)
+  std::vector<Eigen::Vector2d> du;
+  dmpc::Index numbers_per_sample = 0;
+};
+Trajectory run_in_process(const Problem& pb, int samples);
+
+/// Adds "analysis" to one scheme's run (its "nodes" are the processes' result files):
+/// equality with the in-process loop, tracking, bytes per sample, drops and misses.
+json analyse(const Problem& pb, int samples, bool subscribe_all, json run, const Trajectory& ip);
+void print_summary(const json& run, int samples);
+
+/// The plant's and the controllers' loop options from the command line (measurements:
+/// [h1..h4, q_a, q_b], levels at k and flows applied over the last interval).
+dmpc::PlantNodeOptions plant_options(const Options& o, const Problem& pb);
+dmpc::ControllerNodeOptions controller_options(const Options& o);
+/// Node `id` of the deployment (controllers 0..N-1, the plant N), linked to its neighbourhood;
+/// fault injection on the controllers' frames only.
+dmpc::NodeSettings node_settings(const Options& o, const Problem& pb, int id);
+
+void write_json(const std::string& path, const json& j);  // atomically; nothing when path is empty
+json read_json(const std::string& path);                  // null when missing or not JSON
+
+}  // namespace four_tank_example

@@ -1,0 +1,46 @@
+// The chain plant of the transport tests: N subsystems of 2 states and 1 input each, u_i acting
+// on i-1, i, i+1 (sparse couplings), and its linear plant step, block by block (O(couplings)).
+#pragma once
+
+#include <dmpc/model/subsystem.hpp>
+
+#include <utility>
+#include <vector>
+
+namespace dmpc_transport_test {
+
+/// A(0,1) of subsystem i is 0.1 + a_spread * i, its own input's second entry 0.05 + b_spread * i.
+inline dmpc::CoupledModel<double> chain_model(int n, double a_spread, double b_spread) {
+  std::vector<dmpc::Subsystem<double>> subs(static_cast<size_t>(n));
+  for (int i = 0; i < n; ++i) {
+    auto& s = subs[static_cast<size_t>(i)];
+    s.A.resize(2, 2);
+    s.A << 0.9, 0.1 + a_spread * i, -0.05, 0.8;
+    s.C.resize(1, 2);
+    s.C << 1.0, 0.0;
+    auto block = [](double a, double b) {
+      dmpc::Matrix<double> B(2, 1);
+      B << a, b;
+      return B;
+    };
+    if (i > 0) s.couplings.push_back({i - 1, block(0.02, 0.01)});
+    s.couplings.push_back({i, block(0.1, 0.05 + b_spread * i)});
+    if (i + 1 < n) s.couplings.push_back({i + 1, block(0.015, -0.01)});
+  }
+  return dmpc::make_model(std::move(subs));
+}
+
+/// The linear plant x(k+1) = A x(k) + B u(k), block by block.
+inline dmpc::Vector<double> plant_step(const dmpc::CoupledModel<double>& m,
+                                       const dmpc::Vector<double>& x, const dmpc::Vector<double>& u) {
+  dmpc::Vector<double> next(x.size());
+  for (dmpc::Index i = 0; i < m.subsystems(); ++i) {
+    const auto& s = m.subsystem(i);
+    auto xi = next.segment(m.state_offset(i), m.states(i));
+    xi = s.A * x.segment(m.state_offset(i), m.states(i));
+    for (const auto& c : s.couplings) xi += c.B * u.segment(m.input_offset(c.from), m.inputs(c.from));
+  }
+  return next;
+}
+
+}  // namespace dmpc_transport_test
