@@ -87,6 +87,11 @@ endif()
 if(DMPC_BUILD_BENCHMARKS)
   add_subdirectory(bench)
 endif()
+# The API reference (target `doxygen`, and the test `doxygen` with the tests), when Doxygen is
+# installed.
+if(DMPC_MASTER_PROJECT)
+  include(cmake/DmpcDoxygen.cmake)
+endif()
 
 # The warning set on every target of this tree (every subdirectory has been added above).
 dmpc_apply_warnings(${CMAKE_CURRENT_SOURCE_DIR})
