@@ -18,6 +18,7 @@ ReferenceFunction<Scalar> constant_reference(const Vector<Scalar>& r) {
   return [r](Index, Matrix<Scalar>& preview) { preview.colwise() = r; };
 }
 
+/// What simulate() records: K = steps samples of the closed loop.
 template <typename Scalar>
 struct SimulationLog {
   Matrix<Scalar> x;  ///< physical states x_m(0..K), (n_x x K+1)

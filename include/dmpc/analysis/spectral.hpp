@@ -11,6 +11,7 @@
 
 namespace dmpc {
 
+/// A column of complex numbers (eigenvalues).
 template <typename Scalar>
 using ComplexVector = Eigen::Matrix<std::complex<Scalar>, Eigen::Dynamic, 1>;
 
@@ -19,14 +20,18 @@ using ComplexVector = Eigen::Matrix<std::complex<Scalar>, Eigen::Dynamic, 1>;
 template <typename Scalar>
 ComplexVector<Scalar> sorted_eigenvalues(const Matrix<Scalar>& M);
 
+/// How spectral_radius computes eigenvalues.
 enum class EigenMethod {
   Auto,    ///< Dense up to SpectralOptions::dense_max_dimension (and the memory limit), else Sparse
   Dense,   ///< all eigenvalues, Eigen::EigenSolver on the dense matrix: O(n^2) memory, O(n^3) time
   Sparse,  ///< a few eigenvalues of largest modulus, Arnoldi on the sparse matrix (Spectra)
 };
+/// "Auto", "Dense" or "Sparse".
 const char* to_string(EigenMethod method);
 
+/// How spectral_radius and check_stability compute the spectral radius.
 struct SpectralOptions {
+  /// Dense, Sparse, or Auto (chosen by size and memory, see choose_method).
   EigenMethod method = EigenMethod::Auto;
   /// Auto runs Dense up to this dimension (if it also fits dense_memory_limit_bytes).
   Index dense_max_dimension = 1500;
@@ -55,6 +60,7 @@ struct SpectralOptions {
   double loosest_tolerance = 1e-6;
 };
 
+/// The spectral radius of a matrix with what the eigenvalue solver did to get it.
 template <typename Scalar>
 struct SpectralResult {
   EigenMethod method = EigenMethod::Dense;  ///< the method that actually ran (never Auto)
@@ -76,6 +82,7 @@ struct SpectralResult {
   /// The relative residual tolerance the converged Ritz values met (dense: 0; not converged:
   /// 0). The eigenvalue error is of this order times the eigenvalue's condition number.
   double tolerance = 0;
+  /// n, the size of the matrix.
   Index dimension = 0;
   Index nonzeros = 0;                ///< stored entries of the sparse matrix (dense input: n^2)
   std::string note;                  ///< why a fallback ran, why it did not converge, ...
@@ -90,9 +97,12 @@ double dense_memory_bytes(Index n, std::size_t scalar_bytes);
 /// Validates the options (InvalidArgument naming "options.<field>") and refuses a Dense
 /// request over the memory limit (InvalidArgument naming "method").
 struct MethodChoice {
+  /// Dense or Sparse (never Auto).
   EigenMethod method = EigenMethod::Dense;
+  /// Why, when it is not what was asked for (a fallback); empty otherwise.
   std::string note;
 };
+/// See MethodChoice.
 MethodChoice choose_method(Index n, std::size_t scalar_bytes, const SpectralOptions& options);
 
 /// Spectral radius of a square sparse matrix with the method choose_method picks. Non-square

@@ -9,8 +9,11 @@
 
 namespace dmpc {
 
+/// The verdict of check_stability on one controller (Theorem 6): the spectral radius of its
+/// unconstrained linear closed loop and how it was computed.
 template <typename Scalar>
 struct StabilityReport {
+  /// The controller checked.
   Scheme scheme = Scheme::Centralized;
   /// M of z(k+1) = M z(k), dense: filled only when the dense path ran (method == Dense);
   /// empty (0 x 0) after the sparse path. `dimension` is its size either way.
@@ -25,6 +28,7 @@ struct StabilityReport {
   bool stable = false;
   // The solver's facts (SpectralResult).
   EigenMethod method = EigenMethod::Dense;  ///< the method that ran (never Auto)
+  /// The solver converged (SpectralResult::converged).
   bool converged = false;
   Scalar residual = 0;   ///< sparse: residual of the top Ritz pair (SpectralResult::residual)
   Index iterations = 0;  ///< Arnoldi iterations (restarts + 1), 0 for dense

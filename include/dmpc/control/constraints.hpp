@@ -17,15 +17,24 @@ namespace dmpc {
 /// penalty exceeds its multipliers, the soft solution is the hard one.
 template <typename Scalar>
 struct Bounds {
+  /// Lower input levels (hard); u_max the upper ones.
   Vector<Scalar> u_min, u_max;    ///< n_ui entries each, absolute input levels
+  /// Lower moves du = u(k) - u(k-1) (hard); du_max the upper ones.
   Vector<Scalar> du_min, du_max;  ///< n_ui entries each, moves per sample
+  /// Lower outputs over the prediction horizon (soft); y_max the upper ones.
   Vector<Scalar> y_min, y_max;    ///< n_yi entries each, outputs (soft)
+  /// Weight of the linear (exact) term of the soft-output penalty, per unit violation.
   Scalar output_penalty = Scalar(1e4);
+  /// Weight of the quadratic term of the soft-output penalty.
   Scalar output_penalty_quadratic = Scalar(1);
 
+  /// u_min or u_max is given.
   bool has_input_bounds() const { return u_min.size() > 0 || u_max.size() > 0; }
+  /// du_min or du_max is given.
   bool has_move_bounds() const { return du_min.size() > 0 || du_max.size() > 0; }
+  /// y_min or y_max is given.
   bool has_output_bounds() const { return y_min.size() > 0 || y_max.size() > 0; }
+  /// No bound of any kind.
   bool empty() const { return !has_input_bounds() && !has_move_bounds() && !has_output_bounds(); }
 };
 
@@ -37,6 +46,7 @@ enum class ConstraintHandling {
              ///< is the one of the applied move: DMPC sends the clipped first move followed by
              ///< the unconstrained plan's tail, CP-DMPC the clipped d_i (eq. 13)
 };
+/// "exact" or "saturate".
 const char* to_string(ConstraintHandling h);
 
 /// Status of the last constrained step.
@@ -51,11 +61,13 @@ enum class StepStatus {
                   ///< range wins); the broadcast plan is that clipped move followed by the
                   ///< unconstrained plan's tail (DMPC), or the clipped d_i (CP-DMPC)
 };
+/// The status as a lower-case identifier ("unconstrained", "solved", "soft_violated", ...).
 const char* to_string(StepStatus s);
 
 /// What one constrained step reports.
 template <typename Scalar>
 struct StepReport {
+  /// How the local problem met its bounds.
   StepStatus status = StepStatus::Unconstrained;
   Index iterations = 0;                 ///< solver iterations (0 for the closed forms)
   Scalar max_output_violation = 0;      ///< largest predicted soft-bound violation

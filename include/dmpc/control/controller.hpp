@@ -16,9 +16,13 @@ class Controller {
  public:
   virtual ~Controller() = default;
 
+  /// Which of the three controllers this is.
   virtual Scheme scheme() const = 0;
+  /// to_string(scheme()): "cmpc", "dmpc" or "cpdmpc".
   const char* name() const { return to_string(scheme()); }
+  /// The model the controller was built on (validated).
   virtual const CoupledModel<Scalar>& model() const = 0;
+  /// The tuning the controller was built with (validated).
   virtual const Tuning<Scalar>& tuning() const = 0;
 
   /// x_m(k-1) and u(k-1), stacked over subsystems; forgets all messages.
@@ -47,6 +51,7 @@ class Controller {
   virtual SparseMatrix<Scalar> closed_loop_sparse() const = 0;
 
  protected:
+  /// Filled by step(), returned by last_reports().
   std::vector<StepReport<Scalar>> reports_;
 };
 
@@ -54,6 +59,8 @@ class Controller {
 template <typename Scalar>
 class CentralizedMpc final : public Controller<Scalar> {
  public:
+  /// Validates model and tuning, merges the subsystems into one (merge_subsystems,
+  /// merge_tuning) and builds the law offline.
   CentralizedMpc(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning);
 
   Scheme scheme() const override { return Scheme::Centralized; }
@@ -95,7 +102,9 @@ class DistributedMpc final : public Controller<Scalar> {
   /// A copy has its own arena (the controllers' online storage is laid out again).
   DistributedMpc(const DistributedMpc& other);
   DistributedMpc& operator=(const DistributedMpc&) = delete;
+  /// Moves the controllers with their arena.
   DistributedMpc(DistributedMpc&&) = default;  // the arena moves with its storage
+  /// Moves the controllers with their arena.
   DistributedMpc& operator=(DistributedMpc&&) = default;
 
   Scheme scheme() const override { return scheme_; }
@@ -113,7 +122,10 @@ class DistributedMpc final : public Controller<Scalar> {
   Matrix<Scalar> closed_loop_matrix() const override;
   SparseMatrix<Scalar> closed_loop_sparse() const override;
 
+  /// Local controller i (throws std::out_of_range for a bad i).
   const LocalController<Scalar>& local(Index i) const { return locals_.at(static_cast<size_t>(i)); }
+  /// The size of each controller's message, in controller order (what an Exchange is built
+  /// with, e.g. InProcessExchange).
   std::vector<Index> message_sizes() const;
 
  private:
@@ -155,6 +167,8 @@ std::unique_ptr<Controller<Scalar>> make_controller(const CoupledModel<Scalar>& 
 /// The merged one-subsystem model and tuning that CMPC solves (Q, R block-diagonal).
 template <typename Scalar>
 CoupledModel<Scalar> merge_subsystems(const CoupledModel<Scalar>& model);
+/// The tuning of merge_subsystems' model: Q and R block-diagonal over the subsystems, the
+/// bounds stacked.
 template <typename Scalar>
 Tuning<Scalar> merge_tuning(const Tuning<Scalar>& tuning);
 

@@ -113,11 +113,16 @@ class LocalController {
   static LocalController make(const CoupledModel<Scalar>& model, Index id,
                               const Tuning<Scalar>& tuning, Scheme scheme);
 
+  /// i: the subsystem this controller controls (its id in messages).
   Index id() const { return id_; }
+  /// Distributed, PlanningSet, or Centralized (on the merged model).
   Scheme scheme() const { return scheme_; }
   Index states() const { return nx_; }  ///< physical states n_x,i
+  /// n_ui: the inputs this controller moves.
   Index inputs() const { return nu_; }
+  /// n_yi: the outputs in its cost.
   Index outputs() const { return ny_; }
+  /// Np and Nu.
   const Horizon& horizon() const { return horizon_; }
   /// Numbers in each broadcast: Nu * n_ui (DMPC), n_ui (CP-DMPC); 0 when nobody listens.
   Index message_size() const { return message_size_; }
@@ -201,6 +206,7 @@ class LocalController {
   }
 
   // -- offline data, for analysis and constrained solvers --------------------------------
+  /// The augmented model of subsystem i (eq. 7) the law was built on.
   const AugmentedSubsystem<Scalar>& augmented() const { return aug_; }
   /// theta = plan_map * decision gives the plan over Nu (I for DMPC, E_i for CP-DMPC).
   const Matrix<Scalar>& plan_map() const { return plan_map_; }
@@ -208,7 +214,10 @@ class LocalController {
   const Matrix<Scalar>& output_map() const { return phi_; }
   /// Hessian H = Phi^T Qbar Phi + (move penalty) of the local cost (eq. 21, up to a factor 2).
   const Matrix<Scalar>& hessian() const { return hessian_; }
+  /// K_r of the law above: the decision per unit reference Y^d_i (the Kbar_i of eq. 23).
   const Matrix<Scalar>& reference_gain() const { return k_ref_; }
+  /// K_x of the law above: the decision per unit augmented state x_i(k) (Kbar_i Cbar_i S_i,
+  /// eq. 23).
   const Matrix<Scalar>& state_gain() const { return k_state_; }
   /// K_ij(age), age >= 1; an empty matrix when j is not listened to; ages > Nu give zero.
   const Matrix<Scalar>& peer_gain(Index j, Index age) const;

@@ -15,10 +15,14 @@ namespace dmpc {
 /// sample < 0 means "nothing received yet".
 template <typename Scalar>
 struct Message {
+  /// The id of the broadcasting local controller (its subsystem index).
   Index sender = -1;
+  /// The sample k the message was computed at; < 0: nothing received yet.
   std::int64_t sample = -1;
+  /// The plan (DMPC) or d_i (CP-DMPC), as above.
   Vector<Scalar> payload;
 
+  /// The size of the payload: the numbers the message carries.
   Index numbers() const { return payload.size(); }
 };
 

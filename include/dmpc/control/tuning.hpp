@@ -11,7 +11,9 @@ namespace dmpc {
 
 /// Prediction horizon Np and control horizon Nu, Np >= Nu >= 1 (conventions section 2).
 struct Horizon {
+  /// Np: the samples the outputs are predicted over.
   Index prediction = 1;
+  /// Nu: the moves planned; du(k+l) = 0 for l >= Nu.
   Index control = 1;
   /// Validates: throws InvalidArgument naming "horizon.control" or "horizon.prediction".
   static Horizon make(Index prediction, Index control);
@@ -21,7 +23,9 @@ struct Horizon {
 /// semidefinite), R on moves (symmetric positive definite).
 template <typename Scalar>
 struct Weights {
+  /// Q_i (n_yi x n_yi), on the output tracking errors.
   Matrix<Scalar> Q;
+  /// R_i (n_ui x n_ui), on the moves du_i.
   Matrix<Scalar> R;
   /// Validates; `field` prefixes the names in error messages (e.g. "weights[1]").
   static Weights make(Matrix<Scalar> Q, Matrix<Scalar> R, const std::string& field = "weights");
@@ -35,6 +39,7 @@ enum class Scheme {
   Distributed,  ///< traditional noniterative DMPC (section 2.2)
   PlanningSet,  ///< CP-DMPC (section 3, eqs. 13-23)
 };
+/// "cmpc", "dmpc" or "cpdmpc".
 const char* to_string(Scheme s);
 /// Parses "cmpc", "dmpc" or "cpdmpc"; throws InvalidArgument naming `field` otherwise.
 Scheme parse_scheme(const std::string& name, const std::string& field = "scheme");
@@ -62,15 +67,22 @@ enum class TerminalCost {
 /// Everything a controller needs besides the model.
 template <typename Scalar>
 struct Tuning {
+  /// Np and Nu, the same for every subsystem.
   Horizon horizon;
   std::vector<Weights<Scalar>> weights;  ///< one per subsystem
   std::vector<Scalar> beta;              ///< CP-DMPC planning-set parameter, one per subsystem
+  /// How CP-DMPC predicts the peers' moves (default: consistent with their k-1 plans).
   InteractionPrediction interaction = InteractionPrediction::Shifted;
+  /// CP-DMPC's move penalty (default: (11a) on the planning set).
   MovePenalty move_penalty = MovePenalty::PlanningSet;
+  /// The terminal cost (default: none, the paper's cost).
   TerminalCost terminal_cost = TerminalCost::None;
   std::vector<Bounds<Scalar>> bounds;   ///< empty: unconstrained; else one per subsystem
+  /// Solve the constrained problem (default) or only saturate the unconstrained move.
   ConstraintHandling constraint_handling = ConstraintHandling::Exact;
   Index max_solver_iterations = 2000;   ///< per constrained solve
+  /// The constrained solvers' tolerance (BoxQpSettings / DenseQpSettings::tolerance); an
+  /// output violation above it makes the step SoftViolated.
   Scalar solver_tolerance = Scalar(std::is_same<Scalar, float>::value ? 1e-5 : 1e-9);
 
   /// The same weights and beta for every subsystem (sizes taken from the model).

@@ -17,18 +17,24 @@
 #define DMPC_ALWAYS_INLINE inline
 #endif
 
+/// dmpc: distributed model predictive control of N input-coupled subsystems (CMPC, DMPC and
+/// CP-DMPC, W. Chen, "Improved Distributed Model Predictive Control with Control Planning Set").
 namespace dmpc {
 
+/// Sizes and indices: Eigen's signed index type.
 using Index = Eigen::Index;
 
+/// A dense, dynamic-size matrix of Scalar.
 template <typename Scalar>
 using Matrix = Eigen::Matrix<Scalar, Eigen::Dynamic, Eigen::Dynamic>;
+/// A dense, dynamic-size column vector of Scalar.
 template <typename Scalar>
 using Vector = Eigen::Matrix<Scalar, Eigen::Dynamic, 1>;
 
 /// Thrown for every invalid argument; what() names the offending field first.
 class InvalidArgument : public std::invalid_argument {
  public:
+  /// what() is "dmpc: <field>: <problem>".
   InvalidArgument(const std::string& field, const std::string& problem)
       : std::invalid_argument("dmpc: " + field + ": " + problem), field_(field) {}
   /// The name of the offending field, e.g. "subsystems[1].B[0]".
@@ -41,6 +47,7 @@ class InvalidArgument : public std::invalid_argument {
 /// Thrown when a numerical step that must succeed does not (a singular Hessian, say).
 class NumericalError : public std::runtime_error {
  public:
+  /// what() is "dmpc: <what>".
   explicit NumericalError(const std::string& what) : std::runtime_error("dmpc: " + what) {}
 };
 

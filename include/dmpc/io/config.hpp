@@ -11,6 +11,7 @@
 #include <optional>
 #include <string>
 
+/// The JSON model-and-tuning format of dmpc-stability (docs/config_format.md; target dmpc::io).
 namespace dmpc::io {
 
 /// How the model in a config was given. The model in Config is always discrete-time.
@@ -18,6 +19,7 @@ enum class TimeDomain {
   Discrete,    ///< matrices used as written
   Continuous,  ///< matrices discretised with dmpc::discretize_zoh over "sample_time"
 };
+/// "discrete" or "continuous".
 const char* to_string(TimeDomain t);
 
 /// A parsed, validated configuration.
@@ -25,6 +27,7 @@ template <typename Scalar>
 struct Config {
   CoupledModel<Scalar> model;  ///< discrete-time (after ZOH when the file is continuous-time)
   Tuning<Scalar> tuning;       ///< validated against `model` for every scheme
+  /// Whether the file gave a continuous-time model (discretised here) or a discrete one.
   TimeDomain time = TimeDomain::Discrete;
   std::optional<Scalar> sample_time;  ///< required for continuous; optional, informative otherwise
   std::string description;            ///< the optional top-level "description"

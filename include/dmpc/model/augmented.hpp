@@ -12,9 +12,13 @@ namespace dmpc {
 /// `B` is the own block B_ii; `couplings` the B_ij of the neighbours (sorted by `from`).
 template <typename Scalar>
 struct AugmentedSubsystem {
+  /// A_i = [[A_m, 0], [C_m A_m, I]].
   Matrix<Scalar> A;
+  /// B_ii = [B_m,ii ; C_m B_m,ii], the own input.
   Matrix<Scalar> B;
+  /// B_ij = [B_m,ij ; C_m B_m,ij] of the neighbours j that act on i, sorted by `from`.
   std::vector<Coupling<Scalar>> couplings;
+  /// C_i = [0, I].
   Matrix<Scalar> C;
 };
 
@@ -22,22 +26,31 @@ struct AugmentedSubsystem {
 /// sparse (for any N) or dense (small N).
 template <typename Scalar>
 struct AugmentedModel {
+  /// Eq. (7) for every subsystem, in subsystem order.
   std::vector<AugmentedSubsystem<Scalar>> subsystems;
   std::vector<Index> state_offsets{0};  ///< N+1 prefix sums of the augmented state sizes
   std::vector<Index> input_offsets{0};  ///< N+1 prefix sums of the input sizes
 
+  /// N.
   Index subsystem_count() const { return static_cast<Index>(subsystems.size()); }
+  /// The augmented states of subsystem i, n_x,i + n_y,i.
   Index states(Index i) const { return subsystems[static_cast<size_t>(i)].A.rows(); }
+  /// Where subsystem i's block starts in the stacked augmented state x of eq. (8).
   Index state_offset(Index i) const { return state_offsets[static_cast<size_t>(i)]; }
+  /// The length of the stacked augmented state x of eq. (8).
   Index total_states() const { return state_offsets.back(); }
+  /// The length of the stacked move du of eq. (8).
   Index total_inputs() const { return input_offsets.back(); }
 
   SparseMatrix<Scalar> sparse_A() const;  ///< blkdiag(A_i)   (eq. 8a)
   SparseMatrix<Scalar> sparse_B() const;  ///< [B_ij] blocks  (eq. 8a)
   SparseMatrix<Scalar> sparse_C() const;  ///< blkdiag(C_i)   (eq. 8b)
+  /// @{
+  /// sparse_A(), sparse_B(), sparse_C() as dense matrices (for small N and tests).
   Matrix<Scalar> dense_A() const { return Matrix<Scalar>(sparse_A()); }
   Matrix<Scalar> dense_B() const { return Matrix<Scalar>(sparse_B()); }
   Matrix<Scalar> dense_C() const { return Matrix<Scalar>(sparse_C()); }
+  /// @}
 };
 
 /// Eq. (7) for subsystem i of a model.

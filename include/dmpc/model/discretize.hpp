@@ -5,9 +5,12 @@
 
 namespace dmpc {
 
+/// A discrete-time system x(k+1) = A x(k) + B u(k), the result of discretize_zoh.
 template <typename Scalar>
 struct DiscreteSystem {
+  /// exp(Ac Ts).
   Matrix<Scalar> A;
+  /// int_0^Ts exp(Ac t) dt Bc.
   Matrix<Scalar> B;
 };
 

@@ -9,6 +9,7 @@
 
 namespace dmpc {
 
+/// The sparse matrix type of the model and the closed loops (column-major, Index indices).
 template <typename Scalar>
 using SparseMatrix = Eigen::SparseMatrix<Scalar, Eigen::ColMajor, Index>;
 
@@ -16,7 +17,9 @@ using SparseMatrix = Eigen::SparseMatrix<Scalar, Eigen::ColMajor, Index>;
 /// eq. 1a with j = from).
 template <typename Scalar>
 struct Coupling {
+  /// j: the subsystem whose input u_j acts through this block.
   Index from = -1;
+  /// B_m,ij (states of i x inputs of j).
   Matrix<Scalar> B;
 };
 
@@ -31,9 +34,13 @@ struct Coupling {
 /// `couplings` holds the own input and every nonzero neighbour block, sorted by `from`.
 template <typename Scalar>
 struct Subsystem {
+  /// A_m,i (square, n_x,i x n_x,i).
   Matrix<Scalar> A;
+  /// Dense form: B_m,ij for every subsystem j (0x0 when u_j does not act on i); empty otherwise.
   std::vector<Matrix<Scalar>> B;
+  /// C_m,i (n_y,i x n_x,i).
   Matrix<Scalar> C;
+  /// Sparse form: the (j, B_m,ij) blocks that act on this subsystem, the own input included.
   std::vector<Coupling<Scalar>> couplings;
 };
 
@@ -45,8 +52,11 @@ class CouplingGraph {
   CouplingGraph() = default;
   /// Builds the graph of `nodes` nodes from the in-lists (each sorted, unique, self excluded).
   explicit CouplingGraph(std::vector<std::vector<Index>> in_lists);
+  /// The number of nodes (subsystems).
   Index nodes() const { return static_cast<Index>(in_.size()); }
+  /// The j that act on i, sorted.
   const std::vector<Index>& in(Index i) const { return in_[static_cast<size_t>(i)]; }
+  /// The i that j acts on, sorted.
   const std::vector<Index>& out(Index j) const { return out_[static_cast<size_t>(j)]; }
   /// The number of edges (ordered pairs j -> i, i != j).
   Index edges() const { return edges_; }
@@ -66,19 +76,28 @@ class CoupledModel {
  public:
   CoupledModel() = default;
 
+  /// N, the number of subsystems.
   Index subsystems() const { return static_cast<Index>(subs_.size()); }
   /// Subsystem i in the sparse form (see Subsystem): `B` empty, `couplings` sorted by `from`.
   const Subsystem<Scalar>& subsystem(Index i) const { return subs_.at(static_cast<size_t>(i)); }
+  /// n_x,i: the physical states of subsystem i.
   Index states(Index i) const { return subsystem(i).A.rows(); }
+  /// n_u,j: the inputs subsystem j owns.
   Index inputs(Index j) const { return own_input(j).cols(); }
+  /// n_y,i: the outputs of subsystem i.
   Index outputs(Index i) const { return subsystem(i).C.rows(); }
+  /// The states of all subsystems together (length of the stacked x_m).
   Index total_states() const { return state_offsets_.back(); }
+  /// The inputs of all subsystems together (length of the stacked u).
   Index total_inputs() const { return input_offsets_.back(); }
+  /// The outputs of all subsystems together (length of the stacked y).
   Index total_outputs() const { return output_offsets_.back(); }
+  /// @{
   /// Offsets of subsystem i's block in stacked state, input and output vectors.
   Index state_offset(Index i) const { return state_offsets_[static_cast<size_t>(i)]; }
   Index input_offset(Index j) const { return input_offsets_[static_cast<size_t>(j)]; }
   Index output_offset(Index i) const { return output_offsets_[static_cast<size_t>(i)]; }
+  /// @}
 
   /// B_m,ii: subsystem i's own input matrix.
   const Matrix<Scalar>& own_input(Index i) const;
@@ -96,15 +115,19 @@ class CoupledModel {
   /// The number of couplings i != j.
   Index couplings() const { return graph_.edges(); }
 
+  /// @{
   /// The stacked physical model x_m(k+1) = A x_m(k) + B u(k), y = C x_m, as sparse matrices
   /// (nonzeros: the blocks that exist).
   SparseMatrix<Scalar> sparse_A() const;
   SparseMatrix<Scalar> sparse_B() const;
   SparseMatrix<Scalar> sparse_C() const;
+  /// @}
+  /// @{
   /// The same, dense (memory grows with N^2: for small plants and tests).
   Matrix<Scalar> stacked_A() const;
   Matrix<Scalar> stacked_B() const;
   Matrix<Scalar> stacked_C() const;
+  /// @}
 
   template <typename S>
   friend CoupledModel<S> make_model(std::vector<Subsystem<S>> subsystems);

@@ -17,6 +17,7 @@
 
 namespace dmpc {
 
+/// How a QP solve (BoxQpSolver, DenseQpSolver) ended.
 enum class QpStatus {
   Solved,            ///< the documented stopping criterion of the solver is met
   IterationLimit,    ///< settings.max_iterations reached first; z is the last iterate
@@ -40,7 +41,9 @@ inline const char* to_string(QpStatus status) noexcept {
 /// NumericalFailure).
 template <typename Scalar>
 struct QpResult {
+  /// How the solve ended.
   QpStatus status = QpStatus::NumericalFailure;
+  /// The solver's iterations (gradient steps, or active-set changes); see the solver.
   Index iterations = 0;
   Scalar primal_residual = 0;  ///< max constraint violation (absolute)
   Scalar dual_residual = 0;    ///< solver-specific stationarity measure, see the solver
@@ -81,9 +84,11 @@ struct DenseQpSettings {
 template <typename Scalar>
 class BoxQpSolver {
  public:
+  /// The settings type (BoxQpSettings).
   using Settings = BoxQpSettings<Scalar>;
 
   BoxQpSolver() = default;
+  /// setup(H, settings).
   explicit BoxQpSolver(const Matrix<Scalar>& H, const Settings& settings = Settings()) {
     setup(H, settings);
   }
@@ -113,8 +118,11 @@ class BoxQpSolver {
                          const Eigen::Ref<const Vector<Scalar>>& upper,
                          Eigen::Ref<Vector<Scalar>> z);
 
+  /// setup() has run.
   bool is_setup() const { return n_ > 0; }
+  /// n, the number of variables (0 before setup()).
   Index size() const { return n_; }
+  /// The settings of the last setup().
   const Settings& settings() const { return settings_; }
   Scalar lipschitz() const { return L_; }         ///< lambda_max(H)
   Scalar strong_convexity() const { return mu_; }  ///< lambda_min(H)
@@ -148,9 +156,11 @@ class BoxQpSolver {
 template <typename Scalar>
 class DenseQpSolver {
  public:
+  /// The settings type (DenseQpSettings).
   using Settings = DenseQpSettings<Scalar>;
 
   DenseQpSolver() = default;
+  /// setup(H, G, settings).
   DenseQpSolver(const Matrix<Scalar>& H, const Matrix<Scalar>& G,
                 const Settings& settings = Settings()) {
     setup(H, G, settings);
@@ -186,9 +196,13 @@ class DenseQpSolver {
   /// Number of active constraints at the end of the last solve.
   Index active_set_size() const { return q_; }
 
+  /// setup() has run.
   bool is_setup() const { return n_ > 0; }
+  /// n, the number of variables (0 before setup()).
   Index size() const { return n_; }
+  /// m, the rows of G (the constraints lower <= G z <= upper).
   Index constraints() const { return m_; }
+  /// The settings of the last setup().
   const Settings& settings() const { return settings_; }
 
  private:

@@ -27,6 +27,7 @@ class Exchange {
 template <typename Scalar>
 class InProcessExchange final : public Exchange<Scalar> {
  public:
+  /// One mailbox per sender j, sized message_sizes[j] (Controller's message sizes).
   explicit InProcessExchange(const std::vector<Index>& message_sizes) {
     mailbox_.resize(message_sizes.size());
     for (size_t j = 0; j < message_sizes.size(); ++j) {

@@ -32,6 +32,7 @@ std::vector<int> pick_free_ports(const PortSearch& search);
 /// A process start or wait failure (the program cannot be run, waitpid fails).
 class LaunchError : public std::runtime_error {
  public:
+  /// what() is "dmpc::zmq launcher: <what>".
   explicit LaunchError(const std::string& what)
       : std::runtime_error("dmpc::zmq launcher: " + what) {}
 };
@@ -47,14 +48,17 @@ struct ProcessSpec {
 
 /// How a process ended.
 struct ProcessOutcome {
+  /// Its ProcessSpec::name.
   std::string name;
   std::string result_file;  ///< as in its ProcessSpec
+  /// Its process id.
   int pid = -1;
   int exit_code = -1;  ///< its exit status; -1 when a signal ended it
   int signal = 0;      ///< the signal that ended it; 0 when it exited
   bool killed_at_timeout = false;  ///< still running at the timeout, killed (signal SIGKILL)
 };
 
+/// How launch_local_processes runs its processes.
 struct LaunchOptions {
   std::string program;  ///< the executable; empty: this process's own (/proc/self/exe)
   /// From the first start: every process still running after this is killed (SIGKILL).
@@ -63,11 +67,13 @@ struct LaunchOptions {
   /// Called when a process ends; the process it returns is started restart_delay later (under
   /// the same timeout). May be empty (no restarts).
   std::function<std::optional<ProcessSpec>(const ProcessOutcome& ended)> restart;
+  /// The wait between a process's end and the start of its restart.
   std::chrono::milliseconds restart_delay{0};
   /// Throws InvalidArgument naming "options.<field>".
   void validate() const;
 };
 
+/// What launch_local_processes saw.
 struct LaunchResult {
   std::vector<ProcessOutcome> processes;  ///< in start order (restarts after the first ones)
   bool timed_out = false;                 ///< the timeout killed what was left
@@ -86,7 +92,7 @@ LaunchResult launch_local_processes(const std::vector<ProcessSpec>& processes,
 /// program takes the node command line of four_tank_distributed:
 ///   --role plant | --role controller --id i    which node it is,
 ///   --endpoints e_0,...,e_N                    every node's PUB (controllers 0..N-1, the plant N),
-///   --out <file>                               its result file,
+///   --out `<file>`                             its result file,
 ///   --rejoin                                   (a restarted controller) join the running loop.
 struct LocalDeploymentOptions {
   int controllers = 0;  ///< N, >= 1
@@ -95,7 +101,7 @@ struct LocalDeploymentOptions {
   std::vector<std::string> args;  ///< every process gets these (after its role)
   /// Extra arguments of controller i's first start (fault injection, say): empty, or N lists.
   std::vector<std::vector<std::string>> controller_args;
-  std::string results;  ///< process `name` writes <results><name>.json; not empty
+  std::string results;  ///< process `name` writes `<results><name>.json`; not empty
   std::chrono::milliseconds timeout{60000};  ///< LaunchOptions::timeout
   /// A controller that SIGKILL ended is started again this long after, once, as
   /// "<name>-rejoin" with --rejoin (and without its controller_args). Negative: never.
@@ -104,6 +110,7 @@ struct LocalDeploymentOptions {
   void validate() const;
 };
 
+/// The planned deployment: ports, endpoints, the command lines and how to launch them.
 struct LocalDeployment {
   std::vector<int> ports;               ///< node i's PUB port on ports.host
   std::vector<std::string> endpoints;   ///< "tcp://<host>:<port>" of node i

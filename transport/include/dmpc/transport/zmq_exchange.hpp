@@ -39,18 +39,27 @@ namespace dmpc {
 //
 // One ZeroMQ frame per message; a multi-part message is rejected. Magic, version and kind lead
 // so that a subscription prefix of 6 bytes selects a kind (filtering happens at the publisher).
+/// The frame format of the ZeroMQ transport (table above).
 namespace wire {
 
+/// The first four bytes of every frame.
 constexpr std::array<std::uint8_t, 4> kMagic{{'D', 'M', 'P', 'C'}};
+/// The format version this code writes and accepts.
 constexpr std::uint8_t kVersion = 1;
+/// The bytes before the payload.
 constexpr std::size_t kHeaderBytes = 24;
+/// The bytes after the payload (the CRC).
 constexpr std::size_t kTrailerBytes = 4;
+/// @{
 /// Byte offsets of the header fields.
 constexpr std::size_t kOffsetMagic = 0, kOffsetVersion = 4, kOffsetKind = 5, kOffsetSender = 6,
                       kOffsetIncarnation = 8, kOffsetCount = 12, kOffsetSample = 16,
                       kOffsetPayload = 24;
+/// @}
+/// Limits::max_numbers by default.
 constexpr std::uint32_t kDefaultMaxNumbers = 4096;
 
+/// What a frame carries.
 enum class Kind : std::uint8_t {
   Hello = 1,        ///< handshake beacon; payload: see ZmqNode::handshake
   Plan = 2,         ///< a controller's message of Algorithm 1 (dmpc::Message payload)
@@ -59,6 +68,7 @@ enum class Kind : std::uint8_t {
   Bye = 5,          ///< orderly leave, sample = the last one sent data for (no payload)
 };
 constexpr int kKindSlots = 6;  ///< arrays indexed by the kind's value
+/// "hello", "plan", "measurement", "move" or "bye".
 const char* to_string(Kind kind);
 bool is_data(Kind kind);  ///< Plan, Measurement, Move
 
@@ -84,23 +94,34 @@ enum class Reject : std::uint8_t {
   BadHello,            ///< hello payload of the wrong size or with non-integer entries
   UnknownIncarnation,  ///< data from another incarnation than the sender's last hello
 };
+/// The number of Reject values (Ok included): the size of per-reason arrays.
 constexpr int kRejectReasons = 17;
+/// The reason's name, e.g. "bad_checksum".
 const char* to_string(Reject reason);
 
+/// The header fields of a frame (the table above), magic and CRC aside.
 struct Header {
+  /// The format version (kVersion).
   std::uint8_t version = kVersion;
+  /// What the frame carries.
   Kind kind = Kind::Plan;
+  /// The sending node's id.
   std::uint16_t sender = 0;
+  /// The sender's incarnation: random per process start, never 0 on the wire.
   std::uint32_t incarnation = 1;
   std::uint32_t count = 0;  ///< set by encode() from the payload length
+  /// The sample index k the payload belongs to.
   std::int64_t sample = 0;
 };
 
+/// What decode() accepts.
 struct Limits {
   std::uint32_t nodes = 0;  ///< valid senders are 0 .. nodes-1
+  /// The largest payload count accepted (TooLong beyond it).
   std::uint32_t max_numbers = kDefaultMaxNumbers;
 };
 
+/// The size of a frame carrying `numbers` payload numbers.
 constexpr std::size_t frame_bytes(std::size_t numbers) {
   return kHeaderBytes + 8 * numbers + kTrailerBytes;
 }
@@ -117,10 +138,14 @@ void seal(std::vector<std::uint8_t>& frame);
 
 /// A decoded view into the caller's buffer (valid while it lives).
 struct Decoded {
+  /// Ok, or the first check the frame failed.
   Reject reject = Reject::Truncated;
+  /// The header as read (meaningful when ok()).
   Header header;
   const std::uint8_t* payload = nullptr;  ///< header.count little-endian doubles
+  /// The frame passed every check of decode().
   bool ok() const { return reject == Reject::Ok; }
+  /// Payload number i (< header.count), converted from little-endian.
   double number(std::size_t i) const;
 };
 
@@ -136,6 +161,7 @@ Decoded decode(const void* data, std::size_t size, const Limits& limits);
 /// A transport set-up failure (bind, connect, handshake timeout).
 class TransportError : public std::runtime_error {
  public:
+  /// what() is "dmpc::zmq: <what>".
   explicit TransportError(const std::string& what) : std::runtime_error("dmpc::zmq: " + what) {}
 };
 
@@ -145,9 +171,11 @@ struct FaultSettings {
   double drop_probability = 0.0;  ///< each frame is dropped with this probability (seeded PRNG)
   std::uint64_t seed = 1;         ///< combined with the node id: nodes drop independently
   std::chrono::microseconds delay{0};  ///< added latency: frames are queued, sent when due
+  /// The kinds of data frame the faults apply to.
   std::vector<wire::Kind> kinds{wire::Kind::Plan};
 };
 
+/// The configuration of one ZmqNode: who it is, where the peers are, timing, socket options.
 struct NodeSettings {
   int id = 0;                          ///< this node, 0 .. endpoints.size()-1
   std::vector<std::string> endpoints;  ///< where each node's PUB is bound, index = node id
@@ -170,11 +198,13 @@ struct NodeSettings {
   int recv_hwm = 1000;                 ///< ZMQ_RCVHWM
   int reconnect_ivl_ms = 20;           ///< ZMQ_RECONNECT_IVL: how soon a restarted peer is found
   std::int64_t max_frame_bytes = 1 << 20;  ///< ZMQ_MAXMSGSIZE: larger frames drop the connection
+  /// wire::Limits::max_numbers of the frames this node accepts.
   std::uint32_t max_numbers = wire::kDefaultMaxNumbers;
   std::size_t max_pending = 64;        ///< early frames kept per (kind, sender)
   std::uint32_t incarnation = 0;       ///< 0: drawn at random
   bool meter_tcp = true;               ///< count kernel TCP bytes (TCP_INFO) of every connection
   bool log = true;                     ///< one line on stderr per dead / revived / rejoined peer
+  /// Fault injection on the frames this node sends (none by default).
   FaultSettings faults;
 };
 
@@ -185,11 +215,16 @@ struct PeerStats {
   std::int64_t stale = 0;      ///< frames for a round already closed, dropped
   std::int64_t early = 0;      ///< frames for a later round, kept
   std::int64_t overflow = 0;   ///< early frames dropped because max_pending were held
+  /// Misses since its last accepted frame (dead at dead_after).
   std::int64_t consecutive_misses = 0;
   bool dead = false;           ///< dead_after consecutive misses and nothing since
   bool left = false;           ///< said bye
   std::int64_t left_at = -1;   ///< the last sample it sent data for, as its bye says
+  /// @{
+  /// How often it was declared dead, came back in the same incarnation (revival), and came
+  /// back in a new one (restart).
   std::int64_t dead_events = 0, revivals = 0, restarts = 0;
+  /// @}
   std::int64_t dead_at = -1;     ///< sample of the round that declared it dead (last time)
   std::int64_t revived_at = -1;  ///< sample of the first frame after (last time)
   std::uint32_t incarnation = 0;  ///< the one heard last (0: never)
@@ -200,6 +235,7 @@ struct TcpCounters {
   std::int64_t bytes_sent = 0;      ///< tcpi_bytes_acked: TCP payload sent (ZMTP framing included)
   std::int64_t bytes_received = 0;  ///< tcpi_bytes_received
   std::int64_t segments_out = 0;    ///< tcpi_segs_out (pure ACKs included)
+  /// tcpi_segs_in
   std::int64_t segments_in = 0;
   std::int64_t header_bytes_out = 0;  ///< IPv4 + TCP headers of segments_out (20 + 20 + options)
   int connections = 0;              ///< open connections seen (accepted + connected)
@@ -207,17 +243,23 @@ struct TcpCounters {
   int connected = 0;  ///< of them, this node's SUB connected to a publisher
 };
 
+/// What a node counted: rejected and ignored frames, what it sent and dropped, per peer, TCP.
 struct NodeStats {
   std::array<std::int64_t, wire::kRejectReasons> rejected{};  ///< per reason (index 0 unused)
   std::int64_t ignored = 0;  ///< valid frames of a kind or sender this node does not consume
   std::int64_t before_hello = 0;  ///< data frames of a peer not heard yet (dropped, not an error)
+  /// @{
+  /// Frames sent, their bytes, and the bytes of their payloads, per kind.
   std::array<std::int64_t, wire::kKindSlots> sent_frames{}, sent_bytes{}, sent_payload_bytes{};
+  /// @}
   std::array<std::int64_t, wire::kKindSlots> dropped{};  ///< by fault injection, per kind
+  /// Frames held back by the fault injection's delay.
   std::int64_t delayed = 0;
   /// Every frame fault injection dropped: (kind, sample), in order.
   std::vector<std::pair<wire::Kind, std::int64_t>> drop_log;
   std::vector<PeerStats> peers;  ///< index = node id (this node's own slot unused)
   TcpCounters tcp;               ///< as of the last call to ZmqNode::meter()
+  /// The sum of `rejected` over the reasons.
   std::int64_t rejected_total() const;
 };
 
@@ -237,6 +279,7 @@ struct NodeStats {
 /// neighbours, concurrently.
 class ZmqNode {
  public:
+  /// The clock of deadlines and timeouts.
   using Clock = std::chrono::steady_clock;
 
   /// Binds, connects to every linked peer, subscribes. Throws TransportError (bind failure) and
@@ -246,12 +289,17 @@ class ZmqNode {
   ZmqNode(const ZmqNode&) = delete;
   ZmqNode& operator=(const ZmqNode&) = delete;
 
+  /// This node's id (NodeSettings::id).
   int id() const;
+  /// The number of nodes (NodeSettings::endpoints).
   int nodes() const;
+  /// This process's incarnation (never 0).
   std::uint32_t incarnation() const;
+  /// The settings, as validated.
   const NodeSettings& settings() const;
   /// The linked peers, sorted (settings().links, or every other node when that is empty).
   const std::vector<int>& links() const;
+  /// True when `peer` is in links().
   bool linked(int peer) const;
 
   /// Frames of `kind` from `sender` (a linked peer) must carry `numbers` numbers; pairs never
@@ -294,16 +342,21 @@ class ZmqNode {
 
   /// The newest frame taken by gather (sample -1: none yet).
   struct Mail {
+    /// The frame's sample (-1: none yet).
     std::int64_t sample = -1;
+    /// The frame's numbers.
     std::vector<double> payload;
   };
+  /// The newest `kind` frame of `sender` taken by gather or gather_newest.
   const Mail& latest(wire::Kind kind, int sender) const;
+  /// True when `peer` is neither dead nor gone (said bye).
   bool alive(int peer) const;
 
   /// Keeps answering hellos and flushing delayed frames for `duration`.
   void pump(std::chrono::milliseconds duration);
   /// Refreshes stats().tcp from the kernel (no-op without meter_tcp).
   void meter();
+  /// What the node counted so far.
   const NodeStats& stats() const;
 
  private:
@@ -334,12 +387,17 @@ class ZmqExchange final : public Exchange<Scalar> {
   void publish(const Message<Scalar>& message) override;
   void collect(Index receiver, std::int64_t sample, Inbox<Scalar>& inbox) override;
 
+  /// The global sample of the LocalController's sample 0 (see above).
   void set_sample_offset(std::int64_t offset) { offset_ = offset; }
+  /// The global sample of the LocalController's sample 0.
   std::int64_t sample_offset() const { return offset_; }
+  /// How long collect() waits for the senders' plans.
   void set_deadline(std::chrono::milliseconds d) { deadline_ = d; }
   /// The senders (sorted), as ids of the controllers.
   const std::vector<int>& senders() const { return from_; }
+  /// The node the exchange runs on.
   ZmqNode& node() { return *node_; }
+  /// The node the exchange runs on.
   const ZmqNode& node() const { return *node_; }
 
  private:
@@ -362,6 +420,7 @@ extern template class ZmqExchange<float>;
 /// for a controller. An isolated controller without a plant gets an empty list, which
 /// NodeSettings reads as "every node": give such a controller no node at all.
 std::vector<int> neighbourhood_links(const CouplingGraph& graph, int node, int plant = -1);
+/// The same for the coupling graph of `model`.
 template <typename Scalar>
 std::vector<int> neighbourhood_links(const CoupledModel<Scalar>& model, int node, int plant = -1) {
   return neighbourhood_links(model.graph(), node, plant);

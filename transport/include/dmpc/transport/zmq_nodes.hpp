@@ -43,12 +43,14 @@ struct ControllerNodeOptions {
   std::chrono::milliseconds plan_deadline{200};  ///< a round's wait for the peers' plans
   /// Without a measurement for this long the loop stops (PlantLost): it cannot control blind.
   std::chrono::milliseconds measurement_timeout{5000};
+  /// The handshake's limit (HandshakeFailed beyond it).
   std::chrono::milliseconds handshake_timeout{10000};
   /// Join a running loop: handshake with the plant only (the linked controllers for up to
   /// rejoin_grace more), start at the newest measurement's sample k0 with the state and held
   /// input it carries, and do not wait in the first round (the plans of k0-1 went out before
   /// this node was connected).
   bool rejoin = false;
+  /// With rejoin: how long the handshake waits for the linked controllers after the plant.
   std::chrono::milliseconds rejoin_grace{1000};
   /// After the last round: keep answering and receiving this long, then count every plan that
   /// came too late as stale (as the rounds do).
@@ -78,7 +80,9 @@ struct ControllerNodeIo {
   std::function<void(std::int64_t k, const LocalStep<Scalar>& step)> on_step;
 };
 
+/// How ControllerNode::run ended.
 struct ControllerNodeResult {
+  /// Done, HandshakeFailed or PlantLost.
   NodeStatus status = NodeStatus::Done;
   /// The loop started: the handshake succeeded and, for a joiner, a measurement came. When
   /// false, nothing was sent but hellos and the counters cover the handshake only.
@@ -116,9 +120,13 @@ class ControllerNode {
   /// Says bye (after the stats have been read: the bye is counted in them).
   void leave() { node_->send_bye(); }
 
+  /// The controller's node.
   ZmqNode& node() { return *node_; }
+  /// The controller's node.
   const ZmqNode& node() const { return *node_; }
+  /// The local controller the node runs.
   LocalController<Scalar>& local() { return local_; }
+  /// The options, as validated.
   const ControllerNodeOptions& options() const { return options_; }
 
  private:
@@ -142,6 +150,7 @@ extern template class ControllerNode<float>;
 // ---------------------------------------------------------------------------------------------
 // PlantNode
 
+/// Plant node settings besides its ZmqNode's (NodeSettings).
 struct PlantNodeOptions {
   /// Numbers in controller j's move, j = 0..N-1 (controller j is node j); each >= 1.
   std::vector<Index> input_sizes;
@@ -151,6 +160,7 @@ struct PlantNodeOptions {
   std::uint32_t measurement_size = 0;  ///< numbers in each Measurement frame, >= 1
   std::int64_t samples = 0;            ///< samples 0..samples-1, >= 1
   std::chrono::milliseconds move_deadline{300};  ///< a round's wait for the moves
+  /// The handshake's limit (HandshakeFailed beyond it).
   std::chrono::milliseconds handshake_timeout{10000};
   /// Sample k starts at start + k period (wall clock pacing); 0: as fast as the moves come.
   std::chrono::nanoseconds period{0};
@@ -175,12 +185,19 @@ struct PlantNodeIo {
 /// deadline), in microseconds; p50 etc. are elements of the sorted times (index
 /// floor(q (n-1))).
 struct RoundTimes {
+  /// @{
+  /// The mean, the 50th, 90th and 99th percentiles, and the largest round time [us].
   double mean = 0, p50 = 0, p90 = 0, p99 = 0, max = 0;
+  /// @}
 };
 
+/// How PlantNode::run ended.
 struct PlantNodeResult {
+  /// Done or HandshakeFailed.
   NodeStatus status = NodeStatus::Done;
+  /// Samples the plant advanced over.
   std::int64_t samples_done = 0;
+  /// The rounds' wall times [us].
   RoundTimes round_us;
   double wall_seconds = 0;   ///< from the first sample to the end of the drain
   TcpCounters tcp_at_start;  ///< the node's TCP counters after the handshake
@@ -202,8 +219,11 @@ class PlantNode {
   /// Says bye: the controllers waiting for a measurement stop at once.
   void leave() { node_->send_bye(); }
 
+  /// The plant's node.
   ZmqNode& node() { return *node_; }
+  /// The plant's node.
   const ZmqNode& node() const { return *node_; }
+  /// The options, as validated.
   const PlantNodeOptions& options() const { return options_; }
 
  private:

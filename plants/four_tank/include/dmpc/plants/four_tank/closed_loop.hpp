@@ -49,6 +49,7 @@ struct TuningOptions {
   double q = 1.0;      ///< Q_i of (11a), per step [1/m^2]
   double r = 0.01;     ///< R_i of (11a), per step [1/(m^3/h)^2]
   double beta = 0.1;   ///< CP-DMPC planning-set parameter (eq. 13)
+  /// None (the paper's cost) or Riccati.
   TerminalCost terminal_cost = TerminalCost::None;
   /// Pump limits as hard bounds on every local problem (false: unconstrained).
   bool pump_limits = true;
@@ -67,7 +68,9 @@ Tuning<double> make_tuning(const CoupledModel<double>& model, const TuningOption
 
 /// One sampling instant t = k Ts.
 struct ClosedLoopSample {
+  /// The sample index k.
   long k = 0;
+  /// t = k Ts [s].
   double t_seconds = 0;
   Levels h_m = Levels::Zero();           ///< measured levels at t
   Flows q_m3_per_h = Flows::Zero();      ///< flows applied over (t, t + Ts]
@@ -81,6 +84,7 @@ struct ClosedLoopSample {
 /// What the driver needs besides the controller. Defaults: the paper's scenario (Table 2,
 /// Ts = 5 s, 6000 s, no preview).
 struct ClosedLoopOptions {
+  /// The plant's parameters (Table 2 by default).
   FourTankParameters parameters{};
   /// CVODE settings, and the rig limits the simulator counts violations against (also used
   /// for ClosedLoopResult::max_bound_violation).
@@ -99,6 +103,7 @@ struct ClosedLoopOptions {
   void validate() const;
 };
 
+/// What run_closed_loop recorded, with the error sums and counts of the run.
 struct ClosedLoopResult {
   /// Samples 0..K-1, then one more record at t = K Ts (or at the sample that failed) with the
   /// final levels, the last flows and input held, a zero move, step_us NaN, nothing sent.
@@ -106,14 +111,21 @@ struct ClosedLoopResult {
   std::map<StepStatus, long> status_counts;  ///< local problems per status (absent: none)
   double max_bound_violation = 0;  ///< largest excess of an applied flow over the pump range [m^3/h]
   long flow_violation_steps = 0;   ///< the simulator's counts (SimulatorSettings::limits)
+  /// Steps whose levels left the rig's range (SimulatorSettings::limits).
   long level_violation_steps = 0;
+  /// CVODE's internal steps over the run.
   long cvode_steps = 0;
   /// sum_{k=1..K} (|h1 - r1| + |h2 - r2|) Ts over the records after the first [m s], and the
   /// same with squares [m^2 s] (levels and set-points at the sampling instants).
+  /// @{
+  /// IAE [m s] and ISE [m^2 s], see above.
   double iae = 0, ise = 0;
+  /// @}
   bool completed = true;  ///< false: an exception stopped the run (`error` says where and why)
+  /// The exception's message and the sample it stopped at; empty when completed.
   std::string error;
 
+  /// status_counts[s], 0 when absent.
   long status_count(StepStatus s) const {
     const auto it = status_counts.find(s);
     return it == status_counts.end() ? 0 : it->second;

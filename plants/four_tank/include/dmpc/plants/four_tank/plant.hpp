@@ -21,7 +21,10 @@
 #include <string>
 
 namespace dmpc {
+/// The plant modules built on the core (paper section 5).
 namespace plants {
+/// The four-tank process of the paper's section 5.1: the nonlinear plant on CVODE, its
+/// linearisation and the closed-loop driver (target dmpc::plants).
 namespace four_tank {
 
 using Levels = Eigen::Vector4d;  ///< (h1, h2, h3, h4) [m]
@@ -69,10 +72,14 @@ struct FourTankLimits {
 struct LimitViolations {
   std::array<bool, 2> flow{};   ///< q_a, q_b outside [q_min, q_max]
   std::array<bool, 4> level{};  ///< h_i outside [level_min, level_max_i]
+  /// A flow is outside its range.
   bool any_flow() const { return flow[0] || flow[1]; }
+  /// A level is outside its range.
   bool any_level() const { return level[0] || level[1] || level[2] || level[3]; }
+  /// A flow or a level is outside its range.
   bool any() const { return any_flow() || any_level(); }
 };
+/// Which of `limits` the levels h_m [m] and the flows q_m3_per_h [m^3/h] violate.
 LimitViolations check_limits(const FourTankLimits& limits, const Levels& h_m,
                              const Flows& q_m3_per_h);
 
@@ -98,7 +105,9 @@ OperatingPoint operating_point(const FourTankParameters& p);
 
 /// Partial derivatives of rhs: A = d rhs/dh [1/h], B = d rhs/dq [(m/h)/(m^3/h) = 1/m^2].
 struct Jacobian {
+  /// d rhs/dh [1/h].
   Eigen::Matrix4d A;
+  /// d rhs/dq [1/m^2].
   Eigen::Matrix<double, 4, 2> B;
 };
 
@@ -116,10 +125,14 @@ Eigen::Vector4d time_constants_hours(const FourTankParameters& p);
 /// x = h - h^0 [m], u = q - q^0 [m^3/h], y = (x1, x2), time in hours:
 /// A [1/h] (4x4), B [(m/h)/(m^3/h) = 1/m^2] (4x2), C [-] (2x4).
 struct LinearModel {
+  /// A of eqs. (31)-(32) [1/h] (4x4).
   dmpc::Matrix<double> A;
+  /// B of eqs. (31)-(32) [1/m^2] (4x2).
   dmpc::Matrix<double> B;
+  /// C: y = (x1, x2) (2x4).
   dmpc::Matrix<double> C;
 };
+/// Linearises eq. (29) at the operating point of p (eqs. 30-32, corrected time constants).
 LinearModel linearize(const FourTankParameters& p);
 
 // ---------------------------------------------------------------------------------------------
@@ -131,8 +144,10 @@ enum class Pairing {
   QaToSubsystem1,  ///< u_1 = q_a acts on h1 via gamma_a/S; u_2 = q_b
   QbToSubsystem1,  ///< u_1 = q_b acts on h3 via (1-gamma_b)/S (and h1 only through tank 3)
 };
+/// "QaToSubsystem1" or "QbToSubsystem1".
 const char* to_string(Pairing pairing);
 
+/// @{
 /// Subsystem order of the stacked vectors of a CoupledModel built here:
 /// states (x1, x3 | x2, x4), inputs (u_1 | u_2) = pump owned by subsystem 1 | subsystem 2,
 /// outputs (y1 | y2) = (x1 | x2) (the same as plant order).
@@ -140,9 +155,12 @@ Eigen::Vector4d states_to_subsystem_order(const Eigen::Vector4d& plant_order);
 Eigen::Vector4d states_to_plant_order(const Eigen::Vector4d& subsystem_order);
 Eigen::Vector2d inputs_to_subsystem_order(const Eigen::Vector2d& plant_order, Pairing pairing);
 Eigen::Vector2d inputs_to_plant_order(const Eigen::Vector2d& subsystem_order, Pairing pairing);
+/// @}
+/// @{
 /// Permutation matrices: x_subsystem = P_x x_plant (4x4), u_subsystem = P_u(pairing) u_plant (2x2).
 dmpc::Matrix<double> state_permutation();
 dmpc::Matrix<double> input_permutation(Pairing pairing);
+/// @}
 /// Plant index (0 = q_a, 1 = q_b) of the pump owned by subsystem i (0 or 1).
 int owned_pump(int subsystem, Pairing pairing);
 
@@ -152,10 +170,12 @@ dmpc::CoupledModel<double> subsystem_model(const FourTankParameters& p, Pairing 
 /// The same, ZOH-discretised for a sample time Ts_seconds [s] (converted to hours inside).
 dmpc::CoupledModel<double> subsystem_model_zoh(const FourTankParameters& p, Pairing pairing,
                                                double Ts_seconds);
+/// @{
 /// Centralized linear model, plant order (4 states, 2 inputs (q_a, q_b), 2 outputs), one
 /// subsystem owning both inputs; continuous (per hour) and ZOH-discretised for Ts_seconds [s].
 dmpc::CoupledModel<double> centralized_model(const FourTankParameters& p);
 dmpc::CoupledModel<double> centralized_model_zoh(const FourTankParameters& p, double Ts_seconds);
+/// @}
 
 // ---------------------------------------------------------------------------------------------
 // Set-points, conventions section 6
@@ -172,6 +192,7 @@ Eigen::Vector2d setpoint(double t_seconds);
 /// left as it was before the failed step (levels and time unchanged).
 class IntegrationError : public std::runtime_error {
  public:
+  /// what(), where the integrator stopped [s], its state there [m], CVODE's flag.
   IntegrationError(const std::string& what, double time_seconds, const Levels& state_m, int flag)
       : std::runtime_error(what), time_s_(time_seconds), state_(state_m), flag_(flag) {}
   /// Time at which the integrator stopped [s].
@@ -188,6 +209,7 @@ class IntegrationError : public std::runtime_error {
   int flag_;
 };
 
+/// CVODE's settings for FourTankSimulator, and the limits it counts violations against.
 struct SimulatorSettings {
   double reltol = 1e-8;        ///< CVODE relative tolerance [-]
   double abstol_m = 1e-10;     ///< CVODE absolute tolerance on every level [m]
@@ -217,7 +239,9 @@ class FourTankSimulator {
   FourTankSimulator(const FourTankParameters& p, const Levels& h_initial_m,
                     const SimulatorSettings& s = {});
   ~FourTankSimulator();
+  /// Moves the integrator (the moved-from simulator may only be destroyed or assigned).
   FourTankSimulator(FourTankSimulator&&) noexcept;
+  /// Moves the integrator (the moved-from simulator may only be destroyed or assigned).
   FourTankSimulator& operator=(FourTankSimulator&&) noexcept;
   FourTankSimulator(const FourTankSimulator&) = delete;
   FourTankSimulator& operator=(const FourTankSimulator&) = delete;
@@ -232,7 +256,9 @@ class FourTankSimulator {
 
   const Levels& levels() const;   ///< [m]
   double time_seconds() const;    ///< [s]
+  /// The plant's parameters.
   const FourTankParameters& parameters() const;
+  /// The settings, as validated.
   const SimulatorSettings& settings() const;
 
   /// Limits of the last step (flows applied over it, levels at its end).

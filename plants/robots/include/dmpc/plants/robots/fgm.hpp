@@ -22,6 +22,7 @@
 
 namespace dmpc {
 namespace plants {
+/// The multirobot target tracking of the paper's section 5.2 (target dmpc::robots).
 namespace robots {
 
 /// Settings of the projected fast gradient method (ProjectedFgm).
@@ -34,6 +35,7 @@ struct FgmSettings {
   /// Each iteration first tries L * shrink (0 < shrink <= 1), so that L can follow the local
   /// curvature down again after a stiff region; backtracking multiplies by grow (> 1).
   double lipschitz_shrink = 0.8;
+  /// The factor of L on each backtracking step, > 1 (see lipschitz_shrink).
   double lipschitz_grow = 2.0;
   Index max_backtracks = 60;       ///< per iteration, >= 1; exceeding it is a NumericalFailure
   /// Throws InvalidArgument("<prefix>.<field>"), prefix "fgm" by default.
@@ -49,7 +51,9 @@ enum class FgmStatus {
 /// "Converged", "IterationLimit" or "NumericalFailure".
 const char* to_string(FgmStatus status) noexcept;
 
+/// The outcome of one ProjectedFgm::solve, about the returned z.
 struct FgmResult {
+  /// How the solve ended.
   FgmStatus status = FgmStatus::NumericalFailure;
   Index iterations = 0;   ///< gradient steps taken (accepted or rejected by the restart test)
   Index evaluations = 0;  ///< calls of SmoothObjective::evaluate
@@ -63,6 +67,7 @@ struct FgmResult {
 class SmoothObjective {
  public:
   virtual ~SmoothObjective() = default;
+  /// n, the number of variables.
   virtual Index size() const = 0;
   /// Returns f(z) and writes grad f(z) into `gradient` (size n).
   virtual double evaluate(const Eigen::Ref<const Eigen::VectorXd>& z,
@@ -91,6 +96,7 @@ class SmoothObjective {
 class ProjectedFgm {
  public:
   ProjectedFgm() = default;
+  /// setup(n, settings).
   explicit ProjectedFgm(Index n, const FgmSettings& settings = FgmSettings()) {
     setup(n, settings);
   }
@@ -110,11 +116,14 @@ class ProjectedFgm {
                   const Eigen::Ref<const Eigen::VectorXd>& upper, Eigen::Ref<Eigen::VectorXd> z,
                   double lipschitz = 0);
 
+  /// n (0 before setup()).
   Index size() const { return n_; }
+  /// The settings of the last setup().
   const FgmSettings& settings() const { return settings_; }
   /// With enable_trace(true): f(z_0), f(z_1), ... of the last solve (accepted iterates only)
   /// and the iterates themselves, column k = z_k.
   const std::vector<double>& trace_objective() const { return trace_f_; }
+  /// The iterates of trace_objective(), column k = z_k (n x iterates).
   Eigen::Ref<const Eigen::MatrixXd> trace_iterates() const {
     return trace_z_.leftCols(static_cast<Index>(trace_f_.size()));
   }

@@ -41,6 +41,7 @@ namespace dmpc {
 namespace plants {
 namespace robots {
 
+/// A position P = (P_x, P_y) [m] or a velocity (v_x, v_y) [m/s].
 using Vec2 = Eigen::Vector2d;
 using Vec4 = Eigen::Vector4d;  ///< target state (P_x, P_y, v_x, v_y), eq. (36)
 
@@ -95,6 +96,7 @@ struct Scenario {
   /// use ControllerSettings::safety_distance). >= 0.
   double collision_distance = 2.0;
 
+  /// N, the number of robots (robot_start's size).
   Index robots() const { return static_cast<Index>(robot_start.size()); }
   /// Throws InvalidArgument("scenario.<field>"): Ts, steps, robot_start (empty: zero robots),
   /// robot_start[i] (not finite), target_start, target_velocity, v_max, collision_distance.
@@ -124,6 +126,7 @@ struct ControllerSettings {
   /// CP-DMPC: send beta_i in every message (true, paper Algorithm 1 step 4 and conventions
   /// section 7) or only in the first one (false; later messages are d_i and the position).
   bool send_beta_every_sample = true;
+  /// The local solver's settings.
   FgmSettings fgm;
   /// Throws InvalidArgument("controller.<field>"): Np, Nu ("controller.Nu" when Np < Nu),
   /// standoff_weight, move_weight, standoff_radius, safety_distance, collision_weight, beta,
@@ -149,6 +152,7 @@ class TrackingCost : public SmoothObjective {
   /// Predicted positions of peer p, column l-1 = P_p(k+l), l = 1..Np (writable, 2 x Np).
   Eigen::Ref<Eigen::Matrix2Xd> peer_prediction(Index p);
 
+  /// The decision's size: 2 Nu (DMPC) or 2 (CP-DMPC).
   Index size() const override { return n_; }
   double evaluate(const Eigen::Ref<const Eigen::VectorXd>& z,
                   Eigen::Ref<Eigen::VectorXd> gradient) override;
@@ -161,11 +165,17 @@ class TrackingCost : public SmoothObjective {
 
   /// The three parts of the cost at z.
   struct Terms {
+    /// @{
+    /// The stand-off term of eq. (38), the collision penalty, the move penalty.
     double standoff = 0, collision = 0, move = 0;
+    /// @}
   };
+  /// The cost at z split into its Terms (their sum is evaluate()'s value).
   Terms terms(const Eigen::Ref<const Eigen::VectorXd>& z);
 
+  /// Distributed or PlanningSet.
   Scheme scheme() const { return scheme_; }
+  /// The settings, as validated.
   const ControllerSettings& settings() const { return s_; }
   /// c_l = sum_{m=0..l} beta^m, l = 0..Nu-1: the core's planning_set_E (eq. 14e) accumulated.
   const Eigen::VectorXd& planning_coefficients() const { return c_; }
@@ -187,10 +197,13 @@ class TrackingCost : public SmoothObjective {
 
 /// What one local solve did.
 struct SolveInfo {
+  /// What the solver reported.
   FgmResult fgm;
   double objective = 0;  ///< the local cost at the chosen plan
 };
 
+/// Robot i's local controller: builds its TrackingCost from its measurement and the peers'
+/// messages of k-1, solves it with ProjectedFgm, and broadcasts its position and plan.
 class LocalController {
  public:
   /// Robot `id` of scenario.robots(). Validates everything; preallocates every workspace.
@@ -224,8 +237,11 @@ class LocalController {
   /// dv_y(k+Nu-1)] (DMPC, 2 + 2 Nu numbers) or [P_x, P_y, d_x, d_y, beta] (CP-DMPC, 5 numbers;
   /// 4 without beta).
   const Message<double>& message() const { return msg_; }
+  /// The local cost of the last step (its state, target and peer predictions).
   TrackingCost& cost() { return cost_; }
+  /// i, the robot this controller drives.
   Index id() const { return id_; }
+  /// Distributed or PlanningSet.
   Scheme scheme() const { return scheme_; }
 
  private:
@@ -257,8 +273,12 @@ class LocalController {
 
 /// One closed-loop run: N robots, one in-process exchange per sample.
 struct RunResult {
+  /// The scheme the robots ran.
   Scheme scheme = Scheme::Distributed;
+  /// @{
+  /// N and the samples simulated.
   Index robots = 0, steps = 0;
+  /// @}
   /// Row k = t = k Ts: [P_1x, P_1y, ..., P_Nx, P_Ny] ((steps + 1) x 2N).
   Eigen::MatrixXd positions;
   /// Row k = v_i(k) applied over [k Ts, (k+1) Ts) (steps x 2N).
@@ -279,7 +299,10 @@ struct RunResult {
   Eigen::MatrixXd solve_time;
   Eigen::MatrixXd iterations;   ///< FGM iterations (steps x N)
   Eigen::MatrixXd evaluations;  ///< cost evaluations (steps x N)
+  /// @{
+  /// Local solves that ended Converged, IterationLimit, NumericalFailure.
   Index converged = 0, iteration_limit = 0, numerical_failure = 0;  ///< solve statuses
+  /// @}
   double min_pair_distance = 0;  ///< over t = 0..steps Ts [m] (+inf for one robot)
   /// |P_i - P_t| - R_s at the end, per robot [m].
   Eigen::VectorXd final_standoff_error;
