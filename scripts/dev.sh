@@ -5,18 +5,99 @@
 #   scripts/dev.sh test      install dependencies, build and run every test, then again under
 #                            AddressSanitizer + UndefinedBehaviorSanitizer
 #   scripts/dev.sh deps      only install the Debian packages
+#   scripts/dev.sh format-check   clang-format --dry-run --Werror over the tree's C++ sources
+#                            (.clang-format); fails when a file would change
+#   scripts/dev.sh format    reformat those files in place
+#   scripts/dev.sh tidy [build-dir]   clang-tidy (.clang-tidy) over the library sources, from
+#                            the compile_commands.json of build-dir (default build/release,
+#                            configured if it has none); fails on what .clang-tidy makes errors
+# format-check, format and tidy install Debian's clang-format / clang-tidy (14 on Debian 12)
+# when missing; CLANG_FORMAT, CLANG_TIDY name other binaries, TIDY_JOBS runs clang-tidy in
+# parallel (default 1).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# doxygen: the test `doxygen` (cmake/DmpcDoxygen.cmake) builds the API reference and fails on
+# any warning.
 PACKAGES=(g++ cmake make libeigen3-dev libsundials-dev libcli11-dev nlohmann-json3-dev
-          libgtest-dev libbenchmark-dev libzmq3-dev cppzmq-dev gnuplot-nox libspectra-dev)
+          libgtest-dev libbenchmark-dev libzmq3-dev cppzmq-dev gnuplot-nox libspectra-dev
+          doxygen)
 
-install_deps() {
+apt_install() {
   local sudo=""
   [ "$(id -u)" -eq 0 ] || sudo="sudo"
   export DEBIAN_FRONTEND=noninteractive
   $sudo apt-get update
-  $sudo apt-get install -y --no-install-recommends "${PACKAGES[@]}"
+  $sudo apt-get install -y --no-install-recommends "$@"
+}
+
+install_deps() {
+  apt_install "${PACKAGES[@]}"
+}
+
+# need_tool <command> <debian-package>: installs the package when the command is missing.
+need_tool() {
+  command -v "$1" >/dev/null 2>&1 || apt_install "$2"
+}
+
+# The C++ sources of the tree, NUL-separated: what git tracks (so no build directory), or,
+# outside a git checkout, every *.hpp/*.cpp/*.h not under build*/ or out/.
+list_sources() {
+  if git rev-parse --is-inside-work-tree >/dev/null 2>&1; then
+    git ls-files -z -- '*.hpp' '*.cpp' '*.h'
+  else
+    find . \( -path './build*' -o -path './out' -o -path './.git' \) -prune -o \
+      -type f \( -name '*.hpp' -o -name '*.cpp' -o -name '*.h' \) -print0
+  fi
+}
+
+CLANG_FORMAT=${CLANG_FORMAT:-clang-format}
+format_check() {
+  [ "$CLANG_FORMAT" != clang-format ] || need_tool clang-format clang-format
+  local log
+  log=$(mktemp)
+  if list_sources | xargs -0 "$CLANG_FORMAT" --dry-run --Werror 2>"$log"; then
+    rm -f "$log"
+    echo "format-check: every file is formatted ($("$CLANG_FORMAT" --version))"
+    return 0
+  fi
+  head -n 60 "$log" >&2
+  local files
+  files=$(grep -E '^[^ ]+:[0-9]+:[0-9]+: (error|warning):' "$log" | cut -d: -f1 | sort -u | wc -l)
+  rm -f "$log"
+  echo "format-check: $files file(s) would change; scripts/dev.sh format applies .clang-format" >&2
+  return 1
+}
+
+format_apply() {
+  [ "$CLANG_FORMAT" != clang-format ] || need_tool clang-format clang-format
+  list_sources | xargs -0 "$CLANG_FORMAT" -i
+  echo "format: done ($("$CLANG_FORMAT" --version))"
+}
+
+# The library's compiled sources (core, io, plants, transport), as listed in the build's
+# compile_commands.json; tools, examples, tests and benchmarks are left out.
+CLANG_TIDY=${CLANG_TIDY:-clang-tidy}
+tidy() {
+  local dir=${1:-build/release}
+  [ "$CLANG_TIDY" != clang-tidy ] || need_tool clang-tidy clang-tidy
+  if [ ! -f "$dir/compile_commands.json" ]; then
+    cmake -S . -B "$dir" -DCMAKE_EXPORT_COMPILE_COMMANDS=ON  # configure only
+  fi
+  local root
+  root=$(pwd)
+  local -a files
+  mapfile -t files < <(grep -o '"file": *"[^"]*"' "$dir/compile_commands.json" \
+    | sed 's/"file": *"\(.*\)"/\1/' \
+    | grep -E "^$root/(src|plants/[^/]+/src|transport/src)/" | sort -u)
+  if [ "${#files[@]}" -eq 0 ]; then
+    echo "tidy: no library sources in $dir/compile_commands.json" >&2
+    return 1
+  fi
+  echo "tidy: ${#files[@]} library sources, $("$CLANG_TIDY" --version | grep -m1 -i version)"
+  # -Wno-unknown-warning-option: the database holds GCC's flags (-Wduplicated-cond, ...).
+  printf '%s\0' "${files[@]}" | xargs -0 -n 1 -P "${TIDY_JOBS:-1}" \
+    "$CLANG_TIDY" -p "$dir" --quiet --extra-arg=-Wno-unknown-warning-option
 }
 
 # Figures of one four_tank run (examples/plots/four_tank.gp); fails unless every PNG was written.
@@ -62,8 +143,17 @@ case "${1:-}" in
     cmake --build --preset sanitize
     ctest --preset sanitize
     ;;
+  format-check)
+    format_check
+    ;;
+  format)
+    format_apply
+    ;;
+  tidy)
+    tidy "${2:-}"
+    ;;
   *)
-    echo "usage: scripts/dev.sh example|test|deps" >&2
+    echo "usage: scripts/dev.sh example|test|deps|format-check|format|tidy [build-dir]" >&2
     exit 2
     ;;
 esac
