@@ -88,8 +88,9 @@ tidy() {
   root=$(pwd)
   local -a files
   mapfile -t files < <(grep -o '"file": *"[^"]*"' "$dir/compile_commands.json" \
-    | sed 's/"file": *"\(.*\)"/\1/' \
-    | grep -E "^$root/(src|plants/[^/]+/src|transport/src)/" | sort -u)
+    | sed 's/"file": *"\(.*\)"/\1/' | sort -u | while read -r f; do
+        case ${f#"$root"/} in src/* | plants/*/src/* | transport/src/*) echo "$f" ;; esac
+      done)
   if [ "${#files[@]}" -eq 0 ]; then
     echo "tidy: no library sources in $dir/compile_commands.json" >&2
     return 1
