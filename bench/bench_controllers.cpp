@@ -28,9 +28,18 @@ dmpc::CoupledModel<double> four_tank_sized() {
   return dmpc::make_model(std::move(subs));
 }
 
+// The tuning of the benchmarks: Np 15, Nu 4, Q = I, R = 0.01 I, beta 0.1.
+dmpc::UniformTuning<double> four_tank_spec() {
+  dmpc::UniformTuning<double> spec;
+  spec.horizon = dmpc::Horizon::make(15, 4);
+  spec.move_weight = 0.01;
+  spec.beta = 0.1;
+  return spec;
+}
+
 void run_step(benchmark::State& state, dmpc::Scheme scheme) {
   const auto model = four_tank_sized();
-  const auto tuning = dmpc::Tuning<double>::uniform(model, dmpc::Horizon::make(15, 4), 1.0, 0.01, 0.1);
+  const auto tuning = dmpc::Tuning<double>::uniform(model, four_tank_spec());
   auto ctl = dmpc::make_controller(model, tuning, scheme);
   Vec x = Vec::Constant(4, 0.01), u(2);
   const Mat ref = Mat::Constant(2, 15, 0.02);
@@ -63,7 +72,7 @@ void run_floor(benchmark::State& state) {
 // share of steps with an input at a bound.
 void run_constrained(benchmark::State& state, dmpc::Scheme scheme, bool bounded) {
   const auto model = four_tank_sized();
-  auto tuning = dmpc::Tuning<double>::uniform(model, dmpc::Horizon::make(15, 4), 1.0, 0.01, 0.1);
+  auto tuning = dmpc::Tuning<double>::uniform(model, four_tank_spec());
   if (bounded) {
     dmpc::Bounds<double> b;
     b.u_min = Vec::Constant(1, -1.63);

@@ -95,7 +95,11 @@ dmpc::CoupledModel<double> plant(const std::string& name, Index N) {
 }
 
 dmpc::Tuning<double> tuning(const dmpc::CoupledModel<double>& m) {
-  return dmpc::Tuning<double>::uniform(m, dmpc::Horizon::make(30, 4), 1.0, 0.1, 0.9);
+  dmpc::UniformTuning<double> spec;
+  spec.horizon = dmpc::Horizon::make(30, 4);
+  spec.move_weight = 0.1;
+  spec.beta = 0.9;
+  return dmpc::Tuning<double>::uniform(m, spec);
 }
 
 double seconds_since(Clock::time_point t0) {

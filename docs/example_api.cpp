@@ -19,7 +19,11 @@ int main() {
   const auto model = dmpc::discretize_zoh(continuous, 5.0);
 
   // 2. Tuning: horizons, per-subsystem weights Q_i, R_i and planning-set beta_i.
-  auto tuning = dmpc::Tuning<double>::uniform(model, dmpc::Horizon::make(15, 4), 1.0, 0.01, 0.5);
+  dmpc::UniformTuning<double> spec;  // named fields: Np 15, Nu 4, Q = I, R = 0.01 I, beta 0.5
+  spec.horizon = dmpc::Horizon::make(15, 4);
+  spec.move_weight = 0.01;
+  spec.beta = 0.5;
+  auto tuning = dmpc::Tuning<double>::uniform(model, spec);
 
   // 3. The three controllers behind one interface, and the stability check (Theorem 6).
   int failures = 0;

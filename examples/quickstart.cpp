@@ -28,7 +28,11 @@ int main(int argc, char** argv) {
   s0.B = {b0.first, b0.second};
   s1.B = {b1.second, b1.first};
   const auto model = dmpc::discretize_zoh(dmpc::make_model<double>({s0, s1}), 5.0);
-  const auto tuning = dmpc::Tuning<double>::uniform(model, dmpc::Horizon::make(15, 4), 1.0, 0.01, 0.5);
+  dmpc::UniformTuning<double> spec;  // named fields: Np 15, Nu 4, Q = I, R = 0.01 I, beta 0.5
+  spec.horizon = dmpc::Horizon::make(15, 4);
+  spec.move_weight = 0.01;
+  spec.beta = 0.5;
+  const auto tuning = dmpc::Tuning<double>::uniform(model, spec);
 
   // Set-point steps on both outputs.
   const dmpc::Index steps = 600;

@@ -6,6 +6,14 @@
 
 namespace dmpc {
 
+const char* to_string(BoxSolver s) {
+  switch (s) {
+    case BoxSolver::FastGradient: return "fast_gradient";
+    case BoxSolver::DualActiveSet: return "dual_active_set";
+  }
+  return "?";
+}
+
 const char* to_string(ConstraintHandling h) {
   return h == ConstraintHandling::Exact ? "exact" : "saturate";
 }
@@ -95,9 +103,7 @@ void ConstrainedSolver<Scalar>::setup(const ConstraintData<Scalar>& data, const 
   bound_pair(b.u_min, b.u_max, d_.nu, field, "u_min", "u_max", u_lo_, u_hi_);
   bound_pair(b.du_min, b.du_max, d_.nu, field, "du_min", "du_max", du_lo_, du_hi_);
   bound_pair(b.y_min, b.y_max, d_.ny, field, "y_min", "y_max", y_lo_, y_hi_);
-  if (d_.max_iterations < 1) throw InvalidArgument("max_solver_iterations", "must be >= 1");
-  if (!(std::isfinite(static_cast<double>(d_.tolerance)) && d_.tolerance > Scalar(0)))
-    throw InvalidArgument("solver_tolerance", "must be finite and > 0");
+  validate(d_.solver);
 
   nd_ = d_.plan_map.cols();
   const Index nu = d_.nu, Nu = d_.Nu, Np = d_.Np, ny = d_.ny;
@@ -116,6 +122,8 @@ void ConstrainedSolver<Scalar>::setup(const ConstraintData<Scalar>& data, const 
     else if (has_du) path_ = ConstraintPath::BoxDecision;
     else path_ = ConstraintPath::BoxLevels;
   }
+  const bool box = path_ == ConstraintPath::BoxDecision || path_ == ConstraintPath::BoxLevels;
+  if (box && d_.solver.box_solver == BoxSolver::DualActiveSet) path_ = ConstraintPath::Dense;
   // Planning set: du(k+l) = beta^l d and u(k+l) = u(k-1) + (sum_{m<=l} beta^m) d (eq. 13).
   du_coef_.resize(Nu);
   u_coef_.resize(Nu);
@@ -126,8 +134,8 @@ void ConstrainedSolver<Scalar>::setup(const ConstraintData<Scalar>& data, const 
     u_coef_(l) = s;
   }
   BoxQpSettings<Scalar> bs;
-  bs.max_iterations = d_.max_iterations;
-  bs.tolerance = d_.tolerance;
+  bs.max_iterations = d_.solver.max_iterations;
+  bs.tolerance = d_.solver.tolerance;
   // Jacobi scaling z = D y keeps the box a box and lowers the condition number L/mu that sets
   // the fast gradient method's rate (Richter, Jones, Morari 2012).
   auto setup_box = [&](const Matrix<Scalar>& Hb) {
@@ -181,8 +189,8 @@ void ConstrainedSolver<Scalar>::setup(const ConstraintData<Scalar>& data, const 
     // The QP is half the cost (11a): a violation v costs rho v + rho2 v^2 there.
     if (nsoft_ > 0) H.bottomRightCorner(nsoft_, nsoft_).diagonal().setConstant(b.output_penalty_quadratic);
     DenseQpSettings<Scalar> ds;
-    ds.max_iterations = d_.max_iterations;
-    ds.tolerance = d_.tolerance;
+    ds.max_iterations = d_.solver.max_iterations;
+    ds.tolerance = d_.solver.tolerance;
     dense_.setup(H, G, ds);
     lo_.resize(rows);
     hi_.resize(rows);
@@ -374,7 +382,7 @@ StepReport<Scalar> ConstrainedSolver<Scalar>::solve(Eigen::Ref<Vector<Scalar>> t
       Scalar viol = 0;
       theta(0) = scalar_soft_minimum(h, -h * theta_unc_(0), lo_(0), hi_(0), y_free, viol);
       rep.max_output_violation = std::max(Scalar(0), viol);
-      rep.status = rep.max_output_violation > d_.tolerance ? StepStatus::SoftViolated : StepStatus::Solved;
+      rep.status = rep.max_output_violation > d_.solver.tolerance ? StepStatus::SoftViolated : StepStatus::Solved;
       return rep;
     }
     case ConstraintPath::BoxDecision: {
@@ -467,7 +475,7 @@ StepReport<Scalar> ConstrainedSolver<Scalar>::solve(Eigen::Ref<Vector<Scalar>> t
       theta = z_.head(nd_);
       if (nsoft_ > 0) {
         rep.max_output_violation = std::max(Scalar(0), z_.tail(nsoft_).maxCoeff());
-        if (rep.status == StepStatus::Solved && rep.max_output_violation > d_.tolerance)
+        if (rep.status == StepStatus::Solved && rep.max_output_violation > d_.solver.tolerance)
           rep.status = StepStatus::SoftViolated;
       }
       if (rep.status == StepStatus::IterationLimit) saturate_first_move(theta, u_prev);

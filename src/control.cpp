@@ -78,20 +78,21 @@ Scheme parse_scheme(const std::string& name, const std::string& field) {
 }
 
 template <typename Scalar>
-Tuning<Scalar> Tuning<Scalar>::uniform(const CoupledModel<Scalar>& model, Horizon horizon,
-                                       Scalar q, Scalar r, Scalar beta) {
+Tuning<Scalar> Tuning<Scalar>::uniform(const CoupledModel<Scalar>& model,
+                                       const UniformTuning<Scalar>& spec) {
   Tuning t;
-  t.horizon = Horizon::make(horizon.prediction, horizon.control);
+  t.horizon = Horizon::make(spec.horizon.prediction, spec.horizon.control);
   for (Index i = 0; i < model.subsystems(); ++i) {
-    t.weights.push_back(Weights<Scalar>::diagonal(model.outputs(i), q, model.inputs(i), r));
-    t.beta.push_back(beta);
+    t.weights.push_back(Weights<Scalar>::diagonal(model.outputs(i), spec.output_weight,
+                                                  model.inputs(i), spec.move_weight));
+    t.beta.push_back(spec.beta);
   }
   return t;
 }
 
 namespace {
-/// What every check of a tuning starts with: horizons, one entry per subsystem in every list,
-/// solver settings. O(1) work whatever N is.
+/// What every check of a tuning starts with: horizons, one entry per subsystem in every list.
+/// O(1) work whatever N is.
 template <typename Scalar>
 void validate_shape(const Tuning<Scalar>& tuning, Index N, Scheme scheme) {
   Horizon::make(tuning.horizon.prediction, tuning.horizon.control);
@@ -104,9 +105,6 @@ void validate_shape(const Tuning<Scalar>& tuning, Index N, Scheme scheme) {
   if (!tuning.bounds.empty() && static_cast<Index>(tuning.bounds.size()) != N)
     throw InvalidArgument("bounds", "must be empty or have one entry per subsystem (" +
                                         std::to_string(N) + "), has " + std::to_string(tuning.bounds.size()));
-  if (tuning.max_solver_iterations < 1) throw InvalidArgument("max_solver_iterations", "must be >= 1");
-  if (!(std::isfinite(static_cast<double>(tuning.solver_tolerance)) && tuning.solver_tolerance > Scalar(0)))
-    throw InvalidArgument("solver_tolerance", "must be finite and > 0");
   if (scheme == Scheme::PlanningSet) per_subsystem(tuning.beta.size(), "beta");
 }
 
@@ -206,7 +204,8 @@ void validate_local(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& mo
 
 template <typename Scalar>
 LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>& model, Index id,
-                                                      const Tuning<Scalar>& tuning, Scheme scheme) {
+                                                      const Tuning<Scalar>& tuning, Scheme scheme,
+                                                      const SolverOptions<Scalar>& solver) {
   if (id < 0 || id >= model.subsystems())
     throw InvalidArgument("id", "is not a subsystem of the model");
   if (scheme == Scheme::Centralized && model.subsystems() != 1)
@@ -287,8 +286,7 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   cd.hessian = c.hessian_;
   if (!tuning.bounds.empty()) cd.bounds = tuning.bounds[ui];
   cd.handling = tuning.constraint_handling;
-  cd.max_iterations = tuning.max_solver_iterations;
-  cd.tolerance = tuning.solver_tolerance;
+  cd.solver = solver;
   c.constraints_->setup(cd, detail::indexed("bounds", id));
   c.constrained_ = c.constraints_->active();
   const bool free_output = c.constraints_->needs_free_output();
@@ -655,8 +653,6 @@ Tuning<Scalar> merge_tuning(const Tuning<Scalar>& tuning) {
   t.beta.push_back(Scalar(1));
   t.terminal_cost = tuning.terminal_cost;
   t.constraint_handling = tuning.constraint_handling;
-  t.max_solver_iterations = tuning.max_solver_iterations;
-  t.solver_tolerance = tuning.solver_tolerance;
   if (!tuning.bounds.empty()) {
     // Stack the bounds; a missing kind becomes -inf/+inf for that subsystem; the strictest
     // output penalty of the subsystems applies to all.
@@ -694,11 +690,13 @@ Tuning<Scalar> merge_tuning(const Tuning<Scalar>& tuning) {
 }
 
 template <typename Scalar>
-CentralizedMpc<Scalar>::CentralizedMpc(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning)
+CentralizedMpc<Scalar>::CentralizedMpc(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning,
+                                       const SolverOptions<Scalar>& solver)
     : model_(model), tuning_(tuning) {
   validate(tuning, model, Scheme::Centralized);
+  validate(solver);
   law_ = LocalController<Scalar>::make(merge_subsystems(model), 0, merge_tuning(tuning),
-                                       Scheme::Centralized);
+                                       Scheme::Centralized, solver);
   this->reports_.resize(1);
 }
 
@@ -738,16 +736,16 @@ SparseMatrix<Scalar> CentralizedMpc<Scalar>::closed_loop_sparse() const {
 // ---------------------------------------------------------------------------- DMPC, CP-DMPC
 template <typename Scalar>
 DistributedMpc<Scalar>::DistributedMpc(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning,
-                                       Scheme scheme, std::shared_ptr<Exchange<Scalar>> exchange,
-                                       unsigned build_threads)
-    : model_(model), tuning_(tuning), scheme_(scheme), exchange_(std::move(exchange)) {
+                                       Scheme scheme, const ControllerOptions<Scalar>& options)
+    : model_(model), tuning_(tuning), scheme_(scheme), exchange_(options.exchange) {
   if (scheme == Scheme::Centralized)
     throw InvalidArgument("scheme", "DistributedMpc is for dmpc or cpdmpc; use CentralizedMpc");
   validate(tuning, model, scheme);  // once for the whole plant; each local checks only its part
+  validate(options.solver);
   const Index N = model.subsystems();
   locals_.resize(static_cast<size_t>(N));
   // The controllers are independent: build them in parallel (each touches only its slot).
-  unsigned threads = build_threads;
+  unsigned threads = options.build_threads;
   if (threads == 0) threads = N >= 256 ? std::max(1u, std::thread::hardware_concurrency()) : 1u;
   threads = static_cast<unsigned>(std::min<Index>(threads, N));
   std::vector<std::exception_ptr> errors(threads);
@@ -755,7 +753,8 @@ DistributedMpc<Scalar>::DistributedMpc(const CoupledModel<Scalar>& model, const 
   auto build = [&](unsigned t) {
     for (Index i = static_cast<Index>(t); i < N; i += static_cast<Index>(threads)) {
       try {
-        locals_[static_cast<size_t>(i)] = LocalController<Scalar>::make(model_, i, tuning_, scheme);
+        locals_[static_cast<size_t>(i)] = LocalController<Scalar>::make(model_, i, tuning_, scheme,
+                                                                        options.solver);
       } catch (...) {
         errors[t] = std::current_exception();
         failed[t] = i;
@@ -1013,9 +1012,14 @@ Matrix<Scalar> DistributedMpc<Scalar>::closed_loop_matrix() const {
 
 template <typename Scalar>
 std::unique_ptr<Controller<Scalar>> make_controller(const CoupledModel<Scalar>& model,
-                                                    const Tuning<Scalar>& tuning, Scheme scheme) {
-  if (scheme == Scheme::Centralized) return std::make_unique<CentralizedMpc<Scalar>>(model, tuning);
-  return std::make_unique<DistributedMpc<Scalar>>(model, tuning, scheme);
+                                                    const Tuning<Scalar>& tuning, Scheme scheme,
+                                                    const ControllerOptions<Scalar>& options) {
+  if (scheme == Scheme::Centralized) {
+    if (options.exchange)
+      throw InvalidArgument("options.exchange", "CMPC exchanges no messages: leave it null");
+    return std::make_unique<CentralizedMpc<Scalar>>(model, tuning, options.solver);
+  }
+  return std::make_unique<DistributedMpc<Scalar>>(model, tuning, scheme, options);
 }
 
 #define DMPC_INSTANTIATE(S)                                                                      \
@@ -1025,8 +1029,8 @@ std::unique_ptr<Controller<Scalar>> make_controller(const CoupledModel<Scalar>& 
   template class LocalController<S>;                                                             \
   template class CentralizedMpc<S>;                                                              \
   template class DistributedMpc<S>;                                                              \
-  template std::unique_ptr<Controller<S>> make_controller(const CoupledModel<S>&,                \
-                                                         const Tuning<S>&, Scheme);              \
+  template std::unique_ptr<Controller<S>> make_controller(                                       \
+      const CoupledModel<S>&, const Tuning<S>&, Scheme, const ControllerOptions<S>&);            \
   template CoupledModel<S> merge_subsystems(const CoupledModel<S>&);                             \
   template Tuning<S> merge_tuning(const Tuning<S>&);
 DMPC_INSTANTIATE(double)

@@ -30,7 +30,7 @@ TEST(Allocation, TheCounterSeesAllocations) {
 TEST(Allocation, OnlineStepsAllocateNothing) {
   if (!DMPC_COUNT_ALLOCATIONS) GTEST_SKIP() << "allocations are not counted under AddressSanitizer";
   const auto m = three_subsystems();
-  const auto t = dmpc::Tuning<double>::uniform(m, dmpc::Horizon::make(15, 4), 1.0, 0.1, 0.7);
+  const auto t = dmpc::Tuning<double>::uniform(m, {.horizon = dmpc::Horizon::make(15, 4), .move_weight = 0.1, .beta = 0.7});
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
     auto ctl = dmpc::make_controller(m, t, s);
     Vec x = Vec::Ones(m.total_states()), u(m.total_inputs());
@@ -64,7 +64,7 @@ TEST(Allocation, ConstrainedStepsAllocateNothing) {
   for (auto bounds : {b(true, true, false), b(true, true, true), b(false, true, false), b(true, false, false)})
     for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet})
       for (auto h : {dmpc::ConstraintHandling::Exact, dmpc::ConstraintHandling::Saturate}) {
-        auto t = dmpc::Tuning<double>::uniform(m, dmpc::Horizon::make(15, 4), 1.0, 0.05, 0.7);
+        auto t = dmpc::Tuning<double>::uniform(m, {.horizon = dmpc::Horizon::make(15, 4), .move_weight = 0.05, .beta = 0.7});
         t.bounds = {bounds, bounds};
         t.constraint_handling = h;
         auto ctl = dmpc::make_controller(m, t, s);
@@ -86,7 +86,7 @@ TEST(Allocation, ConstrainedStepsAllocateNothing) {
 TEST(Allocation, LocalStepWithMessagesAllocatesNothing) {
   if (!DMPC_COUNT_ALLOCATIONS) GTEST_SKIP() << "allocations are not counted under AddressSanitizer";
   const auto m = three_subsystems();
-  const auto t = dmpc::Tuning<double>::uniform(m, dmpc::Horizon::make(15, 4), 1.0, 0.1, 0.7);
+  const auto t = dmpc::Tuning<double>::uniform(m, {.horizon = dmpc::Horizon::make(15, 4), .move_weight = 0.1, .beta = 0.7});
   auto local = dmpc::LocalController<double>::make(m, 1, t, Scheme::Distributed);
   auto inbox = local.make_inbox();
   const Vec x = Vec::Ones(2);

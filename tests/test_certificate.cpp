@@ -58,7 +58,7 @@ TEST(Certificate, SparseEqualsDenseOnChains) {
   const std::vector<Index> sizes = kSanitized ? std::vector<Index>{10, 30} : std::vector<Index>{20, 80, 200};
   for (Index N : sizes) {
     const auto m = chain(N);
-    const auto t = dmpc::Tuning<double>::uniform(m, dmpc::Horizon::make(30, 4), 1.0, 0.1, 0.9);
+    const auto t = dmpc::Tuning<double>::uniform(m, {.horizon = dmpc::Horizon::make(30, 4), .move_weight = 0.1, .beta = 0.9});
     for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
       auto ctl = dmpc::make_controller(m, t, s);
       expect_sparse_equals_dense(*ctl, "chain " + std::to_string(N) + " " + dmpc::to_string(s));
@@ -77,7 +77,7 @@ TEST(Certificate, SparseEqualsDenseOnTheFourTank) {
     const auto m = pl::subsystem_model_zoh(p, pairing, 5.0);
     // The paper's tuning (Q = 1, R = 0.01, Np = 15, Nu = 4) and a longer horizon.
     for (Index Np : {Index(15), Index(120)}) {
-      const auto t = dmpc::Tuning<double>::uniform(m, dmpc::Horizon::make(Np, 4), 1.0, 0.01, 1.0);
+      const auto t = dmpc::Tuning<double>::uniform(m, {.horizon = dmpc::Horizon::make(Np, 4), .move_weight = 0.01, .beta = 1.0});
       for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
         auto ctl = dmpc::make_controller(m, t, s);
         expect_sparse_equals_dense(*ctl, std::string(pl::to_string(pairing)) + " Np " +
@@ -102,7 +102,7 @@ TEST(Certificate, ComplexPairOfLargestModulus) {
     if (i + 1 < N) s.couplings.push_back({i + 1, (Mat(2, 1) << 0.0, 0.01).finished()});
   }
   const auto m = dmpc::make_model(std::move(subs));
-  const auto t = dmpc::Tuning<double>::uniform(m, dmpc::Horizon::make(20, 3), 1.0, 50.0, 0.9);
+  const auto t = dmpc::Tuning<double>::uniform(m, {.horizon = dmpc::Horizon::make(20, 3), .move_weight = 50.0, .beta = 0.9});
   for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
     auto ctl = dmpc::make_controller(m, t, s);
     const auto dense = dmpc::check_stability(*ctl, method(dmpc::EigenMethod::Dense));
@@ -115,7 +115,7 @@ TEST(Certificate, LargeChainRateConfirmedBySimulation) {
   // N = 1000: the sparse path against the decay of a simulated closed loop.
   const Index N = kSanitized ? 100 : 1000;
   const auto m = chain(N);
-  const auto t = dmpc::Tuning<double>::uniform(m, dmpc::Horizon::make(30, 4), 1.0, 0.1, 0.9);
+  const auto t = dmpc::Tuning<double>::uniform(m, {.horizon = dmpc::Horizon::make(30, 4), .move_weight = 0.1, .beta = 0.9});
   auto ctl = dmpc::make_controller(m, t, Scheme::PlanningSet);
   // Auto picks the sparse path at N = 1000 (4000 states); the sanitized run's 100 ask for it.
   const auto report = dmpc::check_stability(*ctl, kSanitized ? method(dmpc::EigenMethod::Sparse)
@@ -127,7 +127,7 @@ TEST(Certificate, LargeChainRateConfirmedBySimulation) {
   // depends on N) within the spread of its band of eigenvalues.
   const auto small = chain(kSanitized ? 30 : 200);
   auto small_ctl = dmpc::make_controller(
-      small, dmpc::Tuning<double>::uniform(small, dmpc::Horizon::make(30, 4), 1.0, 0.1, 0.9), Scheme::PlanningSet);
+      small, dmpc::Tuning<double>::uniform(small, {.horizon = dmpc::Horizon::make(30, 4), .move_weight = 0.1, .beta = 0.9}), Scheme::PlanningSet);
   const auto dense = dmpc::check_stability(*small_ctl, method(dmpc::EigenMethod::Dense));
   EXPECT_NEAR(report.spectral_radius, dense.spectral_radius, 1e-3);
   std::mt19937 gen(3);

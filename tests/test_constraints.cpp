@@ -60,7 +60,7 @@ std::vector<BoundCase> far_bounds() {
 
 TEST(Constraints, InactiveBoundsGiveTheUnconstrainedLaw) {
   const auto m = two_tanks(0.4);
-  Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 3), 1.0, 0.1, 0.6);
+  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
   const Vec r = vec({0.5, -0.3});
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
     const auto free = run(m, t, s, 80, r);
@@ -76,7 +76,7 @@ TEST(Constraints, InactiveBoundsGiveTheUnconstrainedLaw) {
 TEST(Constraints, EveryPathIsChosenAsDocumented) {
   const auto m = two_tanks(0.4);
   auto path = [&](Scheme s, const Bounds& b, dmpc::ConstraintHandling h = dmpc::ConstraintHandling::Exact) {
-    Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 3), 1.0, 0.1, 0.6);
+    Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
     t.bounds = {b, b};
     t.constraint_handling = h;
     return dmpc::LocalController<double>::make(m, 0, t, s).constraint_path();
@@ -138,7 +138,7 @@ struct CentralProblem {
 
 TEST(Constraints, CentralizedSolutionIsOptimalAmongFeasiblePlans) {
   CentralProblem p{two_tanks(0.4), {}, vec({0, 0, 0, 0}), vec({0, 0, 0, 0}), vec({0.2, -0.1}), Mat()};
-  p.t = Tuning::uniform(p.m, dmpc::Horizon::make(10, 3), 1.0, 0.05);
+  p.t = Tuning::uniform(p.m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.05});
   p.t.bounds = {box(-0.3, 0.5, -0.15, 0.15), box(-0.3, 0.3, -0.15, 0.15)};  // dense QP path
   p.ref = Mat::Constant(2, 10, 1.0);
   p.ref.row(1).setConstant(-1.0);
@@ -166,7 +166,7 @@ TEST(Constraints, CentralizedSolutionIsOptimalAmongFeasiblePlans) {
 
 TEST(Constraints, CpDmpcClampEqualsAGeneralQpOfTheScalarProblem) {
   const auto m = two_tanks(0.4);
-  Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 4), 1.0, 0.05, 0.7);
+  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 4), .move_weight = 0.05, .beta = 0.7});
   const Bounds b = box(-0.2, 0.25, -0.08, 0.1);
   t.bounds = {b, b};
   std::mt19937 gen(3);
@@ -182,7 +182,7 @@ TEST(Constraints, CpDmpcClampEqualsAGeneralQpOfTheScalarProblem) {
     const double d = ctl.decision()(0);
     // The same scalar problem for the general dense QP: 0.5 h d^2 + f d with f = -h d_unc and
     // the rows beta^l d in [du_min, du_max], (sum_{m<=l} beta^m) d in [u_min - u, u_max - u].
-    auto free = dmpc::LocalController<double>::make(m, 0, Tuning::uniform(m, dmpc::Horizon::make(10, 4), 1.0, 0.05, 0.7),
+    auto free = dmpc::LocalController<double>::make(m, 0, Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 4), .move_weight = 0.05, .beta = 0.7}),
                                                     Scheme::PlanningSet);
     free.reset(x0, u_prev);
     free.step(x1, ref, inbox);
@@ -211,7 +211,7 @@ TEST(Constraints, ScalarSoftPathMinimisesThePenalisedCost) {
   // CP-DMPC with n_ui = 1 and soft output bounds: compare with a fine grid of the penalised
   // cost evaluated by rollout (prediction + penalty written in the test).
   const auto m = two_tanks(0.4);
-  Tuning t = Tuning::uniform(m, dmpc::Horizon::make(8, 3), 1.0, 0.05, 0.5);
+  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 3), .move_weight = 0.05, .beta = 0.5});
   Bounds b = box(-1.0, 1.0, -0.5, 0.5, -0.05, 0.2);
   b.output_penalty = 5.0;  // small, so that the soft bound trades off against tracking
   b.output_penalty_quadratic = 2.0;
@@ -258,7 +258,7 @@ TEST(Constraints, BoundsHoldInClosedLoopForEverySchemeAndPath) {
                                               {"u+du", box(-0.3, 0.35, -0.02, 0.03)},
                                               {"u+du+y", box(-0.3, 0.35, -0.02, 0.03, -0.6, 0.7)}}) {
     for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
-      Tuning t = Tuning::uniform(m, dmpc::Horizon::make(12, 3), 1.0, 0.05, 0.7);
+      Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05, .beta = 0.7});
       t.bounds = {c.b, c.b};
       const auto log = run(m, t, s, 150, r);
       double worst = 0;
@@ -275,9 +275,43 @@ TEST(Constraints, BoundsHoldInClosedLoopForEverySchemeAndPath) {
   }
 }
 
+// The box problems solved two ways (projected FGM, dense dual active set) from the same
+// tuning: the same closed loop to the solvers' accuracy, and the path the option names.
+TEST(Constraints, BoxSolverChoiceGivesTheSameClosedLoop) {
+  const auto m = two_tanks(0.4);
+  const Vec r = vec({1.0, -0.8});
+  for (const auto& c : std::vector<BoundCase>{{"u", box(-0.3, 0.35)}, {"du", box(-inf, inf, -0.02, 0.03)}}) {
+    for (Scheme s : {Scheme::Centralized, Scheme::Distributed}) {
+      Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05});
+      t.bounds = {c.b, c.b};
+      dmpc::ControllerOptions<double> fgm, dual;
+      fgm.solver.tolerance = dual.solver.tolerance = 1e-12;
+      dual.solver.box_solver = dmpc::BoxSolver::DualActiveSet;
+      auto run_with = [&](const dmpc::ControllerOptions<double>& o) {
+        auto ctl = dmpc::make_controller(m, t, s, o);
+        return dmpc::simulate<double>(m, *ctl, Vec::Zero(4), Vec::Zero(2), 150, dmpc::constant_reference<double>(r));
+      };
+      const auto a = run_with(fgm), b = run_with(dual);
+      EXPECT_LT((a.u - b.u).cwiseAbs().maxCoeff(), 1e-6) << c.name << " " << dmpc::to_string(s);
+      EXPECT_GT((a.u - run(m, Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05}), s,
+                           150, r).u).cwiseAbs().maxCoeff(), 1e-3)
+          << "the bounds must bind for the comparison to mean something";
+    }
+    const auto path = [&](dmpc::BoxSolver solver) {
+      Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05});
+      t.bounds = {c.b, c.b};
+      dmpc::SolverOptions<double> o;
+      o.box_solver = solver;
+      return dmpc::LocalController<double>::make(m, 0, t, Scheme::Distributed, o).constraint_path();
+    };
+    EXPECT_EQ(path(dmpc::BoxSolver::DualActiveSet), ConstraintPath::Dense) << c.name;
+    EXPECT_NE(path(dmpc::BoxSolver::FastGradient), ConstraintPath::Dense) << c.name;
+  }
+}
+
 TEST(Constraints, SaturateModeIsNamedAndClipsOnlyTheAppliedMove) {
   const auto m = two_tanks(0.4);
-  Tuning t = Tuning::uniform(m, dmpc::Horizon::make(12, 3), 1.0, 0.05, 0.7);
+  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05, .beta = 0.7});
   t.bounds = {box(-0.3, 0.35), box(-0.3, 0.35)};
   t.constraint_handling = dmpc::ConstraintHandling::Saturate;
   auto ctl = dmpc::make_controller(m, t, Scheme::Distributed);
@@ -311,7 +345,7 @@ SaturatedPair saturated_pair(const dmpc::CoupledModel<double>& m, const Tuning& 
 
 void check_saturated_broadcast(Scheme s) {
   const auto m = two_tanks(0.4);
-  Tuning t = Tuning::uniform(m, dmpc::Horizon::make(12, 3), 1.0, 0.05, 0.7);
+  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05, .beta = 0.7});
   const double umin = -0.3, umax = 0.35;
   t.bounds = {box(umin, umax), box(umin, umax)};
   auto p = saturated_pair(m, t, s);
@@ -372,7 +406,7 @@ TEST(Constraints, InfeasibleFallbackBroadcastsTheClippedMoveThenTheUnconstrained
   // that move followed by the unconstrained plan's tail.
   const auto m = two_tanks(0.4);
   for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
-    Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 3), 1.0, 0.05, 0.7);
+    Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.05, .beta = 0.7});
     t.bounds = {box(-0.5, 0.5, -0.01, 0.01), box(-0.5, 0.5, -0.01, 0.01)};
     Tuning tf = t;
     tf.bounds.clear();
@@ -402,7 +436,7 @@ TEST(Constraints, InfeasibleBoundsGiveAStatusAndNoNaN) {
   // u(k-1) = 2 lies far above u_max = 0.5 and the move bound 0.01 cannot bring it back within
   // the control horizon: the hard problem has no solution.
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
-    Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 3), 1.0, 0.05, 0.7);
+    Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.05, .beta = 0.7});
     t.bounds = {box(-0.5, 0.5, -0.01, 0.01), box(-0.5, 0.5, -0.01, 0.01)};
     auto ctl = dmpc::make_controller(m, t, s);
     ctl->reset(Vec::Zero(4), vec({2.0, 2.0}));
@@ -421,7 +455,7 @@ TEST(Constraints, InfeasibleBoundsGiveAStatusAndNoNaN) {
 TEST(Constraints, ConflictingSoftOutputBoundsAreSoftened) {
   const auto m = two_tanks(0.4);
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
-    Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 3), 1.0, 0.05, 0.7);
+    Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.05, .beta = 0.7});
     // y must stay >= 0.5 from the first predicted step on, but y(k) = 0 and |du| <= 0.01:
     // impossible, so the soft bound is violated and said so.
     t.bounds = {box(-1, 1, -0.01, 0.01, 0.5, 1.0), box(-1, 1, -0.01, 0.01, 0.5, 1.0)};
@@ -462,7 +496,7 @@ TEST(Riccati, SolutionSatisfiesTheEquation) {
 
 TEST(Riccati, TerminalCostEntersTheGainAndTheStabilityCheck) {
   const auto m = two_tanks(2.0);  // the distributed laws are unstable here without it
-  Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 2), 1.0, 0.1, 0.5);
+  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 2), .move_weight = 0.1, .beta = 0.5});
   dmpc::CentralizedMpc<double> plain(m, t);
   t.terminal_cost = dmpc::TerminalCost::Riccati;
   dmpc::CentralizedMpc<double> term(m, t);
@@ -508,7 +542,7 @@ TEST(Riccati, TerminalCostEntersTheGainAndTheStabilityCheck) {
 TEST(ConstraintErrors, BoundFieldsAreNamed) {
   const auto m = two_tanks(0.4);
   auto expect_field = [&](Bounds b, const std::string& field, Index which = 1) {
-    Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 3), 1.0, 0.1, 0.6);
+    Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
     t.bounds = {Bounds{}, Bounds{}};
     t.bounds[static_cast<size_t>(which)] = b;
     try {
@@ -530,7 +564,7 @@ TEST(ConstraintErrors, BoundFieldsAreNamed) {
   Bounds pen = box(-1, 1, -inf, inf, 0, 1);
   pen.output_penalty = -1;
   expect_field(pen, "bounds[1].output_penalty");
-  Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 3), 1.0, 0.1, 0.6);
+  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
   t.bounds = {Bounds{}};
   EXPECT_THROW(dmpc::make_controller(m, t, Scheme::Distributed), dmpc::InvalidArgument);
 }

@@ -79,7 +79,7 @@ class LocalOptimality : public ::testing::TestWithParam<Case> {};
 TEST_P(LocalOptimality, DecisionMinimisesRolloutCost) {
   const Case c = GetParam();
   const auto m = three_subsystems();
-  Tuning t = Tuning::uniform(m, dmpc::Horizon::make(9, 3), 1.0, 0.05, 0.6);
+  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(9, 3), .move_weight = 0.05, .beta = 0.6});
   t.beta = {0.6, 1.2, -0.4};  // per-controller beta
   t.weights[1] = dmpc::Weights<double>::make((Mat(2, 2) << 2.0, 0.3, 0.3, 0.5).finished(),
                                              (Mat(2, 2) << 0.2, 0.05, 0.05, 0.1).finished());
@@ -150,7 +150,7 @@ INSTANTIATE_TEST_SUITE_P(
 TEST(Centralized, PlanMinimisesTheSumOfLocalCosts) {
   const auto m = three_subsystems();
   const Index Np = 8, Nu = 3, nu = m.total_inputs();
-  const Tuning t = Tuning::uniform(m, dmpc::Horizon::make(Np, Nu), 1.0, 0.1);
+  const Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(Np, Nu), .move_weight = 0.1});
   dmpc::CentralizedMpc<double> ctl(m, t);
   ctl.set_full_plan(true);
   std::mt19937 gen(4);
@@ -196,7 +196,7 @@ dmpc::SimulationLog<double> run(const dmpc::CoupledModel<double>& m, const Tunin
 
 TEST(Equivalence, DmpcWithOneSubsystemIsCmpc) {
   const auto m = dmpc::merge_subsystems(three_subsystems());
-  const Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 4), 1.0, 0.1);
+  const Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 4), .move_weight = 0.1});
   const auto a = run(m, t, Scheme::Centralized), b = run(m, t, Scheme::Distributed);
   EXPECT_LT((a.u - b.u).cwiseAbs().maxCoeff(), 1e-10);
   EXPECT_EQ(b.numbers_sent, 0);
@@ -204,7 +204,7 @@ TEST(Equivalence, DmpcWithOneSubsystemIsCmpc) {
 
 TEST(Equivalence, CpDmpcWithNuOneIsDmpcWithNuOne) {
   const auto m = three_subsystems();
-  Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 1), 1.0, 0.1);
+  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 1), .move_weight = 0.1});
   t.beta = {0.3, 2.0, -1.0};  // beta plays no role when Nu = 1 (E_i = I)
   const auto a = run(m, t, Scheme::Distributed), b = run(m, t, Scheme::PlanningSet);
   EXPECT_LT((a.u - b.u).cwiseAbs().maxCoeff(), 1e-10);
@@ -213,14 +213,14 @@ TEST(Equivalence, CpDmpcWithNuOneIsDmpcWithNuOne) {
 TEST(Equivalence, CpDmpcWithFullPlanningFreedomDiffersFromDmpc) {
   // The planning set is a real restriction when Nu > 1: the two laws must differ.
   const auto m = three_subsystems();
-  const Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 3), 1.0, 0.1, 0.5);
+  const Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.5});
   const auto a = run(m, t, Scheme::Distributed), b = run(m, t, Scheme::PlanningSet);
   EXPECT_GT((a.u - b.u).cwiseAbs().maxCoeff(), 1e-3);
 }
 
 TEST(Communication, MessageSizesFollowRemark7) {
   const auto m = three_subsystems();  // n_u = 1, 2, 1
-  const Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 4), 1.0, 0.1, 0.8);
+  const Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 4), .move_weight = 0.1, .beta = 0.8});
   dmpc::DistributedMpc<double> d(m, t, Scheme::Distributed), p(m, t, Scheme::PlanningSet);
   EXPECT_EQ(d.message_sizes(), (std::vector<Index>{4, 8, 4}));  // Nu * n_ui
   EXPECT_EQ(p.message_sizes(), (std::vector<Index>{1, 2, 1}));  // n_ui
@@ -238,7 +238,7 @@ TEST(Communication, MessageSizesFollowRemark7) {
 
 TEST(Tracking, EveryControllerReachesAConstantReference) {
   const auto m = three_subsystems();
-  const Tuning t = Tuning::uniform(m, dmpc::Horizon::make(12, 3), 1.0, 0.1, 0.7);
+  const Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.1, .beta = 0.7});
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
     const auto log = run(m, t, s, 400);
     const Vec e = log.y.col(400) - log.r.col(399);
@@ -249,7 +249,7 @@ TEST(Tracking, EveryControllerReachesAConstantReference) {
 TEST(Preview, AKnownStepIsAnticipated) {
   // With preview the controller moves before the step; without it, it cannot.
   const auto m = three_subsystems();
-  const Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 3), 1.0, 0.1, 0.7);
+  const Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.7});
   auto ctl = dmpc::make_controller(m, t, Scheme::PlanningSet);
   const Index ny = m.total_outputs();
   auto preview = [&](Index k, Mat& p) {
@@ -274,7 +274,7 @@ void expect_field(F f, const std::string& field) {
 
 TEST(Errors, TuningFieldsAreNamed) {
   const auto m = three_subsystems();
-  const auto good = Tuning::uniform(m, dmpc::Horizon::make(8, 2), 1.0, 0.1, 0.5);
+  const auto good = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
   auto with = [&](auto mutate, Scheme s = Scheme::PlanningSet) {
     Tuning t = good;
     mutate(t);
@@ -301,9 +301,44 @@ TEST(Errors, TuningFieldsAreNamed) {
   EXPECT_NO_THROW(with([](Tuning& t) { t.weights[1].Q << 1, 0, 0, 0; })());
 }
 
+TEST(Errors, SolverOptionsAreNamedAndApartFromTheTuning) {
+  const auto m = three_subsystems();
+  const auto t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
+  for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
+    dmpc::ControllerOptions<double> bad;
+    bad.solver.max_iterations = 0;
+    expect_field([&] { dmpc::make_controller(m, t, s, bad); }, "solver.max_iterations");
+    bad = {};
+    bad.solver.tolerance = NAN;
+    expect_field([&] { dmpc::make_controller(m, t, s, bad); }, "solver.tolerance");
+    bad.solver.tolerance = -1e-9;
+    expect_field([&] { dmpc::make_controller(m, t, s, bad); }, "solver.tolerance");
+  }
+  // CMPC has no messages to exchange.
+  dmpc::ControllerOptions<double> with_exchange;
+  with_exchange.exchange = std::make_shared<dmpc::InProcessExchange<double>>(std::vector<Index>{0, 0, 0});
+  expect_field([&] { dmpc::make_controller(m, t, Scheme::Centralized, with_exchange); }, "options.exchange");
+}
+
+TEST(Tuning, UniformGivesEverySubsystemTheNamedWeights) {
+  const auto m = three_subsystems();  // unequal sizes
+  const auto t = Tuning::uniform(
+      m, {.horizon = dmpc::Horizon::make(8, 2), .output_weight = 3.0, .move_weight = 0.25, .beta = 0.4});
+  ASSERT_EQ(t.weights.size(), 3u);
+  for (Index i = 0; i < 3; ++i) {
+    const auto& w = t.weights[static_cast<size_t>(i)];
+    EXPECT_EQ(w.Q, 3.0 * Mat::Identity(m.outputs(i), m.outputs(i))) << i;
+    EXPECT_EQ(w.R, 0.25 * Mat::Identity(m.inputs(i), m.inputs(i))) << i;
+    EXPECT_EQ(t.beta[static_cast<size_t>(i)], 0.4) << i;
+  }
+  EXPECT_EQ(t.horizon.prediction, 8);
+  EXPECT_EQ(t.horizon.control, 2);
+  expect_field([&] { Tuning::uniform(m, {.horizon = {2, 3}}); }, "horizon.prediction");
+}
+
 TEST(Errors, OnlineInputsAreChecked) {
   const auto m = three_subsystems();
-  const auto t = Tuning::uniform(m, dmpc::Horizon::make(8, 2), 1.0, 0.1, 0.5);
+  const auto t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
   dmpc::DistributedMpc<double> ctl(m, t, Scheme::PlanningSet);
   Vec u(m.total_inputs());
   const Mat ref = Mat::Zero(m.total_outputs(), 8);
@@ -315,8 +350,9 @@ TEST(Errors, OnlineInputsAreChecked) {
   bad_ref(1, 3) = NAN;  // output rows: subsystem 0 has row 0, subsystem 1 rows 1-2
   expect_field([&] { ctl.step(Vec::Zero(m.total_states()), bad_ref, u); }, "reference[1]");
   // The same names through an explicit exchange.
-  dmpc::DistributedMpc<double> via(m, t, Scheme::PlanningSet,
-                                   std::make_shared<dmpc::InProcessExchange<double>>(ctl.message_sizes()));
+  dmpc::DistributedMpc<double> via(
+      m, t, Scheme::PlanningSet,
+      {.exchange = std::make_shared<dmpc::InProcessExchange<double>>(ctl.message_sizes())});
   expect_field([&] { via.step(Vec::Constant(m.total_states(), NAN), ref, u); }, "x[0]");
   expect_field([&] { via.step(Vec::Zero(m.total_states()), bad_ref, u); }, "reference[1]");
   Vec short_u(2);
@@ -345,7 +381,7 @@ TEST(Errors, OnlineInputsAreChecked) {
 // message (filled lazily from the arena) must be those of the last committed sample.
 TEST(Storage, CopiesAreIndependentAndLastStepsAreCommitted) {
   const auto m = three_subsystems();
-  const auto t = Tuning::uniform(m, dmpc::Horizon::make(8, 2), 1.0, 0.1, 0.5);
+  const auto t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
   std::mt19937 gen(5);
   const Index nx = m.total_states(), nu = m.total_inputs(), ny = m.total_outputs();
   for (const Scheme scheme : {Scheme::Distributed, Scheme::PlanningSet}) {
@@ -409,8 +445,8 @@ TEST(Errors, FloatControllersWork) {
     subs.push_back(f);
   }
   const auto mf = dmpc::make_model(subs);
-  const auto tf = dmpc::Tuning<float>::uniform(mf, dmpc::Horizon::make(10, 3), 1.0f, 0.1f, 0.7f);
-  const auto td = Tuning::uniform(m, dmpc::Horizon::make(10, 3), 1.0, 0.1, 0.7);
+  const auto tf = dmpc::Tuning<float>::uniform(mf, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1f, .beta = 0.7f});
+  const auto td = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.7});
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
     auto cf = dmpc::make_controller(mf, tf, s);
     auto cd = dmpc::make_controller(m, td, s);

@@ -148,7 +148,7 @@ DenseLaw dense_law(const dmpc::CoupledModel<double>& m, Index i, const Tuning& t
 }
 
 Tuning random_tuning(const dmpc::CoupledModel<double>& m, std::mt19937& gen, bool terminal) {
-  auto t = Tuning::uniform(m, dmpc::Horizon::make(8, 3), 1.0, 0.1, 0.8);
+  auto t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 3), .move_weight = 0.1, .beta = 0.8});
   std::uniform_real_distribution<double> beta(0.3, 1.1);
   for (auto& b : t.beta) b = beta(gen);
   if (terminal) t.terminal_cost = dmpc::TerminalCost::Riccati;
@@ -253,7 +253,7 @@ TEST(Scale, MovesEqualTheDenseLawAndTheExchangePath) {
       std::vector<Index> sizes;
       for (Index i = 0; i < N; ++i) sizes.push_back(direct.local(i).message_size());
       auto ex = std::make_shared<dmpc::InProcessExchange<double>>(sizes);
-      dmpc::DistributedMpc<double> via(m, t, scheme, ex);
+      dmpc::DistributedMpc<double> via(m, t, scheme, {.exchange = ex});
       std::vector<DenseLaw> laws;
       for (Index i = 0; i < N; ++i) laws.push_back(dense_law(m, i, t, scheme));
       const Index nx = m.total_states(), nu = m.total_inputs(), Np = t.horizon.prediction;
@@ -341,8 +341,8 @@ TEST(Scale, LocalControllersHoldOnlyTheirNeighbours) {
     return dmpc::make_model(std::move(subs));
   };
   const auto small = chain(7), large = chain(3000);
-  const auto t_small = Tuning::uniform(small, dmpc::Horizon::make(12, 3), 1.0, 0.1, 0.9);
-  const auto t_large = Tuning::uniform(large, dmpc::Horizon::make(12, 3), 1.0, 0.1, 0.9);
+  const auto t_small = Tuning::uniform(small, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.1, .beta = 0.9});
+  const auto t_large = Tuning::uniform(large, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.1, .beta = 0.9});
   for (Scheme scheme : {Scheme::Distributed, Scheme::PlanningSet}) {
     const auto a = dmpc::LocalController<double>::make(small, 3, t_small, scheme);
     const auto b = dmpc::LocalController<double>::make(large, 3, t_large, scheme);
@@ -355,8 +355,8 @@ TEST(Scale, LocalControllersHoldOnlyTheirNeighbours) {
   }
   EXPECT_EQ(large.couplings(), 2 * (3000 - 1));
   // Built in parallel or not: the same controllers.
-  dmpc::DistributedMpc<double> serial(large, t_large, Scheme::PlanningSet, nullptr, 1);
-  dmpc::DistributedMpc<double> parallel(large, t_large, Scheme::PlanningSet, nullptr, 2);
+  dmpc::DistributedMpc<double> serial(large, t_large, Scheme::PlanningSet, {.build_threads = 1});
+  dmpc::DistributedMpc<double> parallel(large, t_large, Scheme::PlanningSet, {.build_threads = 2});
   for (Index i : {Index(0), Index(1500), Index(2999)})
     EXPECT_EQ(serial.local(i).state_gain(), parallel.local(i).state_gain());
 }
@@ -395,7 +395,7 @@ TEST(Scale, BadCouplingsNameTheirField) {
 
 TEST(Scale, BadMeasurementLeavesThePlantAsItWas) {
   const auto m = three_subsystems();
-  const auto t = Tuning::uniform(m, dmpc::Horizon::make(10, 3), 1.0, 0.1, 0.8);
+  const auto t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.8});
   for (Scheme scheme : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
     auto a = dmpc::make_controller(m, t, scheme), b = dmpc::make_controller(m, t, scheme);
     std::mt19937 gen(3);

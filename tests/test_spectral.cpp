@@ -494,7 +494,7 @@ TEST(Spectral, CheckStabilitySparseAgreesWithDense) {
   const auto small = dmpc_test::three_subsystems();
   const auto big = ring(kSanitized ? 15 : 40, 0.3);
   for (const auto* m : {&small, &big}) {
-    const auto t = dmpc::Tuning<double>::uniform(*m, dmpc::Horizon::make(10, 3), 1.0, 0.1, 0.7);
+    const auto t = dmpc::Tuning<double>::uniform(*m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.7});
     for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
       const auto c = dmpc::make_controller(*m, t, scheme);
       SpectralOptions o;

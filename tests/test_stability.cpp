@@ -58,7 +58,7 @@ void confirm_by_simulation(const dmpc::CoupledModel<double>& m, const Tuning& t,
 
 TEST(Stability, StableCaseDecaysAtTheSpectralRadius) {
   const auto m = three_subsystems();
-  const Tuning t = Tuning::uniform(m, dmpc::Horizon::make(12, 3), 1.0, 0.1, 0.7);
+  const Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.1, .beta = 0.7});
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet})
     confirm_by_simulation(m, t, s, true);
 }
@@ -66,7 +66,7 @@ TEST(Stability, StableCaseDecaysAtTheSpectralRadius) {
 TEST(Stability, UnstableCaseGrowsAtTheSpectralRadius) {
   // Strong input coupling: CMPC stabilises it, the noniterative distributed laws do not.
   const auto m = two_tanks(2.0);
-  const Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 2), 1.0, 0.1, 0.5);
+  const Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 2), .move_weight = 0.1, .beta = 0.5});
   confirm_by_simulation(m, t, Scheme::Centralized, true);
   confirm_by_simulation(m, t, Scheme::Distributed, false);
   confirm_by_simulation(m, t, Scheme::PlanningSet, false);
@@ -96,7 +96,7 @@ TEST(Stability, PaperFormHasTheSameNonzeroSpectrum) {
   const auto m = three_subsystems();
   for (auto ip : {dmpc::InteractionPrediction::Shifted, dmpc::InteractionPrediction::PaperLiteral})
     for (auto mp : {dmpc::MovePenalty::PlanningSet, dmpc::MovePenalty::PaperPrinted}) {
-      Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 3), 1.0, 0.1);
+      Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1});
       t.beta = {0.5, 0.9, 1.1};
       t.interaction = ip;
       t.move_penalty = mp;
@@ -112,7 +112,7 @@ TEST(Stability, PaperFormHasTheSameNonzeroSpectrum) {
 TEST(Stability, VariantsChangeTheVerdictInput) {
   // The paper-literal interaction prediction is a different closed loop (different spectrum).
   const auto m = three_subsystems();
-  Tuning t = Tuning::uniform(m, dmpc::Horizon::make(10, 3), 1.0, 0.1, 0.9);
+  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.9});
   dmpc::DistributedMpc<double> a(m, t, Scheme::PlanningSet);
   t.interaction = dmpc::InteractionPrediction::PaperLiteral;
   dmpc::DistributedMpc<double> b(m, t, Scheme::PlanningSet);
@@ -129,8 +129,8 @@ TEST(Stability, FloatAgreesWithDouble) {
                     s.C.cast<float>()});
   }
   const auto mf = dmpc::make_model(subs);
-  const auto tf = dmpc::Tuning<float>::uniform(mf, dmpc::Horizon::make(10, 2), 1.0f, 0.1f, 0.5f);
-  const auto td = Tuning::uniform(m, dmpc::Horizon::make(10, 2), 1.0, 0.1, 0.5);
+  const auto tf = dmpc::Tuning<float>::uniform(mf, {.horizon = dmpc::Horizon::make(10, 2), .move_weight = 0.1f, .beta = 0.5f});
+  const auto td = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 2), .move_weight = 0.1, .beta = 0.5});
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
     const float rf = dmpc::check_stability(*dmpc::make_controller(mf, tf, s)).spectral_radius;
     const double rd = dmpc::check_stability(*dmpc::make_controller(m, td, s)).spectral_radius;

@@ -11,6 +11,7 @@
 #include <dmpc/control/message.hpp>
 #include <dmpc/control/local_controller.hpp>
 #include <dmpc/control/controller.hpp>
+#include <dmpc/control/options.hpp>
 #include <dmpc/transport/exchange.hpp>
 #include <dmpc/analysis/stability.hpp>
 #include <dmpc/analysis/simulation.hpp>

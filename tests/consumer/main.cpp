@@ -22,7 +22,10 @@ int main() {
   const double a = 0.8, b = 0.5, r = 1.0;
   const auto model = dmpc::make_single_model<double>(Mat::Constant(1, 1, a), Mat::Constant(1, 1, b),
                                                      Mat::Constant(1, 1, 1.0));
-  const auto tuning = dmpc::Tuning<double>::uniform(model, dmpc::Horizon::make(1, 1), 1.0, 1e-12);
+  dmpc::UniformTuning<double> spec;  // C++17: fields set by name
+  spec.horizon = dmpc::Horizon::make(1, 1);
+  spec.move_weight = 1e-12;
+  const auto tuning = dmpc::Tuning<double>::uniform(model, spec);
   auto ctl = dmpc::make_controller(model, tuning, dmpc::Scheme::Centralized);
   ctl->reset(Vec::Zero(1), Vec::Zero(1));
   Vec u(1);

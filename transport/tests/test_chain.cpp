@@ -205,7 +205,7 @@ ChainRun run_chain(const dmpc::CoupledModel<double>& model, const dmpc::Tuning<d
 
 void check_chain(dmpc::Scheme scheme) {
   const auto model = chain_model(kChain);
-  const auto tuning = dmpc::Tuning<double>::uniform(model, dmpc::Horizon::make(30, 4), 1.0, 0.1, 0.9);
+  const auto tuning = dmpc::Tuning<double>::uniform(model, {.horizon = dmpc::Horizon::make(30, 4), .move_weight = 0.1, .beta = 0.9});
   const int samples = 40;
   const auto expected = in_process_moves(model, tuning, scheme, samples);
   const ChainRun run = run_chain(model, tuning, scheme, samples);

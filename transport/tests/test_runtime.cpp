@@ -196,7 +196,7 @@ constexpr int kN = 3;
 constexpr int kSamples = 30;
 
 dmpc::Tuning<double> chain_tuning(const dmpc::CoupledModel<double>& model) {
-  return dmpc::Tuning<double>::uniform(model, dmpc::Horizon::make(20, 4), 1.0, 0.1, 0.9);
+  return dmpc::Tuning<double>::uniform(model, {.horizon = dmpc::Horizon::make(20, 4), .move_weight = 0.1, .beta = 0.9});
 }
 
 // -------------------------------------------------------------------------------------------

@@ -3,6 +3,7 @@
 #pragma once
 
 #include <dmpc/control/constraints.hpp>
+#include <dmpc/control/options.hpp>
 #include <dmpc/solvers/qp.hpp>
 
 #include <vector>
@@ -21,8 +22,7 @@ struct ConstraintData {
   Matrix<Scalar> hessian;       ///< H of 0.5 theta' H theta + f' theta (f = -H theta_unconstrained)
   Bounds<Scalar> bounds;
   ConstraintHandling handling = ConstraintHandling::Exact;
-  Index max_iterations = 2000;
-  Scalar tolerance = Scalar(1e-9);
+  SolverOptions<Scalar> solver;
 };
 
 /// Which method solves the constrained problem; chosen once, from which bounds are present.
@@ -33,7 +33,8 @@ enum class ConstraintPath {
   Scalar1D,    ///< CP-DMPC, n_ui = 1, with soft outputs: exact convex piecewise minimisation
   BoxDecision, ///< box in theta (DMPC/CMPC move bounds only; CP-DMPC n_ui > 1 hard bounds only)
   BoxLevels,   ///< DMPC/CMPC input bounds only: box in the input levels u(k..k+Nu-1)
-  Dense,       ///< everything else: dense QP (Goldfarb-Idnani) with slacks for soft outputs
+  Dense,       ///< everything else (and the box problems with BoxSolver::DualActiveSet):
+               ///< dense QP (Goldfarb-Idnani) with slacks for soft outputs
 };
 const char* to_string(ConstraintPath p);
 

@@ -54,7 +54,8 @@ class Controller {
 template <typename Scalar>
 class CentralizedMpc final : public Controller<Scalar> {
  public:
-  CentralizedMpc(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning);
+  CentralizedMpc(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning,
+                 const SolverOptions<Scalar>& solver = {});
 
   Scheme scheme() const override { return Scheme::Centralized; }
   const CoupledModel<Scalar>& model() const override { return model_; }
@@ -88,10 +89,10 @@ class CentralizedMpc final : public Controller<Scalar> {
 template <typename Scalar>
 class DistributedMpc final : public Controller<Scalar> {
  public:
-  /// `build_threads`: threads that build the local controllers (0: one per core when there
-  /// are many controllers).
+  /// `options`: solver settings, the exchange (null: in-process direct delivery) and the
+  /// number of threads that build the local controllers.
   DistributedMpc(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning, Scheme scheme,
-                 std::shared_ptr<Exchange<Scalar>> exchange = nullptr, unsigned build_threads = 0);
+                 const ControllerOptions<Scalar>& options = {});
   /// A copy has its own arena (the controllers' online storage is laid out again).
   DistributedMpc(const DistributedMpc& other);
   DistributedMpc& operator=(const DistributedMpc&) = delete;
@@ -147,10 +148,11 @@ class DistributedMpc final : public Controller<Scalar> {
   std::int64_t sample_ = 0;
 };
 
-/// Builds the controller of the given scheme (validating model and tuning).
+/// Builds the controller of the given scheme (validating model, tuning and options).
 template <typename Scalar>
 std::unique_ptr<Controller<Scalar>> make_controller(const CoupledModel<Scalar>& model,
-                                                    const Tuning<Scalar>& tuning, Scheme scheme);
+                                                    const Tuning<Scalar>& tuning, Scheme scheme,
+                                                    const ControllerOptions<Scalar>& options = {});
 
 /// The merged one-subsystem model and tuning that CMPC solves (Q, R block-diagonal).
 template <typename Scalar>
@@ -162,10 +164,10 @@ extern template class CentralizedMpc<double>;
 extern template class CentralizedMpc<float>;
 extern template class DistributedMpc<double>;
 extern template class DistributedMpc<float>;
-extern template std::unique_ptr<Controller<double>> make_controller(const CoupledModel<double>&,
-                                                                    const Tuning<double>&, Scheme);
-extern template std::unique_ptr<Controller<float>> make_controller(const CoupledModel<float>&,
-                                                                   const Tuning<float>&, Scheme);
+extern template std::unique_ptr<Controller<double>> make_controller(
+    const CoupledModel<double>&, const Tuning<double>&, Scheme, const ControllerOptions<double>&);
+extern template std::unique_ptr<Controller<float>> make_controller(
+    const CoupledModel<float>&, const Tuning<float>&, Scheme, const ControllerOptions<float>&);
 extern template CoupledModel<double> merge_subsystems(const CoupledModel<double>&);
 extern template CoupledModel<float> merge_subsystems(const CoupledModel<float>&);
 extern template Tuning<double> merge_tuning(const Tuning<double>&);

@@ -111,7 +111,8 @@ class LocalController {
   /// Construction uses the recursion of the prediction matrices (Markov parameters
   /// C A^l B, eqs. 14g-14k, 18) and never forms the dense Np*n x Np*n Toeplitz T_i.
   static LocalController make(const CoupledModel<Scalar>& model, Index id,
-                              const Tuning<Scalar>& tuning, Scheme scheme);
+                              const Tuning<Scalar>& tuning, Scheme scheme,
+                              const SolverOptions<Scalar>& solver = {});
 
   Index id() const { return id_; }
   Scheme scheme() const { return scheme_; }

@@ -59,7 +59,23 @@ enum class TerminalCost {
              ///< augmented model (A_i, B_ii, C_i' Q_i C_i, R_i); for CMPC the centralized one
 };
 
-/// Everything a controller needs besides the model.
+/// What Tuning::uniform gives every subsystem, by name:
+///
+///     dmpc::UniformTuning<double> spec;
+///     spec.horizon = dmpc::Horizon::make(15, 4);
+///     spec.move_weight = 0.01;
+///
+/// (in C++20, `{.horizon = ..., .move_weight = 0.01}`; fields in this order).
+template <typename Scalar>
+struct UniformTuning {
+  Horizon horizon;               ///< Np and Nu
+  Scalar output_weight = 1;      ///< Q_i = output_weight * I (11a)
+  Scalar move_weight = 1;        ///< R_i = move_weight * I (11a)
+  Scalar beta = 1;               ///< beta_i of the planning set (eq. 13), CP-DMPC only
+};
+
+/// The control problem a controller solves besides the model: horizons, weights, planning set,
+/// bounds and the paper-literal options. How it is solved is SolverOptions (control/options.hpp).
 template <typename Scalar>
 struct Tuning {
   Horizon horizon;
@@ -70,12 +86,10 @@ struct Tuning {
   TerminalCost terminal_cost = TerminalCost::None;
   std::vector<Bounds<Scalar>> bounds;   ///< empty: unconstrained; else one per subsystem
   ConstraintHandling constraint_handling = ConstraintHandling::Exact;
-  Index max_solver_iterations = 2000;   ///< per constrained solve
-  Scalar solver_tolerance = Scalar(std::is_same<Scalar, float>::value ? 1e-5 : 1e-9);
 
-  /// The same weights and beta for every subsystem (sizes taken from the model).
-  static Tuning uniform(const CoupledModel<Scalar>& model, Horizon horizon, Scalar q, Scalar r,
-                        Scalar beta = Scalar(1));
+  /// The same weights and beta for every subsystem (sizes taken from the model); validates
+  /// the horizon.
+  static Tuning uniform(const CoupledModel<Scalar>& model, const UniformTuning<Scalar>& spec);
 };
 
 /// Checks a tuning against a model (one weight pair per subsystem of the right sizes, finite

@@ -38,7 +38,12 @@ std::vector<Bounds<double>> pump_bounds(const OperatingPoint& op, const FourTank
 
 Tuning<double> make_tuning(const CoupledModel<double>& model, const TuningOptions& o,
                            const FourTankParameters& p) {
-  auto t = Tuning<double>::uniform(model, Horizon::make(o.np, o.nu), o.q, o.r, o.beta);
+  UniformTuning<double> spec;
+  spec.horizon = Horizon::make(o.np, o.nu);
+  spec.output_weight = o.q;
+  spec.move_weight = o.r;
+  spec.beta = o.beta;
+  auto t = Tuning<double>::uniform(model, spec);
   t.terminal_cost = o.terminal_cost;
   if (o.pump_limits) {
     o.limits.validate();

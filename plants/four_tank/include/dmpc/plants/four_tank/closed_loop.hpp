@@ -57,7 +57,8 @@ struct TuningOptions {
   FourTankLimits limits{};  ///< the pump range used for the bounds
 };
 
-/// Tuning::uniform(model, {np, nu}, q, r, beta) with the terminal cost and, if asked, the pump
+/// Tuning::uniform(model, UniformTuning{horizon {np, nu}, output_weight q, move_weight r,
+/// beta}) with the terminal cost and, if asked, the pump
 /// bounds of options.limits around the operating point of `p`. Validates the horizons.
 Tuning<double> make_tuning(const CoupledModel<double>& model, const TuningOptions& options,
                            const FourTankParameters& p = {});
