@@ -31,7 +31,7 @@ struct SolverOptions {
   /// Stopping tolerance of the iterative solvers, finite and > 0 (the FGM's is relative to the
   /// size of the gradient map; the active-set method's is its feasibility tolerance).
   Scalar tolerance = Scalar(std::is_same<Scalar, float>::value ? 1e-5 : 1e-9);
-  BoxSolver box_solver = BoxSolver::FastGradient;
+  BoxSolver box_solver = BoxSolver::FastGradient;  ///< how box-constrained steps are solved
 };
 
 /// Throws InvalidArgument naming "solver.max_iterations" or "solver.tolerance".
@@ -47,7 +47,7 @@ void validate(const SolverOptions<Scalar>& solver) {
 /// Everything make_controller takes besides the model, the tuning and the scheme.
 template <typename Scalar>
 struct ControllerOptions {
-  SolverOptions<Scalar> solver;
+  SolverOptions<Scalar> solver;  ///< the constrained step's solver settings
   /// DMPC and CP-DMPC: the exchange that carries the messages (a ZeroMQ one, say); null: the
   /// in-process direct delivery. CMPC has no messages and refuses one.
   std::shared_ptr<Exchange<Scalar>> exchange;
