@@ -48,12 +48,12 @@ std::uint64_t get_u64(const std::uint8_t* p) {
 // IEEE-754 binary64 <-> its bit pattern (memcpy: no aliasing or alignment issue).
 std::uint64_t bits_of(double d) {
   static_assert(sizeof(double) == 8, "binary64 doubles are assumed");
-  std::uint64_t b;
+  std::uint64_t b = 0;
   std::memcpy(&b, &d, 8);
   return b;
 }
 double double_of(std::uint64_t b) {
-  double d;
+  double d = 0.0;
   std::memcpy(&d, &b, 8);
   return d;
 }

@@ -103,6 +103,7 @@ class DistributedMpc final : public Controller<Scalar> {
   /// A copy has its own arena (the controllers' online storage is laid out again).
   DistributedMpc(const DistributedMpc& other);
   DistributedMpc& operator=(const DistributedMpc&) = delete;
+  ~DistributedMpc() override = default;
   /// Moves the controllers with their arena.
   DistributedMpc(DistributedMpc&&) = default;  // the arena moves with its storage
   /// Moves the controllers with their arena.

@@ -38,6 +38,7 @@ class OnlineStorage {
     o.data_ = nullptr;
     o.size_ = 0;
   }
+  ~OnlineStorage() = default;
   OnlineStorage& operator=(OnlineStorage o) noexcept {
     swap(o);
     return *this;
@@ -71,6 +72,7 @@ class Boxed {
   Boxed() : p_(std::make_unique<T>()) {}
   Boxed(const Boxed& o) : p_(std::make_unique<T>(*o.p_)) {}
   Boxed(Boxed&&) noexcept = default;
+  ~Boxed() = default;
   Boxed& operator=(const Boxed& o) {
     if (this != &o) p_ = std::make_unique<T>(*o.p_);
     return *this;
