@@ -12,7 +12,8 @@ endif()
 option(DMPC_BUILD_TESTS "Build the dmpc tests" ${DMPC_MASTER_PROJECT})
 option(DMPC_BUILD_EXAMPLES "Build the dmpc examples" ${DMPC_MASTER_PROJECT})
 option(DMPC_BUILD_BENCHMARKS "Build the dmpc benchmarks" ${DMPC_MASTER_PROJECT})
-option(DMPC_BUILD_TOOLS "Build the dmpc command-line tools (needs CLI11, nlohmann-json)" ${DMPC_MASTER_PROJECT})
+option(DMPC_BUILD_IO "Build the JSON configuration reader dmpc::io (needs nlohmann-json)" ${DMPC_MASTER_PROJECT})
+option(DMPC_BUILD_TOOLS "Build the dmpc command-line tools (needs DMPC_BUILD_IO and CLI11)" ${DMPC_MASTER_PROJECT})
 option(DMPC_INSTALL "Generate the install target" ${DMPC_MASTER_PROJECT})
 option(DMPC_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 
@@ -33,32 +34,47 @@ if(DMPC_SANITIZE)
 endif()
 
 # ---------------------------------------------------------------------------
-# Core library: links only Eigen. Heavy templates are instantiated for double
-# and float once, in src/.
+# Core library, two ways (include/dmpc/core/config.hpp):
+#  * dmpc::dmpc, compiled: the definitions (the -inl.hpp beside each header) are instantiated
+#    for double and float once, in src/; the headers declare them extern template.
+#  * dmpc::header_only, an INTERFACE target: DMPC_HEADER_ONLY makes every header include its
+#    -inl.hpp, for any Scalar, with nothing to link.
+# Both need Eigen; Spectra (header-only, the sparse stability certificate) is needed where
+# analysis/spectral-inl.hpp is compiled: privately by dmpc::dmpc, by every consumer of
+# dmpc::header_only.
+find_package(Spectra 1.0 CONFIG REQUIRED)
+
+# The generated <dmpc/version.hpp> (from project(VERSION)), in the build tree's include/.
+set(DMPC_GENERATED_INCLUDE_DIR ${CMAKE_CURRENT_BINARY_DIR}/include)
+configure_file(cmake/version.hpp.in ${DMPC_GENERATED_INCLUDE_DIR}/dmpc/version.hpp @ONLY)
+
+# Two translation units (layers below analysis, and analysis), so that the library builds on
+# two cores at once.
 set(DMPC_CORE_SOURCES
-  src/model.cpp
-  src/prediction.cpp
-  src/control.cpp
-  src/constrained.cpp
-  src/analysis.cpp
-  src/spectral.cpp
-  src/solvers.cpp
-  src/riccati.cpp)
+  src/instantiations.cpp
+  src/instantiations_analysis.cpp)
 add_library(dmpc ${DMPC_CORE_SOURCES})
 add_library(dmpc::dmpc ALIAS dmpc)
 target_compile_features(dmpc PUBLIC cxx_std_17)
 target_include_directories(dmpc PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<BUILD_INTERFACE:${DMPC_GENERATED_INCLUDE_DIR}>
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
-target_link_libraries(dmpc PUBLIC Eigen3::Eigen)
+target_link_libraries(dmpc PUBLIC Eigen3::Eigen PRIVATE $<BUILD_INTERFACE:Spectra::Spectra>)
 set_target_properties(dmpc PROPERTIES POSITION_INDEPENDENT_CODE ON EXPORT_NAME dmpc)
 set(DMPC_EXPORT_TARGETS dmpc)
 set(DMPC_CONFIG_DEPENDENCIES "find_dependency(Eigen3 3.4 NO_MODULE)\n")
 
-# The generated <dmpc/version.hpp> (from project(VERSION)), in the build tree's include/.
-set(DMPC_GENERATED_INCLUDE_DIR ${CMAKE_CURRENT_BINARY_DIR}/include)
-configure_file(cmake/version.hpp.in ${DMPC_GENERATED_INCLUDE_DIR}/dmpc/version.hpp @ONLY)
-target_include_directories(dmpc PUBLIC $<BUILD_INTERFACE:${DMPC_GENERATED_INCLUDE_DIR}>)
+add_library(dmpc_header_only INTERFACE)
+add_library(dmpc::header_only ALIAS dmpc_header_only)
+target_compile_features(dmpc_header_only INTERFACE cxx_std_17)
+target_compile_definitions(dmpc_header_only INTERFACE DMPC_HEADER_ONLY)
+target_include_directories(dmpc_header_only INTERFACE
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<BUILD_INTERFACE:${DMPC_GENERATED_INCLUDE_DIR}>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_link_libraries(dmpc_header_only INTERFACE Eigen3::Eigen Spectra::Spectra)
+set_target_properties(dmpc_header_only PROPERTIES EXPORT_NAME header_only)
 
 # Further exported targets register themselves with dmpc_add_component (cmake/), which
 # records them for install(EXPORT) and their find_dependency lines for the config file.
@@ -66,6 +82,9 @@ if(DMPC_BUILD_TESTS)
   enable_testing()
 endif()
 option(DMPC_BUILD_PLANTS "Build the plant modules (four-tank needs SUNDIALS CVODE)" ${DMPC_MASTER_PROJECT})
+if(DMPC_BUILD_IO)
+  add_subdirectory(io)
+endif()
 if(DMPC_BUILD_PLANTS)
   add_subdirectory(plants)
 endif()
@@ -108,6 +127,9 @@ if(DMPC_INSTALL)
           DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/dmpc)
   install(FILES LICENSE DESTINATION ${CMAKE_INSTALL_DOCDIR})
   install(EXPORT dmpcTargets NAMESPACE dmpc:: DESTINATION ${DMPC_CMAKE_DIR})
+  # In an export set of its own: the package config loads it only when Spectra is found.
+  install(TARGETS dmpc_header_only EXPORT dmpcHeaderOnlyTargets)
+  install(EXPORT dmpcHeaderOnlyTargets NAMESPACE dmpc:: DESTINATION ${DMPC_CMAKE_DIR})
   configure_package_config_file(cmake/dmpcConfig.cmake.in
     ${CMAKE_CURRENT_BINARY_DIR}/dmpcConfig.cmake
     INSTALL_DESTINATION ${DMPC_CMAKE_DIR})

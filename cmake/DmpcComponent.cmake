@@ -27,14 +27,15 @@ function(dmpc_add_component target)
   endif()
 endfunction()
 
-# dmpc_add_test(<name> SOURCES <src>... LIBS <lib>...): a GoogleTest executable whose tests
-# ctest discovers; it may include the shared test helpers of tests/ (tests/support/...).
+# dmpc_add_test(<name> SOURCES <src>... LIBS <lib>... [TEST_PREFIX <prefix>]): a GoogleTest
+# executable whose tests ctest discovers (named <prefix><Suite>.<test>); it may include the
+# shared test helpers of tests/ (tests/support/...).
 function(dmpc_add_test name)
-  cmake_parse_arguments(T "" "" "SOURCES;LIBS" ${ARGN})
+  cmake_parse_arguments(T "" "TEST_PREFIX" "SOURCES;LIBS" ${ARGN})
   find_package(GTest REQUIRED)
   include(GoogleTest)
   add_executable(${name} ${T_SOURCES})
   target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest GTest::gtest_main)
   target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR}/tests)
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 TEST_PREFIX "${T_TEST_PREFIX}")
 endfunction()

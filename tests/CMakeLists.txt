@@ -14,6 +14,27 @@ dmpc_add_test(test_scale SOURCES test_scale.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_version SOURCES test_version.cpp LIBS dmpc::dmpc)
 target_compile_definitions(test_version PRIVATE DMPC_TEST_PROJECT_VERSION="${PROJECT_VERSION}")
 
+# -- the same tests in header-only mode (dmpc::header_only: every definition from the headers)
+# A few executables only: each compiles the library's templates it uses again.
+option(DMPC_TEST_HEADER_ONLY "Also build a few core tests against dmpc::header_only" ON)
+if(DMPC_TEST_HEADER_ONLY)
+  foreach(_t model control stability)
+    dmpc_add_test(test_${_t}_header_only SOURCES test_${_t}.cpp LIBS dmpc::header_only
+                  TEST_PREFIX "header_only.")
+  endforeach()
+endif()
+
+# -- the include graph of include/dmpc/ points one way (model -> ... -> analysis -> transport)
+add_test(NAME include_layers
+         COMMAND ${CMAKE_COMMAND} -DINCLUDE_DIR=${PROJECT_SOURCE_DIR}/include
+                 -P ${CMAKE_CURRENT_SOURCE_DIR}/include_layers.cmake)
+# ... and the check can fail: a fixture with a model header that includes a control header.
+add_test(NAME include_layers_detects_upward
+         COMMAND ${CMAKE_COMMAND} -DINCLUDE_DIR=${CMAKE_CURRENT_SOURCE_DIR}/include_layers_bad
+                 -P ${CMAKE_CURRENT_SOURCE_DIR}/include_layers.cmake)
+set_tests_properties(include_layers_detects_upward PROPERTIES
+  PASS_REGULAR_EXPRESSION "dmpc/model/upward.hpp \\(model\\) includes dmpc/control/level.hpp \\(control\\): a higher layer")
+
 # -- the documented API example compiles and runs ------------------------------
 add_executable(doc_example ${PROJECT_SOURCE_DIR}/docs/example_api.cpp)
 target_link_libraries(doc_example PRIVATE dmpc::dmpc)
@@ -44,9 +65,6 @@ add_test(NAME consumer_add_subdirectory
                  -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer-subdir
                  -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake)
 set_tests_properties(consumer_add_subdirectory PROPERTIES TIMEOUT 900)
-if(TARGET dmpc::io)
-  dmpc_add_test(test_io SOURCES test_io.cpp LIBS dmpc::io)
-endif()
 
 # -- four-tank reproduction (paper section 5.1, docs/four_tank.md): closed loop on the CVODE plant
 if(TARGET dmpc::plants)

@@ -2,6 +2,7 @@
 // the scheme equivalences the paper implies, message sizes, and input validation.
 #include <dmpc/analysis/simulation.hpp>
 #include <dmpc/control/controller.hpp>
+#include <dmpc/transport/exchange.hpp>  // InProcessExchange
 
 #include <gtest/gtest.h>
 

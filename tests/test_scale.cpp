@@ -7,6 +7,7 @@
 #include <dmpc/model/discretize.hpp>
 #include <dmpc/prediction/prediction.hpp>
 #include <dmpc/solvers/riccati.hpp>
+#include <dmpc/transport/exchange.hpp>  // InProcessExchange
 
 #include <unsupported/Eigen/MatrixFunctions>
 

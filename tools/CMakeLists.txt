@@ -1,13 +1,9 @@
-# Command-line tools and the JSON configuration reader they share (dmpc::io,
-# docs/config_format.md). Only here do CLI11 and nlohmann-json enter the build.
-find_package(nlohmann_json 3 REQUIRED)
+# Command-line tools on top of the JSON configuration reader dmpc::io (io/,
+# docs/config_format.md). CLI11 enters the build only here.
+if(NOT TARGET dmpc::io)
+  message(FATAL_ERROR "dmpc: the tools (DMPC_BUILD_TOOLS) need dmpc::io: turn DMPC_BUILD_IO on")
+endif()
 find_package(CLI11 REQUIRED)
-
-# The header exposes nlohmann::json, so the dependency is public; the include directory is
-# the project's include/, which dmpc::dmpc already makes public (and installs).
-dmpc_add_component(dmpc_io EXPORT_NAME io SOURCES ${PROJECT_SOURCE_DIR}/src/io/config.cpp
-  PUBLIC_LIBS dmpc::dmpc nlohmann_json::nlohmann_json
-  DEPENDENCY "find_dependency(nlohmann_json 3)")
 
 add_executable(dmpc-stability dmpc_stability.cpp)
 target_link_libraries(dmpc-stability PRIVATE dmpc::io CLI11::CLI11)

@@ -9,6 +9,7 @@
 #include <dmpc/prediction/prediction.hpp>
 #include <dmpc/control/tuning.hpp>
 #include <dmpc/control/message.hpp>
+#include <dmpc/control/exchange.hpp>
 #include <dmpc/control/local_controller.hpp>
 #include <dmpc/control/controller.hpp>
 #include <dmpc/transport/exchange.hpp>

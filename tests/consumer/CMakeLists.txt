@@ -16,6 +16,13 @@ if(NOT DMPC_SOURCE_DIR)
   target_compile_definitions(consumer PRIVATE DMPC_CONSUMER_PACKAGE_VERSION="${dmpc_VERSION}")
 endif()
 
+# The header-only library: nothing of dmpc to link, instantiated here for long double.
+option(DMPC_CONSUMER_HEADER_ONLY "Also build the header-only consumer (dmpc::header_only)" ON)
+if(DMPC_CONSUMER_HEADER_ONLY)
+  add_executable(consumer_header_only main_header_only.cpp)
+  target_link_libraries(consumer_header_only PRIVATE dmpc::header_only)
+endif()
+
 # The plant modules, when the package has them (headers under dmpc/plants/).
 if(TARGET dmpc::plants AND TARGET dmpc::robots)
   add_executable(consumer_plants main_plants.cpp)

@@ -3,6 +3,8 @@
 #                                     install dmpc, then find_package (and use the plant modules,
 #                                     the ZeroMQ transport)
 #   -DMODE=subdirectory -DDMPC_SOURCE_DIR=... -DWORK_DIR=...
+# Both modes build and run the compiled consumer (dmpc::dmpc) and the header-only one
+# (dmpc::header_only, long double).
 file(REMOVE_RECURSE ${WORK_DIR})
 set(consumer_src ${CMAKE_CURRENT_LIST_DIR})
 if(MODE STREQUAL "installed")
@@ -21,7 +23,7 @@ if(MODE STREQUAL "installed")
 else()
   # Debug: this rebuilds the core from source, and -O0 compiles it fastest.
   set(args -DDMPC_SOURCE_DIR=${DMPC_SOURCE_DIR} -DDMPC_BUILD_PLANTS=OFF -DDMPC_BUILD_TOOLS=OFF
-           -DDMPC_BUILD_ZMQ=OFF -DCMAKE_BUILD_TYPE=Debug)
+           -DDMPC_BUILD_IO=OFF -DDMPC_BUILD_ZMQ=OFF -DCMAKE_BUILD_TYPE=Debug)
 endif()
 execute_process(COMMAND ${CMAKE_COMMAND} -S ${consumer_src} -B ${WORK_DIR}/build
                         -DCMAKE_BUILD_TYPE=Release ${args} RESULT_VARIABLE rc)
@@ -32,10 +34,12 @@ execute_process(COMMAND ${CMAKE_COMMAND} --build ${WORK_DIR}/build -j2 RESULT_VA
 if(rc)
   message(FATAL_ERROR "build failed: ${rc}")
 endif()
-execute_process(COMMAND ${WORK_DIR}/build/consumer RESULT_VARIABLE rc)
-if(rc)
-  message(FATAL_ERROR "consumer failed: ${rc}")
-endif()
+foreach(exe consumer consumer_header_only)
+  execute_process(COMMAND ${WORK_DIR}/build/${exe} RESULT_VARIABLE rc)
+  if(rc)
+    message(FATAL_ERROR "${exe} failed: ${rc}")
+  endif()
+endforeach()
 # The plant modules, installed with the package when they were built (the add_subdirectory mode
 # builds without them).
 if(MODE STREQUAL "installed" AND WITH_PLANTS)

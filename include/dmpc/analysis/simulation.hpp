@@ -37,11 +37,17 @@ SimulationLog<Scalar> simulate(const CoupledModel<Scalar>& plant, Controller<Sca
                                const ReferenceFunction<Scalar>& reference,
                                bool record_messages = true);
 
+#ifndef DMPC_HEADER_ONLY
 extern template SimulationLog<double> simulate(const CoupledModel<double>&, Controller<double>&,
                                                const Vector<double>&, const Vector<double>&, Index,
                                                const ReferenceFunction<double>&, bool);
 extern template SimulationLog<float> simulate(const CoupledModel<float>&, Controller<float>&,
                                               const Vector<float>&, const Vector<float>&, Index,
                                               const ReferenceFunction<float>&, bool);
+#endif
 
 }  // namespace dmpc
+
+#ifdef DMPC_HEADER_ONLY
+#include "simulation-inl.hpp"
+#endif

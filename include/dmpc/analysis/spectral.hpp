@@ -1,6 +1,7 @@
 // Spectral radius of a (closed-loop) matrix: dense QR (Eigen::EigenSolver), the oracle and
 // the default for small problems, or implicitly restarted Arnoldi for the eigenvalues of
-// largest modulus (Spectra, used only in src/spectral.cpp: consumers need no Spectra).
+// largest modulus (Spectra, used only in spectral-inl.hpp: code that links the compiled
+// library needs no Spectra; header-only mode needs its headers).
 #pragma once
 
 #include <dmpc/model/subsystem.hpp>
@@ -106,11 +107,17 @@ SpectralResult<Scalar> spectral_radius(const SparseMatrix<Scalar>& M, const Spec
 template <typename Scalar>
 SpectralResult<Scalar> dense_spectral_radius(const Matrix<Scalar>& M);
 
+#ifndef DMPC_HEADER_ONLY
 extern template ComplexVector<double> sorted_eigenvalues(const Matrix<double>&);
 extern template ComplexVector<float> sorted_eigenvalues(const Matrix<float>&);
 extern template SpectralResult<double> spectral_radius(const SparseMatrix<double>&, const SpectralOptions&);
 extern template SpectralResult<float> spectral_radius(const SparseMatrix<float>&, const SpectralOptions&);
 extern template SpectralResult<double> dense_spectral_radius(const Matrix<double>&);
 extern template SpectralResult<float> dense_spectral_radius(const Matrix<float>&);
+#endif
 
 }  // namespace dmpc
+
+#ifdef DMPC_HEADER_ONLY
+#include "spectral-inl.hpp"
+#endif

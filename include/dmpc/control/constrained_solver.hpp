@@ -80,10 +80,16 @@ class ConstrainedSolver {
   Vector<Scalar> f_, lo_, hi_, z_, warm_, theta_unc_, breaks_;
 };
 
+#ifndef DMPC_HEADER_ONLY
 extern template void check_bounds(const Bounds<double>&, Index, Index, const std::string&);
 extern template void check_bounds(const Bounds<float>&, Index, Index, const std::string&);
 extern template class ConstrainedSolver<double>;
 extern template class ConstrainedSolver<float>;
+#endif
 
 }  // namespace detail
 }  // namespace dmpc
+
+#ifdef DMPC_HEADER_ONLY
+#include "constrained_solver-inl.hpp"
+#endif

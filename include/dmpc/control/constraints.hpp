@@ -62,3 +62,7 @@ struct StepReport {
 };
 
 }  // namespace dmpc
+
+#ifdef DMPC_HEADER_ONLY
+#include "constraints-inl.hpp"
+#endif

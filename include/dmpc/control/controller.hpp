@@ -1,8 +1,8 @@
 // One interface for the three controllers: CMPC, traditional DMPC and CP-DMPC.
 #pragma once
 
+#include <dmpc/control/exchange.hpp>
 #include <dmpc/control/local_controller.hpp>
-#include <dmpc/transport/exchange.hpp>
 
 #include <memory>
 #include <string>
@@ -158,6 +158,7 @@ CoupledModel<Scalar> merge_subsystems(const CoupledModel<Scalar>& model);
 template <typename Scalar>
 Tuning<Scalar> merge_tuning(const Tuning<Scalar>& tuning);
 
+#ifndef DMPC_HEADER_ONLY
 extern template class CentralizedMpc<double>;
 extern template class CentralizedMpc<float>;
 extern template class DistributedMpc<double>;
@@ -170,5 +171,10 @@ extern template CoupledModel<double> merge_subsystems(const CoupledModel<double>
 extern template CoupledModel<float> merge_subsystems(const CoupledModel<float>&);
 extern template Tuning<double> merge_tuning(const Tuning<double>&);
 extern template Tuning<float> merge_tuning(const Tuning<float>&);
+#endif
 
 }  // namespace dmpc
+
+#ifdef DMPC_HEADER_ONLY
+#include "controller-inl.hpp"
+#endif

@@ -256,7 +256,7 @@ class LocalController {
 
   void absorb(const Inbox<Scalar>& inbox);
   void load_held_messages();
-  // The step's pieces, inlined into the in-process loop of DistributedMpc (src/control.cpp).
+  // The step's pieces, inlined into the in-process loop of DistributedMpc (controller-inl.hpp).
   DMPC_ALWAYS_INLINE bool compute_in_place(const Scalar* x, const Scalar* reference,
                                            Index reference_stride);
   DMPC_ALWAYS_INLINE bool compute_from_input(bool exchange_path);
@@ -307,7 +307,13 @@ class LocalController {
   detail::Boxed<detail::ConstrainedSolver<Scalar>> constraints_;
 };
 
+#ifndef DMPC_HEADER_ONLY
 extern template class LocalController<double>;
 extern template class LocalController<float>;
+#endif
 
 }  // namespace dmpc
+
+#ifdef DMPC_HEADER_ONLY
+#include "local_controller-inl.hpp"
+#endif

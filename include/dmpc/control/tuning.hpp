@@ -83,11 +83,17 @@ struct Tuning {
 template <typename Scalar>
 void validate(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& model, Scheme scheme);
 
+#ifndef DMPC_HEADER_ONLY
 extern template struct Weights<double>;
 extern template struct Weights<float>;
 extern template struct Tuning<double>;
 extern template struct Tuning<float>;
 extern template void validate(const Tuning<double>&, const CoupledModel<double>&, Scheme);
 extern template void validate(const Tuning<float>&, const CoupledModel<float>&, Scheme);
+#endif
 
 }  // namespace dmpc
+
+#ifdef DMPC_HEADER_ONLY
+#include "tuning-inl.hpp"
+#endif

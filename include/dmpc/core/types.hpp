@@ -1,6 +1,8 @@
 // Basic aliases, the library's exception type and the input checks every factory uses.
 #pragma once
 
+#include <dmpc/core/config.hpp>
+
 #include <Eigen/Core>
 
 #include <cmath>

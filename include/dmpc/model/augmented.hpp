@@ -53,6 +53,7 @@ template <typename Scalar>
 Vector<Scalar> augmented_state(const Subsystem<Scalar>& s, const Vector<Scalar>& x_now,
                                const Vector<Scalar>& x_prev);
 
+#ifndef DMPC_HEADER_ONLY
 extern template struct AugmentedModel<double>;
 extern template struct AugmentedModel<float>;
 extern template AugmentedSubsystem<double> augment(const CoupledModel<double>&, Index);
@@ -63,5 +64,10 @@ extern template Vector<double> augmented_state(const Subsystem<double>&, const V
                                                const Vector<double>&);
 extern template Vector<float> augmented_state(const Subsystem<float>&, const Vector<float>&,
                                               const Vector<float>&);
+#endif
 
 }  // namespace dmpc
+
+#ifdef DMPC_HEADER_ONLY
+#include "augmented-inl.hpp"
+#endif

@@ -22,11 +22,17 @@ DiscreteSystem<Scalar> discretize_zoh(const Matrix<Scalar>& Ac, const Matrix<Sca
 template <typename Scalar>
 CoupledModel<Scalar> discretize_zoh(const CoupledModel<Scalar>& continuous, Scalar Ts);
 
+#ifndef DMPC_HEADER_ONLY
 extern template DiscreteSystem<double> discretize_zoh(const Matrix<double>&, const Matrix<double>&,
                                                       double);
 extern template DiscreteSystem<float> discretize_zoh(const Matrix<float>&, const Matrix<float>&,
                                                      float);
 extern template CoupledModel<double> discretize_zoh(const CoupledModel<double>&, double);
 extern template CoupledModel<float> discretize_zoh(const CoupledModel<float>&, float);
+#endif
 
 }  // namespace dmpc
+
+#ifdef DMPC_HEADER_ONLY
+#include "discretize-inl.hpp"
+#endif

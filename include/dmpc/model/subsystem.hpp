@@ -127,6 +127,7 @@ template <typename Scalar>
 CoupledModel<Scalar> make_single_model(const Matrix<Scalar>& A, const Matrix<Scalar>& B,
                                        const Matrix<Scalar>& C);
 
+#ifndef DMPC_HEADER_ONLY
 extern template class CoupledModel<double>;
 extern template class CoupledModel<float>;
 extern template CoupledModel<double> make_model(std::vector<Subsystem<double>>);
@@ -135,5 +136,10 @@ extern template CoupledModel<double> make_single_model(const Matrix<double>&, co
                                                        const Matrix<double>&);
 extern template CoupledModel<float> make_single_model(const Matrix<float>&, const Matrix<float>&,
                                                       const Matrix<float>&);
+#endif
 
 }  // namespace dmpc
+
+#ifdef DMPC_HEADER_ONLY
+#include "subsystem-inl.hpp"
+#endif

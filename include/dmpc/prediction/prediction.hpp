@@ -43,6 +43,7 @@ Matrix<Scalar> planning_set_E(Index nu, Index Nu, Scalar beta);
 template <typename Scalar>
 Matrix<Scalar> plan_shift(Index nu, Index Nu, Index steps);
 
+#ifndef DMPC_HEADER_ONLY
 extern template Matrix<double> repeat_diagonal(const Matrix<double>&, Index);
 extern template Matrix<float> repeat_diagonal(const Matrix<float>&, Index);
 extern template Matrix<double> prediction_S(const Matrix<double>&, Index);
@@ -57,5 +58,10 @@ extern template Matrix<double> planning_set_E(Index, Index, double);
 extern template Matrix<float> planning_set_E(Index, Index, float);
 extern template Matrix<double> plan_shift(Index, Index, Index);
 extern template Matrix<float> plan_shift(Index, Index, Index);
+#endif
 
 }  // namespace dmpc
+
+#ifdef DMPC_HEADER_ONLY
+#include "prediction-inl.hpp"
+#endif

@@ -206,9 +206,15 @@ class DenseQpSolver {
   std::vector<char> is_active_;      // size m
 };
 
+#ifndef DMPC_HEADER_ONLY
 extern template class BoxQpSolver<double>;
 extern template class BoxQpSolver<float>;
 extern template class DenseQpSolver<double>;
 extern template class DenseQpSolver<float>;
+#endif
 
 }  // namespace dmpc
+
+#ifdef DMPC_HEADER_ONLY
+#include "qp-inl.hpp"
+#endif

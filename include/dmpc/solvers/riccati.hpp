@@ -18,6 +18,7 @@ template <typename Scalar>
 Scalar dare_residual(const Matrix<Scalar>& A, const Matrix<Scalar>& B, const Matrix<Scalar>& Q,
                      const Matrix<Scalar>& R, const Matrix<Scalar>& P);
 
+#ifndef DMPC_HEADER_ONLY
 extern template Matrix<double> solve_dare(const Matrix<double>&, const Matrix<double>&,
                                           const Matrix<double>&, const Matrix<double>&, Index);
 extern template Matrix<float> solve_dare(const Matrix<float>&, const Matrix<float>&,
@@ -26,5 +27,10 @@ extern template double dare_residual(const Matrix<double>&, const Matrix<double>
                                      const Matrix<double>&, const Matrix<double>&);
 extern template float dare_residual(const Matrix<float>&, const Matrix<float>&, const Matrix<float>&,
                                     const Matrix<float>&, const Matrix<float>&);
+#endif
 
 }  // namespace dmpc
+
+#ifdef DMPC_HEADER_ONLY
+#include "riccati-inl.hpp"
+#endif

@@ -1,26 +1,13 @@
-// The transport plug-in: how the once-per-sample messages travel between local controllers.
+// The default transport: the in-process implementation of the exchange interface
+// (<dmpc/control/exchange.hpp>).
 #pragma once
 
-#include <dmpc/control/message.hpp>
+#include <dmpc/control/exchange.hpp>
 
 #include <string>
 #include <vector>
 
 namespace dmpc {
-
-/// One small interface for every transport. A round of sample k is: each controller `collect`s
-/// what its peers published for sample k-1 (or earlier), steps, and `publish`es its message.
-template <typename Scalar>
-class Exchange {
- public:
-  virtual ~Exchange() = default;
-  /// Send a message to the peers that listen to its sender (its out-neighbours).
-  virtual void publish(const Message<Scalar>& message) = 0;
-  /// Fill each slot of `inbox` (preallocated, one per peer the receiver listens to, `sender`
-  /// set) with the newest message that sender has published so far; a slot whose sender
-  /// published nothing keeps sample = -1. Work is proportional to the slots, never to N.
-  virtual void collect(Index receiver, std::int64_t sample, Inbox<Scalar>& inbox) = 0;
-};
 
 /// The default in-process exchange: one mailbox per sender, holding its newest message.
 /// Preallocated from the message sizes, so publish and collect allocate nothing.

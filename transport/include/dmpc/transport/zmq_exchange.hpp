@@ -9,8 +9,8 @@
 // ZeroMQ itself stays out of this header (the implementation is behind a pointer).
 #pragma once
 
+#include <dmpc/control/exchange.hpp>
 #include <dmpc/model/subsystem.hpp>
-#include <dmpc/transport/exchange.hpp>
 
 #include <array>
 #include <chrono>

@@ -1,11 +1,16 @@
 // Discrete algebraic Riccati equation by the structure-preserving doubling algorithm
 // (SDA; Chu, Fan, Lin 2005): A_{k+1} = A_k W^-1 A_k, G_{k+1} = G_k + A_k W^-1 G_k A_k',
 // H_{k+1} = H_k + A_k' H_k W^-1 A_k with W = I + G_k H_k, starting from A, B R^-1 B', Q;
-// H_k converges quadratically to the stabilising P.
+// H_k converges quadratically to the stabilising P. (Definitions of riccati.hpp.)
+#pragma once
+
 #include <dmpc/solvers/riccati.hpp>
 
 #include <Eigen/Cholesky>
 #include <Eigen/LU>
+
+#include <algorithm>
+#include <type_traits>
 
 namespace dmpc {
 
@@ -51,14 +56,5 @@ Scalar dare_residual(const Matrix<Scalar>& A, const Matrix<Scalar>& B, const Mat
                              BtPA.transpose() * (R + B.transpose() * P * B).ldlt().solve(BtPA) + Q - P;
   return res.cwiseAbs().maxCoeff() / std::max(Scalar(1), P.cwiseAbs().maxCoeff());
 }
-
-template Matrix<double> solve_dare(const Matrix<double>&, const Matrix<double>&, const Matrix<double>&,
-                                   const Matrix<double>&, Index);
-template Matrix<float> solve_dare(const Matrix<float>&, const Matrix<float>&, const Matrix<float>&,
-                                  const Matrix<float>&, Index);
-template double dare_residual(const Matrix<double>&, const Matrix<double>&, const Matrix<double>&,
-                              const Matrix<double>&, const Matrix<double>&);
-template float dare_residual(const Matrix<float>&, const Matrix<float>&, const Matrix<float>&,
-                             const Matrix<float>&, const Matrix<float>&);
 
 }  // namespace dmpc

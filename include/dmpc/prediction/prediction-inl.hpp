@@ -1,14 +1,16 @@
-// Prediction layer, eq. (14).
+// Prediction layer, eq. (14) (definitions of prediction.hpp).
+#pragma once
+
 #include <dmpc/prediction/prediction.hpp>
 
 namespace dmpc {
 
-namespace {
-void check_horizon(Index Np, Index Nu) {
+namespace detail {
+DMPC_FUNC void check_horizon(Index Np, Index Nu) {
   if (Nu < 1) throw InvalidArgument("horizon.control", "Nu must be >= 1");
   if (Np < Nu) throw InvalidArgument("horizon.prediction", "Np must be >= Nu");
 }
-}  // namespace
+}  // namespace detail
 
 template <typename Scalar>
 Matrix<Scalar> repeat_diagonal(const Matrix<Scalar>& M, Index n) {
@@ -19,7 +21,7 @@ Matrix<Scalar> repeat_diagonal(const Matrix<Scalar>& M, Index n) {
 
 template <typename Scalar>
 Matrix<Scalar> prediction_S(const Matrix<Scalar>& A, Index Np) {
-  check_horizon(Np, 1);
+  detail::check_horizon(Np, 1);
   const Index n = A.rows();
   Matrix<Scalar> S(n * Np, n);
   Matrix<Scalar> P = A;
@@ -32,7 +34,7 @@ Matrix<Scalar> prediction_S(const Matrix<Scalar>& A, Index Np) {
 
 template <typename Scalar>
 Matrix<Scalar> prediction_T(const Matrix<Scalar>& A, Index Np) {
-  check_horizon(Np, 1);
+  detail::check_horizon(Np, 1);
   const Index n = A.rows();
   Matrix<Scalar> T = Matrix<Scalar>::Zero(n * Np, n * Np);
   Matrix<Scalar> P = Matrix<Scalar>::Identity(n, n);
@@ -45,7 +47,7 @@ Matrix<Scalar> prediction_T(const Matrix<Scalar>& A, Index Np) {
 
 template <typename Scalar>
 Matrix<Scalar> horizon_extension(Index nu, Index Np, Index Nu) {
-  check_horizon(Np, Nu);
+  detail::check_horizon(Np, Nu);
   Matrix<Scalar> G = Matrix<Scalar>::Zero(Np * nu, Nu * nu);
   G.topRows(Nu * nu).setIdentity();
   return G;
@@ -53,7 +55,7 @@ Matrix<Scalar> horizon_extension(Index nu, Index Np, Index Nu) {
 
 template <typename Scalar>
 Matrix<Scalar> move_to_state_input(const Matrix<Scalar>& B, Index Np, Index Nu) {
-  check_horizon(Np, Nu);
+  detail::check_horizon(Np, Nu);
   const Index n = B.rows(), m = B.cols();
   Matrix<Scalar> out = Matrix<Scalar>::Zero(n * Np, m * Nu);  // = diag_Np(B) * Gamma
   for (Index l = 0; l < Nu; ++l) out.block(l * n, l * m, n, m) = B;
@@ -62,7 +64,7 @@ Matrix<Scalar> move_to_state_input(const Matrix<Scalar>& B, Index Np, Index Nu) 
 
 template <typename Scalar>
 Matrix<Scalar> planning_set_E(Index nu, Index Nu, Scalar beta) {
-  check_horizon(Nu, Nu);
+  detail::check_horizon(Nu, Nu);
   detail::require_finite_scalar(beta, "beta");
   Matrix<Scalar> E(Nu * nu, nu);
   Scalar p = Scalar(1);
@@ -73,24 +75,12 @@ Matrix<Scalar> planning_set_E(Index nu, Index Nu, Scalar beta) {
 
 template <typename Scalar>
 Matrix<Scalar> plan_shift(Index nu, Index Nu, Index steps) {
-  check_horizon(Nu, Nu);
+  detail::check_horizon(Nu, Nu);
   if (steps < 0) throw InvalidArgument("steps", "must be >= 0");
   Matrix<Scalar> M = Matrix<Scalar>::Zero(Nu * nu, Nu * nu);
   for (Index l = 0; l + steps < Nu; ++l)
     M.block(l * nu, (l + steps) * nu, nu, nu).setIdentity();
   return M;
 }
-
-#define DMPC_INSTANTIATE(S)                                                   \
-  template Matrix<S> repeat_diagonal(const Matrix<S>&, Index);                \
-  template Matrix<S> prediction_S(const Matrix<S>&, Index);                   \
-  template Matrix<S> prediction_T(const Matrix<S>&, Index);                   \
-  template Matrix<S> horizon_extension(Index, Index, Index);                  \
-  template Matrix<S> move_to_state_input(const Matrix<S>&, Index, Index);     \
-  template Matrix<S> planning_set_E(Index, Index, S);                         \
-  template Matrix<S> plan_shift(Index, Index, Index);
-DMPC_INSTANTIATE(double)
-DMPC_INSTANTIATE(float)
-#undef DMPC_INSTANTIATE
 
 }  // namespace dmpc

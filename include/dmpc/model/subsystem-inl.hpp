@@ -1,16 +1,16 @@
-// Model layer: validation, augmentation (eqs. 2-9) and ZOH discretisation.
-#include <dmpc/model/augmented.hpp>
-#include <dmpc/model/discretize.hpp>
+// Model layer: the coupling graph, the validated coupled model (definitions of subsystem.hpp).
+#pragma once
+
 #include <dmpc/model/subsystem.hpp>
 
-#include <unsupported/Eigen/MatrixFunctions>
-
 #include <algorithm>
+#include <string>
+#include <utility>
 
 namespace dmpc {
 
 // ---------------------------------------------------------------------------- graph
-CouplingGraph::CouplingGraph(std::vector<std::vector<Index>> in_lists) : in_(std::move(in_lists)) {
+DMPC_FUNC CouplingGraph::CouplingGraph(std::vector<std::vector<Index>> in_lists) : in_(std::move(in_lists)) {
   const Index N = static_cast<Index>(in_.size());
   std::vector<Index> out_count(static_cast<size_t>(N), 0);
   for (const auto& list : in_)
@@ -23,7 +23,7 @@ CouplingGraph::CouplingGraph(std::vector<std::vector<Index>> in_lists) : in_(std
   for (const auto& list : in_) edges_ += static_cast<Index>(list.size());
 }
 
-bool CouplingGraph::has_edge(Index j, Index i) const {
+DMPC_FUNC bool CouplingGraph::has_edge(Index j, Index i) const {
   if (i < 0 || i >= nodes()) return false;
   const auto& list = in_[static_cast<size_t>(i)];
   return std::binary_search(list.begin(), list.end(), j);
@@ -44,7 +44,8 @@ const Matrix<Scalar>* CoupledModel<Scalar>::input_block(Index i, Index j) const 
   return (it != c.end() && it->from == j) ? &it->B : nullptr;
 }
 
-namespace {
+namespace detail {
+// Also used by augmented-inl.hpp.
 template <typename Scalar>
 using Triplets = std::vector<Eigen::Triplet<Scalar, Index>>;
 
@@ -61,26 +62,26 @@ SparseMatrix<Scalar> from_triplets(Index rows, Index cols, const Triplets<Scalar
   S.setFromTriplets(t.begin(), t.end());
   return S;
 }
-}  // namespace
+}  // namespace detail
 
 template <typename Scalar>
 SparseMatrix<Scalar> CoupledModel<Scalar>::sparse_A() const {
-  Triplets<Scalar> t;
-  for (Index i = 0; i < subsystems(); ++i) add_block(t, state_offset(i), state_offset(i), subsystem(i).A);
-  return from_triplets(total_states(), total_states(), t);
+  detail::Triplets<Scalar> t;
+  for (Index i = 0; i < subsystems(); ++i) detail::add_block(t, state_offset(i), state_offset(i), subsystem(i).A);
+  return detail::from_triplets(total_states(), total_states(), t);
 }
 template <typename Scalar>
 SparseMatrix<Scalar> CoupledModel<Scalar>::sparse_B() const {
-  Triplets<Scalar> t;
+  detail::Triplets<Scalar> t;
   for (Index i = 0; i < subsystems(); ++i)
-    for (const auto& c : subsystem(i).couplings) add_block(t, state_offset(i), input_offset(c.from), c.B);
-  return from_triplets(total_states(), total_inputs(), t);
+    for (const auto& c : subsystem(i).couplings) detail::add_block(t, state_offset(i), input_offset(c.from), c.B);
+  return detail::from_triplets(total_states(), total_inputs(), t);
 }
 template <typename Scalar>
 SparseMatrix<Scalar> CoupledModel<Scalar>::sparse_C() const {
-  Triplets<Scalar> t;
-  for (Index i = 0; i < subsystems(); ++i) add_block(t, output_offset(i), state_offset(i), subsystem(i).C);
-  return from_triplets(total_outputs(), total_states(), t);
+  detail::Triplets<Scalar> t;
+  for (Index i = 0; i < subsystems(); ++i) detail::add_block(t, output_offset(i), state_offset(i), subsystem(i).C);
+  return detail::from_triplets(total_outputs(), total_states(), t);
 }
 template <typename Scalar>
 Matrix<Scalar> CoupledModel<Scalar>::stacked_A() const { return Matrix<Scalar>(sparse_A()); }
@@ -219,165 +220,5 @@ CoupledModel<Scalar> make_single_model(const Matrix<Scalar>& A, const Matrix<Sca
   s.couplings.push_back(Coupling<Scalar>{0, B});
   return make_model<Scalar>({std::move(s)});
 }
-
-// ---------------------------------------------------------------------------- augmented
-namespace {
-template <typename Scalar>
-Matrix<Scalar> augment_input(const Matrix<Scalar>& Bm, const Matrix<Scalar>& C) {
-  Matrix<Scalar> B(Bm.rows() + C.rows(), Bm.cols());  // [B_m,ij ; C_m B_m,ij] (eq. 7)
-  B.topRows(Bm.rows()) = Bm;
-  B.bottomRows(C.rows()).noalias() = C * Bm;
-  return B;
-}
-}  // namespace
-
-template <typename Scalar>
-AugmentedSubsystem<Scalar> augment(const CoupledModel<Scalar>& model, Index i) {
-  const auto& s = model.subsystem(i);
-  const Index n = s.A.rows(), q = s.C.rows();
-  AugmentedSubsystem<Scalar> a;
-  a.A = Matrix<Scalar>::Zero(n + q, n + q);
-  a.A.topLeftCorner(n, n) = s.A;
-  a.A.bottomLeftCorner(q, n) = s.C * s.A;
-  a.A.bottomRightCorner(q, q).setIdentity();
-  for (const auto& c : s.couplings) {
-    if (c.from == i) a.B = augment_input(c.B, s.C);
-    else a.couplings.push_back(Coupling<Scalar>{c.from, augment_input(c.B, s.C)});
-  }
-  a.C = Matrix<Scalar>::Zero(q, n + q);
-  a.C.rightCols(q).setIdentity();
-  return a;
-}
-
-template <typename Scalar>
-AugmentedModel<Scalar> augment(const CoupledModel<Scalar>& model) {
-  AugmentedModel<Scalar> m;
-  const Index N = model.subsystems();
-  m.subsystems.reserve(static_cast<size_t>(N));
-  for (Index i = 0; i < N; ++i) {
-    m.subsystems.push_back(augment(model, i));
-    m.state_offsets.push_back(m.state_offsets.back() + m.subsystems.back().A.rows());
-    m.input_offsets.push_back(m.input_offsets.back() + model.inputs(i));
-  }
-  return m;
-}
-
-template <typename Scalar>
-SparseMatrix<Scalar> AugmentedModel<Scalar>::sparse_A() const {
-  Triplets<Scalar> t;
-  for (Index i = 0; i < subsystem_count(); ++i)
-    add_block(t, state_offset(i), state_offset(i), subsystems[static_cast<size_t>(i)].A);
-  return from_triplets(total_states(), total_states(), t);
-}
-template <typename Scalar>
-SparseMatrix<Scalar> AugmentedModel<Scalar>::sparse_B() const {
-  Triplets<Scalar> t;
-  for (Index i = 0; i < subsystem_count(); ++i) {
-    const auto& a = subsystems[static_cast<size_t>(i)];
-    add_block(t, state_offset(i), input_offsets[static_cast<size_t>(i)], a.B);
-    for (const auto& c : a.couplings)
-      add_block(t, state_offset(i), input_offsets[static_cast<size_t>(c.from)], c.B);
-  }
-  return from_triplets(total_states(), total_inputs(), t);
-}
-template <typename Scalar>
-SparseMatrix<Scalar> AugmentedModel<Scalar>::sparse_C() const {
-  Triplets<Scalar> t;
-  Index rows = 0;
-  for (Index i = 0; i < subsystem_count(); ++i) {
-    const auto& a = subsystems[static_cast<size_t>(i)];
-    add_block(t, rows, state_offset(i), a.C);
-    rows += a.C.rows();
-  }
-  return from_triplets(rows, total_states(), t);
-}
-
-template <typename Scalar>
-Vector<Scalar> augmented_state(const Subsystem<Scalar>& s, const Vector<Scalar>& x_now,
-                               const Vector<Scalar>& x_prev) {
-  detail::require_size(x_now, s.A.rows(), 1, "x_now");
-  detail::require_size(x_prev, s.A.rows(), 1, "x_prev");
-  Vector<Scalar> x(s.A.rows() + s.C.rows());
-  x.head(s.A.rows()) = x_now - x_prev;
-  x.tail(s.C.rows()) = s.C * x_now;
-  return x;
-}
-
-template <typename Scalar>
-DiscreteSystem<Scalar> discretize_zoh(const Matrix<Scalar>& Ac, const Matrix<Scalar>& Bc,
-                                      Scalar Ts) {
-  if (Ac.rows() < 1 || Ac.rows() != Ac.cols())
-    throw InvalidArgument("Ac", "must be square and non-empty, has size " +
-                                    detail::dims(Ac.rows(), Ac.cols()));
-  detail::require_finite(Ac, "Ac");
-  if (Bc.rows() != Ac.rows())
-    throw InvalidArgument("Bc", "must have " + std::to_string(Ac.rows()) + " rows, has " +
-                                    std::to_string(Bc.rows()));
-  detail::require_finite(Bc, "Bc");
-  if (!(std::isfinite(static_cast<double>(Ts)) && Ts > Scalar(0)))
-    throw InvalidArgument("Ts", "must be a finite positive sample time");
-  const Index n = Ac.rows(), m = Bc.cols();
-  // Van Loan: the exponential of the block matrix carries the exact ZOH input matrix.
-  Matrix<Scalar> M = Matrix<Scalar>::Zero(n + m, n + m);
-  M.topLeftCorner(n, n) = Ac * Ts;
-  M.topRightCorner(n, m) = Bc * Ts;
-  const Matrix<Scalar> E = M.exp();
-  return {E.topLeftCorner(n, n), E.topRightCorner(n, m)};
-}
-
-template <typename Scalar>
-CoupledModel<Scalar> discretize_zoh(const CoupledModel<Scalar>& continuous, Scalar Ts) {
-  // Subsystem i needs only A_i and its own input blocks: the exponential of the block
-  // matrix of [A_i, B_i,j1 .. B_i,jm] is exact for each block, and a zero block stays zero.
-  std::vector<Subsystem<Scalar>> subs;
-  const Index N = continuous.subsystems();
-  subs.reserve(static_cast<size_t>(N));
-  for (Index i = 0; i < N; ++i) {
-    const auto& s = continuous.subsystem(i);
-    Index cols = 0;
-    for (const auto& c : s.couplings) cols += c.B.cols();
-    Matrix<Scalar> Bc(s.A.rows(), cols);
-    Index at = 0;
-    for (const auto& c : s.couplings) {
-      Bc.middleCols(at, c.B.cols()) = c.B;
-      at += c.B.cols();
-    }
-    const auto d = discretize_zoh<Scalar>(s.A, Bc, Ts);
-    Subsystem<Scalar> out;
-    out.A = d.A;
-    out.C = s.C;
-    at = 0;
-    for (const auto& c : s.couplings) {
-      out.couplings.push_back(Coupling<Scalar>{c.from, d.B.middleCols(at, c.B.cols())});
-      at += c.B.cols();
-    }
-    subs.push_back(std::move(out));
-  }
-  return make_model(std::move(subs));
-}
-
-template class CoupledModel<double>;
-template class CoupledModel<float>;
-template CoupledModel<double> make_model(std::vector<Subsystem<double>>);
-template CoupledModel<float> make_model(std::vector<Subsystem<float>>);
-template CoupledModel<double> make_single_model(const Matrix<double>&, const Matrix<double>&,
-                                                const Matrix<double>&);
-template CoupledModel<float> make_single_model(const Matrix<float>&, const Matrix<float>&,
-                                               const Matrix<float>&);
-template struct AugmentedModel<double>;
-template struct AugmentedModel<float>;
-template AugmentedSubsystem<double> augment(const CoupledModel<double>&, Index);
-template AugmentedSubsystem<float> augment(const CoupledModel<float>&, Index);
-template AugmentedModel<double> augment(const CoupledModel<double>&);
-template AugmentedModel<float> augment(const CoupledModel<float>&);
-template Vector<double> augmented_state(const Subsystem<double>&, const Vector<double>&,
-                                        const Vector<double>&);
-template Vector<float> augmented_state(const Subsystem<float>&, const Vector<float>&,
-                                       const Vector<float>&);
-template DiscreteSystem<double> discretize_zoh(const Matrix<double>&, const Matrix<double>&,
-                                               double);
-template DiscreteSystem<float> discretize_zoh(const Matrix<float>&, const Matrix<float>&, float);
-template CoupledModel<double> discretize_zoh(const CoupledModel<double>&, double);
-template CoupledModel<float> discretize_zoh(const CoupledModel<float>&, float);
 
 }  // namespace dmpc

@@ -1,30 +1,18 @@
-// The constrained local step (conventions section 5).
+// The constrained local step (conventions section 5) (definitions of constrained_solver.hpp).
+#pragma once
+
 #include <dmpc/control/constrained_solver.hpp>
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
+#include <string>
 
 namespace dmpc {
 
-const char* to_string(ConstraintHandling h) {
-  return h == ConstraintHandling::Exact ? "exact" : "saturate";
-}
-
-const char* to_string(StepStatus s) {
-  switch (s) {
-    case StepStatus::Unconstrained: return "unconstrained";
-    case StepStatus::Solved: return "solved";
-    case StepStatus::SoftViolated: return "soft_violated";
-    case StepStatus::Saturated: return "saturated";
-    case StepStatus::IterationLimit: return "iteration_limit";
-    case StepStatus::Infeasible: return "infeasible";
-  }
-  return "unknown";
-}
-
 namespace detail {
 
-const char* to_string(ConstraintPath p) {
+DMPC_FUNC const char* to_string(ConstraintPath p) {
   switch (p) {
     case ConstraintPath::None: return "none";
     case ConstraintPath::Saturate: return "saturate";
@@ -37,7 +25,6 @@ const char* to_string(ConstraintPath p) {
   return "unknown";
 }
 
-namespace {
 constexpr double kInf = std::numeric_limits<double>::infinity();
 
 // Fills [lo, hi] (n entries) from optional bound vectors, checking sizes, NaN and order.
@@ -73,7 +60,6 @@ Vector<Scalar> repeat(const Vector<Scalar>& v, Index times) {
   for (Index l = 0; l < times; ++l) out.segment(l * v.size(), v.size()) = v;
   return out;
 }
-}  // namespace
 
 template <typename Scalar>
 void check_bounds(const Bounds<Scalar>& b, Index nu, Index ny, const std::string& field) {
@@ -476,11 +462,6 @@ StepReport<Scalar> ConstrainedSolver<Scalar>::solve(Eigen::Ref<Vector<Scalar>> t
   }
   return rep;
 }
-
-template void check_bounds(const Bounds<double>&, Index, Index, const std::string&);
-template void check_bounds(const Bounds<float>&, Index, Index, const std::string&);
-template class ConstrainedSolver<double>;
-template class ConstrainedSolver<float>;
 
 }  // namespace detail
 }  // namespace dmpc

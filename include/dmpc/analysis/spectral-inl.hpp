@@ -1,10 +1,11 @@
-// Spectral radius: dense QR (the oracle) or implicitly restarted Arnoldi (Spectra).
-// Spectra is header-only and included here only, so the public headers do not need it.
+// Spectral radius: dense QR (the oracle) or implicitly restarted Arnoldi (Spectra)
+// (definitions of spectral.hpp). Spectra is header-only; in compiled mode only the library
+// includes this file, so code that links dmpc::dmpc needs no Spectra; in header-only mode
+// (dmpc::header_only) the consumer needs Spectra's headers too.
 // GCC >= 12 flags Spectra's UpperHessenbergEigen (Eigen temporaries) with a false positive
-// -Wuse-after-free once inlined; the pragma must precede the first Eigen include.
-#if defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 12
-#pragma GCC diagnostic ignored "-Wuse-after-free"
-#endif
+// -Wuse-after-free once inlined: the library's source ignores it before its first Eigen
+// include (src/instantiations_analysis.cpp).
+#pragma once
 
 #include <dmpc/analysis/spectral.hpp>
 
@@ -17,11 +18,12 @@
 #include <limits>
 #include <numeric>
 #include <sstream>
+#include <string>
 #include <vector>
 
 namespace dmpc {
 
-namespace {
+namespace detail {
 
 /// GenEigsSolver whose Ritz values stay readable when it reports NotConverging
 /// (GenEigsBase::eigenvalues() returns the converged ones only; m_ritz_val is protected).
@@ -56,7 +58,7 @@ ComplexVector<Scalar> sort_by_modulus(const ComplexVector<Scalar>& ev) {
   return out;
 }
 
-std::string bytes_text(double b) {
+DMPC_FUNC std::string bytes_text(double b) {
   std::ostringstream s;
   s.setf(std::ios::fixed);
   s.precision(0);
@@ -64,13 +66,13 @@ std::string bytes_text(double b) {
   return s.str();
 }
 
-Index krylov_dimension(Index n, const SpectralOptions& o) {
+DMPC_FUNC Index krylov_dimension(Index n, const SpectralOptions& o) {
   const Index ncv = o.krylov_dimension > 0 ? o.krylov_dimension
                                            : std::max<Index>(2 * o.eigenvalues + 1, 60);
   return std::min(ncv, n);
 }
 
-void validate(const SpectralOptions& o) {
+DMPC_FUNC void validate_spectral_options(const SpectralOptions& o) {
   if (o.method != EigenMethod::Auto && o.method != EigenMethod::Dense && o.method != EigenMethod::Sparse)
     throw InvalidArgument("options.method", "is not an EigenMethod");
   if (o.dense_max_dimension < 0) throw InvalidArgument("options.dense_max_dimension", "must be >= 0");
@@ -176,9 +178,9 @@ SpectralResult<Scalar> sparse_path(const SparseMatrix<Scalar>& M, const Spectral
   return r;
 }
 
-}  // namespace
+}  // namespace detail
 
-const char* to_string(EigenMethod method) {
+DMPC_FUNC const char* to_string(EigenMethod method) {
   switch (method) {
     case EigenMethod::Auto: return "auto";
     case EigenMethod::Dense: return "dense";
@@ -187,14 +189,14 @@ const char* to_string(EigenMethod method) {
   return "?";
 }
 
-double dense_memory_bytes(Index n, std::size_t scalar_bytes) {
+DMPC_FUNC double dense_memory_bytes(Index n, std::size_t scalar_bytes) {
   // The dense matrix, EigenSolver's eigenvector and T matrices, RealSchur's T and U and the
   // Hessenberg matrix: 6 n^2 scalars (EigenSolver(M, false) still allocates them).
   return 6.0 * static_cast<double>(n) * static_cast<double>(n) * static_cast<double>(scalar_bytes);
 }
 
-MethodChoice choose_method(Index n, std::size_t scalar_bytes, const SpectralOptions& options) {
-  validate(options);
+DMPC_FUNC MethodChoice choose_method(Index n, std::size_t scalar_bytes, const SpectralOptions& options) {
+  detail::validate_spectral_options(options);
   if (n < 0) throw InvalidArgument("matrix", "negative dimension");
   const double bytes = dense_memory_bytes(n, scalar_bytes);
   const bool fits = bytes <= options.dense_memory_limit_bytes;
@@ -204,8 +206,8 @@ MethodChoice choose_method(Index n, std::size_t scalar_bytes, const SpectralOpti
     case EigenMethod::Dense:
       if (!fits)
         throw InvalidArgument("method", "Dense for n = " + std::to_string(n) + " needs about " +
-                                            bytes_text(bytes) + ", over dense_memory_limit_bytes = " +
-                                            bytes_text(options.dense_memory_limit_bytes) +
+                                            detail::bytes_text(bytes) + ", over dense_memory_limit_bytes = " +
+                                            detail::bytes_text(options.dense_memory_limit_bytes) +
                                             "; use EigenMethod::Sparse or Auto");
       c.method = EigenMethod::Dense;
       break;
@@ -230,7 +232,7 @@ ComplexVector<Scalar> sorted_eigenvalues(const Matrix<Scalar>& M) {
   if (M.rows() == 0) return ComplexVector<Scalar>();
   Eigen::EigenSolver<Matrix<Scalar>> es(M, false);
   if (es.info() != Eigen::Success) throw NumericalError("eigenvalue computation did not converge");
-  return sort_by_modulus<Scalar>(es.eigenvalues());
+  return detail::sort_by_modulus<Scalar>(es.eigenvalues());
 }
 
 template <typename Scalar>
@@ -252,7 +254,7 @@ SpectralResult<Scalar> dense_spectral_radius(const Matrix<Scalar>& M) {
     return r;
   }
   r.converged = true;
-  r.eigenvalues = sort_by_modulus<Scalar>(es.eigenvalues());
+  r.eigenvalues = detail::sort_by_modulus<Scalar>(es.eigenvalues());
   r.converged_eigenvalues = r.eigenvalues.size();
   r.spectral_radius = std::abs(r.eigenvalues(0));
   return r;
@@ -287,20 +289,12 @@ SpectralResult<Scalar> spectral_radius(const SparseMatrix<Scalar>& M, const Spec
   } else if (choice.method == EigenMethod::Dense) {
     r = dense_spectral_radius<Scalar>(Matrix<Scalar>(M));
   } else {
-    r = sparse_path<Scalar>(M, options);
+    r = detail::sparse_path<Scalar>(M, options);
   }
   r.dimension = n;
   r.nonzeros = M.nonZeros();
   if (!choice.note.empty()) r.note = r.note.empty() ? choice.note : choice.note + "; " + r.note;
   return r;
 }
-
-#define DMPC_INSTANTIATE(S)                                                                      \
-  template ComplexVector<S> sorted_eigenvalues(const Matrix<S>&);                                \
-  template SpectralResult<S> spectral_radius(const SparseMatrix<S>&, const SpectralOptions&);    \
-  template SpectralResult<S> dense_spectral_radius(const Matrix<S>&);
-DMPC_INSTANTIATE(double)
-DMPC_INSTANTIATE(float)
-#undef DMPC_INSTANTIATE
 
 }  // namespace dmpc

@@ -1,14 +1,19 @@
-// Dense QP solvers: projected fast gradient (box) and Goldfarb-Idnani (general), see qp.hpp.
+// Dense QP solvers: projected fast gradient (box) and Goldfarb-Idnani (general), see qp.hpp
+// (definitions of qp.hpp).
+#pragma once
+
 #include <dmpc/solvers/qp.hpp>
 
 #include <Eigen/Eigenvalues>
 
 #include <algorithm>
+#include <sstream>
 #include <stdexcept>
+#include <string>
 
 namespace dmpc {
 
-namespace {
+namespace detail {
 
 template <typename Scalar>
 using ConstRef = Eigen::Ref<const Vector<Scalar>>;
@@ -114,16 +119,16 @@ void rotate_columns(Matrix<Scalar>& J, Index i, Index k, Scalar c, Scalar s) {
   }
 }
 
-}  // namespace
+}  // namespace detail
 
 // ---------------------------------------------------------------------------------------------
 // BoxQpSolver: Richter, Jones, Morari (2012), fast gradient method, constant step scheme.
 
 template <typename Scalar>
 void BoxQpSolver<Scalar>::setup(const Matrix<Scalar>& H, const Settings& settings) {
-  validate_settings(settings.max_iterations, settings.tolerance);
+  detail::validate_settings(settings.max_iterations, settings.tolerance);
   Scalar mu = 0, L = 0;
-  Matrix<Scalar> Hs = validate_hessian(H, mu, L);
+  Matrix<Scalar> Hs = detail::validate_hessian(H, mu, L);
   settings_ = settings;
   n_ = H.rows();
   H_ = std::move(Hs);
@@ -137,9 +142,9 @@ void BoxQpSolver<Scalar>::setup(const Matrix<Scalar>& H, const Settings& setting
 
 template <typename Scalar>
 typename BoxQpSolver<Scalar>::Eval BoxQpSolver<Scalar>::evaluate(const Vector<Scalar>& point,
-                                                                 const ConstRef<Scalar>& f,
-                                                                 const ConstRef<Scalar>& lower,
-                                                                 const ConstRef<Scalar>& upper) {
+                                                                 const detail::ConstRef<Scalar>& f,
+                                                                 const detail::ConstRef<Scalar>& lower,
+                                                                 const detail::ConstRef<Scalar>& upper) {
   Hv_.noalias() = H_ * point;
   gv_ = Hv_ + f;
   wv_ = point - (Scalar(1) / L_) * gv_;  // same rounding as the step in solve()
@@ -153,13 +158,13 @@ typename BoxQpSolver<Scalar>::Eval BoxQpSolver<Scalar>::evaluate(const Vector<Sc
 }
 
 template <typename Scalar>
-QpResult<Scalar> BoxQpSolver<Scalar>::solve(const ConstRef<Scalar>& f,
-                                            const ConstRef<Scalar>& lower,
-                                            const ConstRef<Scalar>& upper,
+QpResult<Scalar> BoxQpSolver<Scalar>::solve(const detail::ConstRef<Scalar>& f,
+                                            const detail::ConstRef<Scalar>& lower,
+                                            const detail::ConstRef<Scalar>& upper,
                                             Eigen::Ref<Vector<Scalar>> z) {
   if (!is_setup()) throw std::logic_error("dmpc: BoxQpSolver::solve called before setup()");
-  validate_vector<Scalar>(f, n_, "f");
-  validate_bounds<Scalar>(lower, upper, n_);
+  detail::validate_vector<Scalar>(f, n_, "f");
+  detail::validate_bounds<Scalar>(lower, upper, n_);
   detail::require_size(z, n_, 1, "z");
   detail::require_finite(z, "z");
 
@@ -214,8 +219,8 @@ QpResult<Scalar> BoxQpSolver<Scalar>::solve(const ConstRef<Scalar>& f,
   res.iterations = k;
   res.primal_residual = std::max(
       {Scalar(0), (lower - z_).maxCoeff(), (z_ - upper).maxCoeff()});
-  res.dual_residual = finite_or_inf(e.gradient_map);
-  res.objective = finite_or_inf(e.objective);
+  res.dual_residual = detail::finite_or_inf(e.gradient_map);
+  res.objective = detail::finite_or_inf(e.objective);
   const bool met = std::isfinite(e.gradient_map) && std::isfinite(e.objective) &&
                    e.gradient_map <= tol * e.scale;
   // The criterion is a property of the returned z: report Solved exactly when it holds there.
@@ -231,9 +236,9 @@ QpResult<Scalar> BoxQpSolver<Scalar>::solve(const ConstRef<Scalar>& f,
 template <typename Scalar>
 void DenseQpSolver<Scalar>::setup(const Matrix<Scalar>& H, const Matrix<Scalar>& G,
                                   const Settings& settings) {
-  validate_settings(settings.max_iterations, settings.tolerance);
+  detail::validate_settings(settings.max_iterations, settings.tolerance);
   Scalar mu = 0, L = 0;
-  Matrix<Scalar> Hs = validate_hessian(H, mu, L);
+  Matrix<Scalar> Hs = detail::validate_hessian(H, mu, L);
   const Index n = H.rows();
   if (G.cols() != n)
     throw InvalidArgument("G", "has size " + detail::dims(G.rows(), G.cols()) + ", expected " +
@@ -276,9 +281,9 @@ void DenseQpSolver<Scalar>::add_constraint(Index row, Scalar sign, bool equality
                                            Scalar multiplier) {
   for (Index i = n_ - 1; i > q_; --i) {
     Scalar c, s;
-    d_[i - 1] = givens(d_[i - 1], d_[i], c, s);
+    d_[i - 1] = detail::givens(d_[i - 1], d_[i], c, s);
     d_[i] = 0;
-    rotate_columns(J_, i - 1, i, c, s);
+    detail::rotate_columns(J_, i - 1, i, c, s);
   }
   R_.col(q_).head(q_ + 1) = d_.head(q_ + 1);
   u_[q_] = multiplier;
@@ -305,27 +310,27 @@ void DenseQpSolver<Scalar>::drop_constraint(Index l) {
   }
   for (Index j = l; j + 1 < q_; ++j) {
     Scalar c, s;
-    R_(j, j) = givens(R_(j, j), R_(j + 1, j), c, s);
+    R_(j, j) = detail::givens(R_(j, j), R_(j + 1, j), c, s);
     R_(j + 1, j) = 0;
     for (Index k = j + 1; k + 1 < q_; ++k) {
       const Scalar a = R_(j, k), b = R_(j + 1, k);
       R_(j, k) = c * a + s * b;
       R_(j + 1, k) = -s * a + c * b;
     }
-    rotate_columns(J_, j, j + 1, c, s);
+    detail::rotate_columns(J_, j, j + 1, c, s);
   }
   --q_;
   R_.col(q_).setZero();
 }
 
 template <typename Scalar>
-QpResult<Scalar> DenseQpSolver<Scalar>::solve(const ConstRef<Scalar>& f,
-                                              const ConstRef<Scalar>& lower,
-                                              const ConstRef<Scalar>& upper,
+QpResult<Scalar> DenseQpSolver<Scalar>::solve(const detail::ConstRef<Scalar>& f,
+                                              const detail::ConstRef<Scalar>& lower,
+                                              const detail::ConstRef<Scalar>& upper,
                                               Eigen::Ref<Vector<Scalar>> z) {
   if (!is_setup()) throw std::logic_error("dmpc: DenseQpSolver::solve called before setup()");
-  validate_vector<Scalar>(f, n_, "f");
-  validate_bounds<Scalar>(lower, upper, m_);
+  detail::validate_vector<Scalar>(f, n_, "f");
+  detail::validate_bounds<Scalar>(lower, upper, m_);
   detail::require_size(z, n_, 1, "z");
 
   const Scalar tol = settings_.tolerance;
@@ -398,7 +403,7 @@ QpResult<Scalar> DenseQpSolver<Scalar>::solve(const ConstRef<Scalar>& f,
       }
       // (b) partial step t1 (largest step keeping active inequality multipliers >= 0) and
       // full step t2 (makes p active).
-      Scalar t1 = inf<Scalar>();
+      Scalar t1 = detail::inf<Scalar>();
       Index l = -1;
       for (Index j = 0; j < q_; ++j) {
         if (active_eq_[static_cast<size_t>(j)] || !(r_[j] > 0)) continue;
@@ -408,7 +413,7 @@ QpResult<Scalar> DenseQpSolver<Scalar>::solve(const ConstRef<Scalar>& f,
           l = j;
         }
       }
-      Scalar t2 = inf<Scalar>();
+      Scalar t2 = detail::inf<Scalar>();
       if (!dependent) {
         step_.noalias() = J_.rightCols(nfree) * d_.tail(nfree);
         t2 = -s / d2_sq;  // step_' n+ = ||d2||^2
@@ -459,23 +464,18 @@ QpResult<Scalar> DenseQpSolver<Scalar>::solve(const ConstRef<Scalar>& f,
   QpResult<Scalar> res;
   res.status = status;
   res.iterations = iterations;
-  res.objective = finite_or_inf(x_.dot(Scalar(0.5) * work_ + f));
+  res.objective = detail::finite_or_inf(x_.dot(Scalar(0.5) * work_ + f));
   work_ += f;
   work_.noalias() += Gt_ * lambda_;
-  res.dual_residual = finite_or_inf(work_.template lpNorm<Eigen::Infinity>());
+  res.dual_residual = detail::finite_or_inf(work_.template lpNorm<Eigen::Infinity>());
   Gx_.noalias() = Gt_.transpose() * x_;
   Scalar viol = 0;
   for (Index i = 0; i < m; ++i) viol = std::max({viol, lower[i] - Gx_[i], Gx_[i] - upper[i]});
-  res.primal_residual = finite_or_inf(viol);
+  res.primal_residual = detail::finite_or_inf(viol);
   if (status == QpStatus::Solved &&
       !(std::isfinite(res.objective) && std::isfinite(res.dual_residual) && lambda_.allFinite()))
     res.status = QpStatus::NumericalFailure;
   return res;
 }
-
-template class BoxQpSolver<double>;
-template class BoxQpSolver<float>;
-template class DenseQpSolver<double>;
-template class DenseQpSolver<float>;
 
 }  // namespace dmpc

@@ -1,0 +1,509 @@
+// Control layer: one local controller, the unconstrained law of eq. (23) computed offline and
+// its allocation-free online step (definitions of local_controller.hpp).
+#pragma once
+
+#include <dmpc/control/local_controller.hpp>
+#include <dmpc/prediction/prediction.hpp>
+#include <dmpc/solvers/riccati.hpp>
+
+#include <Eigen/Cholesky>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <string>
+
+#include "tuning-inl.hpp"  // detail::validate_shape, validate_weights, validate_beta
+
+namespace dmpc {
+
+namespace detail {
+
+/// Response of the tracked quantities z = [y(k+1); ...; y(k+Np); (x(k+Np) with a terminal
+/// cost)] to a move plan [du(k); ...; du(k+Nu-1)] entering through Bx (eqs. 14i-14k, 18):
+/// block (r, c) = C A^(r-c) Bx for r >= c, from the Markov parameters A^l Bx computed by
+/// recursion, so the dense Np*n x Np*n Toeplitz T_i is never formed.
+template <typename Scalar>
+Matrix<Scalar> plan_response(const Matrix<Scalar>& A, const Matrix<Scalar>& C, const Matrix<Scalar>& Bx,
+                             Index Np, Index Nu, bool terminal) {
+  const Index ny = C.rows(), nx = A.rows(), m = Bx.cols();
+  Matrix<Scalar> Z = Matrix<Scalar>::Zero(Np * ny + (terminal ? nx : 0), Nu * m);
+  Matrix<Scalar> P = Bx, CP(ny, m), next(nx, m);
+  for (Index l = 0; l < Np; ++l) {  // P = A^l Bx
+    CP.noalias() = C * P;
+    for (Index c = 0; c < Nu && l + c < Np; ++c) Z.block((l + c) * ny, c * m, ny, m) = CP;
+    if (terminal && Np - 1 - l < Nu) Z.block(Np * ny, (Np - 1 - l) * m, nx, m) = P;
+    if (l + 1 < Np) {
+      next.noalias() = A * P;
+      P.swap(next);
+    }
+  }
+  return Z;
+}
+
+/// The free response of z to the state: [C A; C A^2; ...; C A^Np; (A^Np)] (eq. 14g).
+template <typename Scalar>
+Matrix<Scalar> state_response(const Matrix<Scalar>& A, const Matrix<Scalar>& C, Index Np, bool terminal) {
+  const Index ny = C.rows(), nx = A.rows();
+  Matrix<Scalar> Z(Np * ny + (terminal ? nx : 0), nx);
+  Matrix<Scalar> P = A, next(nx, nx);
+  for (Index l = 0; l < Np; ++l) {  // P = A^(l+1)
+    Z.middleRows(l * ny, ny).noalias() = C * P;
+    if (l + 1 < Np) {
+      next.noalias() = A * P;
+      P.swap(next);
+    }
+  }
+  if (terminal) Z.bottomRows(nx) = P;
+  return Z;
+}
+
+/// Wz Z for the block-diagonal weight Wz = blkdiag(Q, ..., Q, P) of the tracked quantities.
+template <typename Scalar>
+Matrix<Scalar> weigh(const Matrix<Scalar>& Z, const Matrix<Scalar>& Q, const Matrix<Scalar>& P, Index Np) {
+  const Index ny = Q.rows();
+  Matrix<Scalar> W(Z.rows(), Z.cols());
+  for (Index l = 0; l < Np; ++l) W.middleRows(l * ny, ny).noalias() = Q * Z.middleRows(l * ny, ny);
+  if (P.size()) W.bottomRows(P.rows()).noalias() = P * Z.bottomRows(P.rows());
+  return W;
+}
+
+/// The parts of the tuning that belong to controller `id` (and its neighbours' beta); its
+/// bounds are checked when the constrained step is set up.
+template <typename Scalar>
+void validate_local(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& model, Index id, Scheme scheme) {
+  validate_shape(tuning, model.subsystems(), scheme);
+  validate_weights(tuning, model, id);
+  if (scheme == Scheme::PlanningSet) {
+    validate_beta(tuning, id);
+    for (Index j : model.graph().in(id)) validate_beta(tuning, j);
+  }
+}
+
+}  // namespace detail
+
+template <typename Scalar>
+LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>& model, Index id,
+                                                      const Tuning<Scalar>& tuning, Scheme scheme) {
+  if (id < 0 || id >= model.subsystems())
+    throw InvalidArgument("id", "is not a subsystem of the model");
+  if (scheme == Scheme::Centralized && model.subsystems() != 1)
+    throw InvalidArgument("scheme", "a centralized law needs the merged one-subsystem model");
+  detail::validate_local(tuning, model, id, scheme);
+  const Index Np = tuning.horizon.prediction, Nu = tuning.horizon.control;
+  const bool planning = scheme == Scheme::PlanningSet;
+  const auto ui = static_cast<size_t>(id);
+
+  LocalController c;
+  c.id_ = id;
+  c.scheme_ = scheme;
+  c.horizon_ = tuning.horizon;
+  const Matrix<Scalar>& Cm = model.subsystem(id).C;
+  c.nx_ = Cm.cols();
+  c.ny_ = Cm.rows();
+  c.aug_ = augment(model, id);
+  c.nu_ = model.inputs(id);
+  c.neighbours_ = model.graph().in(id);
+  c.listeners_ = model.graph().out(id);
+  const auto& w = tuning.weights[ui];
+
+  // Plan over Nu as a function of the decision: theta itself (DMPC), or E_i d_i (eq. 14e).
+  auto plan_map_of = [&](Index j) -> Matrix<Scalar> {
+    const Index nuj = model.inputs(j);
+    if (planning) return planning_set_E<Scalar>(nuj, Nu, tuning.beta[static_cast<size_t>(j)]);
+    return Matrix<Scalar>::Identity(Nu * nuj, Nu * nuj);
+  };
+  c.plan_map_ = plan_map_of(id);
+  c.message_size_ = c.listeners_.empty() ? 0 : c.plan_map_.cols();
+
+  // The tracked quantities z: the outputs over Np (11a) and, with a terminal cost, the last
+  // predicted state against [0 ; r(k+Np)]; weighted by Wz = blkdiag(Qbar, P).
+  const Index ny = c.outputs(), nxm = c.states();
+  const bool terminal = tuning.terminal_cost == TerminalCost::Riccati;
+  if (terminal)
+    c.terminal_ = solve_dare<Scalar>(c.aug_.A, c.aug_.B, c.aug_.C.transpose() * w.Q * c.aug_.C, w.R);
+  const Matrix<Scalar> Zown = detail::plan_response<Scalar>(c.aug_.A, c.aug_.C, c.aug_.B, Np, Nu, terminal);
+  const Matrix<Scalar> Zplan = Zown * c.plan_map_;  // Phi (eqs. 18, 21), plus the terminal rows
+  c.phi_ = Zplan.topRows(Np * ny);
+
+  // Hessian of (11a): Phi^T Qbar Phi + move penalty (eq. 21; conventions section 3).
+  Matrix<Scalar> penalty;
+  if (planning && tuning.move_penalty == MovePenalty::PaperPrinted) {
+    penalty = w.R;
+  } else {
+    penalty = Matrix<Scalar>::Zero(c.plan_map_.cols(), c.plan_map_.cols());
+    for (Index l = 0; l < Nu; ++l) {  // G^T diag_Nu(R) G, block row by block row
+      const auto Gl = c.plan_map_.middleRows(l * c.nu_, c.nu_);
+      penalty.noalias() += Gl.transpose() * w.R * Gl;
+    }
+  }
+  const Matrix<Scalar> WZ = detail::weigh<Scalar>(Zplan, w.Q, c.terminal_, Np);
+  c.hessian_.noalias() = Zplan.transpose() * WZ;
+  c.hessian_ += penalty;
+  Eigen::LLT<Matrix<Scalar>> llt(c.hessian_);
+  if (llt.info() != Eigen::Success)
+    throw NumericalError("the Hessian of subsystem " + std::to_string(id) +
+                         " is not positive definite");
+  // Kbar_i = H^-1 Phi^T Qbar (eq. 23), over all tracked quantities.
+  const Matrix<Scalar> K = llt.solve(WZ.transpose());
+  c.k_ref_ = K.leftCols(Np * ny);
+  if (terminal) c.k_ref_.middleCols((Np - 1) * ny, ny) += K.middleCols(Np * ny + nxm, ny);
+  const Matrix<Scalar> Sz = detail::state_response<Scalar>(c.aug_.A, c.aug_.C, Np, terminal);
+  c.k_state_.noalias() = K * Sz;
+  c.zero_gain_ = Matrix<Scalar>::Zero(c.k_ref_.rows(), 0);
+
+  // Bounds (conventions section 5), set up once.
+  detail::ConstraintData<Scalar> cd;
+  cd.planning_set = planning;
+  cd.nu = c.nu_;
+  cd.ny = ny;
+  cd.Np = Np;
+  cd.Nu = Nu;
+  cd.beta = planning ? tuning.beta[ui] : Scalar(1);
+  cd.plan_map = c.plan_map_;
+  cd.output_map = c.phi_;
+  cd.hessian = c.hessian_;
+  if (!tuning.bounds.empty()) cd.bounds = tuning.bounds[ui];
+  cd.handling = tuning.constraint_handling;
+  cd.max_iterations = tuning.max_solver_iterations;
+  cd.tolerance = tuning.solver_tolerance;
+  c.constraints_->setup(cd, detail::indexed("bounds", id));
+  c.constrained_ = c.constraints_->active();
+  const bool free_output = c.constraints_->needs_free_output();
+  if (free_output) c.free_state_ = Sz.topRows(Np * ny);
+
+  // Interaction prediction (eqs. 15-17, conventions section 3): a message of peer j that is
+  // `age` samples old gives du_j(k+l) = [shift by (age - 1 + s)] * plan_map_j * m_j, with s = 1
+  // for the shifted reading and s = 0 for the paper-literal CP-DMPC variant.
+  const Index s = (planning && tuning.interaction == InteractionPrediction::PaperLiteral) ? 0 : 1;
+  c.links_.resize(c.neighbours_.size());
+  for (size_t k = 0; k < c.neighbours_.size(); ++k) {
+    const Index j = c.neighbours_[k];
+    auto& link = c.links_[k];
+    link.peer = j;
+    const Matrix<Scalar> Gj = plan_map_of(j);
+    link.message_size = Gj.cols();
+    const Matrix<Scalar>& Bij = c.aug_.couplings[k].B;  // same order as neighbours_
+    const Matrix<Scalar> Zj = detail::plan_response<Scalar>(c.aug_.A, c.aug_.C, Bij, Np, Nu, terminal);
+    const Matrix<Scalar> KZ = K * Zj;
+    for (Index age = 1; age <= Nu; ++age) {
+      const Matrix<Scalar> P = plan_shift<Scalar>(model.inputs(j), Nu, age - 1 + s) * Gj;
+      link.gain_by_age.push_back(KZ * P);
+      if (free_output) link.free_by_age.push_back(Zj.topRows(Np * ny) * P);
+    }
+    link.held.sender = j;
+    link.held.payload.setZero(link.message_size);
+  }
+
+  // Fuse the law into one matrix over [Y^d; x_aug; fresh messages] (one product online), and
+  // lay out everything the online step touches in one block.
+  const Index nref = c.k_ref_.cols(), nx_aug = c.k_state_.cols();
+  Index cols = nref + nx_aug;
+  for (auto& link : c.links_) {
+    link.offset = cols;
+    cols += link.message_size;
+  }
+  c.state_offset_ = nref;
+  c.cols_ = cols;
+  c.theta_rows_ = c.k_ref_.rows();
+  // Each part starts aligned as Eigen's own heap blocks do, packed, so that a step touches
+  // few cache lines.
+  auto& L = c.layout_;
+  auto after = [](Index start, Index n) { return detail::online_round_up<Scalar>(start + n); };
+  L.input = 0;
+  L.fused = after(L.input, cols);
+  L.theta = after(L.fused, c.theta_rows_ * cols);
+  L.x_prev = after(L.theta, c.theta_rows_);
+  L.C = after(L.x_prev, c.nx_);
+  L.u = after(L.C, c.ny_ * c.nx_);
+  L.last = after(L.u, c.nu_);
+  L.size = after(L.last, std::max(c.nu_, c.message_size_));
+  c.online_ = detail::OnlineStorage<Scalar>(L.size);
+  Eigen::Map<RowMajorMatrix> fused(c.online_.data() + L.fused, c.theta_rows_, cols);
+  fused.leftCols(nref) = c.k_ref_;
+  fused.middleCols(nref, nx_aug) = -c.k_state_;
+  if (free_output) {
+    c.free_fused_.setZero(Np * ny, cols - nref);
+    c.free_fused_.leftCols(nx_aug) = c.free_state_;
+  }
+  for (auto& link : c.links_) {
+    fused.middleCols(link.offset, link.message_size) = -link.gain_by_age[0];
+    if (free_output)
+      c.free_fused_.middleCols(link.offset - nref, link.message_size) = link.free_by_age[0];
+  }
+  Eigen::Map<Matrix<Scalar>>(c.online_.data() + L.C, c.ny_, c.nx_) = Cm;
+
+  // Preallocate the online workspace.
+  c.y_free_.setZero(free_output ? Np * ny : 0);
+  c.out_.du.setZero(c.nu_);
+  c.out_.u.setZero(c.nu_);
+  c.out_.message.sender = id;
+  c.out_.message.payload.setZero(c.message_size_);
+  return c;
+}
+
+template <typename Scalar>
+Index LocalController<Scalar>::slot_of(Index j) const {
+  auto it = std::lower_bound(neighbours_.begin(), neighbours_.end(), j);
+  return (it != neighbours_.end() && *it == j) ? static_cast<Index>(it - neighbours_.begin()) : -1;
+}
+
+template <typename Scalar>
+Inbox<Scalar> LocalController<Scalar>::make_inbox() const {
+  Inbox<Scalar> inbox(links_.size());
+  for (size_t k = 0; k < links_.size(); ++k) {
+    inbox[k].sender = links_[k].peer;
+    inbox[k].payload.setZero(links_[k].message_size);
+  }
+  return inbox;
+}
+
+template <typename Scalar>
+const Matrix<Scalar>& LocalController<Scalar>::peer_gain(Index j, Index age) const {
+  const Index k = slot_of(j);
+  if (k < 0 || age < 1 || age > horizon_.control) return zero_gain_;
+  return links_[static_cast<size_t>(k)].gain_by_age[static_cast<size_t>(age - 1)];
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::reset(const Vector<Scalar>& x_prev, const Vector<Scalar>& u_prev) {
+  detail::require_size(x_prev, states(), 1, "x_prev");
+  detail::require_size(u_prev, inputs(), 1, "u_prev");
+  detail::require_finite(x_prev, "x_prev");
+  detail::require_finite(u_prev, "u_prev");
+  last_step();  // bring out_ up to date before the state changes
+  this->x_prev() = x_prev;
+  applied() = u_prev;
+  out_.u = u_prev;
+  have_prev_ = true;
+  // The sample counter keeps running, so messages from before the reset are never used.
+  reset_sample_ = sample_;
+  for (auto& link : links_) {
+    link.held.sample = -1;
+    link.held.payload.setZero();
+    input().segment(link.offset, link.message_size).setZero();
+  }
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::absorb(const Inbox<Scalar>& inbox) {
+  if (inbox.size() != links_.size())
+    throw InvalidArgument("inbox", "must have one slot per neighbour (" +
+                                       std::to_string(links_.size()) + "), has " + std::to_string(inbox.size()));
+  // Check every slot first, so that a bad message leaves the controller as it was.
+  for (size_t k = 0; k < inbox.size(); ++k) {
+    const auto& link = links_[k];
+    const auto& m = inbox[k];
+    // Only messages of earlier samples, newer than the one held, are used (noniterative).
+    if (m.sample < reset_sample_ || m.sample >= sample_ || m.sample <= link.held.sample) continue;
+    const std::string f = detail::indexed("inbox", static_cast<Index>(k));
+    if (m.sender != link.peer)
+      throw InvalidArgument(f + ".sender", "is " + std::to_string(m.sender) + ", expected " +
+                                               std::to_string(link.peer));
+    if (m.payload.size() != link.message_size)
+      throw InvalidArgument(f + ".payload", "has " + std::to_string(m.payload.size()) +
+                                                " numbers, expected " + std::to_string(link.message_size));
+    if (!m.payload.allFinite()) throw InvalidArgument(f + ".payload", "is not finite");
+  }
+  for (size_t k = 0; k < inbox.size(); ++k) {
+    auto& link = links_[k];
+    const auto& m = inbox[k];
+    if (m.sample < reset_sample_ || m.sample >= sample_ || m.sample <= link.held.sample) continue;
+    link.held.sample = m.sample;
+    link.held.payload = m.payload;
+  }
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::load_held_messages() {
+  for (auto& link : links_) {
+    const bool fresh = link.held.sample >= 0 && sample_ - link.held.sample == 1;
+    if (fresh) input().segment(link.offset, link.message_size) = link.held.payload;
+    else input().segment(link.offset, link.message_size).setZero();
+  }
+}
+
+template <typename Scalar>
+bool LocalController<Scalar>::compute(const Eigen::Ref<const Vector<Scalar>>& x,
+                                      const Eigen::Ref<const Matrix<Scalar>>& reference) {
+  detail::require_length(x.size(), states(), "x");
+  detail::require_size(reference, outputs(), horizon_.prediction, "reference");
+  return compute(x.data(), reference.data(), reference.outerStride());
+}
+
+template <typename Scalar>
+bool LocalController<Scalar>::compute(const Scalar* x, const Scalar* reference, Index reference_stride) {
+  return compute_in_place(x, reference, reference_stride);
+}
+
+template <typename Scalar>
+DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_in_place(const Scalar* x, const Scalar* reference,
+                                                                  Index reference_stride) {
+  // Plain loops over contiguous storage: at these sizes (a few states, one output, a few
+  // dozen gains) Eigen's dynamic-size kernels cost more in dispatch than in arithmetic.
+  const Index n = nx_, ny = ny_, Np = horizon_.prediction;
+  Scalar* __restrict in = online_.data() + layout_.input;
+  // A column-major (ny x Np) reference is Y^d (eq. 23).
+  if (ny == 1) {
+    for (Index c = 0; c < Np; ++c) in[c] = reference[c * reference_stride];
+  } else {
+    for (Index c = 0; c < Np; ++c)
+      for (Index r = 0; r < ny; ++r) in[c * ny + r] = reference[c * reference_stride + r];
+  }
+  // x_aug = [x - x_prev ; C x] (eqs. 3, 5, 1b), straight into the law's input vector.
+  Scalar* const block = online_.data();
+  Scalar* __restrict xa = in + state_offset_;
+  const Scalar* __restrict xp = block + layout_.x_prev;
+  if (have_prev_)
+    for (Index r = 0; r < n; ++r) xa[r] = x[r] - xp[r];
+  else
+    for (Index r = 0; r < n; ++r) xa[r] = Scalar(0);
+  const Scalar* __restrict Cm = block + layout_.C;
+  for (Index r = 0; r < ny; ++r) {
+    Scalar y = Scalar(0);
+    for (Index c = 0; c < n; ++c) y += Cm[c * ny + r] * x[c];
+    xa[n + r] = y;
+  }
+  return compute_from_input(false);
+}
+
+template <typename Scalar>
+DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_from_input(bool exchange_path) {
+  // eq. (23): theta = Kbar (Y^d - Cbar S x - Cbar T W), in one product. A controller that
+  // broadcasts nothing (CMPC) needs only the applied move, unless bounds make the plan matter.
+  const bool constrained = constrained_;
+  rows_ = (message_size_ > 0 || full_plan_ || constrained) ? theta_rows_ : nu_;
+  Scalar* const block = online_.data();
+  const Eigen::Map<const Vector<Scalar>> in(block + layout_.input, cols_);
+  const Eigen::Map<const RowMajorMatrix> K(block + layout_.fused, theta_rows_, cols_);
+  Scalar* __restrict th = block + layout_.theta;
+  if (rows_ <= 8) {  // a few rows: one contiguous dot product each beats the GEMV dispatch
+    for (Index r = 0; r < rows_; ++r) th[r] = K.row(r).dot(in.transpose());
+  } else {
+    theta().head(rows_).noalias() = K.topRows(rows_) * in;
+  }
+  auto theta_rows = theta().head(rows_);
+  if (exchange_path) {
+    // Messages older than one sample (lost or late): the peer's plan shifted by their age.
+    for (auto& link : links_) {
+      if (link.held.sample < 0) continue;
+      const std::int64_t age = sample_ - link.held.sample;
+      if (age <= 1 || age > horizon_.control) continue;  // fresh (done) or expired
+      theta_rows.noalias() -=
+          link.gain_by_age[static_cast<size_t>(age - 1)].topRows(rows_) * link.held.payload;
+    }
+  }
+  // Every input entry meets every decision entry in a product (even a zero gain: 0 * NaN and
+  // 0 * inf are NaN), so a finite decision proves finite inputs.
+  bool finite = true;
+  for (Index r = 0; r < rows_; ++r) finite &= std::isfinite(th[r]);
+  if (!finite) return false;
+  if (constrained) {
+    auto input_vector = input();
+    if (constraints_->needs_free_output()) {  // outputs over Np with no own moves (eqs. 18-19)
+      y_free_.noalias() = free_fused_ * input_vector.tail(cols_ - state_offset_);
+      if (exchange_path)
+        for (auto& link : links_) {
+          if (link.held.sample < 0) continue;
+          const std::int64_t age = sample_ - link.held.sample;
+          if (age <= 1 || age > horizon_.control) continue;
+          y_free_.noalias() += link.free_by_age[static_cast<size_t>(age - 1)] * link.held.payload;
+        }
+    }
+    out_.report = constraints_->solve(theta(), applied(), y_free_);
+    if (!theta().allFinite()) return false;
+  }
+  return true;
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::diagnose(const Eigen::Ref<const Vector<Scalar>>& x,
+                                       const Eigen::Ref<const Matrix<Scalar>>& reference,
+                                       const char* x_field, const char* reference_field) const {
+  for (Index r = 0; r < x.size(); ++r)
+    if (!std::isfinite(static_cast<double>(x(r))))
+      throw InvalidArgument(x_field, "entry " + std::to_string(r) + " is not finite");
+  for (Index c = 0; c < reference.cols(); ++c)
+    for (Index r = 0; r < reference.rows(); ++r)
+      if (!std::isfinite(static_cast<double>(reference(r, c))))
+        throw InvalidArgument(reference_field, "entry (" + std::to_string(r) + ", " +
+                                                   std::to_string(c) + ") is not finite");
+  throw NumericalError("controller " + std::to_string(id_) +
+                       ": the decision is not finite although its inputs are (overflow)");
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::commit(const Scalar* x) {
+  commit_in_place(x);
+}
+
+template <typename Scalar>
+DMPC_ALWAYS_INLINE void LocalController<Scalar>::commit_in_place(const Scalar* x) {
+  Scalar* xp = online_.data() + layout_.x_prev;
+  for (Index r = 0; r < nx_; ++r) xp[r] = x[r];
+  have_prev_ = true;
+  finish();
+}
+
+template <typename Scalar>
+const LocalStep<Scalar>& LocalController<Scalar>::step(
+    const Eigen::Ref<const Vector<Scalar>>& x, const Eigen::Ref<const Matrix<Scalar>>& reference,
+    const Inbox<Scalar>& inbox) {
+  detail::require_length(x.size(), states(), "x");
+  detail::require_size(reference, outputs(), horizon_.prediction, "reference");
+  absorb(inbox);
+  load_held_messages();
+  auto in = input();
+  if (have_prev_) in.segment(state_offset_, nx_) = x - x_prev();
+  else in.segment(state_offset_, nx_).setZero();
+  in.segment(state_offset_ + nx_, ny_).noalias() = output_matrix() * x;
+  Eigen::Map<Matrix<Scalar>>(in.data(), ny_, horizon_.prediction) = reference;
+  if (!compute_from_input(true)) diagnose(x, reference, "x", "reference");
+  commit(x.data());
+  return last_step();
+}
+
+template <typename Scalar>
+const LocalStep<Scalar>& LocalController<Scalar>::step_augmented(
+    const Eigen::Ref<const Vector<Scalar>>& x_aug, const Eigen::Ref<const Matrix<Scalar>>& reference,
+    const Inbox<Scalar>& inbox) {
+  detail::require_length(x_aug.size(), aug_.A.rows(), "x_aug");
+  detail::require_size(reference, outputs(), horizon_.prediction, "reference");
+  absorb(inbox);
+  load_held_messages();
+  auto in = input();
+  in.segment(state_offset_, x_aug.size()) = x_aug;
+  Eigen::Map<Matrix<Scalar>>(in.data(), outputs(), horizon_.prediction) = reference;
+  if (!compute_from_input(true)) diagnose(x_aug, reference, "x_aug", "reference");
+  finish();
+  return last_step();
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::finish() {
+  // Only the online block changes; out_ is filled from it when asked for (last_step()).
+  Scalar* const block = online_.data();
+  const Scalar* th = block + layout_.theta;
+  Scalar* u = block + layout_.u;
+  Scalar* last = block + layout_.last;
+  for (Index r = 0; r < nu_; ++r) u[r] += th[r];  // eq. (4)
+  const Index kept = std::max(nu_, message_size_);
+  for (Index r = 0; r < kept; ++r) last[r] = th[r];
+  out_stale_ = true;
+  ++sample_;
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::refresh_last_step() const {
+  const Scalar* const block = online_.data();
+  const Scalar* last = block + layout_.last;
+  for (Index r = 0; r < nu_; ++r) {
+    out_.du(r) = last[r];
+    out_.u(r) = block[layout_.u + r];
+  }
+  out_.message.sample = sample_ - 1;
+  for (Index r = 0; r < message_size_; ++r) out_.message.payload(r) = last[r];
+  out_stale_ = false;
+}
+
+}  // namespace dmpc
