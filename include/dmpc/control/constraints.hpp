@@ -74,3 +74,7 @@ struct StepReport {
 };
 
 }  // namespace dmpc
+
+#ifdef DMPC_HEADER_ONLY
+#include "constraints-inl.hpp"
+#endif

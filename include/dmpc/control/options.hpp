@@ -21,7 +21,13 @@ enum class BoxSolver {
   DualActiveSet,  ///< the dense dual active-set method (Goldfarb-Idnani) of general problems
 };
 /// "fast_gradient" or "dual_active_set".
-const char* to_string(BoxSolver s);
+inline const char* to_string(BoxSolver s) {
+  switch (s) {
+    case BoxSolver::FastGradient: return "fast_gradient";
+    case BoxSolver::DualActiveSet: return "dual_active_set";
+  }
+  return "?";
+}
 
 /// Solver settings of the constrained step: not part of the control problem (Tuning), so the
 /// same tuning can be solved differently and certified once.
