@@ -22,7 +22,8 @@ dmpc::CoupledModel<double> four_tank_sized() {
     Bc << 0.3 + 0.1 * i, 0.0, 0.0, 0.15 - 0.05 * i;  // own pump on tank 1, other pump on tank 3
     const auto d = dmpc::discretize_zoh<double>(Ac, Bc, 5.0);
     subs[i].A = d.A;
-    subs[i].B = i == 0 ? std::vector<Mat>{d.B.col(0), d.B.col(1)} : std::vector<Mat>{d.B.col(1), d.B.col(0)};
+    subs[i].B = i == 0 ? std::vector<Mat>{d.B.col(0), d.B.col(1)}
+                       : std::vector<Mat>{d.B.col(1), d.B.col(0)};
     subs[i].C = (Mat(1, 2) << 1.0, 0.0).finished();
   }
   return dmpc::make_model(std::move(subs));

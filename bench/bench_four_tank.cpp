@@ -14,8 +14,8 @@ namespace {
 
 namespace pl = dmpc::plants::four_tank;
 
-constexpr double kTs = 5.0;        // [s]
-constexpr long kSamples = 1200;    // 6000 s
+constexpr double kTs = 5.0;      // [s]
+constexpr long kSamples = 1200;  // 6000 s
 
 struct Spec {
   pl::Pairing pairing;
@@ -34,8 +34,9 @@ void closed_loop(benchmark::State& state, dmpc::Scheme scheme, const Spec& spec)
   t.np = spec.np;
   t.r = spec.r;
   t.terminal_cost = spec.terminal;
-  auto c = dmpc::make_controller(model, pl::make_tuning(model, t, p), scheme);  // offline: not timed
-  pl::ClosedLoopOptions o;  // Table 2, Ts = 5 s, 1200 samples, no preview
+  auto c = dmpc::make_controller(model, pl::make_tuning(model, t, p),
+                                 scheme);  // offline: not timed
+  pl::ClosedLoopOptions o;                 // Table 2, Ts = 5 s, 1200 samples, no preview
   o.pairing = spec.pairing;
   o.Ts_seconds = kTs;
   o.samples = kSamples;
@@ -54,9 +55,21 @@ void closed_loop(benchmark::State& state, dmpc::Scheme scheme, const Spec& spec)
 
 }  // namespace
 
-BENCHMARK_CAPTURE(closed_loop, paper_cmpc, dmpc::Scheme::Centralized, kPaper)->Unit(benchmark::kMillisecond)->Iterations(3);
-BENCHMARK_CAPTURE(closed_loop, paper_dmpc, dmpc::Scheme::Distributed, kPaper)->Unit(benchmark::kMillisecond)->Iterations(3);
-BENCHMARK_CAPTURE(closed_loop, paper_cpdmpc, dmpc::Scheme::PlanningSet, kPaper)->Unit(benchmark::kMillisecond)->Iterations(3);
-BENCHMARK_CAPTURE(closed_loop, certified_cmpc, dmpc::Scheme::Centralized, kCertified)->Unit(benchmark::kMillisecond)->Iterations(3);
-BENCHMARK_CAPTURE(closed_loop, certified_dmpc, dmpc::Scheme::Distributed, kCertified)->Unit(benchmark::kMillisecond)->Iterations(3);
-BENCHMARK_CAPTURE(closed_loop, certified_cpdmpc, dmpc::Scheme::PlanningSet, kCertified)->Unit(benchmark::kMillisecond)->Iterations(3);
+BENCHMARK_CAPTURE(closed_loop, paper_cmpc, dmpc::Scheme::Centralized, kPaper)
+    ->Unit(benchmark::kMillisecond)
+    ->Iterations(3);
+BENCHMARK_CAPTURE(closed_loop, paper_dmpc, dmpc::Scheme::Distributed, kPaper)
+    ->Unit(benchmark::kMillisecond)
+    ->Iterations(3);
+BENCHMARK_CAPTURE(closed_loop, paper_cpdmpc, dmpc::Scheme::PlanningSet, kPaper)
+    ->Unit(benchmark::kMillisecond)
+    ->Iterations(3);
+BENCHMARK_CAPTURE(closed_loop, certified_cmpc, dmpc::Scheme::Centralized, kCertified)
+    ->Unit(benchmark::kMillisecond)
+    ->Iterations(3);
+BENCHMARK_CAPTURE(closed_loop, certified_dmpc, dmpc::Scheme::Distributed, kCertified)
+    ->Unit(benchmark::kMillisecond)
+    ->Iterations(3);
+BENCHMARK_CAPTURE(closed_loop, certified_cpdmpc, dmpc::Scheme::PlanningSet, kCertified)
+    ->Unit(benchmark::kMillisecond)
+    ->Iterations(3);

@@ -32,13 +32,16 @@ Problem capture(Scheme v, dmpc::Index horizon, std::int64_t k, dmpc::Index id) {
   for (std::int64_t j = 0; j <= k; ++j) {
     before = ctl[static_cast<size_t>(id)].decision();  // the previous solution
     for (dmpc::Index i = 0; i < sc.robots(); ++i) {
-      const SolveInfo& info = ctl[static_cast<size_t>(i)].step(j, P[static_cast<size_t>(i)], xt, inbox);
+      const SolveInfo& info = ctl[static_cast<size_t>(i)].step(j, P[static_cast<size_t>(i)], xt,
+                                                               inbox);
       if (i == id && j + 1 == k) lipschitz = info.fgm.lipschitz;
     }
     if (j == k) break;
-    for (dmpc::Index i = 0; i < sc.robots(); ++i) inbox[static_cast<size_t>(i)] = ctl[static_cast<size_t>(i)].message();
     for (dmpc::Index i = 0; i < sc.robots(); ++i)
-      P[static_cast<size_t>(i)] = robot_step(P[static_cast<size_t>(i)], ctl[static_cast<size_t>(i)].velocity(), sc.Ts);
+      inbox[static_cast<size_t>(i)] = ctl[static_cast<size_t>(i)].message();
+    for (dmpc::Index i = 0; i < sc.robots(); ++i)
+      P[static_cast<size_t>(i)] = robot_step(P[static_cast<size_t>(i)],
+                                             ctl[static_cast<size_t>(i)].velocity(), sc.Ts);
     xt = target_step(xt, sc.Ts);
   }
   Problem p{ctl[static_cast<size_t>(id)].cost(), before, {}, {}, lipschitz};

@@ -72,7 +72,9 @@ dmpc::CoupledModel<double> chain(Index N) {
   return dmpc::discretize_zoh(dmpc::make_model(std::move(subs)), 5.0);
 }
 
-Index grid_rows(Index N) { return std::max<Index>(1, static_cast<Index>(std::floor(std::sqrt(double(N))))); }
+Index grid_rows(Index N) {
+  return std::max<Index>(1, static_cast<Index>(std::floor(std::sqrt(double(N)))));
+}
 
 dmpc::CoupledModel<double> grid(Index N) {
   const Index rows = grid_rows(N), cols = (N + rows - 1) / rows;
@@ -268,9 +270,9 @@ int sweep(const std::string& dir, const std::string& self) {
         for (const auto& b : j.at("benchmarks")) {
           const std::string n = b.at("name");
           if (n.rfind("scale_setup/", 0) == 0) {
-            for (const char* k : {"model_s", "build_s", "certificate_s", "spectral_radius", "converged",
-                                  "sparse", "iterations", "dimension", "nonzeros", "couplings",
-                                  "controller_bytes", "numbers_sent"})
+            for (const char* k : {"model_s", "build_s", "certificate_s", "spectral_radius",
+                                  "converged", "sparse", "iterations", "dimension", "nonzeros",
+                                  "couplings", "controller_bytes", "numbers_sent"})
               row[k] = b.at(k);
           } else if (n.rfind("scale_floor/", 0) == 0) {
             row["floor_us"] = b.at("real_time");
@@ -278,7 +280,8 @@ int sweep(const std::string& dir, const std::string& self) {
             continue;
           } else {
             row["step_us"] = b.at("real_time");  // microseconds (Unit above)
-            row["ns_per_controller"] = b.at("real_time").get<double>() * 1e3 / static_cast<double>(N);
+            row["ns_per_controller"] = b.at("real_time").get<double>() * 1e3 /
+                                       static_cast<double>(N);
           }
           rss = std::max(rss, b.at("peak_rss_bytes").get<double>());
         }
@@ -286,10 +289,11 @@ int sweep(const std::string& dir, const std::string& self) {
         row["step_over_floor"] = row.at("step_us").get<double>() / row.at("floor_us").get<double>();
         all.push_back(row);
         csv << p << "," << dmpc::to_string(s) << "," << N;
-        for (const char* k : {"couplings", "model_s", "build_s", "certificate_s", "step_us", "ns_per_controller",
-                              "spectral_radius", "converged", "sparse", "iterations", "dimension", "nonzeros",
-                              "controller_bytes", "peak_rss_bytes", "numbers_sent", "floor_us",
-                              "step_over_floor", "gain_bytes"})
+        for (const char* k :
+             {"couplings", "model_s", "build_s", "certificate_s", "step_us", "ns_per_controller",
+              "spectral_radius", "converged", "sparse", "iterations", "dimension", "nonzeros",
+              "controller_bytes", "peak_rss_bytes", "numbers_sent", "floor_us", "step_over_floor",
+              "gain_bytes"})
           csv << "," << row.at(k).dump();
         csv << "\n" << std::flush;
         std::ofstream(dir + "/scale.json") << nlohmann::json{{"cases", all}}.dump(2) << "\n";
@@ -316,14 +320,18 @@ int sweep(const std::string& dir, const std::string& self) {
           }
         if (lx.size() < 2) continue;
         double mx = 0, my = 0;
-        for (size_t i = 0; i < lx.size(); ++i) mx += lx[i] / static_cast<double>(lx.size()), my += ly[i] / static_cast<double>(ly.size());
+        for (size_t i = 0; i < lx.size(); ++i)
+          mx += lx[i] / static_cast<double>(lx.size()),
+              my += ly[i] / static_cast<double>(ly.size());
         double sxy = 0, sxx = 0;
-        for (size_t i = 0; i < lx.size(); ++i) sxy += (lx[i] - mx) * (ly[i] - my), sxx += (lx[i] - mx) * (lx[i] - mx);
+        for (size_t i = 0; i < lx.size(); ++i)
+          sxy += (lx[i] - mx) * (ly[i] - my), sxx += (lx[i] - mx) * (lx[i] - mx);
         e[k] = sxy / sxx;
       }
       exponents.push_back(e);
     }
-  std::ofstream(dir + "/scale.json") << nlohmann::json{{"cases", all}, {"exponents", exponents}}.dump(2) << "\n";
+  std::ofstream(dir + "/scale.json")
+      << nlohmann::json{{"cases", all}, {"exponents", exponents}}.dump(2) << "\n";
   return 0;
 }
 

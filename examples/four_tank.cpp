@@ -68,7 +68,8 @@ pl::TuningOptions tuning_options(const Settings& s, const pl::FourTankLimits& li
   t.q = s.q;
   t.r = s.r;
   t.beta = s.beta;
-  t.terminal_cost = s.terminal_cost == "riccati" ? dmpc::TerminalCost::Riccati : dmpc::TerminalCost::None;
+  t.terminal_cost = s.terminal_cost == "riccati" ? dmpc::TerminalCost::Riccati
+                                                 : dmpc::TerminalCost::None;
   t.pump_limits = s.constraints != "none";
   t.constraint_handling = s.constraints == "saturate" ? dmpc::ConstraintHandling::Saturate
                                                       : dmpc::ConstraintHandling::Exact;
@@ -76,9 +77,10 @@ pl::TuningOptions tuning_options(const Settings& s, const pl::FourTankLimits& li
   return t;
 }
 
-const dmpc::StepStatus kStatuses[] = {dmpc::StepStatus::Unconstrained, dmpc::StepStatus::Solved,
-                                      dmpc::StepStatus::SoftViolated,  dmpc::StepStatus::Saturated,
-                                      dmpc::StepStatus::IterationLimit, dmpc::StepStatus::Infeasible};
+const dmpc::StepStatus kStatuses[] = {
+    dmpc::StepStatus::Unconstrained,  dmpc::StepStatus::Solved,
+    dmpc::StepStatus::SoftViolated,   dmpc::StepStatus::Saturated,
+    dmpc::StepStatus::IterationLimit, dmpc::StepStatus::Infeasible};
 
 // The shared four-tank closed loop (plants/four_tank), with a progress line on stderr.
 pl::ClosedLoopResult run_closed_loop(dmpc::Controller<double>& c, const pl::FourTankParameters& p,
@@ -94,9 +96,10 @@ pl::ClosedLoopResult run_closed_loop(dmpc::Controller<double>& c, const pl::Four
   const long progress_every = std::max(1L, samples / 20);
   o.on_sample = [&](const pl::ClosedLoopSample& s, const dmpc::Controller<double>&) {
     if ((s.k + 1) % progress_every == 0 || s.k + 1 == samples)
-      std::cerr << "\r  " << std::left << std::setw(7) << label << std::right << " t = "
-                << std::setw(5) << static_cast<long>(kTs * static_cast<double>(s.k + 1)) << " / "
-                << static_cast<long>(kTs * static_cast<double>(samples)) << " s" << std::flush;
+      std::cerr << "\r  " << std::left << std::setw(7) << label << std::right
+                << " t = " << std::setw(5) << static_cast<long>(kTs * static_cast<double>(s.k + 1))
+                << " / " << static_cast<long>(kTs * static_cast<double>(samples)) << " s"
+                << std::flush;
   };
   pl::ClosedLoopResult res = pl::run_closed_loop(c, o);
   std::cerr << "\n";
@@ -116,7 +119,8 @@ json json_number(double v) { return std::isfinite(v) ? json(v) : json(nullptr); 
 
 void write_csv(const std::string& path, const pl::ClosedLoopResult& res) {
   std::ofstream f(path, std::ios::binary);
-  f << "t_s,h1_m,h2_m,h3_m,h4_m,qa_m3h,qb_m3h,r1_m,r2_m,dqa_m3h,dqb_m3h,solve_time_us,numbers_sent\n";
+  f << "t_s,h1_m,h2_m,h3_m,h4_m,qa_m3h,qb_m3h,r1_m,r2_m,dqa_m3h,dqb_m3h,solve_time_us,numbers_"
+       "sent\n";
   f << std::setprecision(10);
   for (const pl::ClosedLoopSample& w : res.samples) {
     f << w.t_seconds << ',' << w.h_m(0) << ',' << w.h_m(1) << ',' << w.h_m(2) << ',' << w.h_m(3)
@@ -153,9 +157,8 @@ void add_performance(json& j, const pl::ClosedLoopResult& res) {
     const auto k = static_cast<size_t>(std::llround(t_end / kTs));
     if (k >= res.samples.size()) break;
     const pl::ClosedLoopSample& w = res.samples[k];
-    phases.push_back({{"t_s", w.t_seconds},
-                      {"e1_m", w.h_m(0) - w.r_m(0)},
-                      {"e2_m", w.h_m(1) - w.r_m(1)}});
+    phases.push_back(
+        {{"t_s", w.t_seconds}, {"e1_m", w.h_m(0) - w.r_m(0)}, {"e2_m", w.h_m(1) - w.r_m(1)}});
   }
   j["phase_end_errors"] = std::move(phases);
   json counts = json::object();
@@ -198,10 +201,12 @@ json scenario_json(const Settings& s, const pl::OperatingPoint& op, const pl::Fo
                 {"iae", "m*s"},
                 {"ise", "m^2*s"},
                 {"max_bound_violation", "m^3/h"},
-                {"solve_time_us", "microseconds, std::chrono::steady_clock around Controller::step"},
+                {"solve_time_us",
+                 "microseconds, std::chrono::steady_clock around Controller::step"},
                 {"final_levels", "m (h1, h2, h3, h4)"},
                 {"phase_end_errors", "m (h - r at the sampling instant)"},
-                {"status_counts", "local problems per status over the run (CMPC 1, DMPC/CP-DMPC 2 per sample)"},
+                {"status_counts",
+                 "local problems per status over the run (CMPC 1, DMPC/CP-DMPC 2 per sample)"},
                 {"spectral_radius", "- (unconstrained linear closed loop, check_stability)"}};
   return j;
 }
@@ -210,18 +215,28 @@ json scenario_json(const Settings& s, const pl::OperatingPoint& op, const pl::Fo
 
 int main(int argc, char** argv) {
   Settings s;
-  CLI::App app{"Four-tank reproduction (paper section 5.1, Figures 6-9): CMPC, DMPC and CP-DMPC "
-               "on the nonlinear plant (CVODE) with the pump limits as hard bounds. Writes "
-               "<controller>.csv and summary.json into --out.",
-               "four_tank"};
+  CLI::App app{
+      "Four-tank reproduction (paper section 5.1, Figures 6-9): CMPC, DMPC and CP-DMPC "
+      "on the nonlinear plant (CVODE) with the pump limits as hard bounds. Writes "
+      "<controller>.csv and summary.json into --out.",
+      "four_tank"};
   app.add_option("--pairing", s.pairing, "Pump owned by subsystem 1 (tanks 1, 3; output h1)")
       ->check(CLI::IsMember({"qa-to-1", "qb-to-1"}))
       ->capture_default_str();
-  app.add_option("--np", s.np, "Prediction horizon Np [samples]")->check(CLI::Range(1, 1000))->capture_default_str();
-  app.add_option("--nu", s.nu, "Control horizon Nu [samples], <= Np")->check(CLI::Range(1, 1000))->capture_default_str();
-  app.add_option("--beta", s.beta, "CP-DMPC planning-set parameter (eq. 13)")->capture_default_str();
-  app.add_option("--q", s.q, "Output weight Q_i (per step, m^-2)")->check(CLI::NonNegativeNumber)->capture_default_str();
-  app.add_option("--r", s.r, "Move weight R_i (per step, (m^3/h)^-2)")->check(CLI::PositiveNumber)->capture_default_str();
+  app.add_option("--np", s.np, "Prediction horizon Np [samples]")
+      ->check(CLI::Range(1, 1000))
+      ->capture_default_str();
+  app.add_option("--nu", s.nu, "Control horizon Nu [samples], <= Np")
+      ->check(CLI::Range(1, 1000))
+      ->capture_default_str();
+  app.add_option("--beta", s.beta, "CP-DMPC planning-set parameter (eq. 13)")
+      ->capture_default_str();
+  app.add_option("--q", s.q, "Output weight Q_i (per step, m^-2)")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
+  app.add_option("--r", s.r, "Move weight R_i (per step, (m^3/h)^-2)")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
   app.add_option("--terminal-cost", s.terminal_cost, "Terminal cost on x(k+Np)")
       ->check(CLI::IsMember({"none", "riccati"}))
       ->capture_default_str();
@@ -293,7 +308,8 @@ int main(int argc, char** argv) {
                 << (report.stable ? "  stable  " : "  UNSTABLE") << std::defaultfloat;
       if (!s.stability_only) {
         std::cout << std::endl;
-        const pl::ClosedLoopResult res = run_closed_loop(*c, params, limits, pairing, samples, s.preview, name);
+        const pl::ClosedLoopResult res = run_closed_loop(*c, params, limits, pairing, samples,
+                                                         s.preview, name);
         write_csv((std::filesystem::path(s.out) / (name + ".csv")).string(), res);
         add_performance(j, res);
         if (!res.completed) {

@@ -38,8 +38,8 @@
 namespace fs = std::filesystem;
 using json = nlohmann::json;
 using namespace dmpc::plants::robots;
-using dmpc::Scheme;
 using dmpc::Index;
+using dmpc::Scheme;
 
 namespace {
 
@@ -68,7 +68,9 @@ json to_json(const Stats& s) {
   return {{"mean", s.mean}, {"std", s.std}, {"min", s.min}, {"max", s.max}, {"median", s.median}};
 }
 
-std::vector<double> to_vector(const Eigen::VectorXd& v) { return std::vector<double>(v.data(), v.data() + v.size()); }
+std::vector<double> to_vector(const Eigen::VectorXd& v) {
+  return std::vector<double>(v.data(), v.data() + v.size());
+}
 
 // Per-run scalars, as they go into the CSVs and summary.json.
 struct RunNumbers {
@@ -120,17 +122,22 @@ void write_trajectories(const fs::path& file, const RunResult& r, double Ts, dou
   o << ",energy_J,numbers_per_robot\n";
   for (Index k = 0; k <= r.steps; ++k) {
     o << static_cast<double>(k) * Ts << ',' << r.target(k, 0) << ',' << r.target(k, 1);
-    for (Index i = 0; i < r.robots; ++i) o << ',' << r.positions(k, 2 * i) << ',' << r.positions(k, 2 * i + 1);
+    for (Index i = 0; i < r.robots; ++i)
+      o << ',' << r.positions(k, 2 * i) << ',' << r.positions(k, 2 * i + 1);
     double m = std::numeric_limits<double>::infinity();
     for (Index i = 0; i < r.robots; ++i)
       for (Index j = i + 1; j < r.robots; ++j)
-        m = std::min(m, (r.positions.row(k).segment<2>(2 * i) - r.positions.row(k).segment<2>(2 * j)).norm());
+        m = std::min(
+            m,
+            (r.positions.row(k).segment<2>(2 * i) - r.positions.row(k).segment<2>(2 * j)).norm());
     o << ',' << (std::isfinite(m) ? m : 0.0);
     for (Index i = 0; i < r.robots; ++i)
       o << ',' << (r.positions.row(k).segment<2>(2 * i) - r.target.row(k).head<2>()).norm() - Rs;
     // Energy and message size of the exchange made at sample k (none after the last sample).
-    if (k < r.steps) o << ',' << r.energy_per_sample[k] << ',' << r.numbers_sent(k, 0) << '\n';
-    else o << ",0,0\n";
+    if (k < r.steps)
+      o << ',' << r.energy_per_sample[k] << ',' << r.numbers_sent(k, 0) << '\n';
+    else
+      o << ",0,0\n";
   }
 }
 
@@ -140,7 +147,8 @@ void write_trajectories(const fs::path& file, const RunResult& r, double Ts, dou
 RunResult simulate_timed(const Scenario& s, const ControllerSettings& c, Scheme v,
                          const RadioSettings& radio, int repeats) {
   RunResult r = simulate(s, c, v, radio);
-  for (int k = 1; k < repeats; ++k) r.solve_time = r.solve_time.cwiseMin(simulate(s, c, v, radio).solve_time);
+  for (int k = 1; k < repeats; ++k)
+    r.solve_time = r.solve_time.cwiseMin(simulate(s, c, v, radio).solve_time);
   return r;
 }
 
@@ -200,14 +208,17 @@ json to_json(const LocalMinima& m) {
 }
 
 void progress(const std::string& what, int done, int total) {
-  std::cerr << "\rmultirobot: " << what << ' ' << done << '/' << total << "          " << std::flush;
+  std::cerr << "\rmultirobot: " << what << ' ' << done << '/' << total << "          "
+            << std::flush;
 }
 
 std::string shell_quote(const std::string& s) {
   std::string q = "'";
   for (char c : s) {
-    if (c == '\'') q += "'\\''";
-    else q += c;
+    if (c == '\'')
+      q += "'\\''";
+    else
+      q += c;
   }
   return q + "'";
 }
@@ -228,27 +239,37 @@ int main(int argc, char** argv) {
       "the projected fast gradient method; closed-loop cost, radio energy (eq. 39) and "
       "computation time, a seeded Monte-Carlo study and a horizon sweep."};
   app.add_option("--out", out, "Output folder (created)")->capture_default_str();
-  app.add_option("--runs", runs, "Monte-Carlo runs")->check(CLI::Range(1, 100000))->capture_default_str();
+  app.add_option("--runs", runs, "Monte-Carlo runs")
+      ->check(CLI::Range(1, 100000))
+      ->capture_default_str();
   app.add_option("--seed", seed, "Seed of the Monte-Carlo perturbations")->capture_default_str();
-  app.add_option("--controllers", controllers, "Comma-separated list of dmpc, cpdmpc")->capture_default_str();
+  app.add_option("--controllers", controllers, "Comma-separated list of dmpc, cpdmpc")
+      ->capture_default_str();
   app.add_option("--horizon-min", horizon_min, "Smallest Np = Nu of the horizon sweep")
-      ->check(CLI::Range(1, 1000))->capture_default_str();
+      ->check(CLI::Range(1, 1000))
+      ->capture_default_str();
   app.add_option("--horizon-max", horizon_max, "Largest Np = Nu of the horizon sweep")
-      ->check(CLI::Range(1, 1000))->capture_default_str();
+      ->check(CLI::Range(1, 1000))
+      ->capture_default_str();
   app.add_option("--timing-repeats", repeats,
                  "Closed loops run per case; each solve's time is the minimum over them")
-      ->check(CLI::Range(1, 100))->capture_default_str();
-  app.add_option("--bits-per-number", bits, "Bits per transmitted number")->check(CLI::PositiveNumber)->capture_default_str();
+      ->check(CLI::Range(1, 100))
+      ->capture_default_str();
+  app.add_option("--bits-per-number", bits, "Bits per transmitted number")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
   app.add_option("--beta", beta, "CP-DMPC planning-set ratio beta (eq. 13)")->capture_default_str();
   app.add_flag("--beta-once", beta_once, "CP-DMPC sends beta only in its first message");
   app.add_option("--local-minima", local_minima,
                  "Re-solve every local problem of the default scenario and the Monte-Carlo runs "
                  "from this many random starts and report the solves that ended in a worse local "
                  "minimum (0: off)")
-      ->check(CLI::Range(0, 100000))->capture_default_str();
+      ->check(CLI::Range(0, 100000))
+      ->capture_default_str();
   app.add_flag("--no-plots", no_plots, "Do not run gnuplot");
   app.add_option("--gnuplot", gnuplot, "gnuplot executable")->capture_default_str();
-  app.add_option("--script", script, "gnuplot script (examples/plots/multirobot.gp)")->capture_default_str();
+  app.add_option("--script", script, "gnuplot script (examples/plots/multirobot.gp)")
+      ->capture_default_str();
   CLI11_PARSE(app, argc, argv);
 
   std::vector<Scheme> variants;
@@ -287,7 +308,9 @@ int main(int argc, char** argv) {
   fs::create_directories(dir);
 
   json summary;
-  summary["paper"] = "W. Chen, Improved Distributed Model Predictive Control with Control Planning Set, section 5.2";
+  summary["paper"] =
+      "W. Chen, Improved Distributed Model Predictive Control with Control Planning Set, section "
+      "5.2";
   summary["command"] = [&] {
     std::string c;
     for (int i = 0; i < argc; ++i) c += (i ? " " : "") + std::string(argv[i]);
@@ -298,10 +321,12 @@ int main(int argc, char** argv) {
                     {"steps", scenario.steps},
                     {"robot_start_m", json::array()},
                     {"target_start_m", {scenario.target_start.x(), scenario.target_start.y()}},
-                    {"target_velocity_m_per_s", {scenario.target_velocity.x(), scenario.target_velocity.y()}},
+                    {"target_velocity_m_per_s",
+                     {scenario.target_velocity.x(), scenario.target_velocity.y()}},
                     {"v_max_m_per_s", scenario.v_max},
                     {"collision_distance_m", scenario.collision_distance}};
-  for (const auto& p : scenario.robot_start) js["scenario"]["robot_start_m"].push_back({p.x(), p.y()});
+  for (const auto& p : scenario.robot_start)
+    js["scenario"]["robot_start_m"].push_back({p.x(), p.y()});
   js["controller"] = {{"Np", settings.Np},
                       {"Nu", settings.Nu},
                       {"standoff_weight_q", settings.standoff_weight},
@@ -323,16 +348,22 @@ int main(int argc, char** argv) {
                  {"path_loss_exponent", radio.path_loss_exponent},
                  {"rx_J_per_bit", radio.rx_energy_per_bit},
                  {"bits_per_number", radio.bits_per_number}};
-  js["montecarlo"] = {{"runs", runs},
-                      {"seed", seed},
-                      {"generator", "std::mt19937_64 seeded with seed * 0x9E3779B97F4A7C15 + run + 1, Box-Muller normals"},
-                      {"target_velocity_std_m_per_s", perturbation.target_velocity_std},
-                      {"target_start_std_m", perturbation.target_start_std},
-                      {"robot_start_std_m", perturbation.robot_start_std}};
-  js["timing"] = {{"clock", "std::chrono::steady_clock around LocalController::step (build the peer predictions, solve, write the message)"},
+  js["montecarlo"] = {
+      {"runs", runs},
+      {"seed", seed},
+      {"generator",
+       "std::mt19937_64 seeded with seed * 0x9E3779B97F4A7C15 + run + 1, Box-Muller normals"},
+      {"target_velocity_std_m_per_s", perturbation.target_velocity_std},
+      {"target_start_std_m", perturbation.target_start_std},
+      {"robot_start_std_m", perturbation.robot_start_std}};
+  js["timing"] = {{"clock",
+                   "std::chrono::steady_clock around LocalController::step (build the peer "
+                   "predictions, solve, write the message)"},
                   {"repeats", repeats},
                   {"per_solve", "minimum over the repeats"}};
-  js["horizon_sweep"] = {{"Np_equals_Nu_from", horizon_min}, {"to", horizon_max}, {"scenario", "default"}};
+  js["horizon_sweep"] = {{"Np_equals_Nu_from", horizon_min},
+                         {"to", horizon_max},
+                         {"scenario", "default"}};
   js["controllers"] = json::array();
   for (Scheme v : variants) js["controllers"].push_back(to_string(v));
 
@@ -341,13 +372,14 @@ int main(int argc, char** argv) {
     for (Scheme v : variants) {
       progress(std::string("default scenario ") + to_string(v), 0, 1);
       const RunResult r = simulate_timed(scenario, settings, v, radio, repeats);
-      write_trajectories(dir / (std::string("trajectories_") + to_string(v) + ".csv"), r, scenario.Ts,
-                         settings.standoff_radius);
+      write_trajectories(dir / (std::string("trajectories_") + to_string(v) + ".csv"), r,
+                         scenario.Ts, settings.standoff_radius);
       json d = to_json(numbers(r));
       d["final_standoff_error_m"] = to_vector(r.final_standoff_error);
       d["energy_per_sample_J"] = to_vector(r.energy_per_sample);
       d["numbers_per_message"] = r.numbers_sent(std::min<Index>(1, r.steps - 1), 0);
-      d["bits_per_message"] = r.numbers_sent(std::min<Index>(1, r.steps - 1), 0) * static_cast<double>(bits);
+      d["bits_per_message"] = r.numbers_sent(std::min<Index>(1, r.steps - 1), 0) *
+                              static_cast<double>(bits);
       d["numbers_first_message"] = r.numbers_sent(0, 0);
       json snaps = json::array();
       for (Index t : {1, 10, 20, 30}) {
@@ -355,12 +387,14 @@ int main(int argc, char** argv) {
         json s = {{"t_s", static_cast<double>(t) * scenario.Ts},
                   {"target_m", {r.target(t, 0), r.target(t, 1)}},
                   {"robots_m", json::array()}};
-        for (Index i = 0; i < r.robots; ++i) s["robots_m"].push_back({r.positions(t, 2 * i), r.positions(t, 2 * i + 1)});
+        for (Index i = 0; i < r.robots; ++i)
+          s["robots_m"].push_back({r.positions(t, 2 * i), r.positions(t, 2 * i + 1)});
         snaps.push_back(s);
       }
       d["snapshots"] = snaps;
       if (local_minima > 0)
-        d["local_minima"] = to_json(check_local_minima(scenario, settings, v, radio, local_minima, seed));
+        d["local_minima"] =
+            to_json(check_local_minima(scenario, settings, v, radio, local_minima, seed));
       summary["default_scenario"][to_string(v)] = d;
     }
 
@@ -381,7 +415,8 @@ int main(int argc, char** argv) {
         mc[c].push_back(numbers(simulate_timed(s, settings, variants[c], radio, repeats)));
         if (local_minima > 0)
           minima[c].push_back(check_local_minima(s, settings, variants[c], radio, local_minima,
-                                                 seed * 0x9E3779B97F4A7C15ULL + static_cast<std::uint64_t>(run) + 1));
+                                                 seed * 0x9E3779B97F4A7C15ULL +
+                                                     static_cast<std::uint64_t>(run) + 1));
       }
     }
     progress("monte carlo run", runs, runs);
@@ -390,7 +425,8 @@ int main(int argc, char** argv) {
       const std::string name = to_string(variants[c]);
       std::ofstream o(dir / ("montecarlo_" + name + ".csv"));
       o << std::setprecision(10);
-      o << "run,performance_index,energy_mJ,solve_time_us_mean,solve_time_us_median,iterations_mean,"
+      o << "run,performance_index,energy_mJ,solve_time_us_mean,solve_time_us_median,iterations_"
+           "mean,"
            "evaluations_mean,min_pair_distance_m,collision_cost,max_final_standoff_error_m,"
            "solves_not_converged\n";
       json runs_json = json::array();
@@ -399,8 +435,9 @@ int main(int argc, char** argv) {
       for (int run = 0; run < runs; ++run) {
         const RunNumbers& n = mc[c][static_cast<size_t>(run)];
         o << run << ',' << n.performance_index << ',' << n.energy_mJ << ',' << n.time_us << ','
-          << n.median_time_us << ',' << n.iterations << ',' << n.evaluations << ',' << n.min_pair << ','
-          << n.collision_cost << ',' << n.max_final_error << ',' << n.iteration_limit + n.numerical_failure << '\n';
+          << n.median_time_us << ',' << n.iterations << ',' << n.evaluations << ',' << n.min_pair
+          << ',' << n.collision_cost << ',' << n.max_final_error << ','
+          << n.iteration_limit + n.numerical_failure << '\n';
         runs_json.push_back(to_json(n));
         J.push_back(n.performance_index);
         E.push_back(n.energy_mJ);
@@ -457,14 +494,16 @@ int main(int argc, char** argv) {
           {"runs_cpdmpc_lower_solve_time", t_lower},
           {"runs_cpdmpc_fewer_evaluations", ev_lower},
           {"ratio_mean_performance_index_cpdmpc_over_dmpc",
-           mcp["performance_index"]["mean"].get<double>() / md["performance_index"]["mean"].get<double>()},
+           mcp["performance_index"]["mean"].get<double>() /
+               md["performance_index"]["mean"].get<double>()},
           {"ratio_mean_energy_cpdmpc_over_dmpc",
            mcp["energy_mJ"]["mean"].get<double>() / md["energy_mJ"]["mean"].get<double>()},
           {"ratio_mean_solve_time_cpdmpc_over_dmpc",
            mcp["solve_time_us_per_robot_per_sample"]["mean"].get<double>() /
                md["solve_time_us_per_robot_per_sample"]["mean"].get<double>()},
           {"ratio_mean_evaluations_cpdmpc_over_dmpc",
-           mcp["evaluations_per_solve"]["mean"].get<double>() / md["evaluations_per_solve"]["mean"].get<double>()}};
+           mcp["evaluations_per_solve"]["mean"].get<double>() /
+               md["evaluations_per_solve"]["mean"].get<double>()}};
     }
 
     // 3. Horizon sweep (Figure 13): Np = Nu = h on the default scenario.
@@ -472,7 +511,9 @@ int main(int argc, char** argv) {
     for (size_t c = 0; c < variants.size(); ++c) {
       const std::string name = to_string(variants[c]);
       std::ofstream o(dir / ("horizon_" + name + ".csv"));
-      o << std::setprecision(10) << "Np,Nu,energy_mJ,numbers_per_message,performance_index,solve_time_us_mean,evaluations_mean,min_pair_distance_m\n";
+      o << std::setprecision(10)
+        << "Np,Nu,energy_mJ,numbers_per_message,performance_index,solve_time_us_mean,evaluations_"
+           "mean,min_pair_distance_m\n";
       json h = json::array();
       for (int n = horizon_min; n <= horizon_max; ++n) {
         progress("horizon sweep " + name, n - horizon_min, hs);
@@ -481,8 +522,8 @@ int main(int argc, char** argv) {
         const RunResult r = simulate_timed(scenario, sh, variants[c], radio, repeats);
         const RunNumbers rn = numbers(r);
         const double nums = r.numbers_sent(std::min<Index>(1, r.steps - 1), 0);
-        o << n << ',' << n << ',' << rn.energy_mJ << ',' << nums << ',' << rn.performance_index << ','
-          << rn.time_us << ',' << rn.evaluations << ',' << rn.min_pair << '\n';
+        o << n << ',' << n << ',' << rn.energy_mJ << ',' << nums << ',' << rn.performance_index
+          << ',' << rn.time_us << ',' << rn.evaluations << ',' << rn.min_pair << '\n';
         json e = to_json(rn);
         e["Np"] = n;
         e["Nu"] = n;
@@ -514,9 +555,11 @@ int main(int argc, char** argv) {
     std::string ctrls;
     for (Scheme v : variants) ctrls += std::string(ctrls.empty() ? "" : " ") + to_string(v);
     std::ostringstream vars;
-    vars << "outdir='" << dir.string() << "'; N=" << scenario.robots() << "; Rs=" << settings.standoff_radius
-         << "; T=" << scenario.steps << "; ctrls='" << ctrls << "'";
-    const std::string cmd = shell_quote(gnuplot) + " -e " + shell_quote(vars.str()) + " " + shell_quote(script);
+    vars << "outdir='" << dir.string() << "'; N=" << scenario.robots()
+         << "; Rs=" << settings.standoff_radius << "; T=" << scenario.steps << "; ctrls='" << ctrls
+         << "'";
+    const std::string cmd = shell_quote(gnuplot) + " -e " + shell_quote(vars.str()) + " " +
+                            shell_quote(script);
     const int status = std::system(cmd.c_str());
     if (status != 0) {
       std::cerr << "multirobot: gnuplot failed (" << status << "): " << cmd << '\n';

@@ -44,16 +44,20 @@ int main(int argc, char** argv) {
   std::ofstream csv(out_dir + "/quickstart.csv");
   csv << "controller,k,y1,y2,r1,r2,u1,u2\n";
   std::cout << std::left << std::setw(8) << "scheme" << std::setw(16) << "spectral_radius"
-            << std::setw(8) << "stable" << std::setw(14) << "IAE" << "numbers_sent/sample\n";
-  for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+            << std::setw(8) << "stable" << std::setw(14) << "IAE"
+            << "numbers_sent/sample\n";
+  for (auto scheme :
+       {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
     auto controller = dmpc::make_controller(model, tuning, scheme);
     const auto report = dmpc::check_stability(*controller);
-    const auto log = dmpc::simulate<double>(model, *controller, Vec::Zero(4), Vec::Zero(2), steps, reference);
+    const auto log = dmpc::simulate<double>(model, *controller, Vec::Zero(4), Vec::Zero(2), steps,
+                                            reference);
     double iae = 0;
     for (dmpc::Index k = 0; k < steps; ++k) {
       iae += (log.y.col(k + 1) - log.r.col(k)).cwiseAbs().sum();
-      csv << controller->name() << "," << k + 1 << "," << log.y(0, k + 1) << "," << log.y(1, k + 1) << ","
-          << log.r(0, k) << "," << log.r(1, k) << "," << log.u(0, k) << "," << log.u(1, k) << "\n";
+      csv << controller->name() << "," << k + 1 << "," << log.y(0, k + 1) << "," << log.y(1, k + 1)
+          << "," << log.r(0, k) << "," << log.r(1, k) << "," << log.u(0, k) << "," << log.u(1, k)
+          << "\n";
     }
     std::cout << std::setw(8) << controller->name() << std::setw(16) << report.spectral_radius
               << std::setw(8) << (report.stable ? "yes" : "no") << std::setw(14) << iae

@@ -89,7 +89,7 @@ tidy() {
   local -a files
   mapfile -t files < <(grep -o '"file": *"[^"]*"' "$dir/compile_commands.json" \
     | sed 's/"file": *"\(.*\)"/\1/' | sort -u | while read -r f; do
-        case ${f#"$root"/} in src/* | plants/*/src/* | transport/src/*) echo "$f" ;; esac
+        case ${f#"$root"/} in src/* | io/src/* | plants/*/src/* | transport/src/*) echo "$f" ;; esac
       done)
   if [ "${#files[@]}" -eq 0 ]; then
     echo "tidy: no library sources in $dir/compile_commands.json" >&2

@@ -6,17 +6,17 @@
 #error "src/ is the compiled library; header-only mode (DMPC_HEADER_ONLY) compiles nothing here"
 #endif
 
-#include <dmpc/model/subsystem-inl.hpp>
+#include <dmpc/control/constrained_solver-inl.hpp>
+#include <dmpc/control/constraints-inl.hpp>
+#include <dmpc/control/controller-inl.hpp>
+#include <dmpc/control/local_controller-inl.hpp>
+#include <dmpc/control/tuning-inl.hpp>
 #include <dmpc/model/augmented-inl.hpp>
 #include <dmpc/model/discretize-inl.hpp>
+#include <dmpc/model/subsystem-inl.hpp>
 #include <dmpc/prediction/prediction-inl.hpp>
 #include <dmpc/solvers/qp-inl.hpp>
 #include <dmpc/solvers/riccati-inl.hpp>
-#include <dmpc/control/constraints-inl.hpp>
-#include <dmpc/control/constrained_solver-inl.hpp>
-#include <dmpc/control/tuning-inl.hpp>
-#include <dmpc/control/local_controller-inl.hpp>
-#include <dmpc/control/controller-inl.hpp>
 
 #include <memory>
 #include <string>
@@ -24,44 +24,46 @@
 
 namespace dmpc {
 
-#define DMPC_INSTANTIATE(S)                                                                      \
-  /* model/ */                                                                                   \
-  template class CoupledModel<S>;                                                                \
-  template CoupledModel<S> make_model(std::vector<Subsystem<S>>);                                \
-  template CoupledModel<S> make_single_model(const Matrix<S>&, const Matrix<S>&, const Matrix<S>&); \
-  template struct AugmentedModel<S>;                                                             \
-  template AugmentedSubsystem<S> augment(const CoupledModel<S>&, Index);                         \
-  template AugmentedModel<S> augment(const CoupledModel<S>&);                                    \
-  template Vector<S> augmented_state(const Subsystem<S>&, const Vector<S>&, const Vector<S>&);   \
-  template DiscreteSystem<S> discretize_zoh(const Matrix<S>&, const Matrix<S>&, S);              \
-  template CoupledModel<S> discretize_zoh(const CoupledModel<S>&, S);                            \
-  /* prediction/ */                                                                              \
-  template Matrix<S> repeat_diagonal(const Matrix<S>&, Index);                                   \
-  template Matrix<S> prediction_S(const Matrix<S>&, Index);                                      \
-  template Matrix<S> prediction_T(const Matrix<S>&, Index);                                      \
-  template Matrix<S> horizon_extension(Index, Index, Index);                                     \
-  template Matrix<S> move_to_state_input(const Matrix<S>&, Index, Index);                        \
-  template Matrix<S> planning_set_E(Index, Index, S);                                            \
-  template Matrix<S> plan_shift(Index, Index, Index);                                            \
-  /* solvers/ */                                                                                 \
-  template class BoxQpSolver<S>;                                                                 \
-  template class DenseQpSolver<S>;                                                               \
-  template Matrix<S> solve_dare(const Matrix<S>&, const Matrix<S>&, const Matrix<S>&,            \
-                                const Matrix<S>&, Index);                                        \
-  template S dare_residual(const Matrix<S>&, const Matrix<S>&, const Matrix<S>&,                 \
-                           const Matrix<S>&, const Matrix<S>&);                                  \
-  /* control/ */                                                                                 \
-  template void detail::check_bounds(const Bounds<S>&, Index, Index, const std::string&);        \
-  template class detail::ConstrainedSolver<S>;                                                   \
-  template struct Weights<S>;                                                                    \
-  template struct Tuning<S>;                                                                     \
-  template void validate(const Tuning<S>&, const CoupledModel<S>&, Scheme);                      \
-  template class LocalController<S>;                                                             \
-  template class CentralizedMpc<S>;                                                              \
-  template class DistributedMpc<S>;                                                              \
-  template std::unique_ptr<Controller<S>> make_controller(                                       \
-      const CoupledModel<S>&, const Tuning<S>&, Scheme, const ControllerOptions<S>&);            \
-  template CoupledModel<S> merge_subsystems(const CoupledModel<S>&);                             \
+#define DMPC_INSTANTIATE(S)                                                                        \
+  /* model/ */                                                                                     \
+  template class CoupledModel<S>;                                                                  \
+  template CoupledModel<S> make_model(std::vector<Subsystem<S>>);                                  \
+  template CoupledModel<S> make_single_model(const Matrix<S>&, const Matrix<S>&,                   \
+                                             const Matrix<S>&);                                    \
+  template struct AugmentedModel<S>;                                                               \
+  template AugmentedSubsystem<S> augment(const CoupledModel<S>&, Index);                           \
+  template AugmentedModel<S> augment(const CoupledModel<S>&);                                      \
+  template Vector<S> augmented_state(const Subsystem<S>&, const Vector<S>&, const Vector<S>&);     \
+  template DiscreteSystem<S> discretize_zoh(const Matrix<S>&, const Matrix<S>&, S);                \
+  template CoupledModel<S> discretize_zoh(const CoupledModel<S>&, S);                              \
+  /* prediction/ */                                                                                \
+  template Matrix<S> repeat_diagonal(const Matrix<S>&, Index);                                     \
+  template Matrix<S> prediction_S(const Matrix<S>&, Index);                                        \
+  template Matrix<S> prediction_T(const Matrix<S>&, Index);                                        \
+  template Matrix<S> horizon_extension(Index, Index, Index);                                       \
+  template Matrix<S> move_to_state_input(const Matrix<S>&, Index, Index);                          \
+  template Matrix<S> planning_set_E(Index, Index, S);                                              \
+  template Matrix<S> plan_shift(Index, Index, Index);                                              \
+  /* solvers/ */                                                                                   \
+  template class BoxQpSolver<S>;                                                                   \
+  template class DenseQpSolver<S>;                                                                 \
+  template Matrix<S> solve_dare(const Matrix<S>&, const Matrix<S>&, const Matrix<S>&,              \
+                                const Matrix<S>&, Index);                                          \
+  template S dare_residual(const Matrix<S>&, const Matrix<S>&, const Matrix<S>&, const Matrix<S>&, \
+                           const Matrix<S>&);                                                      \
+  /* control/ */                                                                                   \
+  template void detail::check_bounds(const Bounds<S>&, Index, Index, const std::string&);          \
+  template class detail::ConstrainedSolver<S>;                                                     \
+  template struct Weights<S>;                                                                      \
+  template struct Tuning<S>;                                                                       \
+  template void validate(const Tuning<S>&, const CoupledModel<S>&, Scheme);                        \
+  template class LocalController<S>;                                                               \
+  template class CentralizedMpc<S>;                                                                \
+  template class DistributedMpc<S>;                                                                \
+  template std::unique_ptr<Controller<S>> make_controller(const CoupledModel<S>&,                  \
+                                                          const Tuning<S>&, Scheme,                \
+                                                          const ControllerOptions<S>&);            \
+  template CoupledModel<S> merge_subsystems(const CoupledModel<S>&);                               \
   template Tuning<S> merge_tuning(const Tuning<S>&);
 DMPC_INSTANTIATE(double)
 DMPC_INSTANTIATE(float)

@@ -30,7 +30,8 @@ TEST(Allocation, TheCounterSeesAllocations) {
 TEST(Allocation, OnlineStepsAllocateNothing) {
   if (!DMPC_COUNT_ALLOCATIONS) GTEST_SKIP() << "allocations are not counted under AddressSanitizer";
   const auto m = three_subsystems();
-  const auto t = dmpc::Tuning<double>::uniform(m, {.horizon = dmpc::Horizon::make(15, 4), .move_weight = 0.1, .beta = 0.7});
+  const auto t = dmpc::Tuning<double>::uniform(
+      m, {.horizon = dmpc::Horizon::make(15, 4), .move_weight = 0.1, .beta = 0.7});
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
     auto ctl = dmpc::make_controller(m, t, s);
     Vec x = Vec::Ones(m.total_states()), u(m.total_inputs());
@@ -55,21 +56,33 @@ TEST(Allocation, ConstrainedStepsAllocateNothing) {
   const auto m = two_tanks(0.4);
   auto b = [](bool u, bool du, bool y) {
     dmpc::Bounds<double> out;
-    if (u) { out.u_min = Vec::Constant(1, -0.3); out.u_max = Vec::Constant(1, 0.35); }
-    if (du) { out.du_min = Vec::Constant(1, -0.02); out.du_max = Vec::Constant(1, 0.03); }
-    if (y) { out.y_min = Vec::Constant(1, -0.6); out.y_max = Vec::Constant(1, 0.7); }
+    if (u) {
+      out.u_min = Vec::Constant(1, -0.3);
+      out.u_max = Vec::Constant(1, 0.35);
+    }
+    if (du) {
+      out.du_min = Vec::Constant(1, -0.02);
+      out.du_max = Vec::Constant(1, 0.03);
+    }
+    if (y) {
+      out.y_min = Vec::Constant(1, -0.6);
+      out.y_max = Vec::Constant(1, 0.7);
+    }
     return out;
   };
   // every path: clamp, scalar soft, box FGM (moves, levels), dense QP, saturate
-  for (auto bounds : {b(true, true, false), b(true, true, true), b(false, true, false), b(true, false, false)})
+  for (auto bounds :
+       {b(true, true, false), b(true, true, true), b(false, true, false), b(true, false, false)})
     for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet})
       for (auto h : {dmpc::ConstraintHandling::Exact, dmpc::ConstraintHandling::Saturate}) {
-        auto t = dmpc::Tuning<double>::uniform(m, {.horizon = dmpc::Horizon::make(15, 4), .move_weight = 0.05, .beta = 0.7});
+        auto t = dmpc::Tuning<double>::uniform(
+            m, {.horizon = dmpc::Horizon::make(15, 4), .move_weight = 0.05, .beta = 0.7});
         t.bounds = {bounds, bounds};
         t.constraint_handling = h;
         auto ctl = dmpc::make_controller(m, t, s);
         Vec x = Vec::Zero(4), u(2), next(4);
-        const Mat ref = (Mat(2, 15) << Mat::Constant(1, 15, 1.0), Mat::Constant(1, 15, -0.8)).finished();
+        const Mat ref =
+            (Mat(2, 15) << Mat::Constant(1, 15, 1.0), Mat::Constant(1, 15, -0.8)).finished();
         const Mat A = m.stacked_A(), B = m.stacked_B();
         ctl->step(x, ref, u);
         Window w;
@@ -86,7 +99,8 @@ TEST(Allocation, ConstrainedStepsAllocateNothing) {
 TEST(Allocation, LocalStepWithMessagesAllocatesNothing) {
   if (!DMPC_COUNT_ALLOCATIONS) GTEST_SKIP() << "allocations are not counted under AddressSanitizer";
   const auto m = three_subsystems();
-  const auto t = dmpc::Tuning<double>::uniform(m, {.horizon = dmpc::Horizon::make(15, 4), .move_weight = 0.1, .beta = 0.7});
+  const auto t = dmpc::Tuning<double>::uniform(
+      m, {.horizon = dmpc::Horizon::make(15, 4), .move_weight = 0.1, .beta = 0.7});
   auto local = dmpc::LocalController<double>::make(m, 1, t, Scheme::Distributed);
   auto inbox = local.make_inbox();
   const Vec x = Vec::Ones(2);

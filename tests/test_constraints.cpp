@@ -32,17 +32,26 @@ Vec vec(std::initializer_list<double> v) {
 Bounds box(double umin, double umax, double dumin = -inf, double dumax = inf, double ymin = -inf,
            double ymax = inf) {
   Bounds b;
-  if (std::isfinite(umin) || std::isfinite(umax)) { b.u_min = vec({umin}); b.u_max = vec({umax}); }
-  if (std::isfinite(dumin) || std::isfinite(dumax)) { b.du_min = vec({dumin}); b.du_max = vec({dumax}); }
-  if (std::isfinite(ymin) || std::isfinite(ymax)) { b.y_min = vec({ymin}); b.y_max = vec({ymax}); }
+  if (std::isfinite(umin) || std::isfinite(umax)) {
+    b.u_min = vec({umin});
+    b.u_max = vec({umax});
+  }
+  if (std::isfinite(dumin) || std::isfinite(dumax)) {
+    b.du_min = vec({dumin});
+    b.du_max = vec({dumax});
+  }
+  if (std::isfinite(ymin) || std::isfinite(ymax)) {
+    b.y_min = vec({ymin});
+    b.y_max = vec({ymax});
+  }
   return b;
 }
 
 dmpc::SimulationLog<double> run(const dmpc::CoupledModel<double>& m, const Tuning& t, Scheme s,
                                 Index steps, const Vec& r) {
   auto ctl = dmpc::make_controller(m, t, s);
-  return dmpc::simulate<double>(m, *ctl, Vec::Zero(m.total_states()), Vec::Zero(m.total_inputs()), steps,
-                                dmpc::constant_reference<double>(r));
+  return dmpc::simulate<double>(m, *ctl, Vec::Zero(m.total_states()), Vec::Zero(m.total_inputs()),
+                                steps, dmpc::constant_reference<double>(r));
 }
 
 struct BoundCase {
@@ -60,7 +69,8 @@ std::vector<BoundCase> far_bounds() {
 
 TEST(Constraints, InactiveBoundsGiveTheUnconstrainedLaw) {
   const auto m = two_tanks(0.4);
-  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
+  Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
   const Vec r = vec({0.5, -0.3});
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
     const auto free = run(m, t, s, 80, r);
@@ -68,15 +78,18 @@ TEST(Constraints, InactiveBoundsGiveTheUnconstrainedLaw) {
       Tuning tb = t;
       tb.bounds = {c.b, c.b};
       const auto con = run(m, tb, s, 80, r);
-      EXPECT_LT((free.u - con.u).cwiseAbs().maxCoeff(), 1e-7) << dmpc::to_string(s) << " " << c.name;
+      EXPECT_LT((free.u - con.u).cwiseAbs().maxCoeff(), 1e-7)
+          << dmpc::to_string(s) << " " << c.name;
     }
   }
 }
 
 TEST(Constraints, EveryPathIsChosenAsDocumented) {
   const auto m = two_tanks(0.4);
-  auto path = [&](Scheme s, const Bounds& b, dmpc::ConstraintHandling h = dmpc::ConstraintHandling::Exact) {
-    Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
+  auto path = [&](Scheme s, const Bounds& b,
+                  dmpc::ConstraintHandling h = dmpc::ConstraintHandling::Exact) {
+    Tuning t = Tuning::uniform(
+        m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
     t.bounds = {b, b};
     t.constraint_handling = h;
     return dmpc::LocalController<double>::make(m, 0, t, s).constraint_path();
@@ -86,7 +99,8 @@ TEST(Constraints, EveryPathIsChosenAsDocumented) {
   EXPECT_EQ(path(Scheme::Distributed, box(-inf, inf, -0.1, 0.1)), ConstraintPath::BoxDecision);
   EXPECT_EQ(path(Scheme::Distributed, box(-1, 1)), ConstraintPath::BoxLevels);
   EXPECT_EQ(path(Scheme::Distributed, box(-1, 1, -0.1, 0.1)), ConstraintPath::Dense);
-  EXPECT_EQ(path(Scheme::Distributed, box(-1, 1), dmpc::ConstraintHandling::Saturate), ConstraintPath::Saturate);
+  EXPECT_EQ(path(Scheme::Distributed, box(-1, 1), dmpc::ConstraintHandling::Saturate),
+            ConstraintPath::Saturate);
   EXPECT_EQ(path(Scheme::Distributed, Bounds{}), ConstraintPath::None);
 }
 
@@ -127,7 +141,8 @@ struct CentralProblem {
       const Vec du = th.segment(l * nu, nu);
       u += du;
       for (Index c = 0; c < nu; ++c) {
-        const auto& b = t.bounds[static_cast<size_t>(c)];  // two_tanks: input c belongs to subsystem c
+        const auto& b =
+            t.bounds[static_cast<size_t>(c)];  // two_tanks: input c belongs to subsystem c
         if (du(c) < b.du_min(0) - slack || du(c) > b.du_max(0) + slack) return false;
         if (u(c) < b.u_min(0) - slack || u(c) > b.u_max(0) + slack) return false;
       }
@@ -137,7 +152,8 @@ struct CentralProblem {
 };
 
 TEST(Constraints, CentralizedSolutionIsOptimalAmongFeasiblePlans) {
-  CentralProblem p{two_tanks(0.4), {}, vec({0, 0, 0, 0}), vec({0, 0, 0, 0}), vec({0.2, -0.1}), Mat()};
+  CentralProblem p{two_tanks(0.4),   {},   vec({0, 0, 0, 0}), vec({0, 0, 0, 0}),
+                   vec({0.2, -0.1}), Mat()};
   p.t = Tuning::uniform(p.m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.05});
   p.t.bounds = {box(-0.3, 0.5, -0.15, 0.15), box(-0.3, 0.3, -0.15, 0.15)};  // dense QP path
   p.ref = Mat::Constant(2, 10, 1.0);
@@ -166,7 +182,8 @@ TEST(Constraints, CentralizedSolutionIsOptimalAmongFeasiblePlans) {
 
 TEST(Constraints, CpDmpcClampEqualsAGeneralQpOfTheScalarProblem) {
   const auto m = two_tanks(0.4);
-  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 4), .move_weight = 0.05, .beta = 0.7});
+  Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 4), .move_weight = 0.05, .beta = 0.7});
   const Bounds b = box(-0.2, 0.25, -0.08, 0.1);
   t.bounds = {b, b};
   std::mt19937 gen(3);
@@ -182,8 +199,11 @@ TEST(Constraints, CpDmpcClampEqualsAGeneralQpOfTheScalarProblem) {
     const double d = ctl.decision()(0);
     // The same scalar problem for the general dense QP: 0.5 h d^2 + f d with f = -h d_unc and
     // the rows beta^l d in [du_min, du_max], (sum_{m<=l} beta^m) d in [u_min - u, u_max - u].
-    auto free = dmpc::LocalController<double>::make(m, 0, Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 4), .move_weight = 0.05, .beta = 0.7}),
-                                                    Scheme::PlanningSet);
+    auto free = dmpc::LocalController<double>::make(
+        m, 0,
+        Tuning::uniform(m,
+                        {.horizon = dmpc::Horizon::make(10, 4), .move_weight = 0.05, .beta = 0.7}),
+        Scheme::PlanningSet);
     free.reset(x0, u_prev);
     free.step(x1, ref, inbox);
     const double d_unc = free.decision()(0), h = free.hessian()(0, 0);
@@ -211,7 +231,8 @@ TEST(Constraints, ScalarSoftPathMinimisesThePenalisedCost) {
   // CP-DMPC with n_ui = 1 and soft output bounds: compare with a fine grid of the penalised
   // cost evaluated by rollout (prediction + penalty written in the test).
   const auto m = two_tanks(0.4);
-  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 3), .move_weight = 0.05, .beta = 0.5});
+  Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 3), .move_weight = 0.05, .beta = 0.5});
   Bounds b = box(-1.0, 1.0, -0.5, 0.5, -0.05, 0.2);
   b.output_penalty = 5.0;  // small, so that the soft bound trades off against tracking
   b.output_penalty_quadratic = 2.0;
@@ -231,7 +252,10 @@ TEST(Constraints, ScalarSoftPathMinimisesThePenalisedCost) {
     double cost = 0, pw = 1;
     for (Index l = 0; l < 8; ++l) {
       const double du = l < 3 ? pw * dd : 0.0;
-      if (l < 3) { cost += 0.05 * du * du; pw *= 0.5; }
+      if (l < 3) {
+        cost += 0.05 * du * du;
+        pw *= 0.5;
+      }
       dx = s.A * dx + B0 * du;
       y += s.C * dx;
       const double e = y(0) - 0.6;
@@ -244,7 +268,10 @@ TEST(Constraints, ScalarSoftPathMinimisesThePenalisedCost) {
   for (int k = 0; k <= 200000; ++k) {
     const double dd = -0.5 + k * 1e-5;  // the hard interval is [-0.5, 0.5] here
     const double v = J(dd);
-    if (v < bestJ) { bestJ = v; best = dd; }
+    if (v < bestJ) {
+      bestJ = v;
+      best = dd;
+    }
   }
   EXPECT_NEAR(d, best, 2e-5);
   EXPECT_LE(J(d), bestJ + 1e-9);
@@ -253,20 +280,24 @@ TEST(Constraints, ScalarSoftPathMinimisesThePenalisedCost) {
 TEST(Constraints, BoundsHoldInClosedLoopForEverySchemeAndPath) {
   const auto m = two_tanks(0.4);
   const Vec r = vec({1.0, -0.8});  // large steps: the bounds bind
-  for (const auto& c : std::vector<BoundCase>{{"u", box(-0.3, 0.35)},
-                                              {"du", box(-inf, inf, -0.02, 0.03)},
-                                              {"u+du", box(-0.3, 0.35, -0.02, 0.03)},
-                                              {"u+du+y", box(-0.3, 0.35, -0.02, 0.03, -0.6, 0.7)}}) {
+  for (const auto& c :
+       std::vector<BoundCase>{{"u", box(-0.3, 0.35)},
+                              {"du", box(-inf, inf, -0.02, 0.03)},
+                              {"u+du", box(-0.3, 0.35, -0.02, 0.03)},
+                              {"u+du+y", box(-0.3, 0.35, -0.02, 0.03, -0.6, 0.7)}}) {
     for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
-      Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05, .beta = 0.7});
+      Tuning t = Tuning::uniform(
+          m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05, .beta = 0.7});
       t.bounds = {c.b, c.b};
       const auto log = run(m, t, s, 150, r);
       double worst = 0;
       for (Index k = 0; k < 150; ++k) {
         const Vec du = log.u.col(k) - (k ? Vec(log.u.col(k - 1)) : Vec::Zero(2));
         for (Index i = 0; i < 2; ++i) {
-          if (c.b.u_min.size()) worst = std::max({worst, c.b.u_min(0) - log.u(i, k), log.u(i, k) - c.b.u_max(0)});
-          if (c.b.du_min.size()) worst = std::max({worst, c.b.du_min(0) - du(i), du(i) - c.b.du_max(0)});
+          if (c.b.u_min.size())
+            worst = std::max({worst, c.b.u_min(0) - log.u(i, k), log.u(i, k) - c.b.u_max(0)});
+          if (c.b.du_min.size())
+            worst = std::max({worst, c.b.du_min(0) - du(i), du(i) - c.b.du_max(0)});
         }
       }
       EXPECT_LT(worst, 1e-7) << c.name << " " << dmpc::to_string(s);
@@ -280,7 +311,8 @@ TEST(Constraints, BoundsHoldInClosedLoopForEverySchemeAndPath) {
 TEST(Constraints, BoxSolverChoiceGivesTheSameClosedLoop) {
   const auto m = two_tanks(0.4);
   const Vec r = vec({1.0, -0.8});
-  for (const auto& c : std::vector<BoundCase>{{"u", box(-0.3, 0.35)}, {"du", box(-inf, inf, -0.02, 0.03)}}) {
+  for (const auto& c :
+       std::vector<BoundCase>{{"u", box(-0.3, 0.35)}, {"du", box(-inf, inf, -0.02, 0.03)}}) {
     for (Scheme s : {Scheme::Centralized, Scheme::Distributed}) {
       Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05});
       t.bounds = {c.b, c.b};
@@ -289,12 +321,19 @@ TEST(Constraints, BoxSolverChoiceGivesTheSameClosedLoop) {
       dual.solver.box_solver = dmpc::BoxSolver::DualActiveSet;
       auto run_with = [&](const dmpc::ControllerOptions<double>& o) {
         auto ctl = dmpc::make_controller(m, t, s, o);
-        return dmpc::simulate<double>(m, *ctl, Vec::Zero(4), Vec::Zero(2), 150, dmpc::constant_reference<double>(r));
+        return dmpc::simulate<double>(m, *ctl, Vec::Zero(4), Vec::Zero(2), 150,
+                                      dmpc::constant_reference<double>(r));
       };
       const auto a = run_with(fgm), b = run_with(dual);
       EXPECT_LT((a.u - b.u).cwiseAbs().maxCoeff(), 1e-6) << c.name << " " << dmpc::to_string(s);
-      EXPECT_GT((a.u - run(m, Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05}), s,
-                           150, r).u).cwiseAbs().maxCoeff(), 1e-3)
+      EXPECT_GT(
+          (a.u -
+           run(m, Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05}),
+               s, 150, r)
+               .u)
+              .cwiseAbs()
+              .maxCoeff(),
+          1e-3)
           << "the bounds must bind for the comparison to mean something";
     }
     const auto path = [&](dmpc::BoxSolver solver) {
@@ -311,7 +350,8 @@ TEST(Constraints, BoxSolverChoiceGivesTheSameClosedLoop) {
 
 TEST(Constraints, SaturateModeIsNamedAndClipsOnlyTheAppliedMove) {
   const auto m = two_tanks(0.4);
-  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05, .beta = 0.7});
+  Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05, .beta = 0.7});
   t.bounds = {box(-0.3, 0.35), box(-0.3, 0.35)};
   t.constraint_handling = dmpc::ConstraintHandling::Saturate;
   auto ctl = dmpc::make_controller(m, t, Scheme::Distributed);
@@ -345,7 +385,8 @@ SaturatedPair saturated_pair(const dmpc::CoupledModel<double>& m, const Tuning& 
 
 void check_saturated_broadcast(Scheme s) {
   const auto m = two_tanks(0.4);
-  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05, .beta = 0.7});
+  Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05, .beta = 0.7});
   const double umin = -0.3, umax = 0.35;
   t.bounds = {box(umin, umax), box(umin, umax)};
   auto p = saturated_pair(m, t, s);
@@ -371,7 +412,9 @@ void check_saturated_broadcast(Scheme s) {
     const double du = std::min(std::max(u_prev + plan(0), umin), umax) - u_prev;
     const bool clip = std::abs(du - plan(0)) > 1e-9;
     clipped += clip;
-    EXPECT_EQ(ss.report.status, clip ? dmpc::StepStatus::Saturated : dmpc::StepStatus::Unconstrained) << k;
+    EXPECT_EQ(ss.report.status,
+              clip ? dmpc::StepStatus::Saturated : dmpc::StepStatus::Unconstrained)
+        << k;
     EXPECT_NEAR(ss.du(0), du, 1e-12) << k;
     EXPECT_NEAR(ss.u(0), u_prev + du, 1e-12) << k;
     ASSERT_EQ(ss.message.payload.size(), msg);
@@ -379,7 +422,8 @@ void check_saturated_broadcast(Scheme s) {
     // The broadcast: the applied move first (for CP-DMPC that is all of d_i = du_i(k|k),
     // eq. 13), then, for DMPC, the unconstrained plan's tail unchanged.
     EXPECT_NEAR(ss.message.payload(0), du, 1e-12) << k;
-    for (Index l = 1; l < msg; ++l) EXPECT_NEAR(ss.message.payload(l), plan(l), 1e-12) << k << " " << l;
+    for (Index l = 1; l < msg; ++l)
+      EXPECT_NEAR(ss.message.payload(l), plan(l), 1e-12) << k << " " << l;
     if (clip && msg > 1 && plan.tail(msg - 1).cwiseAbs().maxCoeff() > 1e-6) ++clipped_with_tail;
     // What a peer rebuilds from the message (plan_map times the message, eq. 14e) starts with
     // the move that was applied.
@@ -406,7 +450,8 @@ TEST(Constraints, InfeasibleFallbackBroadcastsTheClippedMoveThenTheUnconstrained
   // that move followed by the unconstrained plan's tail.
   const auto m = two_tanks(0.4);
   for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
-    Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.05, .beta = 0.7});
+    Tuning t = Tuning::uniform(
+        m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.05, .beta = 0.7});
     t.bounds = {box(-0.5, 0.5, -0.01, 0.01), box(-0.5, 0.5, -0.01, 0.01)};
     Tuning tf = t;
     tf.bounds.clear();
@@ -436,7 +481,8 @@ TEST(Constraints, InfeasibleBoundsGiveAStatusAndNoNaN) {
   // u(k-1) = 2 lies far above u_max = 0.5 and the move bound 0.01 cannot bring it back within
   // the control horizon: the hard problem has no solution.
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
-    Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.05, .beta = 0.7});
+    Tuning t = Tuning::uniform(
+        m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.05, .beta = 0.7});
     t.bounds = {box(-0.5, 0.5, -0.01, 0.01), box(-0.5, 0.5, -0.01, 0.01)};
     auto ctl = dmpc::make_controller(m, t, s);
     ctl->reset(Vec::Zero(4), vec({2.0, 2.0}));
@@ -444,7 +490,8 @@ TEST(Constraints, InfeasibleBoundsGiveAStatusAndNoNaN) {
     ctl->step(Vec::Zero(4), Mat::Zero(2, 10), u);
     EXPECT_TRUE(u.allFinite()) << dmpc::to_string(s);
     bool infeasible = false;
-    for (const auto& rep : ctl->last_reports()) infeasible = infeasible || rep.status == dmpc::StepStatus::Infeasible;
+    for (const auto& rep : ctl->last_reports())
+      infeasible = infeasible || rep.status == dmpc::StepStatus::Infeasible;
     EXPECT_TRUE(infeasible) << dmpc::to_string(s);
     // The defined answer: the unconstrained move clipped, input limits first (they are the
     // actuator's range; the move bound is what cannot be met).
@@ -455,7 +502,8 @@ TEST(Constraints, InfeasibleBoundsGiveAStatusAndNoNaN) {
 TEST(Constraints, ConflictingSoftOutputBoundsAreSoftened) {
   const auto m = two_tanks(0.4);
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
-    Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.05, .beta = 0.7});
+    Tuning t = Tuning::uniform(
+        m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.05, .beta = 0.7});
     // y must stay >= 0.5 from the first predicted step on, but y(k) = 0 and |du| <= 0.01:
     // impossible, so the soft bound is violated and said so.
     t.bounds = {box(-1, 1, -0.01, 0.01, 0.5, 1.0), box(-1, 1, -0.01, 0.01, 0.5, 1.0)};
@@ -481,22 +529,26 @@ TEST(Riccati, SolutionSatisfiesTheEquation) {
     const Mat& A = a.A;
     const Mat& B = a.B;
     const Mat res = A.transpose() * P * A -
-                    A.transpose() * P * B * (R + B.transpose() * P * B).inverse() * B.transpose() * P * A + Q - P;
+                    A.transpose() * P * B * (R + B.transpose() * P * B).inverse() * B.transpose() *
+                        P * A +
+                    Q - P;
     EXPECT_LT(res.cwiseAbs().maxCoeff() / P.cwiseAbs().maxCoeff(), 1e-9);
     EXPECT_LT(dmpc::dare_residual<double>(A, B, Q, R, P), 1e-9);
     // stabilising: A - B K has spectral radius < 1
     const Mat K = (R + B.transpose() * P * B).inverse() * B.transpose() * P * A;
     EXPECT_LT(dmpc::sorted_eigenvalues<double>(A - B * K)(0).real() * 0 +
-                  std::abs(dmpc::sorted_eigenvalues<double>(A - B * K)(0)), 1.0);
+                  std::abs(dmpc::sorted_eigenvalues<double>(A - B * K)(0)),
+              1.0);
   }
-  EXPECT_THROW(dmpc::solve_dare<double>(Mat::Identity(2, 2) * 2, Mat::Zero(2, 1), Mat::Identity(2, 2),
-                                        Mat::Identity(1, 1)),
+  EXPECT_THROW(dmpc::solve_dare<double>(Mat::Identity(2, 2) * 2, Mat::Zero(2, 1),
+                                        Mat::Identity(2, 2), Mat::Identity(1, 1)),
                dmpc::NumericalError);  // unstabilisable
 }
 
 TEST(Riccati, TerminalCostEntersTheGainAndTheStabilityCheck) {
   const auto m = two_tanks(2.0);  // the distributed laws are unstable here without it
-  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 2), .move_weight = 0.1, .beta = 0.5});
+  Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 2), .move_weight = 0.1, .beta = 0.5});
   dmpc::CentralizedMpc<double> plain(m, t);
   t.terminal_cost = dmpc::TerminalCost::Riccati;
   dmpc::CentralizedMpc<double> term(m, t);
@@ -542,7 +594,8 @@ TEST(Riccati, TerminalCostEntersTheGainAndTheStabilityCheck) {
 TEST(ConstraintErrors, BoundFieldsAreNamed) {
   const auto m = two_tanks(0.4);
   auto expect_field = [&](Bounds b, const std::string& field, Index which = 1) {
-    Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
+    Tuning t = Tuning::uniform(
+        m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
     t.bounds = {Bounds{}, Bounds{}};
     t.bounds[static_cast<size_t>(which)] = b;
     try {
@@ -552,9 +605,9 @@ TEST(ConstraintErrors, BoundFieldsAreNamed) {
       EXPECT_EQ(e.field(), field) << e.what();
     }
   };
-  expect_field(box(1.0, 0.5), "bounds[1].u_min");                       // inverted
-  expect_field(box(-inf, inf, 0.2, -0.2), "bounds[1].du_min");          // inverted
-  expect_field(box(-inf, inf, -inf, inf, 1.0, 0.0), "bounds[1].y_min"); // inverted
+  expect_field(box(1.0, 0.5), "bounds[1].u_min");                        // inverted
+  expect_field(box(-inf, inf, 0.2, -0.2), "bounds[1].du_min");           // inverted
+  expect_field(box(-inf, inf, -inf, inf, 1.0, 0.0), "bounds[1].y_min");  // inverted
   Bounds nan_b = box(-1, 1);
   nan_b.u_max(0) = NAN;
   expect_field(nan_b, "bounds[1].u_max");
@@ -564,7 +617,8 @@ TEST(ConstraintErrors, BoundFieldsAreNamed) {
   Bounds pen = box(-1, 1, -inf, inf, 0, 1);
   pen.output_penalty = -1;
   expect_field(pen, "bounds[1].output_penalty");
-  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
+  Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
   t.bounds = {Bounds{}};
   EXPECT_THROW(dmpc::make_controller(m, t, Scheme::Distributed), dmpc::InvalidArgument);
 }

@@ -25,7 +25,8 @@ double rollout_cost(const dmpc::CoupledModel<double>& m, Index i, const Tuning& 
   double J = 0;
   for (Index l = 0; l < t.horizon.prediction; ++l) {
     Vec next = s.A * dx;
-    for (Index j = 0; j < m.subsystems(); ++j) next += m.input_matrix(i, j) * moves[static_cast<size_t>(j)].col(l);
+    for (Index j = 0; j < m.subsystems(); ++j)
+      next += m.input_matrix(i, j) * moves[static_cast<size_t>(j)].col(l);
     dx = next;
     y += s.C * dx;
     const Vec e = y - ref.col(l);
@@ -80,14 +81,16 @@ class LocalOptimality : public ::testing::TestWithParam<Case> {};
 TEST_P(LocalOptimality, DecisionMinimisesRolloutCost) {
   const Case c = GetParam();
   const auto m = three_subsystems();
-  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(9, 3), .move_weight = 0.05, .beta = 0.6});
+  Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(9, 3), .move_weight = 0.05, .beta = 0.6});
   t.beta = {0.6, 1.2, -0.4};  // per-controller beta
   t.weights[1] = dmpc::Weights<double>::make((Mat(2, 2) << 2.0, 0.3, 0.3, 0.5).finished(),
                                              (Mat(2, 2) << 0.2, 0.05, 0.05, 0.1).finished());
   t.interaction = c.interaction;
   t.move_penalty = c.penalty;
   const bool literal = c.interaction == dmpc::InteractionPrediction::PaperLiteral;
-  const bool printed = c.penalty == dmpc::MovePenalty::PaperPrinted && c.scheme == Scheme::PlanningSet;
+  const bool printed = c.penalty == dmpc::MovePenalty::PaperPrinted &&
+                       c.scheme == Scheme::PlanningSet;
   const Index Np = 9, Nu = 3;
   std::mt19937 gen(99);
   for (Index i = 0; i < 3; ++i) {
@@ -96,7 +99,8 @@ TEST_P(LocalOptimality, DecisionMinimisesRolloutCost) {
     const Vec x0 = random_vector(gen, nx), x1 = random_vector(gen, nx);
     ctl.reset(x0, random_vector(gen, nu));
     std::vector<Index> sizes;
-    for (Index j = 0; j < 3; ++j) sizes.push_back(c.scheme == Scheme::Distributed ? Nu * m.inputs(j) : m.inputs(j));
+    for (Index j = 0; j < 3; ++j)
+      sizes.push_back(c.scheme == Scheme::Distributed ? Nu * m.inputs(j) : m.inputs(j));
     auto inbox = ctl.make_inbox();
     ctl.step(x0, Mat::Zero(ny, Np), inbox);  // sample 0: nothing received yet
     for (Index j = 0; j < 3; ++j) {
@@ -118,8 +122,9 @@ TEST_P(LocalOptimality, DecisionMinimisesRolloutCost) {
         else if (!m.coupled(i, j))
           moves[j] = Mat::Zero(m.inputs(j), Np);
         else
-          moves[j] = plan_columns(peer_prediction(inbox[ctl.slot_of(j)].payload, c.scheme, t.beta[j], literal,
-                                                  m.inputs(j), Nu), m.inputs(j), Np);
+          moves[j] = plan_columns(peer_prediction(inbox[ctl.slot_of(j)].payload, c.scheme,
+                                                  t.beta[j], literal, m.inputs(j), Nu),
+                                  m.inputs(j), Np);
       }
       const Mat penalised = printed ? Mat(th) : Mat(moves[i].leftCols(Nu));
       return rollout_cost(m, i, t, x1 - x0, m.subsystem(i).C * x1, moves, ref, penalised);
@@ -141,11 +146,14 @@ TEST_P(LocalOptimality, DecisionMinimisesRolloutCost) {
 
 INSTANTIATE_TEST_SUITE_P(
     Schemes, LocalOptimality,
-    ::testing::Values(
-        Case{Scheme::Distributed, dmpc::InteractionPrediction::Shifted, dmpc::MovePenalty::PlanningSet},
-        Case{Scheme::PlanningSet, dmpc::InteractionPrediction::Shifted, dmpc::MovePenalty::PlanningSet},
-        Case{Scheme::PlanningSet, dmpc::InteractionPrediction::PaperLiteral, dmpc::MovePenalty::PlanningSet},
-        Case{Scheme::PlanningSet, dmpc::InteractionPrediction::Shifted, dmpc::MovePenalty::PaperPrinted}));
+    ::testing::Values(Case{Scheme::Distributed, dmpc::InteractionPrediction::Shifted,
+                           dmpc::MovePenalty::PlanningSet},
+                      Case{Scheme::PlanningSet, dmpc::InteractionPrediction::Shifted,
+                           dmpc::MovePenalty::PlanningSet},
+                      Case{Scheme::PlanningSet, dmpc::InteractionPrediction::PaperLiteral,
+                           dmpc::MovePenalty::PlanningSet},
+                      Case{Scheme::PlanningSet, dmpc::InteractionPrediction::Shifted,
+                           dmpc::MovePenalty::PaperPrinted}));
 
 // CMPC: the joint plan minimises sum_i J_i (eq. 10a) by rollout of every subsystem.
 TEST(Centralized, PlanMinimisesTheSumOfLocalCosts) {
@@ -165,11 +173,13 @@ TEST(Centralized, PlanMinimisesTheSumOfLocalCosts) {
     std::vector<Mat> moves(3);
     for (Index j = 0; j < 3; ++j) {
       moves[j] = Mat::Zero(m.inputs(j), Np);
-      for (Index l = 0; l < Nu; ++l) moves[j].col(l) = th.segment(l * nu + m.input_offset(j), m.inputs(j));
+      for (Index l = 0; l < Nu; ++l)
+        moves[j].col(l) = th.segment(l * nu + m.input_offset(j), m.inputs(j));
     }
     double J = 0;
     for (Index i = 0; i < 3; ++i) {
-      const Vec xi0 = x0.segment(m.state_offset(i), m.states(i)), xi1 = x1.segment(m.state_offset(i), m.states(i));
+      const Vec xi0 = x0.segment(m.state_offset(i), m.states(i)),
+                xi1 = x1.segment(m.state_offset(i), m.states(i));
       J += rollout_cost(m, i, t, xi1 - xi0, m.subsystem(i).C * xi1, moves,
                         ref.middleRows(m.output_offset(i), m.outputs(i)), moves[i].leftCols(Nu));
     }
@@ -214,14 +224,16 @@ TEST(Equivalence, CpDmpcWithNuOneIsDmpcWithNuOne) {
 TEST(Equivalence, CpDmpcWithFullPlanningFreedomDiffersFromDmpc) {
   // The planning set is a real restriction when Nu > 1: the two laws must differ.
   const auto m = three_subsystems();
-  const Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.5});
+  const Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.5});
   const auto a = run(m, t, Scheme::Distributed), b = run(m, t, Scheme::PlanningSet);
   EXPECT_GT((a.u - b.u).cwiseAbs().maxCoeff(), 1e-3);
 }
 
 TEST(Communication, MessageSizesFollowRemark7) {
   const auto m = three_subsystems();  // n_u = 1, 2, 1
-  const Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 4), .move_weight = 0.1, .beta = 0.8});
+  const Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 4), .move_weight = 0.1, .beta = 0.8});
   dmpc::DistributedMpc<double> d(m, t, Scheme::Distributed), p(m, t, Scheme::PlanningSet);
   EXPECT_EQ(d.message_sizes(), (std::vector<Index>{4, 8, 4}));  // Nu * n_ui
   EXPECT_EQ(p.message_sizes(), (std::vector<Index>{1, 2, 1}));  // n_ui
@@ -239,7 +251,8 @@ TEST(Communication, MessageSizesFollowRemark7) {
 
 TEST(Tracking, EveryControllerReachesAConstantReference) {
   const auto m = three_subsystems();
-  const Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.1, .beta = 0.7});
+  const Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.1, .beta = 0.7});
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
     const auto log = run(m, t, s, 400);
     const Vec e = log.y.col(400) - log.r.col(399);
@@ -250,14 +263,15 @@ TEST(Tracking, EveryControllerReachesAConstantReference) {
 TEST(Preview, AKnownStepIsAnticipated) {
   // With preview the controller moves before the step; without it, it cannot.
   const auto m = three_subsystems();
-  const Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.7});
+  const Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.7});
   auto ctl = dmpc::make_controller(m, t, Scheme::PlanningSet);
   const Index ny = m.total_outputs();
   auto preview = [&](Index k, Mat& p) {
     for (Index l = 0; l < p.cols(); ++l) p.col(l) = Vec::Constant(ny, k + l + 1 >= 20 ? 1.0 : 0.0);
   };
-  const auto log = dmpc::simulate<double>(m, *ctl, Vec::Zero(m.total_states()), Vec::Zero(m.total_inputs()),
-                                          25, preview);
+  const auto log = dmpc::simulate<double>(m, *ctl, Vec::Zero(m.total_states()),
+                                          Vec::Zero(m.total_inputs()), 25, preview);
   EXPECT_TRUE(log.u.leftCols(10).isZero(1e-14));  // step beyond the horizon: nothing to do
   EXPECT_GT(log.u.col(15).norm(), 1e-3);          // step within the horizon: acts early
 }
@@ -275,7 +289,8 @@ void expect_field(F f, const std::string& field) {
 
 TEST(Errors, TuningFieldsAreNamed) {
   const auto m = three_subsystems();
-  const auto good = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
+  const auto good =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
   auto with = [&](auto mutate, Scheme s = Scheme::PlanningSet) {
     Tuning t = good;
     mutate(t);
@@ -289,9 +304,11 @@ TEST(Errors, TuningFieldsAreNamed) {
   expect_field(with([](Tuning& t) { t.weights[1].Q = Mat::Identity(3, 3); }), "weights[1].Q");
   expect_field(with([](Tuning& t) { t.weights[0].R = Mat::Identity(2, 2); }), "weights[0].R");
   expect_field(with([](Tuning& t) { t.weights[2].Q(0, 0) = std::nan(""); }), "weights[2].Q");
-  expect_field(with([](Tuning& t) { t.weights[1].Q(0, 1) = 0.5; }), "weights[1].Q");  // not symmetric
-  expect_field(with([](Tuning& t) { t.weights[1].Q << 1, 2, 2, 1; }), "weights[1].Q");  // indefinite
-  expect_field(with([](Tuning& t) { t.weights[0].R(0, 0) = 0.0; }), "weights[0].R");    // not PD
+  expect_field(with([](Tuning& t) { t.weights[1].Q(0, 1) = 0.5; }),
+               "weights[1].Q");  // not symmetric
+  expect_field(with([](Tuning& t) { t.weights[1].Q << 1, 2, 2, 1; }),
+               "weights[1].Q");                                                       // indefinite
+  expect_field(with([](Tuning& t) { t.weights[0].R(0, 0) = 0.0; }), "weights[0].R");  // not PD
   expect_field(with([](Tuning& t) { t.weights[0].R(0, 0) = -1.0; }), "weights[0].R");
   expect_field(with([](Tuning& t) { t.beta[2] = INFINITY; }), "beta[2]");
   expect_field(with([](Tuning& t) { t.beta.pop_back(); }), "beta");
@@ -304,7 +321,8 @@ TEST(Errors, TuningFieldsAreNamed) {
 
 TEST(Errors, SolverOptionsAreNamedAndApartFromTheTuning) {
   const auto m = three_subsystems();
-  const auto t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
+  const auto t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
     dmpc::ControllerOptions<double> bad;
     bad.solver.max_iterations = 0;
@@ -317,14 +335,18 @@ TEST(Errors, SolverOptionsAreNamedAndApartFromTheTuning) {
   }
   // CMPC has no messages to exchange.
   dmpc::ControllerOptions<double> with_exchange;
-  with_exchange.exchange = std::make_shared<dmpc::InProcessExchange<double>>(std::vector<Index>{0, 0, 0});
-  expect_field([&] { dmpc::make_controller(m, t, Scheme::Centralized, with_exchange); }, "options.exchange");
+  with_exchange.exchange =
+      std::make_shared<dmpc::InProcessExchange<double>>(std::vector<Index>{0, 0, 0});
+  expect_field([&] { dmpc::make_controller(m, t, Scheme::Centralized, with_exchange); },
+               "options.exchange");
 }
 
 TEST(Tuning, UniformGivesEverySubsystemTheNamedWeights) {
   const auto m = three_subsystems();  // unequal sizes
-  const auto t = Tuning::uniform(
-      m, {.horizon = dmpc::Horizon::make(8, 2), .output_weight = 3.0, .move_weight = 0.25, .beta = 0.4});
+  const auto t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2),
+                                     .output_weight = 3.0,
+                                     .move_weight = 0.25,
+                                     .beta = 0.4});
   ASSERT_EQ(t.weights.size(), 3u);
   for (Index i = 0; i < 3; ++i) {
     const auto& w = t.weights[static_cast<size_t>(i)];
@@ -339,7 +361,8 @@ TEST(Tuning, UniformGivesEverySubsystemTheNamedWeights) {
 
 TEST(Errors, OnlineInputsAreChecked) {
   const auto m = three_subsystems();
-  const auto t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
+  const auto t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
   dmpc::DistributedMpc<double> ctl(m, t, Scheme::PlanningSet);
   Vec u(m.total_inputs());
   const Mat ref = Mat::Zero(m.total_outputs(), 8);
@@ -382,7 +405,8 @@ TEST(Errors, OnlineInputsAreChecked) {
 // message (filled lazily from the arena) must be those of the last committed sample.
 TEST(Storage, CopiesAreIndependentAndLastStepsAreCommitted) {
   const auto m = three_subsystems();
-  const auto t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
+  const auto t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
   std::mt19937 gen(5);
   const Index nx = m.total_states(), nu = m.total_inputs(), ny = m.total_outputs();
   for (const Scheme scheme : {Scheme::Distributed, Scheme::PlanningSet}) {
@@ -408,7 +432,7 @@ TEST(Storage, CopiesAreIndependentAndLastStepsAreCommitted) {
       u_prev = u;
     }
     dmpc::DistributedMpc<double> b(a), c(a);  // copies with arenas of their own
-    b.step(xs[5], refs[5], ub);                // b takes another path
+    b.step(xs[5], refs[5], ub);               // b takes another path
     a.step(xs[3], refs[3], u);
     c.step(xs[3], refs[3], uc);
     EXPECT_EQ(u, uc);  // b's step changed neither a nor c
@@ -446,16 +470,20 @@ TEST(Errors, FloatControllersWork) {
     subs.push_back(f);
   }
   const auto mf = dmpc::make_model(subs);
-  const auto tf = dmpc::Tuning<float>::uniform(mf, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1f, .beta = 0.7f});
-  const auto td = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.7});
+  const auto tf = dmpc::Tuning<float>::uniform(
+      mf, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1f, .beta = 0.7f});
+  const auto td =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.7});
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
     auto cf = dmpc::make_controller(mf, tf, s);
     auto cd = dmpc::make_controller(m, td, s);
-    const auto lf = dmpc::simulate<float>(mf, *cf, dmpc::Vector<float>::Ones(9), dmpc::Vector<float>::Zero(4), 30,
-                                          dmpc::constant_reference<float>(dmpc::Vector<float>::Zero(4)));
+    const auto lf =
+        dmpc::simulate<float>(mf, *cf, dmpc::Vector<float>::Ones(9), dmpc::Vector<float>::Zero(4),
+                              30, dmpc::constant_reference<float>(dmpc::Vector<float>::Zero(4)));
     const auto ld = dmpc::simulate<double>(m, *cd, Vec::Ones(9), Vec::Zero(4), 30,
                                            dmpc::constant_reference<double>(Vec::Zero(4)));
-    EXPECT_LT((lf.u.cast<double>() - ld.u).cwiseAbs().maxCoeff(), 1e-3 * (1 + ld.u.cwiseAbs().maxCoeff()));
+    EXPECT_LT((lf.u.cast<double>() - ld.u).cwiseAbs().maxCoeff(),
+              1e-3 * (1 + ld.u.cwiseAbs().maxCoeff()));
   }
 }
 

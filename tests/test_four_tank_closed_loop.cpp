@@ -128,7 +128,8 @@ TEST(FourTankStability, PaperTuningIsNotCertifiedUnderEitherPairing) {
 }
 
 TEST(FourTankStability, SelectedTuningIsCertifiedForAllThree) {
-  for (auto scheme : kSchemes) EXPECT_LT(spectral_radius(certified(), scheme), 1.0) << dmpc::to_string(scheme);
+  for (auto scheme : kSchemes)
+    EXPECT_LT(spectral_radius(certified(), scheme), 1.0) << dmpc::to_string(scheme);
 }
 
 TEST(FourTankStability, CentralizedVerdictDoesNotDependOnPairing) {
@@ -223,8 +224,8 @@ TEST(FourTankProgram, ShortRunWritesTheDocumentedSummary) {
   EXPECT_TRUE(sc.at("units").is_object());
 
   const std::pair<const char*, long> expected_sent[] = {{"cmpc", 0}, {"dmpc", 8}, {"cpdmpc", 2}};
-  const char* statuses[] = {"unconstrained", "solved", "soft_violated", "saturated",
-                            "iteration_limit", "infeasible"};
+  const char* statuses[] = {"unconstrained", "solved",          "soft_violated",
+                            "saturated",     "iteration_limit", "infeasible"};
   for (const auto& [name, sent] : expected_sent) {
     SCOPED_TRACE(name);
     const json& c = j.at("controllers").at(name);
@@ -250,10 +251,12 @@ TEST(FourTankProgram, ShortRunWritesTheDocumentedSummary) {
 
     // The program's IAE and final levels equal those of the driver run with the paper's tuning
     // as this test states it (the IAE summed here from the recorded levels).
-    const LoopResult run = closed_loop(paper(pl::Pairing::QaToSubsystem1), dmpc::parse_scheme(name), 300);
+    const LoopResult run = closed_loop(paper(pl::Pairing::QaToSubsystem1), dmpc::parse_scheme(name),
+                                       300);
     EXPECT_NEAR(c.at("iae").get<double>(), run.iae, 1e-9 * (1.0 + run.iae));
     for (int i = 0; i < 4; ++i)
-      EXPECT_NEAR(c.at("final_levels")[static_cast<size_t>(i)].get<double>(), run.h.back()(i), 1e-12);
+      EXPECT_NEAR(c.at("final_levels")[static_cast<size_t>(i)].get<double>(), run.h.back()(i),
+                  1e-12);
 
     // One CSV row per sampling instant 0..K, plus the header.
     const std::string csv = slurp(dir / (std::string(name) + ".csv"));
@@ -268,7 +271,10 @@ TEST(FourTankProgram, StabilityOnlyWritesOnlyTheVerdicts) {
   const auto dir = scratch("stab");
   const auto log = std::filesystem::temp_directory_path() / (dir.filename().string() + ".log");
   ASSERT_EQ(run_program("--stability-only --pairing qb-to-1 --np 120 --r 1 --terminal-cost riccati "
-                        "--controllers dmpc,cpdmpc --out \"" + dir.string() + "\"", log), 0)
+                        "--controllers dmpc,cpdmpc --out \"" +
+                            dir.string() + "\"",
+                        log),
+            0)
       << slurp(log);
   std::ifstream f(dir / "summary.json");
   ASSERT_TRUE(f);

@@ -102,8 +102,8 @@ Problem random_general(Index n, Index m, std::mt19937& gen, bool equalities = tr
   for (Index i = 0; i < p.G.rows(); ++i) {
     const double lo = p.lower[i], up = p.upper[i], gz = Gz[i], li = lambda[i];
     if (!(gz >= lo - tol * (1 + std::abs(lo)) && gz <= up + tol * (1 + std::abs(up))))
-      return ::testing::AssertionFailure() << "row " << i << " infeasible: " << lo << " <= " << gz
-                                           << " <= " << up;
+      return ::testing::AssertionFailure()
+             << "row " << i << " infeasible: " << lo << " <= " << gz << " <= " << up;
     const double lneg = std::max(-li, 0.0), lpos = std::max(li, 0.0);
     // dual feasibility: no multiplier pushes against a missing bound
     if (lo == -kInf && lneg > tol * scale)
@@ -113,11 +113,11 @@ Problem random_general(Index n, Index m, std::mt19937& gen, bool equalities = tr
     // complementarity
     const double slack_scale = tol * scale * (1 + std::abs(gz));
     if (lo > -kInf && lneg * (gz - lo) > slack_scale)
-      return ::testing::AssertionFailure() << "row " << i << ": lower complementarity "
-                                           << lneg * (gz - lo);
+      return ::testing::AssertionFailure()
+             << "row " << i << ": lower complementarity " << lneg * (gz - lo);
     if (up < kInf && lpos * (up - gz) > slack_scale)
-      return ::testing::AssertionFailure() << "row " << i << ": upper complementarity "
-                                           << lpos * (up - gz);
+      return ::testing::AssertionFailure()
+             << "row " << i << ": upper complementarity " << lpos * (up - gz);
   }
   return ::testing::AssertionSuccess();
 }
@@ -244,8 +244,8 @@ TEST(DenseQp, RandomProblemsMeetKkt) {
     ASSERT_EQ(r.status, QpStatus::Solved) << "trial " << trial;
     EXPECT_TRUE(kkt_holds(p, z, solver.multipliers(), 1e-9)) << "trial " << trial;
     const Vec& lam = solver.multipliers();
-    EXPECT_NEAR(r.dual_residual,
-                (p.H * z + p.f + p.G.transpose() * lam).lpNorm<Eigen::Infinity>(), 1e-12);
+    EXPECT_NEAR(r.dual_residual, (p.H * z + p.f + p.G.transpose() * lam).lpNorm<Eigen::Infinity>(),
+                1e-12);
     EXPECT_LE(r.primal_residual, 1e-9);
     EXPECT_NEAR(r.objective, objective(p, z), 1e-9 * (1 + std::abs(r.objective)));
   }
@@ -539,9 +539,9 @@ TEST(QpSolvers, FloatInstantiationSolvesSmallProblems) {
 
     dmpc::DenseQpSolver<float> dense(p.H.cast<float>(), p.G.cast<float>());
     VecF z(4);
-    ASSERT_EQ(dense.solve(p.f.cast<float>(), p.lower.cast<float>(), p.upper.cast<float>(), z)
-                  .status,
-              QpStatus::Solved);
+    ASSERT_EQ(
+        dense.solve(p.f.cast<float>(), p.lower.cast<float>(), p.upper.cast<float>(), z).status,
+        QpStatus::Solved);
     EXPECT_LE((z.cast<double>() - expected).lpNorm<Eigen::Infinity>(), tol) << trial;
 
     Problem b = random_box(4, gen);
@@ -553,8 +553,7 @@ TEST(QpSolvers, FloatInstantiationSolvesSmallProblems) {
     z.setZero();
     ASSERT_EQ(box.solve(b.f.cast<float>(), b.lower.cast<float>(), b.upper.cast<float>(), z).status,
               QpStatus::Solved);
-    EXPECT_LE((z.cast<double>() - expected).lpNorm<Eigen::Infinity>(),
-              2e-4 * (1 + expected.norm()))
+    EXPECT_LE((z.cast<double>() - expected).lpNorm<Eigen::Infinity>(), 2e-4 * (1 + expected.norm()))
         << trial;
   }
 }

@@ -24,12 +24,11 @@ using namespace dmpc_test;
 using dmpc::Scheme;
 using Tuning = dmpc::Tuning<double>;
 
-double rel(const Mat& a, const Mat& b) {
-  return (a - b).norm() / std::max(1.0, b.norm());
-}
+double rel(const Mat& a, const Mat& b) { return (a - b).norm() / std::max(1.0, b.norm()); }
 
 /// A random plant in the dense input form: N subsystems of 1-3 states, 1-2 inputs, as many
-/// outputs as inputs (at most the states); u_j acts on i with probability p (always on itself). Continuous-time (stable A).
+/// outputs as inputs (at most the states); u_j acts on i with probability p (always on itself).
+/// Continuous-time (stable A).
 std::vector<dmpc::Subsystem<double>> random_plant(std::mt19937& gen, Index N, double p) {
   std::uniform_int_distribution<int> nx_d(1, 3), nu_d(1, 2);
   std::bernoulli_distribution coupled(p);
@@ -52,7 +51,8 @@ std::vector<dmpc::Subsystem<double>> random_plant(std::mt19937& gen, Index N, do
 }
 
 /// The same plant in the sparse form, couplings in a shuffled order.
-std::vector<dmpc::Subsystem<double>> to_sparse(std::vector<dmpc::Subsystem<double>> subs, std::mt19937& gen) {
+std::vector<dmpc::Subsystem<double>> to_sparse(std::vector<dmpc::Subsystem<double>> subs,
+                                               std::mt19937& gen) {
   for (auto& s : subs) {
     for (Index j = 0; j < static_cast<Index>(s.B.size()); ++j)
       if (s.B[j].size()) s.couplings.push_back(dmpc::Coupling<double>{j, s.B[j]});
@@ -63,7 +63,8 @@ std::vector<dmpc::Subsystem<double>> to_sparse(std::vector<dmpc::Subsystem<doubl
 }
 
 /// ZOH of subsystem i over all N input blocks at once (the former whole-B construction).
-Mat dense_zoh_B(const dmpc::Subsystem<double>& s, const std::vector<Index>& nu, double Ts, Mat& Ad) {
+Mat dense_zoh_B(const dmpc::Subsystem<double>& s, const std::vector<Index>& nu, double Ts,
+                Mat& Ad) {
   Index total = 0;
   for (Index n : nu) total += n;
   Mat Bc = Mat::Zero(s.A.rows(), total);
@@ -110,7 +111,8 @@ DenseLaw dense_law(const dmpc::CoupledModel<double>& m, Index i, const Tuning& t
   };
   const auto& w = t.weights[i];
   const Mat S = dmpc::prediction_S<double>(A, Np), T = dmpc::prediction_T<double>(A, Np);
-  const Mat Cbar = dmpc::repeat_diagonal<double>(C, Np), Qbar = dmpc::repeat_diagonal<double>(w.Q, Np);
+  const Mat Cbar = dmpc::repeat_diagonal<double>(C, Np),
+            Qbar = dmpc::repeat_diagonal<double>(w.Q, Np);
   const bool terminal = t.terminal_cost == dmpc::TerminalCost::Riccati;
   const Mat Bii = aug_B(m.own_input(i));
   Mat Mz = Cbar, Rz = Mat::Identity(Np * ny, Np * ny), Wz = Qbar;
@@ -138,18 +140,21 @@ DenseLaw dense_law(const dmpc::CoupledModel<double>& m, Index i, const Tuning& t
   law.k_ref = K * Rz;
   law.k_state = K * Mz * S;
   law.peer.resize(N);
-  const Index shift = (planning && t.interaction == dmpc::InteractionPrediction::PaperLiteral) ? 0 : 1;
+  const Index shift = (planning && t.interaction == dmpc::InteractionPrediction::PaperLiteral) ? 0
+                                                                                               : 1;
   for (Index j = 0; j < N; ++j) {
     if (j == i || !m.input_block(i, j)) continue;
     const Mat TB = T * dmpc::move_to_state_input<double>(aug_B(*m.input_block(i, j)), Np, Nu);
     for (Index age = 1; age <= Nu; ++age)
-      law.peer[j].push_back(K * Mz * TB * dmpc::plan_shift<double>(m.inputs(j), Nu, age - 1 + shift) * G(j));
+      law.peer[j].push_back(K * Mz * TB *
+                            dmpc::plan_shift<double>(m.inputs(j), Nu, age - 1 + shift) * G(j));
   }
   return law;
 }
 
 Tuning random_tuning(const dmpc::CoupledModel<double>& m, std::mt19937& gen, bool terminal) {
-  auto t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 3), .move_weight = 0.1, .beta = 0.8});
+  auto t = Tuning::uniform(m,
+                           {.horizon = dmpc::Horizon::make(8, 3), .move_weight = 0.1, .beta = 0.8});
   std::uniform_real_distribution<double> beta(0.3, 1.1);
   for (auto& b : t.beta) b = beta(gen);
   if (terminal) t.terminal_cost = dmpc::TerminalCost::Riccati;
@@ -274,7 +279,8 @@ TEST(Scale, MovesEqualTheDenseLawAndTheExchangePath) {
           Vec xa(n + s.C.rows());
           xa << x.segment(o, n) - xprev.segment(o, n), s.C * x.segment(o, n);
           const Mat ri = ref.middleRows(m.output_offset(i), m.outputs(i));
-          Vec theta = laws[i].k_ref * Eigen::Map<const Vec>(ri.data(), ri.size()) - laws[i].k_state * xa;
+          Vec theta = laws[i].k_ref * Eigen::Map<const Vec>(ri.data(), ri.size()) -
+                      laws[i].k_state * xa;
           for (Index j = 0; j < N; ++j)
             if (!laws[i].peer[j].empty() && k > 0) theta -= laws[i].peer[j][0] * msg_prev[j];
           msg[i] = theta;
@@ -298,7 +304,8 @@ TEST(Scale, SparseClosedLoopEqualsDenseAssembly) {
     const Index N = 3 + 3 * trial;
     auto in = random_plant(gen, N, 0.2);
     for (Index i = 0; i < N; ++i)  // a ring: everyone has a listener
-      if (!in[(i + 1) % N].B[i].size()) in[(i + 1) % N].B[i] = random_matrix(gen, in[(i + 1) % N].A.rows(), in[i].B[i].cols());
+      if (!in[(i + 1) % N].B[i].size())
+        in[(i + 1) % N].B[i] = random_matrix(gen, in[(i + 1) % N].A.rows(), in[i].B[i].cols());
     const auto m = dmpc::discretize_zoh(dmpc::make_model(in), 0.5);
     for (Scheme scheme : {Scheme::Distributed, Scheme::PlanningSet}) {
       const auto t = random_tuning(m, gen, false);
@@ -313,10 +320,12 @@ TEST(Scale, SparseClosedLoopEqualsDenseAssembly) {
       const Index nx = aug.total_states(), nm = mo.back(), nu = m.total_inputs();
       Mat Theta = Mat::Zero(nm, nx), Psi = Mat::Zero(nm, nm), F = Mat::Zero(nu, nm);
       for (Index i = 0; i < N; ++i) {
-        Theta.block(mo[i], aug.state_offset(i), mo[i + 1] - mo[i], aug.states(i)) = -laws[i].k_state;
+        Theta.block(mo[i], aug.state_offset(i), mo[i + 1] - mo[i],
+                    aug.states(i)) = -laws[i].k_state;
         F.block(m.input_offset(i), mo[i], m.inputs(i), m.inputs(i)).setIdentity();
         for (Index j = 0; j < N; ++j)
-          if (!laws[i].peer[j].empty()) Psi.block(mo[i], mo[j], mo[i + 1] - mo[i], mo[j + 1] - mo[j]) = -laws[i].peer[j][0];
+          if (!laws[i].peer[j].empty())
+            Psi.block(mo[i], mo[j], mo[i + 1] - mo[i], mo[j + 1] - mo[j]) = -laws[i].peer[j][0];
       }
       Mat M(nx + nm, nx + nm);
       const Mat BF = aug.dense_B() * F;
@@ -342,8 +351,10 @@ TEST(Scale, LocalControllersHoldOnlyTheirNeighbours) {
     return dmpc::make_model(std::move(subs));
   };
   const auto small = chain(7), large = chain(3000);
-  const auto t_small = Tuning::uniform(small, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.1, .beta = 0.9});
-  const auto t_large = Tuning::uniform(large, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.1, .beta = 0.9});
+  const auto t_small = Tuning::uniform(
+      small, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.1, .beta = 0.9});
+  const auto t_large = Tuning::uniform(
+      large, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.1, .beta = 0.9});
   for (Scheme scheme : {Scheme::Distributed, Scheme::PlanningSet}) {
     const auto a = dmpc::LocalController<double>::make(small, 3, t_small, scheme);
     const auto b = dmpc::LocalController<double>::make(large, 3, t_large, scheme);
@@ -385,10 +396,16 @@ TEST(Scale, BadCouplingsNameTheirField) {
   };
   expect_field([](auto& s) { s[0].couplings[1].from = 2; }, "subsystems[0].couplings[1].from");
   expect_field([](auto& s) { s[0].couplings[1].from = -1; }, "subsystems[0].couplings[1].from");
-  expect_field([](auto& s) { s[1].couplings.push_back({0, Mat::Ones(2, 1)}); }, "subsystems[1].couplings[2].from");
-  expect_field([](auto& s) { s[1].couplings[1].B = Mat::Ones(3, 1); }, "subsystems[1].couplings[1].B");
+  expect_field(
+      [](auto& s) {
+        s[1].couplings.push_back({0, Mat::Ones(2, 1)});
+      },
+      "subsystems[1].couplings[2].from");
+  expect_field([](auto& s) { s[1].couplings[1].B = Mat::Ones(3, 1); },
+               "subsystems[1].couplings[1].B");
   expect_field([](auto& s) { s[1].couplings[1].B(0, 0) = NAN; }, "subsystems[1].couplings[1].B");
-  expect_field([](auto& s) { s[0].couplings.erase(s[0].couplings.begin()); }, "subsystems[0].couplings");
+  expect_field([](auto& s) { s[0].couplings.erase(s[0].couplings.begin()); },
+               "subsystems[0].couplings");
   expect_field([](auto& s) { s[0].couplings.clear(); }, "subsystems[0].couplings");
   expect_field([](auto& s) { s[0].B = {Mat::Ones(2, 1), Mat::Ones(2, 1)}; }, "subsystems[0]");
   expect_field([](auto& s) { s[0].couplings[0].B = Mat(2, 0); }, "subsystems[0].couplings[0].B");
@@ -396,7 +413,8 @@ TEST(Scale, BadCouplingsNameTheirField) {
 
 TEST(Scale, BadMeasurementLeavesThePlantAsItWas) {
   const auto m = three_subsystems();
-  const auto t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.8});
+  const auto t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.8});
   for (Scheme scheme : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
     auto a = dmpc::make_controller(m, t, scheme), b = dmpc::make_controller(m, t, scheme);
     std::mt19937 gen(3);

@@ -34,8 +34,10 @@ using Triplet = Eigen::Triplet<double, Index>;
 std::vector<Complex> oracle(const Eigen::MatrixXd& M) {
   Eigen::EigenSolver<Eigen::MatrixXd> es(M, false);
   EXPECT_EQ(es.info(), Eigen::Success);
-  std::vector<Complex> ev(es.eigenvalues().data(), es.eigenvalues().data() + es.eigenvalues().size());
-  std::stable_sort(ev.begin(), ev.end(), [](Complex a, Complex b) { return std::abs(a) > std::abs(b); });
+  std::vector<Complex> ev(es.eigenvalues().data(),
+                          es.eigenvalues().data() + es.eigenvalues().size());
+  std::stable_sort(ev.begin(), ev.end(),
+                   [](Complex a, Complex b) { return std::abs(a) > std::abs(b); });
   return ev;
 }
 
@@ -90,7 +92,8 @@ std::pair<Sparse, Sparse> mixing(Index n, Index offset, std::mt19937& g) {
       for (int c = 0; c < 4; ++c) B(r, c) += 0.3 * N(g);
     const Eigen::Matrix4d Bi = B.inverse();
     for (int r = 0; r < 4; ++r)
-      for (int c = 0; c < 4; ++c) s.emplace_back(i + r, i + c, B(r, c)), si.emplace_back(i + r, i + c, Bi(r, c));
+      for (int c = 0; c < 4; ++c)
+        s.emplace_back(i + r, i + c, B(r, c)), si.emplace_back(i + r, i + c, Bi(r, c));
   }
   for (; i < n; ++i) s.emplace_back(i, i, 1.0), si.emplace_back(i, i, 1.0);
   Sparse S(n, n), Si(n, n);
@@ -143,7 +146,8 @@ SpectralOptions sparse_options() {
 
 TEST(Spectral, RandomSparseMatchesTheDenseOracle) {
   std::mt19937 g(42);
-  const std::pair<Index, double> cases[] = {{50, 3}, {50, 8}, {150, 3}, {150, 8}, {300, 8}, {600, 3}};
+  const std::pair<Index, double> cases[] = {{50, 3},  {50, 8},  {150, 3},
+                                            {150, 8}, {300, 8}, {600, 3}};
   for (const auto& [n, per_column] : cases) {
     if (kSanitized && n > 150) continue;
     const Sparse M = random_sparse(n, per_column, g);
@@ -171,7 +175,8 @@ TEST(Spectral, RandomSparseMatchesTheDenseOracle) {
         EXPECT_LE(std::abs(s.eigenvalues(k)), std::abs(s.eigenvalues(k - 1)));
       }
       if (k < 4) {
-        EXPECT_NEAR(std::abs(s.eigenvalues(k)), std::abs(ev[static_cast<size_t>(k)]), 1e-9 * rho) << "k=" << k;
+        EXPECT_NEAR(std::abs(s.eigenvalues(k)), std::abs(ev[static_cast<size_t>(k)]), 1e-9 * rho)
+            << "k=" << k;
       }
     }
     print("random sparse", s, std::abs(s.spectral_radius - rho) / rho);
@@ -202,7 +207,8 @@ TEST(Spectral, ComplexPairOfLargestModulusJustAboveARealEigenvalue) {
   EXPECT_NEAR(s.spectral_radius, 0.95, 1e-9);
   // The pair first, then the real one: not the real one mistaken for the largest.
   const Complex top(0.95 * std::cos(0.3), 0.95 * std::sin(0.3));
-  EXPECT_NEAR(std::abs(s.eigenvalues(0) - top) * std::abs(s.eigenvalues(0) - std::conj(top)), 0, 1e-12);
+  EXPECT_NEAR(std::abs(s.eigenvalues(0) - top) * std::abs(s.eigenvalues(0) - std::conj(top)), 0,
+              1e-12);
   EXPECT_NEAR(std::abs(s.eigenvalues(0) - std::conj(s.eigenvalues(1))), 0, 1e-9);
   EXPECT_NEAR(s.eigenvalues(2).real(), 0.9499999, 1e-9);
   EXPECT_NEAR(s.eigenvalues(2).imag(), 0, 1e-9);
@@ -222,7 +228,9 @@ TEST(Spectral, ClusterOfTenNearlyEqualModuli) {
   const auto s = dmpc::spectral_radius(M, sparse_options());
   ASSERT_TRUE(s.converged) << s.note;
   EXPECT_NEAR(s.spectral_radius, expected, 1e-9 * expected);
-  for (Index k = 0; k < 6; ++k) EXPECT_NEAR(s.eigenvalues(k).real(), 0.97 + 1e-7 * static_cast<double>(9 - k), 1e-9) << "k=" << k;
+  for (Index k = 0; k < 6; ++k)
+    EXPECT_NEAR(s.eigenvalues(k).real(), 0.97 + 1e-7 * static_cast<double>(9 - k), 1e-9)
+        << "k=" << k;
   EXPECT_NEAR(oracle_radius(M), expected, 1e-9 * expected);
   print("cluster of 10 within 1e-6", s, std::abs(s.spectral_radius - expected) / expected);
 }
@@ -293,10 +301,12 @@ TEST(Spectral, LargeDiagonalSparseOnly) {
   EXPECT_FALSE(e.converged);
   EXPECT_GT(e.residual, 0);
   double nearest = 1e300;
-  for (Index i = 0; i < n; ++i) nearest = std::min(nearest, std::abs(Complex(d(i)) - e.eigenvalues(0)));
+  for (Index i = 0; i < n; ++i)
+    nearest = std::min(nearest, std::abs(Complex(d(i)) - e.eigenvalues(0)));
   EXPECT_LE(nearest, e.residual * (1 + 1e-9) + 1e-14);
-  std::cout << "[measure] diagonal n=20000 stopped after 1 restart (ncv=14): estimate " << e.spectral_radius
-            << ", residual " << e.residual << ", nearest eigenvalue at " << nearest << "\n";
+  std::cout << "[measure] diagonal n=20000 stopped after 1 restart (ncv=14): estimate "
+            << e.spectral_radius << ", residual " << e.residual << ", nearest eigenvalue at "
+            << nearest << "\n";
   // Dense would need about 6 n^2 doubles (19.2 GB): refused under the default limit.
   SpectralOptions dense;
   dense.method = EigenMethod::Dense;
@@ -352,10 +362,12 @@ TEST(Spectral, NonConvergenceIsReportedWithAFiniteEstimate) {
     EXPECT_DOUBLE_EQ(std::abs(s.eigenvalues(0)), s.spectral_radius);
     EXPECT_NE(s.note.find("did not converge"), std::string::npos) << s.note;
     EXPECT_EQ(s.note.find("larger ncv") != std::string::npos, retries > 0) << s.note;
-    EXPECT_EQ(s.iterations, 2 * (1 + retries));  // per attempt: 1 restart + the initial factorization
+    EXPECT_EQ(s.iterations,
+              2 * (1 + retries));  // per attempt: 1 restart + the initial factorization
     std::cout << "[measure] max_iterations=1, krylov_retries=" << retries << ": estimate "
-              << std::setprecision(12) << s.spectral_radius << " vs converged " << full.spectral_radius
-              << " (" << full.iterations << " iterations); note: " << s.note << "\n";
+              << std::setprecision(12) << s.spectral_radius << " vs converged "
+              << full.spectral_radius << " (" << full.iterations << " iterations); note: " << s.note
+              << "\n";
   }
 }
 
@@ -373,9 +385,8 @@ TEST(Spectral, FloatAgreesWithTheDoubleOracle) {
     dense.method = EigenMethod::Dense;
     const auto d = dmpc::spectral_radius(Mf, dense);
     EXPECT_NEAR(d.spectral_radius, rho, 1e-4 * rho);
-    std::cout << "[measure] float n=" << n << ": iterations=" << s.iterations
-              << " relative error " << std::abs(static_cast<double>(s.spectral_radius) - rho) / rho
-              << "\n";
+    std::cout << "[measure] float n=" << n << ": iterations=" << s.iterations << " relative error "
+              << std::abs(static_cast<double>(s.spectral_radius) - rho) / rho << "\n";
   }
 }
 
@@ -388,7 +399,8 @@ TEST(Spectral, SmallEmptyAndZeroMatrices) {
   // Too small for the Krylov solver (nev = 6 needs n >= 9): dense, saying so.
   std::mt19937 g(4);
   for (Index n : {1, 2, 5, 8}) {
-    const Sparse M = random_sparse(n, 2, g) + Sparse(Eigen::VectorXd::Constant(n, 0.5).asDiagonal());
+    const Sparse M = random_sparse(n, 2, g) +
+                     Sparse(Eigen::VectorXd::Constant(n, 0.5).asDiagonal());
     const auto s = dmpc::spectral_radius(M, sparse_options());
     EXPECT_EQ(s.method, EigenMethod::Dense) << "n=" << n;
     EXPECT_NE(s.note.find("too small"), std::string::npos) << s.note;
@@ -463,7 +475,8 @@ TEST(Spectral, SortedEigenvaluesIsTheDenseOracle) {
   const auto ref = oracle(Eigen::MatrixXd(M));
   ASSERT_EQ(static_cast<size_t>(ev.size()), ref.size());
   for (Index k = 0; k + 1 < ev.size(); ++k) EXPECT_GE(std::abs(ev(k)), std::abs(ev(k + 1)));
-  for (Index k = 0; k < ev.size(); ++k) EXPECT_NEAR(std::abs(ev(k)), std::abs(ref[static_cast<size_t>(k)]), 1e-12);
+  for (Index k = 0; k < ev.size(); ++k)
+    EXPECT_NEAR(std::abs(ev(k)), std::abs(ref[static_cast<size_t>(k)]), 1e-12);
   const auto d = dmpc::dense_spectral_radius<double>(Eigen::MatrixXd(M));
   EXPECT_EQ(d.eigenvalues.size(), 60);
   EXPECT_DOUBLE_EQ(d.spectral_radius, std::abs(ev(0)));
@@ -485,7 +498,8 @@ dmpc::CoupledModel<double> ring(Index N, double coupling) {
     s.couplings.push_back({i, own});
     s.couplings.push_back({(i + 1) % N, other});
     s.couplings.push_back({(i + N - 1) % N, -other});
-    std::sort(s.couplings.begin(), s.couplings.end(), [](const auto& a, const auto& b) { return a.from < b.from; });
+    std::sort(s.couplings.begin(), s.couplings.end(),
+              [](const auto& a, const auto& b) { return a.from < b.from; });
   }
   return dmpc::make_model(std::move(subs));
 }
@@ -494,8 +508,10 @@ TEST(Spectral, CheckStabilitySparseAgreesWithDense) {
   const auto small = dmpc_test::three_subsystems();
   const auto big = ring(kSanitized ? 15 : 40, 0.3);
   for (const auto* m : {&small, &big}) {
-    const auto t = dmpc::Tuning<double>::uniform(*m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.7});
-    for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+    const auto t = dmpc::Tuning<double>::uniform(
+        *m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.7});
+    for (auto scheme :
+         {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
       const auto c = dmpc::make_controller(*m, t, scheme);
       SpectralOptions o;
       o.method = EigenMethod::Dense;
@@ -524,8 +540,9 @@ TEST(Spectral, CheckStabilitySparseAgreesWithDense) {
       }
       EXPECT_NEAR(s.spectral_radius, d.spectral_radius, 1e-9 * d.spectral_radius) << name;
       EXPECT_EQ(s.stable, d.stable) << name;
-      std::cout << "[measure] check_stability " << name << " n=" << s.dimension << " nnz=" << s.nonzeros
-                << " method=" << dmpc::to_string(s.method) << " iterations=" << s.iterations << " rho=" << std::setprecision(12)
+      std::cout << "[measure] check_stability " << name << " n=" << s.dimension
+                << " nnz=" << s.nonzeros << " method=" << dmpc::to_string(s.method)
+                << " iterations=" << s.iterations << " rho=" << std::setprecision(12)
                 << s.spectral_radius << " dense rho=" << d.spectral_radius << "\n";
       // Not converged: never certified stable.
       o.max_iterations = 1;

@@ -37,12 +37,14 @@ void confirm_by_simulation(const dmpc::CoupledModel<double>& m, const Tuning& t,
                            bool expect_stable) {
   auto ctl = dmpc::make_controller(m, t, s);
   const auto report = dmpc::check_stability(*ctl);
-  EXPECT_EQ(report.stable, expect_stable) << dmpc::to_string(s) << " rho=" << report.spectral_radius;
+  EXPECT_EQ(report.stable, expect_stable)
+      << dmpc::to_string(s) << " rho=" << report.spectral_radius;
   std::mt19937 gen(23);
   const Index K = 160;
-  const auto log = dmpc::simulate<double>(m, *ctl, random_vector(gen, m.total_states()),
-                                          Vec::Zero(m.total_inputs()), K,
-                                          dmpc::constant_reference<double>(Vec::Zero(m.total_outputs())));
+  const auto log =
+      dmpc::simulate<double>(m, *ctl, random_vector(gen, m.total_states()),
+                             Vec::Zero(m.total_inputs()), K,
+                             dmpc::constant_reference<double>(Vec::Zero(m.total_outputs())));
   // The simulated loop is exactly z(k+1) = M z(k) ...
   for (Index k = 2; k < 30; ++k) {
     const Vec z = extended_state(m, log, k, s), z1 = extended_state(m, log, k + 1, s);
@@ -51,14 +53,16 @@ void confirm_by_simulation(const dmpc::CoupledModel<double>& m, const Tuning& t,
   }
   // ... and it decays or grows at the rate of the spectral radius.
   const Index k1 = 60, k2 = K - 1;
-  const double rate = std::pow(extended_state(m, log, k2, s).norm() / extended_state(m, log, k1, s).norm(),
-                               1.0 / double(k2 - k1));
+  const double rate =
+      std::pow(extended_state(m, log, k2, s).norm() / extended_state(m, log, k1, s).norm(),
+               1.0 / double(k2 - k1));
   EXPECT_NEAR(rate, report.spectral_radius, 0.02 * report.spectral_radius) << dmpc::to_string(s);
 }
 
 TEST(Stability, StableCaseDecaysAtTheSpectralRadius) {
   const auto m = three_subsystems();
-  const Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.1, .beta = 0.7});
+  const Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.1, .beta = 0.7});
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet})
     confirm_by_simulation(m, t, s, true);
 }
@@ -66,7 +70,8 @@ TEST(Stability, StableCaseDecaysAtTheSpectralRadius) {
 TEST(Stability, UnstableCaseGrowsAtTheSpectralRadius) {
   // Strong input coupling: CMPC stabilises it, the noniterative distributed laws do not.
   const auto m = two_tanks(2.0);
-  const Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 2), .move_weight = 0.1, .beta = 0.5});
+  const Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 2), .move_weight = 0.1, .beta = 0.5});
   confirm_by_simulation(m, t, Scheme::Centralized, true);
   confirm_by_simulation(m, t, Scheme::Distributed, false);
   confirm_by_simulation(m, t, Scheme::PlanningSet, false);
@@ -112,12 +117,14 @@ TEST(Stability, PaperFormHasTheSameNonzeroSpectrum) {
 TEST(Stability, VariantsChangeTheVerdictInput) {
   // The paper-literal interaction prediction is a different closed loop (different spectrum).
   const auto m = three_subsystems();
-  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.9});
+  Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.9});
   dmpc::DistributedMpc<double> a(m, t, Scheme::PlanningSet);
   t.interaction = dmpc::InteractionPrediction::PaperLiteral;
   dmpc::DistributedMpc<double> b(m, t, Scheme::PlanningSet);
   EXPECT_GT(std::abs(dmpc::check_stability<double>(a).spectral_radius -
-                     dmpc::check_stability<double>(b).spectral_radius), 1e-6);
+                     dmpc::check_stability<double>(b).spectral_radius),
+            1e-6);
 }
 
 TEST(Stability, FloatAgreesWithDouble) {
@@ -125,12 +132,15 @@ TEST(Stability, FloatAgreesWithDouble) {
   std::vector<dmpc::Subsystem<float>> subs;
   for (Index i = 0; i < 2; ++i) {
     const auto& s = m.subsystem(i);
-    subs.push_back({s.A.cast<float>(), {m.input_matrix(i, 0).cast<float>(), m.input_matrix(i, 1).cast<float>()},
+    subs.push_back({s.A.cast<float>(),
+                    {m.input_matrix(i, 0).cast<float>(), m.input_matrix(i, 1).cast<float>()},
                     s.C.cast<float>()});
   }
   const auto mf = dmpc::make_model(subs);
-  const auto tf = dmpc::Tuning<float>::uniform(mf, {.horizon = dmpc::Horizon::make(10, 2), .move_weight = 0.1f, .beta = 0.5f});
-  const auto td = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 2), .move_weight = 0.1, .beta = 0.5});
+  const auto tf = dmpc::Tuning<float>::uniform(
+      mf, {.horizon = dmpc::Horizon::make(10, 2), .move_weight = 0.1f, .beta = 0.5f});
+  const auto td =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 2), .move_weight = 0.1, .beta = 0.5});
   for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
     const float rf = dmpc::check_stability(*dmpc::make_controller(mf, tf, s)).spectral_radius;
     const double rd = dmpc::check_stability(*dmpc::make_controller(m, td, s)).spectral_radius;

@@ -24,8 +24,7 @@ TEST(Version, StringIsTheProjectVersion) {
 
 TEST(Version, NumbersSpellTheString) {
   const auto v = dmpc::version();
-  EXPECT_EQ(std::to_string(v.major) + "." + std::to_string(v.minor) + "." +
-                std::to_string(v.patch),
+  EXPECT_EQ(std::to_string(v.major) + "." + std::to_string(v.minor) + "." + std::to_string(v.patch),
             DMPC_TEST_PROJECT_VERSION);
 }
 

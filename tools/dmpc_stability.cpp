@@ -64,10 +64,11 @@ void write_json(std::ostream& os, const nlohmann::json& j, int indent) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  CLI::App app{"Prints, as JSON, the stability verdict (spectral radius of the unconstrained "
-               "closed loop) of CMPC, DMPC and CP-DMPC for a model and tuning read from a JSON "
-               "file (format: docs/config_format.md).",
-               "dmpc-stability"};
+  CLI::App app{
+      "Prints, as JSON, the stability verdict (spectral radius of the unconstrained "
+      "closed loop) of CMPC, DMPC and CP-DMPC for a model and tuning read from a JSON "
+      "file (format: docs/config_format.md).",
+      "dmpc-stability"};
   std::string config_path;
   std::string output_path;
   std::vector<std::string> controllers{"cmpc", "dmpc", "cpdmpc"};
@@ -108,9 +109,10 @@ int main(int argc, char** argv) {
   nlohmann::json checks = nlohmann::json::object();
   try {
     for (const auto& name : names) {
-      const auto controller =
-          dmpc::make_controller(config.model, config.tuning, dmpc::parse_scheme(name, "--controllers"));
-      nlohmann::json j = dmpc::io::stability_to_json(dmpc::check_stability(*controller), eigenvalues);
+      const auto controller = dmpc::make_controller(config.model, config.tuning,
+                                                    dmpc::parse_scheme(name, "--controllers"));
+      nlohmann::json j = dmpc::io::stability_to_json(dmpc::check_stability(*controller),
+                                                     eigenvalues);
       j["numbers_sent_per_sample"] = controller->numbers_sent_per_sample();
       checks[name] = std::move(j);
     }

@@ -2,6 +2,8 @@
 // The umbrella header: model, prediction, control, transport and analysis layers.
 #pragma once
 
+// In layer order, not alphabetical:
+// clang-format off
 #include <dmpc/core/types.hpp>
 #include <dmpc/model/subsystem.hpp>
 #include <dmpc/model/augmented.hpp>
@@ -17,3 +19,4 @@
 #include <dmpc/analysis/stability.hpp>
 #include <dmpc/analysis/simulation.hpp>
 #include <dmpc/version.hpp>
+// clang-format on

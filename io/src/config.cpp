@@ -43,9 +43,7 @@ std::string index_path(const std::string& parent, std::size_t i) {
   throw InvalidArgument(path, problem);
 }
 
-std::string type_of(const json& j) {
-  return j.is_number() ? "number" : std::string(j.type_name());
-}
+std::string type_of(const json& j) { return j.is_number() ? "number" : std::string(j.type_name()); }
 
 // The problem text of a core exception, without its "dmpc: field: " prefix.
 std::string problem_of(const InvalidArgument& e) {
@@ -59,13 +57,15 @@ std::string parser_message(const json::exception& e) {
   const std::string what = e.what();
   const auto end = what.find("] ");
   return (what.rfind("[json.exception.", 0) == 0 && end != std::string::npos) ? what.substr(end + 2)
-                                                                             : what;
+                                                                              : what;
 }
 
 // Checks that `j` is an object whose keys are all in `allowed` (a typo must not be ignored).
 // The document itself has the empty path: its keys are named bare, and it is called "config".
-void require_object(const json& j, const std::string& path, std::initializer_list<const char*> allowed) {
-  if (!j.is_object()) fail(path.empty() ? "config" : path, "must be a JSON object, is " + type_of(j));
+void require_object(const json& j, const std::string& path,
+                    std::initializer_list<const char*> allowed) {
+  if (!j.is_object())
+    fail(path.empty() ? "config" : path, "must be a JSON object, is " + type_of(j));
   for (const auto& item : j.items()) {
     bool known = false;
     for (const char* a : allowed) known = known || item.key() == a;
@@ -159,7 +159,8 @@ std::vector<Coupling<double>> read_coupling(const json& j, const std::string& pa
     for (char ch : key) digits = digits && ch >= '0' && ch <= '9';
     if (!digits || std::stoul(key) >= N)
       fail(kp, "is not a subsystem index (0.." + std::to_string(N - 1) + ")");
-    couplings.push_back(Coupling<double>{static_cast<Index>(std::stoul(key)), read_matrix(item.value(), kp)});
+    couplings.push_back(
+        Coupling<double>{static_cast<Index>(std::stoul(key)), read_matrix(item.value(), kp)});
   }
   std::sort(couplings.begin(), couplings.end(),
             [](const Coupling<double>& a, const Coupling<double>& b) { return a.from < b.from; });
@@ -246,7 +247,8 @@ Config<double> read_model(const json& j, Config<double> config) {
   if (config.time == TimeDomain::Continuous) {
     std::vector<std::vector<Index>> froms(static_cast<std::size_t>(config.model.subsystems()));
     for (Index i = 0; i < config.model.subsystems(); ++i)
-      for (const auto& c : config.model.subsystem(i).couplings) froms[static_cast<std::size_t>(i)].push_back(c.from);
+      for (const auto& c : config.model.subsystem(i).couplings)
+        froms[static_cast<std::size_t>(i)].push_back(c.from);
     try {
       config.model = discretize_zoh(config.model, *config.sample_time);
     } catch (const InvalidArgument& e) {
@@ -288,8 +290,8 @@ const char* move_penalty_name(MovePenalty m) {
   return m == MovePenalty::PaperPrinted ? "paper_printed" : "planning_set";
 }
 
-Weights<double> read_weights_entry(const json& j, const std::string& path, const CoupledModel<double>& m,
-                                   Index i) {
+Weights<double> read_weights_entry(const json& j, const std::string& path,
+                                   const CoupledModel<double>& m, Index i) {
   require_object(j, path, {"Q", "R"});
   // Not Weights::make here: validate() below runs it after the size checks.
   return Weights<double>{read_weight(member(j, path, "Q"), key_path(path, "Q"), m.outputs(i)),
@@ -321,8 +323,9 @@ Tuning<double> read_tuning(const json& j, const CoupledModel<double>& model) {
       t.weights.push_back(read_weights_entry(w[i], index_path(wp, i), model, si));
     }
   } else {
-    fail(wp, "must be an array with one {\"Q\", \"R\"} per subsystem, or one such object for all, is " +
-                 type_of(w));
+    fail(wp,
+         "must be an array with one {\"Q\", \"R\"} per subsystem, or one such object for all, is " +
+             type_of(w));
   }
 
   const std::string bp = key_path(path, "beta");
@@ -331,7 +334,8 @@ Tuning<double> read_tuning(const json& j, const CoupledModel<double>& model) {
   if (uniform_beta) {
     t.beta.assign(static_cast<std::size_t>(N), read_number(b, bp));
   } else if (b.is_array()) {
-    for (std::size_t i = 0; i < b.size(); ++i) t.beta.push_back(read_number(b[i], index_path(bp, i)));
+    for (std::size_t i = 0; i < b.size(); ++i)
+      t.beta.push_back(read_number(b[i], index_path(bp, i)));
   } else {
     fail(bp, "must be a number or an array with one number per subsystem, is " + type_of(b));
   }
@@ -404,7 +408,9 @@ class PathTracker {
     std::size_t next = 0;  // the index of the next element (arrays)
     std::set<std::string> keys;
   };
-  void push(bool object) { frames_.push_back(Frame{object, frames_.empty() ? "" : current(), {}, 0, {}}); }
+  void push(bool object) {
+    frames_.push_back(Frame{object, frames_.empty() ? "" : current(), {}, 0, {}});
+  }
   void advance() {
     if (!frames_.empty() && !frames_.back().object) ++frames_.back().next;
   }

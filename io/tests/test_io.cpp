@@ -24,8 +24,8 @@ json J(const char* text) { return json::parse(text); }
 template <typename A, typename B>
 ::testing::AssertionResult Same(const A& a, const B& b) {
   if (a.rows() != b.rows() || a.cols() != b.cols())
-    return ::testing::AssertionFailure() << "sizes " << a.rows() << "x" << a.cols() << " and "
-                                         << b.rows() << "x" << b.cols();
+    return ::testing::AssertionFailure()
+           << "sizes " << a.rows() << "x" << a.cols() << " and " << b.rows() << "x" << b.cols();
   if (!(a == b)) return ::testing::AssertionFailure() << "\n" << a << "\nand\n" << b;
   return ::testing::AssertionSuccess();
 }
@@ -117,7 +117,9 @@ std::string two_text_with(const std::function<void(json&)>& place, const std::st
   return text.replace(at, 4, raw);
 }
 
-std::string temp_path(const std::string& name) { return ::testing::TempDir() + "dmpc_test_io_" + name; }
+std::string temp_path(const std::string& name) {
+  return ::testing::TempDir() + "dmpc_test_io_" + name;
+}
 
 void write_file(const std::string& path, const std::string& text) {
   std::ofstream(path, std::ios::binary) << text;
@@ -133,7 +135,8 @@ TEST(Io, DiscreteConfigGivesTheWrittenMatrices) {
   EXPECT_TRUE(Same(c.model.input_matrix(0, 1), mat(2, 1, {0.2, 0.0})));
   EXPECT_TRUE(Same(s0.C, mat(1, 2, {1.0, 0.0})));
   EXPECT_TRUE(Same(s1.A, mat(1, 1, {0.7})));
-  EXPECT_TRUE(Same(c.model.input_matrix(1, 0), mat(1, 1, {0.0})));  // missing key: not coupled, a zero block
+  EXPECT_TRUE(Same(c.model.input_matrix(1, 0),
+                   mat(1, 1, {0.0})));  // missing key: not coupled, a zero block
   EXPECT_TRUE(Same(c.model.input_matrix(1, 1), mat(1, 1, {0.5})));
   EXPECT_TRUE(Same(s1.C, mat(1, 1, {2.0})));
   EXPECT_TRUE(c.model.coupled(0, 1));
@@ -158,7 +161,8 @@ TEST(Io, StabilityReportEqualsTheCoreOnHandBuiltMatrices) {
   const auto c = dmpc::io::parse_config(json::parse(kTwo));
   const auto model = two_by_hand();
   const auto tuning = two_tuning_by_hand();
-  for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+  for (auto scheme :
+       {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
     SCOPED_TRACE(dmpc::to_string(scheme));
     const auto expected = dmpc::check_stability(*dmpc::make_controller(model, tuning, scheme));
     const auto got = dmpc::check_stability(*dmpc::make_controller(c.model, c.tuning, scheme));
@@ -199,7 +203,8 @@ TEST(Io, ContinuousConfigEqualsZohOfTheSameMatrices) {
   const auto c = dmpc::io::parse_config_text(text);
 
   std::vector<dmpc::Subsystem<double>> subs(3);
-  subs[0] = {mat(2, 2, {-1.0, 0.5, 0.0, -0.2}), {mat(2, 1, {0.0, 1.0}), Mat(), mat(2, 1, {0.3, 0.0})},
+  subs[0] = {mat(2, 2, {-1.0, 0.5, 0.0, -0.2}),
+             {mat(2, 1, {0.0, 1.0}), Mat(), mat(2, 1, {0.3, 0.0})},
              mat(1, 2, {1.0, 0.0})};
   subs[1] = {mat(1, 1, {-0.4}), {Mat(), mat(1, 2, {1.0, 0.5}), Mat()}, mat(1, 1, {1.0})};
   subs[2] = {mat(3, 3, {-0.1, 0.0, 0.2, 0.0, -0.3, 0.0, 0.1, 0.0, -0.6}),
@@ -262,10 +267,13 @@ TEST(Io, TerminalCostIsReadAndChangesTheCheck) {
   // The same verdict as the core with the terminal cost set by hand.
   auto t = two_tuning_by_hand();
   t.terminal_cost = dmpc::TerminalCost::Riccati;
-  const auto direct = dmpc::check_stability(*dmpc::make_controller(two_by_hand(), t, dmpc::Scheme::Centralized));
-  const auto read = dmpc::check_stability(*dmpc::make_controller(riccati.model, riccati.tuning, dmpc::Scheme::Centralized));
+  const auto direct =
+      dmpc::check_stability(*dmpc::make_controller(two_by_hand(), t, dmpc::Scheme::Centralized));
+  const auto read = dmpc::check_stability(
+      *dmpc::make_controller(riccati.model, riccati.tuning, dmpc::Scheme::Centralized));
   EXPECT_EQ(direct.spectral_radius, read.spectral_radius);
-  EXPECT_EQ(field_of(two_with([](json& j) { j["tuning"]["terminal_cost"] = "lqr"; })), "tuning.terminal_cost");
+  EXPECT_EQ(field_of(two_with([](json& j) { j["tuning"]["terminal_cost"] = "lqr"; })),
+            "tuning.terminal_cost");
 }
 
 TEST(Io, FileTextAndDocumentGiveTheSameConfig) {
@@ -306,9 +314,11 @@ TEST(Io, MalformedInputNamesTheJsonPath) {
             "model.subsystems[1].C[0]");  // empty row
   EXPECT_EQ(field_of(two_with([](json& j) { j["model"]["subsystems"][1]["A"] = 0.7; })),
             "model.subsystems[1].A");  // a scalar is not a matrix
-  EXPECT_EQ(field_of(two_with([](json& j) { j["model"]["subsystems"][1]["B"]["2"] = J("[[0.1]]"); })),
+  EXPECT_EQ(field_of(
+                two_with([](json& j) { j["model"]["subsystems"][1]["B"]["2"] = J("[[0.1]]"); })),
             "model.subsystems[1].B.2");  // no subsystem 2
-  EXPECT_EQ(field_of(two_with([](json& j) { j["model"]["subsystems"][1]["B"]["01"] = J("[[0.1]]"); })),
+  EXPECT_EQ(field_of(
+                two_with([](json& j) { j["model"]["subsystems"][1]["B"]["01"] = J("[[0.1]]"); })),
             "model.subsystems[1].B.01");  // not the canonical index
   EXPECT_EQ(field_of(two_with([](json& j) { j["model"]["time"] = "hybrid"; })), "model.time");
   EXPECT_EQ(field_of(two_with([](json& j) { j["model"]["time"] = "continuous"; })),
@@ -330,11 +340,13 @@ TEST(Io, MalformedInputNamesTheJsonPath) {
   // Meaning, checked by the core and mapped onto the JSON path.
   EXPECT_EQ(field_of(two_with([](json& j) { j["model"]["subsystems"] = json::array(); })),
             "model.subsystems");
-  EXPECT_EQ(field_of(two_with([](json& j) { j["model"]["subsystems"][1]["C"] = J("[[1.0, 0.0]]"); })),
+  EXPECT_EQ(field_of(
+                two_with([](json& j) { j["model"]["subsystems"][1]["C"] = J("[[1.0, 0.0]]"); })),
             "model.subsystems[1].C");  // 2 columns for 1 state
   EXPECT_EQ(field_of(two_with([](json& j) { j["model"]["subsystems"][1]["B"].erase("1"); })),
             "model.subsystems[1].B.1");  // own input block missing
-  EXPECT_EQ(field_of(two_with([](json& j) { j["model"]["subsystems"][0]["B"]["1"] = J("[[0.2]]"); })),
+  EXPECT_EQ(field_of(
+                two_with([](json& j) { j["model"]["subsystems"][0]["B"]["1"] = J("[[0.2]]"); })),
             "model.subsystems[0].B.1");  // 1 row for 2 states
   EXPECT_EQ(field_of(two_with([](json& j) {
               j["model"]["time"] = "continuous";
@@ -364,7 +376,8 @@ TEST(Io, MalformedInputNamesTheJsonPath) {
   EXPECT_EQ(field_of(two_with([](json& j) { j["tuning"]["weights"][0]["Q"] = J("[[1.0, 0.0]]"); })),
             "tuning.weights[0].Q");  // 1x2 for one output
   EXPECT_EQ(field_of(two_with([](json& j) { j["tuning"]["weights"].erase(1); })), "tuning.weights");
-  EXPECT_EQ(field_of(two_with([](json& j) { j["tuning"]["weights"] = J(R"({"Q": 1.0, "R": -0.1})"); })),
+  EXPECT_EQ(field_of(
+                two_with([](json& j) { j["tuning"]["weights"] = J(R"({"Q": 1.0, "R": -0.1})"); })),
             "tuning.weights.R");  // the one-for-all form
   EXPECT_EQ(field_of(two_with([](json& j) { j["tuning"]["beta"] = J("[0.5]"); })), "tuning.beta");
 
@@ -373,12 +386,13 @@ TEST(Io, MalformedInputNamesTheJsonPath) {
             "tuning.beta[1]");  // overflows a double
   EXPECT_EQ(text_field_of(two_text_with([](json& j) { j["tuning"]["beta"] = "@@"; }, "-1e999")),
             "tuning.beta");
-  EXPECT_EQ(text_field_of(two_text_with([](json& j) { j["model"]["subsystems"][1]["A"][0][0] = "@@"; },
-                                        "1e400")),
+  EXPECT_EQ(text_field_of(two_text_with(
+                [](json& j) { j["model"]["subsystems"][1]["A"][0][0] = "@@"; }, "1e400")),
             "model.subsystems[1].A[0][0]");
-  EXPECT_EQ(text_field_of(two_text_with([](json& j) { j["model"]["subsystems"][0]["B"]["0"] = "@@"; },
-                                        "[[0.0], [1.0]], \"0\": [[0.0], [2.0]]")),
-            "model.subsystems[0].B.0");  // duplicate key
+  EXPECT_EQ(text_field_of(
+                two_text_with([](json& j) { j["model"]["subsystems"][0]["B"]["0"] = "@@"; },
+                              "[[0.0], [1.0]], \"0\": [[0.0], [2.0]]")),
+            "model.subsystems[0].B.0");                                            // duplicate key
   EXPECT_EQ(text_field_of("{\"model\": {\"time\": \"discrete\",, }}"), "config");  // bad JSON text
   EXPECT_EQ(text_field_of(""), "config");
   EXPECT_EQ(field_of([] { (void)dmpc::io::load_config(temp_path("does_not_exist.json")); }),
@@ -404,14 +418,16 @@ TEST(Io, MessagesKeepTheReason) {
   });
   EXPECT_EQ(q, "dmpc: tuning.weights[0].Q: is not symmetric");
   // The parser's message with the byte position.
-  const std::string bad = what([] { (void)dmpc::io::parse_config_text("{\"a\": [1, 2,, 3]}", "x.json"); });
+  const std::string bad =
+      what([] { (void)dmpc::io::parse_config_text("{\"a\": [1, 2,, 3]}", "x.json"); });
   EXPECT_NE(bad.find("'x.json' is not valid JSON"), std::string::npos) << bad;
   EXPECT_NE(bad.find("(byte 13)"), std::string::npos) << bad;
   // The path of an unreadable file.
   const std::string path = temp_path("does_not_exist.json");
   EXPECT_NE(what([&] { (void)dmpc::io::load_config(path); }).find(path), std::string::npos);
   // The name of an unknown key and the allowed ones.
-  const std::string key = what([] { (void)dmpc::io::parse_config(two_with([](json& j) { j["modle"] = 1; })); });
+  const std::string key =
+      what([] { (void)dmpc::io::parse_config(two_with([](json& j) { j["modle"] = 1; })); });
   EXPECT_EQ(key, "dmpc: modle: unknown key (allowed here: description, model, tuning)");
 }
 

@@ -29,7 +29,8 @@ int main() {
   target << 1.0L, -0.5L;
 
   int failures = 0;
-  for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+  for (auto scheme :
+       {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
     auto controller = dmpc::make_controller(model, tuning, scheme);
     const dmpc::StabilityReport<S> report = dmpc::check_stability(*controller);
     const auto log = dmpc::simulate<S>(model, *controller, Vec::Zero(2), Vec::Zero(2), 300,
@@ -37,8 +38,9 @@ int main() {
     const S error = (log.y.col(300) - target).cwiseAbs().maxCoeff();
     const bool ok = report.stable && report.spectral_radius < S(1) && error < S(1e-6);
     std::cout << controller->name() << ": spectral radius "
-              << static_cast<double>(report.spectral_radius) << (report.stable ? " (stable)" : " (unstable)")
-              << ", final error " << static_cast<double>(error) << (ok ? "" : "  FAILED") << "\n";
+              << static_cast<double>(report.spectral_radius)
+              << (report.stable ? " (stable)" : " (unstable)") << ", final error "
+              << static_cast<double>(error) << (ok ? "" : "  FAILED") << "\n";
     if (!ok) ++failures;
   }
   return failures;

@@ -34,13 +34,16 @@ int main() {
   check(through, "handshake");
   const double plan = 0.25;
   b->send(Kind::Plan, 0, &plan, 1);
-  const int got = a->gather(Kind::Plan, 0, {1}, dmpc::ZmqNode::Clock::now() + std::chrono::seconds(5));
-  check(got == 1 && a->latest(Kind::Plan, 1).payload == std::vector<double>{0.25}, "one plan over TCP");
+  const int got = a->gather(Kind::Plan, 0, {1},
+                            dmpc::ZmqNode::Clock::now() + std::chrono::seconds(5));
+  check(got == 1 && a->latest(Kind::Plan, 1).payload == std::vector<double>{0.25},
+        "one plan over TCP");
 
   dmpc::LaunchOptions o;
   o.program = "/bin/sh";
   const auto r = dmpc::launch_local_processes({{"shell", {"-c", "exit 5"}, ""}}, o);
   check(r.processes.size() == 1 && r.processes[0].exit_code == 5, "launcher exit code");
-  check(std::string(dmpc::to_string(dmpc::NodeStatus::PlantLost)) == "plant_lost", "node status names");
+  check(std::string(dmpc::to_string(dmpc::NodeStatus::PlantLost)) == "plant_lost",
+        "node status names");
   return failures == 0 ? 0 : 1;
 }

@@ -17,7 +17,6 @@
 
 namespace {
 
-
 void BM_Exchange(benchmark::State& state) {
   const int N = static_cast<int>(state.range(0));
   const dmpc::Index numbers = state.range(1);
@@ -56,8 +55,8 @@ void BM_Exchange(benchmark::State& state) {
     s.linger_ms = 0;
     s.log = false;
     nodes.push_back(std::make_shared<dmpc::ZmqNode>(s));
-    ex.push_back(std::make_unique<dmpc::ZmqExchange<double>>(nodes.back(), sizes,
-                                                             std::chrono::milliseconds(2000), others(i)));
+    ex.push_back(std::make_unique<dmpc::ZmqExchange<double>>(
+        nodes.back(), sizes, std::chrono::milliseconds(2000), others(i)));
   }
   {
     std::vector<int> everyone;
@@ -110,7 +109,8 @@ void BM_Exchange(benchmark::State& state) {
   std::int64_t misses = 0;
   for (int j = 1; j < N; ++j) misses += nodes[0]->stats().peers[static_cast<size_t>(j)].misses;
   state.counters["misses"] = static_cast<double>(misses);
-  state.counters["frame_bytes"] = static_cast<double>(dmpc::wire::frame_bytes(static_cast<size_t>(numbers)));
+  state.counters["frame_bytes"] =
+      static_cast<double>(dmpc::wire::frame_bytes(static_cast<size_t>(numbers)));
 }
 
 // (N peers, numbers per plan): 1 = CP-DMPC with n_ui = 1, 4 = DMPC with Nu = 4.

@@ -36,7 +36,8 @@ constexpr int kExitUsage = 2, kExitHandshake = 3, kExitPlantLost = 4, kExitError
 json levels_of(const Eigen::Vector4d& h) { return {h(0), h(1), h(2), h(3)}; }
 
 // --role plant: measures [h1..h4, q_a, q_b] (plant_options), applies the moves.
-dmpc::NodeStatus run_plant(const Options& o, const Problem& pb, std::shared_ptr<dmpc::ZmqNode> node, json& out) {
+dmpc::NodeStatus run_plant(const Options& o, const Problem& pb, std::shared_ptr<dmpc::ZmqNode> node,
+                           json& out) {
   auto plant = dmpc::PlantNode::make(node, plant_options(o, pb));
   pl::FourTankSimulator sim(pb.p);
   Eigen::Vector2d q = pb.op.q;
@@ -56,24 +57,31 @@ dmpc::NodeStatus run_plant(const Options& o, const Problem& pb, std::shared_ptr<
   if (r.status != dmpc::NodeStatus::Done) return r.status;
   levels.push_back(levels_of(sim.levels()));
   const auto& t = r.round_us;
-  out.update({{"levels", levels}, {"u", inputs}, {"arrived", arrived}, {"wall_s", r.wall_seconds},
-              {"round_us", {{"mean", t.mean}, {"p50", t.p50}, {"p90", t.p90}, {"p99", t.p99}, {"max", t.max}}},
+  out.update({{"levels", levels},
+              {"u", inputs},
+              {"arrived", arrived},
+              {"wall_s", r.wall_seconds},
+              {"round_us",
+               {{"mean", t.mean}, {"p50", t.p50}, {"p90", t.p90}, {"p99", t.p99}, {"max", t.max}}},
               {"node", json::parse(dmpc::stats_json(*node, r.tcp_at_start))}});
   return r.status;
 }
 
 // --role controller --id i: controller i on the deviation state of its tanks.
-dmpc::NodeStatus run_controller(const Options& o, const Problem& pb, std::shared_ptr<dmpc::ZmqNode> node, json& out) {
+dmpc::NodeStatus run_controller(const Options& o, const Problem& pb,
+                                std::shared_ptr<dmpc::ZmqNode> node, json& out) {
   const int me = o.id;
   auto controller = dmpc::ControllerNode<double>::make(
-      node, dmpc::LocalController<double>::make(pb.model, me, pb.tuning, pb.scheme), pb.message_sizes(),
-      controller_options(o));
+      node, dmpc::LocalController<double>::make(pb.model, me, pb.tuning, pb.scheme),
+      pb.message_sizes(), controller_options(o));
   json us = json::array(), dus = json::array();
   dmpc::ControllerNodeIo<double> io;
   io.state = [&](std::int64_t, const std::vector<double>& m, Eigen::Ref<dmpc::Vector<double>> x) {
     x = pb.local_state(m, me);
   };
-  io.reference = [&](std::int64_t k, Eigen::Ref<dmpc::Matrix<double>> ref) { ref.setConstant(pb.reference(k)(me)); };
+  io.reference = [&](std::int64_t k, Eigen::Ref<dmpc::Matrix<double>> ref) {
+    ref.setConstant(pb.reference(k)(me));
+  };
   io.held_input = [&](const std::vector<double>& m, Eigen::Ref<dmpc::Vector<double>> u) {
     u = pb.held_input(m, me);
   };
@@ -90,7 +98,10 @@ dmpc::NodeStatus run_controller(const Options& o, const Problem& pb, std::shared
   const auto r = controller.run(io);
   out.update({{"id", me}, {"rejoin", o.rejoin}});
   if (r.started)
-    out.update({{"first_sample", r.first_sample}, {"samples_done", r.samples_done}, {"u", us}, {"du", dus},
+    out.update({{"first_sample", r.first_sample},
+                {"samples_done", r.samples_done},
+                {"u", us},
+                {"du", dus},
                 {"node", json::parse(dmpc::stats_json(*node, r.tcp_at_start))}});
   return r.status;
 }
@@ -112,15 +123,19 @@ int run_node(const Options& o) {
     return kExitBind;
   }
   json out = {{"role", o.role}, {"scheme", o.scheme}};
-  const dmpc::NodeStatus status = plant ? run_plant(o, pb, node, out) : run_controller(o, pb, node, out);
+  const dmpc::NodeStatus status = plant ? run_plant(o, pb, node, out)
+                                        : run_controller(o, pb, node, out);
   out["status"] = dmpc::to_string(status);
   if (out.contains("node")) node->send_bye();  // after the counters: the bye is counted
   write_json(o.out, out);
-  return status == dmpc::NodeStatus::Done ? 0 : status == dmpc::NodeStatus::HandshakeFailed ? kExitHandshake : kExitPlantLost;
+  return status == dmpc::NodeStatus::Done              ? 0
+         : status == dmpc::NodeStatus::HandshakeFailed ? kExitHandshake
+                                                       : kExitPlantLost;
 }
 
 // One scheme: the plant and the controllers as processes, then what they wrote.
-json run_distributed(const Options& o, const std::string& scheme, int& next_port, const Problem& pb) {
+json run_distributed(const Options& o, const std::string& scheme, int& next_port,
+                     const Problem& pb) {
   dmpc::LocalDeploymentOptions d;
   d.controllers = pb.N;
   d.ports.first = next_port;
@@ -132,13 +147,16 @@ json run_distributed(const Options& o, const std::string& scheme, int& next_port
   d.args = node_args(o, scheme);
   const dmpc::LocalDeployment plan = dmpc::plan_local_deployment(d);
   next_port = plan.ports.back() + 1;
-  write_json(d.results + "endpoints.json", {{"endpoints", plan.endpoints}});  // for tests that talk to the nodes
-  return run_record(scheme, o.samples, plan, dmpc::launch_local_processes(plan.processes, plan.launch));
+  write_json(d.results + "endpoints.json",
+             {{"endpoints", plan.endpoints}});  // for tests that talk to the nodes
+  return run_record(scheme, o.samples, plan,
+                    dmpc::launch_local_processes(plan.processes, plan.launch));
 }
 
 int run_launcher(Options o) {
-  const std::vector<std::string> schemes =
-      o.scheme == "both" ? std::vector<std::string>{"cpdmpc", "dmpc"} : std::vector<std::string>{o.scheme};
+  const std::vector<std::string> schemes = o.scheme == "both"
+                                               ? std::vector<std::string>{"cpdmpc", "dmpc"}
+                                               : std::vector<std::string>{o.scheme};
   alarm(static_cast<unsigned>((o.timeout_s + 15) * static_cast<int>(schemes.size()) + 15));
   if (o.workdir.empty()) {
     char tmpl[] = "/tmp/four_tank_distributed.XXXXXX";
@@ -165,8 +183,9 @@ int run_launcher(Options o) {
 
 int main(int argc, char** argv) {
   Options o;
-  CLI::App app{"Four-tank closed loop (paper section 5.1) with each local controller in its own "
-               "process over ZeroMQ on 127.0.0.1, compared with the in-process run"};
+  CLI::App app{
+      "Four-tank closed loop (paper section 5.1) with each local controller in its own "
+      "process over ZeroMQ on 127.0.0.1, compared with the in-process run"};
   add_options(app, o);
   try {
     app.parse(argc, argv);

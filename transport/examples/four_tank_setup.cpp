@@ -6,8 +6,8 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
-#include <limits>
 #include <fstream>
+#include <limits>
 #include <stdexcept>
 
 #include <signal.h>
@@ -31,43 +31,73 @@ Problem::Problem(const ProblemSettings& o, const std::string& scheme_name) {
 
 std::vector<dmpc::Index> Problem::message_sizes() const {
   std::vector<dmpc::Index> s;
-  for (int j = 0; j < N; ++j) s.push_back(dmpc::LocalController<double>::make(model, j, tuning, scheme).message_size());
+  for (int j = 0; j < N; ++j)
+    s.push_back(dmpc::LocalController<double>::make(model, j, tuning, scheme).message_size());
   return s;
 }
 
 void add_options(CLI::App& app, Options& o) {
   app.option_defaults()->always_capture_default();
-  app.add_option("--role", o.role, "launcher (default), plant or controller (started by the launcher)")
+  app.add_option("--role", o.role,
+                 "launcher (default), plant or controller (started by the launcher)")
       ->check(CLI::IsMember({"launcher", "plant", "controller"}));
   app.add_option("--id", o.id, "controller index (role controller)");
   app.add_option("--scheme", o.scheme, "cpdmpc, dmpc or both (launcher)")
       ->check(CLI::IsMember({"cpdmpc", "dmpc", "both"}));
-  app.add_option("--pairing", o.problem.pairing, "pump of subsystem 1: qa or qb")->check(CLI::IsMember({"qa", "qb"}));
-  app.add_option("--np", o.problem.np, "prediction horizon Np (the paper: 15; Nu = 4 always)")->check(CLI::Range(4, 1000));
-  app.add_option("--r", o.problem.r, "move weight R (the paper: 0.01; Q = 1, beta = 0.1 always)")->check(CLI::PositiveNumber);
+  app.add_option("--pairing", o.problem.pairing, "pump of subsystem 1: qa or qb")
+      ->check(CLI::IsMember({"qa", "qb"}));
+  app.add_option("--np", o.problem.np, "prediction horizon Np (the paper: 15; Nu = 4 always)")
+      ->check(CLI::Range(4, 1000));
+  app.add_option("--r", o.problem.r, "move weight R (the paper: 0.01; Q = 1, beta = 0.1 always)")
+      ->check(CLI::PositiveNumber);
   app.add_option("--terminal-cost", o.problem.terminal_cost, "none (the paper) or riccati")
       ->check(CLI::IsMember({"none", "riccati"}));
-  app.add_option("--samples", o.samples, "samples of Ts = 5 s (1200 = the 6000 s schedule)")->check(CLI::Range(1, 100000));
-  app.add_option("--base-port", o.base_port, "first port tried; free ones are taken upwards (127.0.0.1)")->check(CLI::Range(1024, 65000));
-  app.add_option("--endpoints", o.endpoints, "every node's PUB endpoint, controllers then plant (node roles)")->delimiter(',');
-  app.add_option("--bind", o.bind, "(node roles) what to bind instead of this node's own --endpoints entry");
-  app.add_option("--deadline-ms", o.deadline_ms, "a controller's wait for its peers' plans per round")->check(CLI::Range(0, 60000));
-  app.add_option("--move-deadline-ms", o.move_deadline_ms, "the plant's wait for the moves (-1: deadline + 100)");
-  app.add_option("--plant-timeout-ms", o.plant_timeout_ms, "a controller gives up after this long without a measurement");
+  app.add_option("--samples", o.samples, "samples of Ts = 5 s (1200 = the 6000 s schedule)")
+      ->check(CLI::Range(1, 100000));
+  app.add_option("--base-port", o.base_port,
+                 "first port tried; free ones are taken upwards (127.0.0.1)")
+      ->check(CLI::Range(1024, 65000));
+  app.add_option("--endpoints", o.endpoints,
+                 "every node's PUB endpoint, controllers then plant (node roles)")
+      ->delimiter(',');
+  app.add_option("--bind", o.bind,
+                 "(node roles) what to bind instead of this node's own --endpoints entry");
+  app.add_option("--deadline-ms", o.deadline_ms,
+                 "a controller's wait for its peers' plans per round")
+      ->check(CLI::Range(0, 60000));
+  app.add_option("--move-deadline-ms", o.move_deadline_ms,
+                 "the plant's wait for the moves (-1: deadline + 100)");
+  app.add_option("--plant-timeout-ms", o.plant_timeout_ms,
+                 "a controller gives up after this long without a measurement");
   app.add_option("--handshake-timeout-ms", o.handshake_timeout_ms, "start-up handshake limit");
-  app.add_option("--dead-after", o.dead_after, "consecutive missed rounds before a peer is dead")->check(CLI::Range(1, 1000000));
-  app.add_option("--drop", o.drop, "probability that a controller's frame is dropped (fault injection)")->check(CLI::Range(0.0, 1.0));
-  app.add_option("--drop-kinds", o.drop_kinds, "frames subject to --drop and --delay-ms: plan, move")->delimiter(',');
+  app.add_option("--dead-after", o.dead_after, "consecutive missed rounds before a peer is dead")
+      ->check(CLI::Range(1, 1000000));
+  app.add_option("--drop", o.drop,
+                 "probability that a controller's frame is dropped (fault injection)")
+      ->check(CLI::Range(0.0, 1.0));
+  app.add_option("--drop-kinds", o.drop_kinds,
+                 "frames subject to --drop and --delay-ms: plan, move")
+      ->delimiter(',');
   app.add_option("--seed", o.seed, "seed of the drop decisions (combined with the node id)");
-  app.add_option("--delay-ms", o.delay_ms, "latency added to those frames")->check(CLI::Range(0.0, 60000.0));
-  app.add_option("--die-at", o.die_at, "controller:sample, that controller kills itself (SIGKILL) there")->delimiter(',');
-  app.add_option("--die-at-sample", o.die_at_sample, "(role controller) SIGKILL itself at this sample");
-  app.add_option("--restart-after-ms", o.restart_after_ms, "restart a SIGKILLed controller after this delay (-1: never)");
-  app.add_option("--inject", o.inject, "extra publisher endpoints every node subscribes to (tests)")->delimiter(',');
-  app.add_flag("--subscribe-all", o.subscribe_all, "subscribe to every frame (no per-kind prefix filter)");
-  app.add_option("--period-ms", o.period_ms, "the plant paces samples to this wall-clock period (0: as fast as possible)");
-  app.add_option("--timeout-s", o.timeout_s, "every process ends by itself after this")->check(CLI::Range(1, 3600));
-  app.add_option("--workdir", o.workdir, "where the processes write their results (default: a new /tmp dir)");
+  app.add_option("--delay-ms", o.delay_ms, "latency added to those frames")
+      ->check(CLI::Range(0.0, 60000.0));
+  app.add_option("--die-at", o.die_at,
+                 "controller:sample, that controller kills itself (SIGKILL) there")
+      ->delimiter(',');
+  app.add_option("--die-at-sample", o.die_at_sample,
+                 "(role controller) SIGKILL itself at this sample");
+  app.add_option("--restart-after-ms", o.restart_after_ms,
+                 "restart a SIGKILLed controller after this delay (-1: never)");
+  app.add_option("--inject", o.inject, "extra publisher endpoints every node subscribes to (tests)")
+      ->delimiter(',');
+  app.add_flag("--subscribe-all", o.subscribe_all,
+               "subscribe to every frame (no per-kind prefix filter)");
+  app.add_option("--period-ms", o.period_ms,
+                 "the plant paces samples to this wall-clock period (0: as fast as possible)");
+  app.add_option("--timeout-s", o.timeout_s, "every process ends by itself after this")
+      ->check(CLI::Range(1, 3600));
+  app.add_option("--workdir", o.workdir,
+                 "where the processes write their results (default: a new /tmp dir)");
   app.add_option("--out", o.out, "(node roles) result file");
   app.add_option("--report", o.report, "write the launcher's report as JSON here");
   app.add_flag("--rejoin", o.rejoin, "(role controller) join a running loop");
@@ -85,17 +115,40 @@ std::vector<std::string> node_args(const Options& o, const std::string& scheme) 
     for (const auto& x : v) s += (s.empty() ? "" : ",") + x;
     return s;
   };
-  std::vector<std::string> a = {
-      "--scheme", scheme, "--pairing", o.problem.pairing, "--np", std::to_string(o.problem.np),
-      "--r", exact(o.problem.r), "--terminal-cost", o.problem.terminal_cost,
-      "--samples", std::to_string(o.samples), "--deadline-ms", std::to_string(o.deadline_ms),
-      "--move-deadline-ms", std::to_string(o.move_deadline_ms),
-      "--plant-timeout-ms", std::to_string(o.plant_timeout_ms),
-      "--handshake-timeout-ms", std::to_string(o.handshake_timeout_ms),
-      "--dead-after", std::to_string(o.dead_after), "--drop", exact(o.drop),
-      "--drop-kinds", list(o.drop_kinds), "--seed", std::to_string(o.seed),
-      "--delay-ms", exact(o.delay_ms), "--period-ms", exact(o.period_ms),
-      "--timeout-s", std::to_string(o.timeout_s)};
+  std::vector<std::string> a = {"--scheme",
+                                scheme,
+                                "--pairing",
+                                o.problem.pairing,
+                                "--np",
+                                std::to_string(o.problem.np),
+                                "--r",
+                                exact(o.problem.r),
+                                "--terminal-cost",
+                                o.problem.terminal_cost,
+                                "--samples",
+                                std::to_string(o.samples),
+                                "--deadline-ms",
+                                std::to_string(o.deadline_ms),
+                                "--move-deadline-ms",
+                                std::to_string(o.move_deadline_ms),
+                                "--plant-timeout-ms",
+                                std::to_string(o.plant_timeout_ms),
+                                "--handshake-timeout-ms",
+                                std::to_string(o.handshake_timeout_ms),
+                                "--dead-after",
+                                std::to_string(o.dead_after),
+                                "--drop",
+                                exact(o.drop),
+                                "--drop-kinds",
+                                list(o.drop_kinds),
+                                "--seed",
+                                std::to_string(o.seed),
+                                "--delay-ms",
+                                exact(o.delay_ms),
+                                "--period-ms",
+                                exact(o.period_ms),
+                                "--timeout-s",
+                                std::to_string(o.timeout_s)};
   if (!o.inject.empty()) a.insert(a.end(), {"--inject", list(o.inject)});
   if (o.subscribe_all) a.push_back("--subscribe-all");
   if (o.quiet) a.push_back("--quiet");
@@ -106,7 +159,8 @@ std::vector<std::vector<std::string>> controller_args(const Options& o, int N) {
   std::vector<std::vector<std::string>> args(static_cast<size_t>(N));
   for (const auto& d : o.die_at) {
     const auto c = d.find(':');
-    if (c == std::string::npos) throw dmpc::InvalidArgument("die-at", "'" + d + "' is not controller:sample");
+    if (c == std::string::npos)
+      throw dmpc::InvalidArgument("die-at", "'" + d + "' is not controller:sample");
     const int i = std::stoi(d.substr(0, c));
     if (i < 0 || i >= N) throw dmpc::InvalidArgument("die-at", "'" + d + "' names no controller");
     args[static_cast<size_t>(i)] = {"--die-at-sample", std::to_string(std::stoll(d.substr(c + 1)))};
@@ -116,12 +170,19 @@ std::vector<std::vector<std::string>> controller_args(const Options& o, int N) {
 
 json run_record(const std::string& scheme, int samples, const dmpc::LocalDeployment& plan,
                 const dmpc::LaunchResult& launched) {
-  json r = {{"scheme", scheme}, {"samples", samples}, {"endpoints", plan.endpoints},
-            {"timed_out", launched.timed_out}, {"wall_s", launched.wall_seconds}, {"processes", json::array()}};
+  json r = {{"scheme", scheme},
+            {"samples", samples},
+            {"endpoints", plan.endpoints},
+            {"timed_out", launched.timed_out},
+            {"wall_s", launched.wall_seconds},
+            {"processes", json::array()}};
   for (const auto& p : launched.processes) {
     const json j = read_json(p.result_file);
-    r["processes"].push_back({{"name", p.name}, {"exit_code", p.exit_code}, {"signal", p.signal},
-                              {"status", j.is_object() && j.contains("status") ? j["status"] : json(nullptr)}});
+    r["processes"].push_back(
+        {{"name", p.name},
+         {"exit_code", p.exit_code},
+         {"signal", p.signal},
+         {"status", j.is_object() && j.contains("status") ? j["status"] : json(nullptr)}});
     r["nodes"][p.name] = j;
   }
   return r;
@@ -130,8 +191,10 @@ json run_record(const std::string& scheme, int samples, const dmpc::LocalDeploym
 bool ended_as_intended(const json& run, bool kills_intended) {
   bool ok = true;
   for (const auto& p : run["processes"]) {
-    const bool intended_kill = p["signal"].get<int>() == SIGKILL && kills_intended && !run["timed_out"].get<bool>();
-    if (!intended_kill && (p["exit_code"].get<int>() != 0 || p["signal"].get<int>() != 0)) ok = false;
+    const bool intended_kill = p["signal"].get<int>() == SIGKILL && kills_intended &&
+                               !run["timed_out"].get<bool>();
+    if (!intended_kill && (p["exit_code"].get<int>() != 0 || p["signal"].get<int>() != 0))
+      ok = false;
   }
   return ok;
 }
@@ -144,7 +207,8 @@ dmpc::PlantNodeOptions plant_options(const Options& o, const Problem& pb) {
   p.samples = o.samples;
   p.move_deadline = ms(o.move_deadline_ms >= 0 ? o.move_deadline_ms : o.deadline_ms + 100);
   p.handshake_timeout = ms(o.handshake_timeout_ms);
-  p.period = std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::duration<double, std::milli>(o.period_ms));
+  p.period = std::chrono::duration_cast<std::chrono::nanoseconds>(
+      std::chrono::duration<double, std::milli>(o.period_ms));
   p.drain = std::min(p.move_deadline, ms(250));
   return p;
 }
@@ -171,13 +235,17 @@ dmpc::NodeSettings node_settings(const Options& o, const Problem& pb, int id) {
   s.bind = o.bind;
   s.extra_connect = o.inject;
   if (!o.subscribe_all)
-    s.subscribe = id == pb.N ? std::vector<Kind>{Kind::Move} : std::vector<Kind>{Kind::Plan, Kind::Measurement};
+    s.subscribe = id == pb.N ? std::vector<Kind>{Kind::Move}
+                             : std::vector<Kind>{Kind::Plan, Kind::Measurement};
   s.dead_after = o.dead_after;
   s.faults.kinds.clear();
   for (const auto& k : o.drop_kinds) {
-    if (k == "plan") s.faults.kinds.push_back(Kind::Plan);
-    else if (k == "move") s.faults.kinds.push_back(Kind::Move);
-    else throw dmpc::InvalidArgument("drop-kinds", "'" + k + "' is not plan or move");
+    if (k == "plan")
+      s.faults.kinds.push_back(Kind::Plan);
+    else if (k == "move")
+      s.faults.kinds.push_back(Kind::Move);
+    else
+      throw dmpc::InvalidArgument("drop-kinds", "'" + k + "' is not plan or move");
   }
   s.faults.seed = o.seed;
   if (id < pb.N) {  // the plant's measurements are never dropped (see --drop-kinds)
@@ -253,7 +321,8 @@ json analyse(const Problem& pb, int samples, bool subscribe_all, json run, const
     const auto& lv = plant["levels"];
     for (int k = 0; k < K && k < static_cast<int>(u.size()); ++k) {
       for (int i = 0; i < 2; ++i) {
-        const double d = std::abs(u[static_cast<size_t>(k)][static_cast<size_t>(i)].get<double>() - ip.u[static_cast<size_t>(k)](i));
+        const double d = std::abs(u[static_cast<size_t>(k)][static_cast<size_t>(i)].get<double>() -
+                                  ip.u[static_cast<size_t>(k)](i));
         u_diff = std::max(u_diff, d);
         if (d > 1e-12 && first_divergence < 0) first_divergence = k;
       }
@@ -261,7 +330,9 @@ json analyse(const Problem& pb, int samples, bool subscribe_all, json run, const
     }
     for (int k = 0; k <= K && k < static_cast<int>(lv.size()); ++k)
       for (int i = 0; i < 4; ++i)
-        h_diff = std::max(h_diff, std::abs(lv[static_cast<size_t>(k)][static_cast<size_t>(i)].get<double>() - ip.h[static_cast<size_t>(k)](i)));
+        h_diff = std::max(
+            h_diff, std::abs(lv[static_cast<size_t>(k)][static_cast<size_t>(i)].get<double>() -
+                             ip.h[static_cast<size_t>(k)](i)));
   }
   int ctrl_compared = 0;
   for (int i = 0; i < pb.N; ++i) {
@@ -285,17 +356,23 @@ json analyse(const Problem& pb, int samples, bool subscribe_all, json run, const
     }
     return std::sqrt(s / (2.0 * K));
   };
-  a["comparison"] = {{"max_abs_u_applied_diff", u_diff}, {"max_abs_u_controller_diff", u_ctrl_diff},
-                     {"max_abs_du_diff", du_diff}, {"max_abs_level_diff_m", h_diff},
-                     {"plant_samples_compared", compared}, {"controller_samples_compared", ctrl_compared},
-                     {"first_divergence", first_divergence}};
-  a["tracking_rms_m"] = {{"in_process", rms([&](int k, int i) { return ip.h[static_cast<size_t>(k)](i); })}};
-  if (plant.is_object() && plant.contains("levels") && static_cast<int>(plant["levels"].size()) == K + 1)
-    a["tracking_rms_m"]["multi_process"] = rms([&](int k, int i) { return plant["levels"][static_cast<size_t>(k)][static_cast<size_t>(i)].get<double>(); });
+  a["comparison"] = {
+      {"max_abs_u_applied_diff", u_diff},    {"max_abs_u_controller_diff", u_ctrl_diff},
+      {"max_abs_du_diff", du_diff},          {"max_abs_level_diff_m", h_diff},
+      {"plant_samples_compared", compared},  {"controller_samples_compared", ctrl_compared},
+      {"first_divergence", first_divergence}};
+  a["tracking_rms_m"] = {
+      {"in_process", rms([&](int k, int i) { return ip.h[static_cast<size_t>(k)](i); })}};
+  if (plant.is_object() && plant.contains("levels") &&
+      static_cast<int>(plant["levels"].size()) == K + 1)
+    a["tracking_rms_m"]["multi_process"] = rms([&](int k, int i) {
+      return plant["levels"][static_cast<size_t>(k)][static_cast<size_t>(i)].get<double>();
+    });
 
   // -- bytes per sample
   const double payload_ip = 8.0 * static_cast<double>(ip.numbers_per_sample);
-  double plan_payload = 0, plan_frames = 0, all_frames = 0, tcp = 0, hdr = 0, segs = 0, zmtp_model = 0;
+  double plan_payload = 0, plan_frames = 0, all_frames = 0, tcp = 0, hdr = 0, segs = 0,
+         zmtp_model = 0;
   for (auto it = nodes.begin(); it != nodes.end(); ++it) {
     if (!it.value().is_object() || !it.value().contains("node")) continue;
     const json& n = it.value()["node"];
@@ -305,7 +382,10 @@ json analyse(const Problem& pb, int samples, bool subscribe_all, json run, const
     // plant; nodes are named "controller<i>[-rejoin]" and "plant").
     int linked_controllers = pb.N;
     if (it.key().rfind("controller", 0) == 0)
-      linked_controllers = static_cast<int>(dmpc::neighbourhood_links(pb.model, std::stoi(it.key().substr(10)), pb.N).size()) - 1;
+      linked_controllers =
+          static_cast<int>(
+              dmpc::neighbourhood_links(pb.model, std::stoi(it.key().substr(10)), pb.N).size()) -
+          1;
     for (const char* k : {"plan", "measurement", "move"}) {
       const double bytes = get(n, {"sent", k, "bytes"}), frames = get(n, {"sent", k, "frames"});
       all_frames += bytes;
@@ -321,25 +401,22 @@ json analyse(const Problem& pb, int samples, bool subscribe_all, json run, const
     hdr += get(n, {"tcp", "header_bytes_out"});
     segs += get(n, {"tcp", "segments_out"});
   }
-  a["bytes_per_sample"] = {
-      {"in_process_payload", payload_ip},
-      {"plan_payload", plan_payload / K},
-      {"plan_frames", plan_frames / K},
-      {"all_frames", all_frames / K},
-      {"zmtp_model", zmtp_model / K},
-      {"tcp_payload_measured", tcp / K},
-      {"ip_measured", (tcp + hdr) / K},
-      {"tcp_segments", segs / K}};
+  a["bytes_per_sample"] = {{"in_process_payload", payload_ip}, {"plan_payload", plan_payload / K},
+                           {"plan_frames", plan_frames / K},   {"all_frames", all_frames / K},
+                           {"zmtp_model", zmtp_model / K},     {"tcp_payload_measured", tcp / K},
+                           {"ip_measured", (tcp + hdr) / K},   {"tcp_segments", segs / K}};
 
   // -- faults: what the senders dropped against what the receivers missed
-  std::int64_t drops_plan = 0, drops_move = 0, drops_plan_needed = 0, misses_ctrl = 0, misses_plant = 0, stale = 0, rejected = 0;
+  std::int64_t drops_plan = 0, drops_move = 0, drops_plan_needed = 0, misses_ctrl = 0,
+               misses_plant = 0, stale = 0, rejected = 0;
   for (auto it = nodes.begin(); it != nodes.end(); ++it) {
     if (!it.value().is_object() || !it.value().contains("node")) continue;
     const json& n = it.value()["node"];
     for (const auto& d : n["drop_log"]) {
       if (d[0] == "plan") {
         ++drops_plan;
-        if (d[1].get<std::int64_t>() <= K - 2) ++drops_plan_needed;  // the last plan is never collected
+        if (d[1].get<std::int64_t>() <= K - 2)
+          ++drops_plan_needed;  // the last plan is never collected
       } else if (d[0] == "move") {
         ++drops_move;
       }
@@ -358,14 +435,17 @@ json analyse(const Problem& pb, int samples, bool subscribe_all, json run, const
   for (int i = 0; i < pb.N; ++i)
     for (const std::string suffix : {"", "-rejoin"}) {
       const std::string name = "controller" + std::to_string(i) + suffix;
-      if (!nodes.contains(name) || !nodes[name].is_object() || !nodes[name].contains("node")) continue;
+      if (!nodes.contains(name) || !nodes[name].is_object() || !nodes[name].contains("node"))
+        continue;
       const auto& peers = nodes[name]["node"]["peers"];
       for (int j = 0; j < pb.N; ++j)
-        if (!peers[static_cast<size_t>(j)].is_null()) misses_ctrl += peers[static_cast<size_t>(j)]["misses"].get<std::int64_t>();
+        if (!peers[static_cast<size_t>(j)].is_null())
+          misses_ctrl += peers[static_cast<size_t>(j)]["misses"].get<std::int64_t>();
     }
-  a["faults"] = {{"drops_plan", drops_plan}, {"drops_plan_needed", drops_plan_needed},
-                 {"drops_move", drops_move}, {"misses_plan", misses_ctrl},
-                 {"misses_move", misses_plant}, {"stale", stale}, {"rejected", rejected}};
+  a["faults"] = {{"drops_plan", drops_plan},    {"drops_plan_needed", drops_plan_needed},
+                 {"drops_move", drops_move},    {"misses_plan", misses_ctrl},
+                 {"misses_move", misses_plant}, {"stale", stale},
+                 {"rejected", rejected}};
   run["analysis"] = a;
   return run;
 }
@@ -375,36 +455,44 @@ void print_summary(const json& r, int samples) {
   const auto& c = a["comparison"];
   const auto& b = a["bytes_per_sample"];
   const auto& f = a["faults"];
-  std::printf("\n== %s: %d samples, plant + %zu controllers as processes on 127.0.0.1 (%.2f s wall)\n",
-              r["scheme"].get<std::string>().c_str(), samples, r["processes"].size() - 1,
-              r["wall_s"].get<double>());
+  std::printf(
+      "\n== %s: %d samples, plant + %zu controllers as processes on 127.0.0.1 (%.2f s wall)\n",
+      r["scheme"].get<std::string>().c_str(), samples, r["processes"].size() - 1,
+      r["wall_s"].get<double>());
   for (const auto& p : r["processes"])
     std::printf("   %-20s exit %d signal %d status %s\n", p["name"].get<std::string>().c_str(),
                 p["exit_code"].get<int>(), p["signal"].get<int>(),
                 p["status"].is_string() ? p["status"].get<std::string>().c_str() : "-");
-  std::printf("   vs in-process DistributedMpc: max |u diff| applied %.3g, controllers %.3g, |du diff| %.3g, levels %.3g m"
-              " (first sample differing: %d)\n",
-              c["max_abs_u_applied_diff"].get<double>(), c["max_abs_u_controller_diff"].get<double>(),
-              c["max_abs_du_diff"].get<double>(), c["max_abs_level_diff_m"].get<double>(),
-              c["first_divergence"].get<int>());
+  std::printf(
+      "   vs in-process DistributedMpc: max |u diff| applied %.3g, controllers %.3g, |du diff| "
+      "%.3g, levels %.3g m"
+      " (first sample differing: %d)\n",
+      c["max_abs_u_applied_diff"].get<double>(), c["max_abs_u_controller_diff"].get<double>(),
+      c["max_abs_du_diff"].get<double>(), c["max_abs_level_diff_m"].get<double>(),
+      c["first_divergence"].get<int>());
   std::printf("   tracking RMS (h1, h2 - r): in-process %.4f m, multi-process %.4f m\n",
               a["tracking_rms_m"]["in_process"].get<double>(),
-              a["tracking_rms_m"].contains("multi_process") ? a["tracking_rms_m"]["multi_process"].get<double>()
-                                                           : std::numeric_limits<double>::quiet_NaN());
-  std::printf("   bytes per sample: in-process payload %.0f | plan payload %.1f, plan frames %.1f, all frames %.1f,"
-              " ZMTP model %.1f, TCP measured %.1f, IP measured %.1f (%.1f segments)\n",
-              b["in_process_payload"].get<double>(), b["plan_payload"].get<double>(),
-              b["plan_frames"].get<double>(), b["all_frames"].get<double>(), b["zmtp_model"].get<double>(),
-              b["tcp_payload_measured"].get<double>(), b["ip_measured"].get<double>(),
-              b["tcp_segments"].get<double>());
-  std::printf("   faults: plan drops %lld (needed %lld), move drops %lld | misses: plans %lld, moves %lld | stale %lld | rejected frames %lld\n",
-              static_cast<long long>(f["drops_plan"].get<std::int64_t>()),
-              static_cast<long long>(f["drops_plan_needed"].get<std::int64_t>()),
-              static_cast<long long>(f["drops_move"].get<std::int64_t>()),
-              static_cast<long long>(f["misses_plan"].get<std::int64_t>()),
-              static_cast<long long>(f["misses_move"].get<std::int64_t>()),
-              static_cast<long long>(f["stale"].get<std::int64_t>()),
-              static_cast<long long>(f["rejected"].get<std::int64_t>()));
+              a["tracking_rms_m"].contains("multi_process")
+                  ? a["tracking_rms_m"]["multi_process"].get<double>()
+                  : std::numeric_limits<double>::quiet_NaN());
+  std::printf(
+      "   bytes per sample: in-process payload %.0f | plan payload %.1f, plan frames %.1f, all "
+      "frames %.1f,"
+      " ZMTP model %.1f, TCP measured %.1f, IP measured %.1f (%.1f segments)\n",
+      b["in_process_payload"].get<double>(), b["plan_payload"].get<double>(),
+      b["plan_frames"].get<double>(), b["all_frames"].get<double>(), b["zmtp_model"].get<double>(),
+      b["tcp_payload_measured"].get<double>(), b["ip_measured"].get<double>(),
+      b["tcp_segments"].get<double>());
+  std::printf(
+      "   faults: plan drops %lld (needed %lld), move drops %lld | misses: plans %lld, moves %lld "
+      "| stale %lld | rejected frames %lld\n",
+      static_cast<long long>(f["drops_plan"].get<std::int64_t>()),
+      static_cast<long long>(f["drops_plan_needed"].get<std::int64_t>()),
+      static_cast<long long>(f["drops_move"].get<std::int64_t>()),
+      static_cast<long long>(f["misses_plan"].get<std::int64_t>()),
+      static_cast<long long>(f["misses_move"].get<std::int64_t>()),
+      static_cast<long long>(f["stale"].get<std::int64_t>()),
+      static_cast<long long>(f["rejected"].get<std::int64_t>()));
   const auto& nodes = r["nodes"];
   for (auto it = nodes.begin(); it != nodes.end(); ++it) {
     if (!it.value().is_object() || !it.value().contains("node")) continue;
@@ -412,17 +500,22 @@ void print_summary(const json& r, int samples) {
     for (size_t j = 0; j < peers.size(); ++j) {
       const auto& p = peers[j];
       if (p.is_null() || p["dead_events"].get<int>() == 0) continue;
-      std::printf("   %s: peer %zu dead at sample %lld (%lld misses, revived %lld times, last at %lld)\n",
-                  it.key().c_str(), j, static_cast<long long>(p["dead_at"].get<std::int64_t>()),
-                  static_cast<long long>(p["misses"].get<std::int64_t>()),
-                  static_cast<long long>(p["revivals"].get<std::int64_t>()),
-                  static_cast<long long>(p["revived_at"].get<std::int64_t>()));
+      std::printf(
+          "   %s: peer %zu dead at sample %lld (%lld misses, revived %lld times, last at %lld)\n",
+          it.key().c_str(), j, static_cast<long long>(p["dead_at"].get<std::int64_t>()),
+          static_cast<long long>(p["misses"].get<std::int64_t>()),
+          static_cast<long long>(p["revivals"].get<std::int64_t>()),
+          static_cast<long long>(p["revived_at"].get<std::int64_t>()));
     }
   }
-  if (nodes.contains("plant") && nodes["plant"].is_object() && nodes["plant"].contains("round_us")) {
+  if (nodes.contains("plant") && nodes["plant"].is_object() &&
+      nodes["plant"].contains("round_us")) {
     const auto& ru = nodes["plant"]["round_us"];
-    std::printf("   plant round (measurement out -> every move in): mean %.0f us, p50 %.0f, p99 %.0f, max %.0f\n",
-                ru["mean"].get<double>(), ru["p50"].get<double>(), ru["p99"].get<double>(), ru["max"].get<double>());
+    std::printf(
+        "   plant round (measurement out -> every move in): mean %.0f us, p50 %.0f, p99 %.0f, max "
+        "%.0f\n",
+        ru["mean"].get<double>(), ru["p50"].get<double>(), ru["p99"].get<double>(),
+        ru["max"].get<double>());
   }
 }
 

@@ -80,10 +80,12 @@ struct Problem {
   // Controller i's part of the state and of the held input u = q - q0 (subsystem order), from
   // a measurement [h1..h4, q_a, q_b].
   dmpc::Vector<double> local_state(const std::vector<double>& m, int i) const {
-    return state(Eigen::Vector4d(m[0], m[1], m[2], m[3])).segment(model.state_offset(i), model.states(i));
+    return state(Eigen::Vector4d(m[0], m[1], m[2], m[3]))
+        .segment(model.state_offset(i), model.states(i));
   }
   dmpc::Vector<double> held_input(const std::vector<double>& m, int i) const {
-    const Eigen::Vector2d u = pl::inputs_to_subsystem_order(Eigen::Vector2d(m[4], m[5]) - op.q, pairing);
+    const Eigen::Vector2d u = pl::inputs_to_subsystem_order(Eigen::Vector2d(m[4], m[5]) - op.q,
+                                                            pairing);
     return u.segment(model.input_offset(i), model.inputs(i));
   }
   std::vector<dmpc::Index> message_sizes() const;

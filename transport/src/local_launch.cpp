@@ -69,8 +69,10 @@ void kill_all(std::vector<Running>& procs, bool at_timeout) {
 // The checks of PortSearch::validate with the fields named under `prefix`.
 void check_ports(const PortSearch& s, const std::string& prefix) {
   if (s.count < 1) throw InvalidArgument(prefix + ".count", "must be >= 1");
-  if (s.first < 1 || s.first > 65535) throw InvalidArgument(prefix + ".first", "must be in 1 .. 65535");
-  if (s.last < s.first || s.last > 65535) throw InvalidArgument(prefix + ".last", "must be in first .. 65535");
+  if (s.first < 1 || s.first > 65535)
+    throw InvalidArgument(prefix + ".first", "must be in 1 .. 65535");
+  if (s.last < s.first || s.last > 65535)
+    throw InvalidArgument(prefix + ".last", "must be in first .. 65535");
   in_addr a{};
   if (::inet_pton(AF_INET, s.host.c_str(), &a) != 1)
     throw InvalidArgument(prefix + ".host", "'" + s.host + "' is not an IPv4 address");
@@ -88,9 +90,9 @@ std::vector<int> pick_free_ports(const PortSearch& search) {
   for (int p = search.first; p <= search.last && static_cast<int>(ports.size()) < search.count; ++p)
     if (port_free(host, p)) ports.push_back(p);
   if (static_cast<int>(ports.size()) < search.count)
-    throw TransportError("only " + std::to_string(ports.size()) + " of " + std::to_string(search.count) +
-                         " ports free on " + search.host + " in " + std::to_string(search.first) +
-                         " .. " + std::to_string(search.last));
+    throw TransportError("only " + std::to_string(ports.size()) + " of " +
+                         std::to_string(search.count) + " ports free on " + search.host + " in " +
+                         std::to_string(search.first) + " .. " + std::to_string(search.last));
   return ports;
 }
 
@@ -159,7 +161,8 @@ LaunchResult launch_local_processes(const std::vector<ProcessSpec>& processes,
         const int err = errno;
         procs[n].running = false;  // not ours to reap any more
         kill_all(procs, false);
-        throw LaunchError("waitpid for process '" + procs[n].outcome.name + "': " + std::strerror(err));
+        throw LaunchError("waitpid for process '" + procs[n].outcome.name +
+                          "': " + std::strerror(err));
       }
       procs[n].running = false;
       if (WIFEXITED(status)) procs[n].outcome.exit_code = WEXITSTATUS(status);
@@ -204,7 +207,8 @@ void LocalDeploymentOptions::validate() const {
   p.count = controllers + 1;
   check_ports(p, "options.ports");
   if (!controller_args.empty() && static_cast<int>(controller_args.size()) != controllers)
-    throw InvalidArgument("options.controller_args", "must be empty or hold one list per controller");
+    throw InvalidArgument("options.controller_args",
+                          "must be empty or hold one list per controller");
   if (results.empty()) throw InvalidArgument("options.results", "is empty");
   if (timeout.count() < 0) throw InvalidArgument("options.timeout", "is negative");
 }
@@ -231,7 +235,8 @@ LocalDeployment plan_local_deployment(const LocalDeploymentOptions& o) {
   for (int i = 0; i < o.controllers; ++i) {
     std::vector<std::string> a{"--role", "controller", "--id", std::to_string(i)};
     if (!o.controller_args.empty())
-      a.insert(a.end(), o.controller_args[static_cast<size_t>(i)].begin(), o.controller_args[static_cast<size_t>(i)].end());
+      a.insert(a.end(), o.controller_args[static_cast<size_t>(i)].begin(),
+               o.controller_args[static_cast<size_t>(i)].end());
     d.processes.push_back(spec("controller" + std::to_string(i), a));
   }
   d.launch.program = o.program;
@@ -243,7 +248,8 @@ LocalDeployment plan_local_deployment(const LocalDeploymentOptions& o) {
       if (ended.signal != SIGKILL) return std::nullopt;
       for (int i = 0; i < n; ++i)  // first starts only: a joiner is not restarted again
         if (ended.name == "controller" + std::to_string(i)) {
-          ProcessSpec s = spec(ended.name + "-rejoin", {"--role", "controller", "--id", std::to_string(i)});
+          ProcessSpec s = spec(ended.name + "-rejoin",
+                               {"--role", "controller", "--id", std::to_string(i)});
           s.args.push_back("--rejoin");
           return s;
         }

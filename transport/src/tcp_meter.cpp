@@ -2,11 +2,11 @@
 // <linux/tcp.h> (which has the 64-bit byte counters) clashes with <netinet/tcp.h>.
 #include <cstdint>
 
+#include <arpa/inet.h>
 #include <linux/tcp.h>
 #include <netinet/in.h>
 #include <sys/socket.h>
 #include <unistd.h>
-#include <arpa/inet.h>
 
 #include <dmpc/transport/zmq_exchange.hpp>
 

@@ -25,9 +25,15 @@ std::vector<int> neighbourhood_links(const CouplingGraph& graph, int node, int p
   size_t a = 0, b = 0;
   while (a < in.size() || b < out.size()) {
     Index next;
-    if (b == out.size() || (a < in.size() && in[a] < out[b])) next = in[a++];
-    else if (a == in.size() || out[b] < in[a]) next = out[b++];
-    else { next = in[a]; ++a; ++b; }
+    if (b == out.size() || (a < in.size() && in[a] < out[b]))
+      next = in[a++];
+    else if (a == in.size() || out[b] < in[a])
+      next = out[b++];
+    else {
+      next = in[a];
+      ++a;
+      ++b;
+    }
     links.push_back(static_cast<int>(next));
   }
   if (plant >= 0) links.push_back(plant);  // plant >= N: after every controller, still sorted
@@ -73,7 +79,8 @@ void ZmqExchange<Scalar>::publish(const Message<Scalar>& m) {
                                                  " numbers, expected " +
                                                  std::to_string(buffer_.size()));
   if (m.sample < 0) throw InvalidArgument("message.sample", "is negative");
-  for (size_t i = 0; i < buffer_.size(); ++i) buffer_[i] = static_cast<double>(m.payload(static_cast<Index>(i)));
+  for (size_t i = 0; i < buffer_.size(); ++i)
+    buffer_[i] = static_cast<double>(m.payload(static_cast<Index>(i)));
   node_->send(wire::Kind::Plan, m.sample + offset_, buffer_.data(), buffer_.size());
 }
 
@@ -98,16 +105,18 @@ void ZmqExchange<Scalar>::collect(Index receiver, std::int64_t sample, Inbox<Sca
     const auto& mail = node_->latest(wire::Kind::Plan, static_cast<int>(slot.sender));
     const std::int64_t local = mail.sample - offset_;
     if (mail.sample < 0 || local < 0) continue;  // nothing yet, or from before this node joined
-    if (slot.sample == local) continue;  // already delivered
+    if (slot.sample == local) continue;          // already delivered
     const Index n = static_cast<Index>(mail.payload.size());
     // A finite double beyond float range is no float message (and casting it would be UB).
     bool representable = true;
     for (double v : mail.payload)
-      representable = representable && std::abs(v) <= static_cast<double>(std::numeric_limits<Scalar>::max());
+      representable = representable &&
+                      std::abs(v) <= static_cast<double>(std::numeric_limits<Scalar>::max());
     if (!representable) continue;
     slot.sample = local;
     if (slot.payload.size() != n) slot.payload.resize(n);  // preallocated inboxes: no-op
-    for (Index i = 0; i < n; ++i) slot.payload(i) = static_cast<Scalar>(mail.payload[static_cast<size_t>(i)]);
+    for (Index i = 0; i < n; ++i)
+      slot.payload(i) = static_cast<Scalar>(mail.payload[static_cast<size_t>(i)]);
   }
 }
 

@@ -184,7 +184,8 @@ struct ZmqNode::Impl {
     } catch (const zmq::error_t& e) {
       throw TransportError(std::string("socket set-up: ") + e.what());
     }
-    const std::string& where = s.bind.empty() ? s.endpoints[static_cast<std::size_t>(s.id)] : s.bind;
+    const std::string& where = s.bind.empty() ? s.endpoints[static_cast<std::size_t>(s.id)]
+                                              : s.bind;
     try {
       pub.bind(where);
     } catch (const zmq::error_t& e) {
@@ -217,9 +218,12 @@ struct ZmqNode::Impl {
 
   void start_monitors() {
     const std::string tag = std::to_string(reinterpret_cast<std::uintptr_t>(this));
-    const std::string a = "inproc://dmpc-monitor-pub-" + tag, b = "inproc://dmpc-monitor-sub-" + tag;
-    if (zmq_socket_monitor(pub.handle(), a.c_str(), ZMQ_EVENT_ACCEPTED | ZMQ_EVENT_DISCONNECTED) != 0 ||
-        zmq_socket_monitor(sub.handle(), b.c_str(), ZMQ_EVENT_CONNECTED | ZMQ_EVENT_DISCONNECTED) != 0)
+    const std::string a = "inproc://dmpc-monitor-pub-" + tag,
+                      b = "inproc://dmpc-monitor-sub-" + tag;
+    if (zmq_socket_monitor(pub.handle(), a.c_str(), ZMQ_EVENT_ACCEPTED | ZMQ_EVENT_DISCONNECTED) !=
+            0 ||
+        zmq_socket_monitor(sub.handle(), b.c_str(), ZMQ_EVENT_CONNECTED | ZMQ_EVENT_DISCONNECTED) !=
+            0)
       throw zmq::error_t();
     mon_pub = zmq::socket_t(ctx, zmq::socket_type::pair);
     mon_pub.set(zmq::sockopt::linger, 0);
@@ -263,7 +267,8 @@ struct ZmqNode::Impl {
   void send_hello() {
     for (int j = 0; j < nodes; ++j)
       hello_payload[static_cast<std::size_t>(j)] =
-          j == s.id ? 0.0 : static_cast<double>(stats.peers[static_cast<std::size_t>(j)].incarnation);
+          j == s.id ? 0.0
+                    : static_cast<double>(stats.peers[static_cast<std::size_t>(j)].incarnation);
     hello_payload.back() = handshaking ? 1.0 : 0.0;
     wire::Header h;
     h.kind = Kind::Hello;
@@ -321,7 +326,8 @@ struct ZmqNode::Impl {
       }
       p.incarnation = d.header.incarnation;
     }
-    heard_me[static_cast<std::size_t>(j)] = static_cast<std::uint32_t>(d.number(static_cast<std::size_t>(s.id)));
+    heard_me[static_cast<std::size_t>(j)] =
+        static_cast<std::uint32_t>(d.number(static_cast<std::size_t>(s.id)));
     const bool peer_handshaking = d.number(static_cast<std::size_t>(nodes)) != 0.0;
     peer_ready[static_cast<std::size_t>(j)] = !peer_handshaking;
     if (peer_handshaking || heard_me[static_cast<std::size_t>(j)] != inc) hello_due = true;
@@ -478,11 +484,10 @@ struct ZmqNode::Impl {
       if (!delayed.empty()) wake = std::min(wake, delayed.front().due);
       if (handshaking) wake = std::min(wake, next_beacon);
       if (hello_due) wake = std::min(wake, last_hello + kReplyGap);
-      const long wait_ms =
-          last ? 0L
-               : static_cast<long>(std::chrono::ceil<std::chrono::milliseconds>(
-                                       std::max(wake - now, Clock::duration(0)))
-                                       .count());
+      const long wait_ms = last ? 0L
+                                : static_cast<long>(std::chrono::ceil<std::chrono::milliseconds>(
+                                                        std::max(wake - now, Clock::duration(0)))
+                                                        .count());
       zmq::pollitem_t items[3] = {{sub.handle(), 0, ZMQ_POLLIN, 0},
                                   {mon_pub ? mon_pub.handle() : nullptr, 0, ZMQ_POLLIN, 0},
                                   {mon_sub ? mon_sub.handle() : nullptr, 0, ZMQ_POLLIN, 0}};

@@ -100,7 +100,8 @@ ControllerNodeResult ControllerNode<Scalar>::run(const ControllerNodeIo<Scalar>&
     std::vector<int> peers;
     for (int j : node_->links())
       if (j != plant) peers.push_back(j);
-    through = node_->handshake(plant_only, options_.handshake_timeout, peers, options_.rejoin_grace);
+    through = node_->handshake(plant_only, options_.handshake_timeout, peers,
+                               options_.rejoin_grace);
   } else {
     through = node_->handshake(options_.handshake_timeout);
   }
@@ -115,7 +116,8 @@ ControllerNodeResult ControllerNode<Scalar>::run(const ControllerNodeIo<Scalar>&
   if (options_.rejoin) {
     // The newest measurement gives the sample, the state and the input held for this
     // controller: u_i(k0-1) of the velocity form (eq. 3) starts from it.
-    k0 = node_->gather_newest(Kind::Measurement, plant, Clock::now() + options_.measurement_timeout);
+    k0 = node_->gather_newest(Kind::Measurement, plant,
+                              Clock::now() + options_.measurement_timeout);
     if (k0 < 0) {
       r.status = NodeStatus::PlantLost;
       return r;
@@ -134,8 +136,8 @@ ControllerNodeResult ControllerNode<Scalar>::run(const ControllerNodeIo<Scalar>&
   for (std::int64_t k = k0; k < options_.samples; ++k) {
     if (io.before_round) io.before_round(k);
     const bool first_of_joiner = options_.rejoin && k == k0;  // already holds measurement k0
-    if (!first_of_joiner &&
-        node_->gather(Kind::Measurement, k, plant_only, Clock::now() + options_.measurement_timeout) != 1) {
+    if (!first_of_joiner && node_->gather(Kind::Measurement, k, plant_only,
+                                          Clock::now() + options_.measurement_timeout) != 1) {
       r.status = NodeStatus::PlantLost;
       break;
     }
@@ -146,7 +148,8 @@ ControllerNodeResult ControllerNode<Scalar>::run(const ControllerNodeIo<Scalar>&
     exchange_.collect(local_.id(), local_.sample(), inbox_);
     const auto& step = local_.step(x_, reference_, inbox_);
     exchange_.publish(step.message);
-    for (size_t i = 0; i < move_.size(); ++i) move_[i] = static_cast<double>(step.u(static_cast<Index>(i)));
+    for (size_t i = 0; i < move_.size(); ++i)
+      move_[i] = static_cast<double>(step.u(static_cast<Index>(i)));
     node_->send(Kind::Move, k, move_.data(), move_.size());
     if (io.on_step) io.on_step(k, step);
     ++r.samples_done;
@@ -169,13 +172,14 @@ void PlantNodeOptions::validate() const {
   Index total = 0;
   for (size_t j = 0; j < input_sizes.size(); ++j) {
     if (input_sizes[j] < 1)
-      throw InvalidArgument(detail::indexed("options.input_sizes", static_cast<Index>(j)), "must be >= 1");
+      throw InvalidArgument(detail::indexed("options.input_sizes", static_cast<Index>(j)),
+                            "must be >= 1");
     total += input_sizes[j];
   }
   if (!initial_inputs.empty() && static_cast<Index>(initial_inputs.size()) != total)
-    throw InvalidArgument("options.initial_inputs",
-                          "has " + std::to_string(initial_inputs.size()) + " numbers, the moves " +
-                              std::to_string(total));
+    throw InvalidArgument("options.initial_inputs", "has " + std::to_string(initial_inputs.size()) +
+                                                        " numbers, the moves " +
+                                                        std::to_string(total));
   if (measurement_size < 1) throw InvalidArgument("options.measurement_size", "must be >= 1");
   if (samples < 1) throw InvalidArgument("options.samples", "must be >= 1");
   require_non_negative(move_deadline, "options.move_deadline");
@@ -190,7 +194,8 @@ PlantNode PlantNode::make(std::shared_ptr<ZmqNode> node, PlantNodeOptions option
   const int controllers = static_cast<int>(options.input_sizes.size());
   if (node->id() < controllers)
     throw InvalidArgument("node", "is node " + std::to_string(node->id()) +
-                                      ", one of the controllers 0.." + std::to_string(controllers - 1));
+                                      ", one of the controllers 0.." +
+                                      std::to_string(controllers - 1));
   for (int j = 0; j < controllers; ++j)
     if (!node->linked(j))
       throw InvalidArgument("node", "is not linked to controller " + std::to_string(j) +
@@ -205,7 +210,8 @@ PlantNode::PlantNode(std::shared_ptr<ZmqNode> node, PlantNodeOptions options)
     controllers_.push_back(static_cast<int>(j));
     offsets_.push_back(offset);
     offset += options_.input_sizes[j];
-    node_->expect(Kind::Move, static_cast<int>(j), static_cast<std::uint32_t>(options_.input_sizes[j]));
+    node_->expect(Kind::Move, static_cast<int>(j),
+                  static_cast<std::uint32_t>(options_.input_sizes[j]));
   }
   if (options_.initial_inputs.empty())
     u_ = Vector<double>::Zero(offset);
@@ -233,7 +239,8 @@ PlantNodeResult PlantNode::run(const PlantNodeIo& io) {
   const auto start = Clock::now();
   for (std::int64_t k = 0; k < options_.samples; ++k) {
     if (options_.period.count() > 0)
-      std::this_thread::sleep_until(start + std::chrono::duration_cast<Clock::duration>(options_.period * k));
+      std::this_thread::sleep_until(
+          start + std::chrono::duration_cast<Clock::duration>(options_.period * k));
     io.measure(k, measurement_.data());
     const auto t0 = Clock::now();
     node_->send(Kind::Measurement, k, measurement_.data(), measurement_.size());
@@ -243,7 +250,8 @@ PlantNodeResult PlantNode::run(const PlantNodeIo& io) {
       const auto& mv = node_->latest(Kind::Move, controllers_[j]);
       fresh_[j] = mv.sample == k;
       if (fresh_[j])  // else the input is held (ZOH)
-        for (size_t i = 0; i < mv.payload.size(); ++i) u_(offsets_[j] + static_cast<Index>(i)) = mv.payload[i];
+        for (size_t i = 0; i < mv.payload.size(); ++i)
+          u_(offsets_[j] + static_cast<Index>(i)) = mv.payload[i];
     }
     io.advance(k, u_, fresh_);
     ++r.samples_done;
@@ -255,7 +263,8 @@ PlantNodeResult PlantNode::run(const PlantNodeIo& io) {
   std::vector<double> sorted = round_us;
   std::sort(sorted.begin(), sorted.end());
   auto at = [&sorted](double q) {
-    return sorted.empty() ? 0.0 : sorted[static_cast<size_t>(q * static_cast<double>(sorted.size() - 1))];
+    return sorted.empty() ? 0.0
+                          : sorted[static_cast<size_t>(q * static_cast<double>(sorted.size() - 1))];
   };
   for (double v : round_us) r.round_us.mean += v / static_cast<double>(round_us.size());
   r.round_us.p50 = at(0.5);
@@ -275,21 +284,23 @@ std::string stats_json(const ZmqNode& node, const TcpCounters& since) {
   auto kind = [](int k) { return wire::to_string(static_cast<Kind>(k)); };
   o << "{\"rejected\":{";
   for (int r = 1; r < wire::kRejectReasons; ++r)
-    o << (r > 1 ? "," : "") << '"' << wire::to_string(static_cast<wire::Reject>(r)) << "\":"
-      << s.rejected[static_cast<size_t>(r)];
+    o << (r > 1 ? "," : "") << '"' << wire::to_string(static_cast<wire::Reject>(r))
+      << "\":" << s.rejected[static_cast<size_t>(r)];
   o << "},\"rejected_total\":" << s.rejected_total() << ",\"ignored\":" << s.ignored
     << ",\"before_hello\":" << s.before_hello << ",\"sent\":{";
   for (int k = 1; k < wire::kKindSlots; ++k) {
     const auto i = static_cast<size_t>(k);
     o << (k > 1 ? "," : "") << '"' << kind(k) << "\":{\"frames\":" << s.sent_frames[i]
-      << ",\"bytes\":" << s.sent_bytes[i] << ",\"payload_bytes\":" << s.sent_payload_bytes[i] << '}';
+      << ",\"bytes\":" << s.sent_bytes[i] << ",\"payload_bytes\":" << s.sent_payload_bytes[i]
+      << '}';
   }
   o << "},\"dropped\":{";
   for (int k = 1; k < wire::kKindSlots; ++k)
     o << (k > 1 ? "," : "") << '"' << kind(k) << "\":" << s.dropped[static_cast<size_t>(k)];
   o << "},\"drop_log\":[";
   for (size_t d = 0; d < s.drop_log.size(); ++d)
-    o << (d ? "," : "") << "[\"" << wire::to_string(s.drop_log[d].first) << "\"," << s.drop_log[d].second << ']';
+    o << (d ? "," : "") << "[\"" << wire::to_string(s.drop_log[d].first) << "\","
+      << s.drop_log[d].second << ']';
   o << "],\"delayed\":" << s.delayed << ",\"peers\":[";
   for (size_t i = 0; i < s.peers.size(); ++i) {
     o << (i ? "," : "");

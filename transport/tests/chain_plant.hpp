@@ -32,13 +32,15 @@ inline dmpc::CoupledModel<double> chain_model(int n, double a_spread, double b_s
 
 /// The linear plant x(k+1) = A x(k) + B u(k), block by block.
 inline dmpc::Vector<double> plant_step(const dmpc::CoupledModel<double>& m,
-                                       const dmpc::Vector<double>& x, const dmpc::Vector<double>& u) {
+                                       const dmpc::Vector<double>& x,
+                                       const dmpc::Vector<double>& u) {
   dmpc::Vector<double> next(x.size());
   for (dmpc::Index i = 0; i < m.subsystems(); ++i) {
     const auto& s = m.subsystem(i);
     auto xi = next.segment(m.state_offset(i), m.states(i));
     xi = s.A * x.segment(m.state_offset(i), m.states(i));
-    for (const auto& c : s.couplings) xi += c.B * u.segment(m.input_offset(c.from), m.inputs(c.from));
+    for (const auto& c : s.couplings)
+      xi += c.B * u.segment(m.input_offset(c.from), m.inputs(c.from));
   }
   return next;
 }

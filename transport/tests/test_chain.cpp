@@ -47,9 +47,11 @@ std::vector<dmpc::Vector<double>> in_process_moves(const dmpc::CoupledModel<doub
                                                    const dmpc::Tuning<double>& tuning,
                                                    dmpc::Scheme scheme, int samples) {
   dmpc::DistributedMpc<double> c(model, tuning, scheme);
-  c.reset(dmpc::Vector<double>::Zero(model.total_states()), dmpc::Vector<double>::Zero(model.total_inputs()));
+  c.reset(dmpc::Vector<double>::Zero(model.total_states()),
+          dmpc::Vector<double>::Zero(model.total_inputs()));
   dmpc::Matrix<double> ref(model.total_outputs(), tuning.horizon.prediction);
-  for (Index i = 0; i < model.subsystems(); ++i) ref.row(i).setConstant(reference_of(static_cast<int>(i)));
+  for (Index i = 0; i < model.subsystems(); ++i)
+    ref.row(i).setConstant(reference_of(static_cast<int>(i)));
   dmpc::Vector<double> x = initial_state(model), u(model.total_inputs());
   std::vector<dmpc::Vector<double>> us;
   for (int k = 0; k < samples; ++k) {
@@ -104,7 +106,8 @@ ChainRun run_chain(const dmpc::CoupledModel<double>& model, const dmpc::Tuning<d
     s.id = id;
     s.endpoints = endpoints;
     s.links = dmpc::neighbourhood_links(model, id, plant);
-    s.subscribe = id == plant ? std::vector<Kind>{Kind::Move} : std::vector<Kind>{Kind::Plan, Kind::Measurement};
+    s.subscribe = id == plant ? std::vector<Kind>{Kind::Move}
+                              : std::vector<Kind>{Kind::Plan, Kind::Measurement};
     s.linger_ms = 200;  // the last moves reach the plant before a socket closes
     s.log = false;
     run.links.push_back(s.links);
@@ -114,8 +117,9 @@ ChainRun run_chain(const dmpc::CoupledModel<double>& model, const dmpc::Tuning<d
   std::vector<std::unique_ptr<dmpc::ZmqExchange<double>>> exchanges;
   for (int i = 0; i < N; ++i) {
     nodes[static_cast<size_t>(i)]->expect(Kind::Measurement, plant, nx);
-    exchanges.push_back(std::make_unique<dmpc::ZmqExchange<double>>(
-        nodes[static_cast<size_t>(i)], sizes, ms(3000), locals[static_cast<size_t>(i)].neighbours()));
+    exchanges.push_back(
+        std::make_unique<dmpc::ZmqExchange<double>>(nodes[static_cast<size_t>(i)], sizes, ms(3000),
+                                                    locals[static_cast<size_t>(i)].neighbours()));
   }
   for (int i = 0; i < N; ++i) nodes[static_cast<size_t>(plant)]->expect(Kind::Move, i, 1);
 
@@ -176,7 +180,8 @@ ChainRun run_chain(const dmpc::CoupledModel<double>& model, const dmpc::Tuning<d
         pnode.send(Kind::Measurement, k, x.data(), static_cast<size_t>(x.size()));
         const int got = pnode.gather(Kind::Move, k, controllers, Clock::now() + ms(3000));
         if (got != N) {
-          run.plant_error = std::to_string(got) + " moves of " + std::to_string(N) + " at sample " + std::to_string(k);
+          run.plant_error = std::to_string(got) + " moves of " + std::to_string(N) + " at sample " +
+                            std::to_string(k);
           break;
         }
         for (int i = 0; i < N; ++i) u(i) = pnode.latest(Kind::Move, i).payload[0];
@@ -198,14 +203,16 @@ ChainRun run_chain(const dmpc::CoupledModel<double>& model, const dmpc::Tuning<d
     const auto& st = nodes[static_cast<size_t>(i)]->stats();
     run.rejected += st.rejected_total();
     for (int j : run.links[static_cast<size_t>(i)])
-      (i == plant ? run.move_misses : run.plan_misses) += j == plant ? 0 : st.peers[static_cast<size_t>(j)].misses;
+      (i == plant ? run.move_misses
+                  : run.plan_misses) += j == plant ? 0 : st.peers[static_cast<size_t>(j)].misses;
   }
   return run;
 }
 
 void check_chain(dmpc::Scheme scheme) {
   const auto model = chain_model(kChain);
-  const auto tuning = dmpc::Tuning<double>::uniform(model, {.horizon = dmpc::Horizon::make(30, 4), .move_weight = 0.1, .beta = 0.9});
+  const auto tuning = dmpc::Tuning<double>::uniform(
+      model, {.horizon = dmpc::Horizon::make(30, 4), .move_weight = 0.1, .beta = 0.9});
   const int samples = 40;
   const auto expected = in_process_moves(model, tuning, scheme, samples);
   const ChainRun run = run_chain(model, tuning, scheme, samples);
@@ -221,7 +228,9 @@ void check_chain(dmpc::Scheme scheme) {
   // The moves, sample by sample, as the plant applied them and as each controller computed them.
   double worst = 0;
   for (int k = 0; k < samples; ++k) {
-    const double d = (run.plant_u[static_cast<size_t>(k)] - expected[static_cast<size_t>(k)]).cwiseAbs().maxCoeff();
+    const double d = (run.plant_u[static_cast<size_t>(k)] - expected[static_cast<size_t>(k)])
+                         .cwiseAbs()
+                         .maxCoeff();
     EXPECT_LE(d, 1e-12) << "sample " << k;
     worst = std::max(worst, d);
     for (int i = 0; i < kChain; ++i) {
@@ -243,7 +252,8 @@ void check_chain(dmpc::Scheme scheme) {
     const auto& links = run.links[static_cast<size_t>(i)];
     const int expected_links = i == kChain ? kChain : (i == 0 || i == kChain - 1 ? 2 : 3);
     EXPECT_EQ(static_cast<int>(links.size()), expected_links) << "node " << i;
-    const auto& a = i == kChain ? run.plant_after_handshake : run.controllers[static_cast<size_t>(i)].after_handshake;
+    const auto& a = i == kChain ? run.plant_after_handshake
+                                : run.controllers[static_cast<size_t>(i)].after_handshake;
     const auto& b = i == kChain ? run.plant_at_end : run.controllers[static_cast<size_t>(i)].at_end;
     for (const auto* t : {&a, &b}) {
       EXPECT_EQ(t->connected, expected_links) << "node " << i;
@@ -251,11 +261,12 @@ void check_chain(dmpc::Scheme scheme) {
       EXPECT_EQ(t->connections, 2 * expected_links) << "node " << i;
     }
   }
-  std::printf("[chain %s] N = %d, %d samples: handshake %.3f s, %.3f ms per sample (loop %.3f s), "
-              "max |u - in-process| = %.3g; connections: controller 0 %d, controller 5 %d, plant %d\n",
-              dmpc::to_string(scheme), kChain, samples, run.handshake_s, 1e3 * run.loop_s / samples,
-              run.loop_s, worst, run.controllers[0].at_end.connections,
-              run.controllers[5].at_end.connections, run.plant_at_end.connections);
+  std::printf(
+      "[chain %s] N = %d, %d samples: handshake %.3f s, %.3f ms per sample (loop %.3f s), "
+      "max |u - in-process| = %.3g; connections: controller 0 %d, controller 5 %d, plant %d\n",
+      dmpc::to_string(scheme), kChain, samples, run.handshake_s, 1e3 * run.loop_s / samples,
+      run.loop_s, worst, run.controllers[0].at_end.connections,
+      run.controllers[5].at_end.connections, run.plant_at_end.connections);
   ::testing::Test::RecordProperty("ms_per_sample", std::to_string(1e3 * run.loop_s / samples));
 }
 
@@ -265,7 +276,8 @@ TEST(Chain, NeighbourhoodLinksFollowTheCouplingGraph) {
   const auto model = chain_model(kChain);
   EXPECT_EQ(dmpc::neighbourhood_links(model, 0, kChain), (std::vector<int>{1, kChain}));
   EXPECT_EQ(dmpc::neighbourhood_links(model, 5, kChain), (std::vector<int>{4, 6, kChain}));
-  EXPECT_EQ(dmpc::neighbourhood_links(model, kChain - 1, kChain), (std::vector<int>{kChain - 2, kChain}));
+  EXPECT_EQ(dmpc::neighbourhood_links(model, kChain - 1, kChain),
+            (std::vector<int>{kChain - 2, kChain}));
   EXPECT_EQ(dmpc::neighbourhood_links(model, 5), (std::vector<int>{4, 6}));  // no plant node
   const auto plant = dmpc::neighbourhood_links(model, kChain, kChain);
   ASSERT_EQ(static_cast<int>(plant.size()), kChain);
@@ -292,7 +304,8 @@ TEST(Chain, NeighbourhoodLinksFollowTheCouplingGraph) {
       const auto back = dmpc::neighbourhood_links(model, j, kChain);
       EXPECT_TRUE(std::binary_search(back.begin(), back.end(), i)) << i << " " << j;
     }
-  EXPECT_THROW(dmpc::neighbourhood_links(model, 3, 4), dmpc::InvalidArgument);  // plant = controller
+  EXPECT_THROW(dmpc::neighbourhood_links(model, 3, 4),
+               dmpc::InvalidArgument);  // plant = controller
   EXPECT_THROW(dmpc::neighbourhood_links(model, kChain + 1, kChain), dmpc::InvalidArgument);
   EXPECT_THROW(dmpc::neighbourhood_links(model, -1), dmpc::InvalidArgument);
 }

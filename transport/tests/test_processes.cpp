@@ -34,7 +34,8 @@ using dmpc::wire::Kind;
 // time do not probe the same ports (the launcher also skips ports in use).
 int next_base_port() {
   static int call = 0;
-  return 20000 + static_cast<int>((static_cast<unsigned>(::getpid()) * 7919u) % 2000u) * 20 + 5 * call++;
+  return 20000 + static_cast<int>((static_cast<unsigned>(::getpid()) * 7919u) % 2000u) * 20 +
+         5 * call++;
 }
 
 std::string temp_dir() {
@@ -50,13 +51,17 @@ struct LauncherRun {
   std::string dir;  // the processes' result files; kept when the test failed
   LauncherRun() = default;
   LauncherRun(LauncherRun&& o) noexcept
-      : exit_code(o.exit_code), timed_out(o.timed_out), report(std::move(o.report)), dir(std::move(o.dir)) {
+      : exit_code(o.exit_code),
+        timed_out(o.timed_out),
+        report(std::move(o.report)),
+        dir(std::move(o.dir)) {
     o.dir.clear();
   }
   LauncherRun& operator=(LauncherRun&&) = delete;
   ~LauncherRun() {
     std::error_code ec;
-    if (!dir.empty() && dir != "/tmp" && !::testing::Test::HasFailure()) std::filesystem::remove_all(dir, ec);
+    if (!dir.empty() && dir != "/tmp" && !::testing::Test::HasFailure())
+      std::filesystem::remove_all(dir, ec);
   }
 };
 
@@ -75,13 +80,14 @@ pid_t spawn_launcher(const std::vector<std::string>& args) {
 // called repeatedly until it exits. Kills it (and, through the parent-death signal, its
 // children) after `timeout`.
 template <typename Tick>
-LauncherRun run_launcher(std::vector<std::string> args, std::chrono::seconds timeout, Tick while_running) {
+LauncherRun run_launcher(std::vector<std::string> args, std::chrono::seconds timeout,
+                         Tick while_running) {
   LauncherRun r;
   r.dir = temp_dir();
   const std::string report = r.dir + "/report.json";
-  args.insert(args.end(), {"--report", report, "--workdir", r.dir, "--quiet", "--base-port",
-                           std::to_string(next_base_port()), "--timeout-s",
-                           std::to_string(timeout.count())});
+  args.insert(args.end(),
+              {"--report", report, "--workdir", r.dir, "--quiet", "--base-port",
+               std::to_string(next_base_port()), "--timeout-s", std::to_string(timeout.count())});
   const pid_t pid = spawn_launcher(args);
   if (pid <= 0) return r;
   const auto give_up = Clock::now() + timeout + std::chrono::seconds(10);
@@ -132,9 +138,9 @@ const json& process(const json& run, const std::string& name) {
 // is at least what the frames need.
 TEST(Processes, LosslessLoopEqualsInProcessRun) {
   // Deadlines far above any round trip: a miss here would be a fault of the test machine.
-  const LauncherRun r = run_launcher({"--scheme", "both", "--samples", "1200", "--deadline-ms", "3000",
-                              "--move-deadline-ms", "4000"},
-                             std::chrono::seconds(60));
+  const LauncherRun r = run_launcher({"--scheme", "both", "--samples", "1200", "--deadline-ms",
+                                      "3000", "--move-deadline-ms", "4000"},
+                                     std::chrono::seconds(60));
   ASSERT_FALSE(r.timed_out);
   ASSERT_EQ(r.exit_code, 0) << r.report.dump(1).substr(0, 4000);
   for (const std::string scheme : {"cpdmpc", "dmpc"}) {
@@ -169,16 +175,17 @@ TEST(Processes, LosslessLoopEqualsInProcessRun) {
 // 1200 samples, 3 seeds: 0.21 m, tank 3), tracking RMS of h1, h2 within 25 % (worst seen: +5 %).
 TEST(Processes, TwentyPercentDropsAreCountedAndStayNearLossless) {
   const LauncherRun r = run_launcher({"--scheme", "both", "--samples", "300", "--deadline-ms", "10",
-                              "--move-deadline-ms", "25", "--drop", "0.2", "--drop-kinds",
-                              "plan,move", "--seed", "7"},
-                             std::chrono::seconds(60));
+                                      "--move-deadline-ms", "25", "--drop", "0.2", "--drop-kinds",
+                                      "plan,move", "--seed", "7"},
+                                     std::chrono::seconds(60));
   ASSERT_FALSE(r.timed_out);
   ASSERT_EQ(r.exit_code, 0) << r.report.dump(1).substr(0, 4000);
   for (const std::string scheme : {"cpdmpc", "dmpc"}) {
     const json& run = run_of(r, scheme);
     ASSERT_TRUE(run.is_object()) << scheme;
     const auto& f = run["analysis"]["faults"];
-    const auto drops = f["drops_plan_needed"].get<std::int64_t>() + f["drops_move"].get<std::int64_t>();
+    const auto drops = f["drops_plan_needed"].get<std::int64_t>() +
+                       f["drops_move"].get<std::int64_t>();
     const auto misses = f["misses_plan"].get<std::int64_t>() + f["misses_move"].get<std::int64_t>();
     // 2 controllers x 2 frames x 300 samples, 20 %: about 240.
     EXPECT_GT(drops, 160) << scheme;
@@ -197,9 +204,10 @@ TEST(Processes, TwentyPercentDropsAreCountedAndStayNearLossless) {
 // the end, detect the loss (dead after 5 consecutive missed rounds) and report it; until the
 // kill the loop is the lossless one.
 TEST(Processes, KillNineOfOneControllerOthersContinueAndReport) {
-  const LauncherRun r = run_launcher({"--scheme", "cpdmpc", "--samples", "300", "--deadline-ms", "30",
-                              "--move-deadline-ms", "60", "--die-at", "1:100", "--dead-after", "5"},
-                             std::chrono::seconds(60));
+  const LauncherRun r =
+      run_launcher({"--scheme", "cpdmpc", "--samples", "300", "--deadline-ms", "30",
+                    "--move-deadline-ms", "60", "--die-at", "1:100", "--dead-after", "5"},
+                   std::chrono::seconds(60));
   ASSERT_FALSE(r.timed_out);
   ASSERT_EQ(r.exit_code, 0) << r.report.dump(1).substr(0, 4000);
   const json& run = run_of(r, "cpdmpc");
@@ -226,10 +234,10 @@ TEST(Processes, KillNineOfOneControllerOthersContinueAndReport) {
 // survivors see a new incarnation, accept its plans again (revived) and wait for it; it finishes
 // the run. Paced at 3 ms per sample so the restart lands mid-run.
 TEST(Processes, RestartedControllerRejoins) {
-  const LauncherRun r = run_launcher({"--scheme", "cpdmpc", "--samples", "600", "--deadline-ms", "30",
-                              "--move-deadline-ms", "60", "--die-at", "1:100", "--dead-after", "3",
-                              "--restart-after-ms", "700", "--period-ms", "3"},
-                             std::chrono::seconds(60));
+  const LauncherRun r = run_launcher(
+      {"--scheme", "cpdmpc", "--samples", "600", "--deadline-ms", "30", "--move-deadline-ms", "60",
+       "--die-at", "1:100", "--dead-after", "3", "--restart-after-ms", "700", "--period-ms", "3"},
+      std::chrono::seconds(60));
   ASSERT_FALSE(r.timed_out);
   ASSERT_EQ(r.exit_code, 0) << r.report.dump(1).substr(0, 4000);
   const json& run = run_of(r, "cpdmpc");
@@ -292,28 +300,56 @@ TEST(Processes, MalformedFramesAreRejectedCountedAndHarmless) {
   };
   std::vector<std::vector<std::uint8_t>> bad;
   const auto good = frame(Kind::Plan, 1, 3, {0.5});
-  bad.push_back({});                                                        // empty
+  bad.push_back({});                                                          // empty
   bad.push_back(std::vector<std::uint8_t>(good.begin(), good.begin() + 20));  // truncated header
   bad.push_back(std::vector<std::uint8_t>(good.begin(), good.end() - 1));     // truncated payload
-  auto seal = [](std::vector<std::uint8_t> b) { dmpc::wire::seal(b); return b; };
-  { auto b = good; b[0] = 'X'; bad.push_back(seal(b)); }                    // magic
-  { auto b = good; b[4] = 9; bad.push_back(seal(b)); }                      // version
-  { auto b = good; b[5] = 77; bad.push_back(seal(b)); }                     // kind
-  bad.push_back(frame(Kind::Plan, 9, 3, {0.5}));                            // sender range
-  bad.push_back(frame(Kind::Plan, 1, 3, {0.5}, 0));                         // incarnation 0
-  bad.push_back(frame(Kind::Plan, 1, -4, {0.5}));                           // sample
-  { auto b = frame(Kind::Plan, 1, 3, {0.5}); b[31] = 0x7F; b[30] = 0xF0; bad.push_back(seal(b)); }  // Inf
-  { auto b = good; b[26] ^= 1; bad.push_back(b); }                          // checksum
-  { auto b = good; b.push_back(0); bad.push_back(seal(b)); }                // trailing byte
-  bad.push_back(frame(Kind::Plan, 1, 3, std::vector<double>(5000, 1.0)));    // count too long
-  bad.push_back(frame(Kind::Plan, 1, 3, {0.5, 0.5, 0.5}));                  // wrong size (node 0)
-  bad.push_back(frame(Kind::Move, 0, 3, {0.5, 0.5}));                       // wrong size (plant)
-  bad.push_back(frame(Kind::Hello, 1, 0, {1.0}));                           // bad hello
-  bad.push_back(frame(Kind::Hello, 0, 0, {0.5, 0.0, 0.0, 1.0}));            // bad hello
-  bad.push_back(frame(Kind::Plan, 1, 3, {0.5}));                            // unknown incarnation
-  bad.push_back(frame(Kind::Plan, 0, 3, {0.5}));                            // own id at node 0
-  bad.push_back(frame(Kind::Move, 2, 3, {0.5}));                            // own id at the plant
-  bad.push_back(frame(Kind::Measurement, 2, 3, {1, 2, 3, 4, 5, 6}));        // unknown incarnation
+  auto seal = [](std::vector<std::uint8_t> b) {
+    dmpc::wire::seal(b);
+    return b;
+  };
+  {
+    auto b = good;
+    b[0] = 'X';
+    bad.push_back(seal(b));
+  }  // magic
+  {
+    auto b = good;
+    b[4] = 9;
+    bad.push_back(seal(b));
+  }  // version
+  {
+    auto b = good;
+    b[5] = 77;
+    bad.push_back(seal(b));
+  }                                                  // kind
+  bad.push_back(frame(Kind::Plan, 9, 3, {0.5}));     // sender range
+  bad.push_back(frame(Kind::Plan, 1, 3, {0.5}, 0));  // incarnation 0
+  bad.push_back(frame(Kind::Plan, 1, -4, {0.5}));    // sample
+  {
+    auto b = frame(Kind::Plan, 1, 3, {0.5});
+    b[31] = 0x7F;
+    b[30] = 0xF0;
+    bad.push_back(seal(b));
+  }  // Inf
+  {
+    auto b = good;
+    b[26] ^= 1;
+    bad.push_back(b);
+  }  // checksum
+  {
+    auto b = good;
+    b.push_back(0);
+    bad.push_back(seal(b));
+  }                                                                        // trailing byte
+  bad.push_back(frame(Kind::Plan, 1, 3, std::vector<double>(5000, 1.0)));  // count too long
+  bad.push_back(frame(Kind::Plan, 1, 3, {0.5, 0.5, 0.5}));                 // wrong size (node 0)
+  bad.push_back(frame(Kind::Move, 0, 3, {0.5, 0.5}));                      // wrong size (plant)
+  bad.push_back(frame(Kind::Hello, 1, 0, {1.0}));                          // bad hello
+  bad.push_back(frame(Kind::Hello, 0, 0, {0.5, 0.0, 0.0, 1.0}));           // bad hello
+  bad.push_back(frame(Kind::Plan, 1, 3, {0.5}));                           // unknown incarnation
+  bad.push_back(frame(Kind::Plan, 0, 3, {0.5}));                           // own id at node 0
+  bad.push_back(frame(Kind::Move, 2, 3, {0.5}));                           // own id at the plant
+  bad.push_back(frame(Kind::Measurement, 2, 3, {1, 2, 3, 4, 5, 6}));       // unknown incarnation
 
   std::size_t n = 0;
   std::int64_t sent = 0;
@@ -329,10 +365,11 @@ TEST(Processes, MalformedFramesAreRejectedCountedAndHarmless) {
     ++sent;
     std::this_thread::sleep_for(std::chrono::microseconds(300));
   };
-  const LauncherRun r = run_launcher({"--scheme", "cpdmpc", "--samples", "400", "--deadline-ms", "3000",
-                              "--move-deadline-ms", "4000", "--period-ms", "2", "--subscribe-all",
-                              "--inject", endpoint + "," + oversize_endpoint},
-                             std::chrono::seconds(60), inject);
+  const LauncherRun r =
+      run_launcher({"--scheme", "cpdmpc", "--samples", "400", "--deadline-ms", "3000",
+                    "--move-deadline-ms", "4000", "--period-ms", "2", "--subscribe-all", "--inject",
+                    endpoint + "," + oversize_endpoint},
+                   std::chrono::seconds(60), inject);
   ASSERT_FALSE(r.timed_out);
   ASSERT_EQ(r.exit_code, 0) << r.report.dump(1).substr(0, 4000);
   const json& run = run_of(r, "cpdmpc");
@@ -346,13 +383,14 @@ TEST(Processes, MalformedFramesAreRejectedCountedAndHarmless) {
   EXPECT_LE(c["max_abs_level_diff_m"].get<double>(), 1e-12);
   EXPECT_EQ(run["analysis"]["faults"]["misses_plan"], 0);
   // Reasons every node must have seen (they do not depend on who receives the frame) ...
-  const char* structural[] = {"truncated", "bad_magic", "bad_version", "too_long",
+  const char* structural[] = {"truncated",       "bad_magic",    "bad_version",  "too_long",
                               "length_mismatch", "bad_checksum", "unknown_kind", "bad_sender",
-                              "bad_incarnation", "bad_sample", "non_finite", "multipart"};
+                              "bad_incarnation", "bad_sample",   "non_finite",   "multipart"};
   std::set<std::string> seen;
   for (const std::string name : {"controller0", "controller1", "plant"}) {
     const auto& rej = run["nodes"][name]["node"]["rejected"];
-    for (const char* reason : structural) EXPECT_GT(rej[reason].get<int>(), 0) << name << " " << reason;
+    for (const char* reason : structural)
+      EXPECT_GT(rej[reason].get<int>(), 0) << name << " " << reason;
     for (auto it = rej.begin(); it != rej.end(); ++it)
       if (it.value().get<int>() > 0) seen.insert(it.key());
   }

@@ -60,7 +60,8 @@ std::vector<dmpc::Vector<double>> in_process_moves(const dmpc::CoupledModel<doub
                                                    const dmpc::Tuning<double>& tuning,
                                                    dmpc::Scheme scheme, int samples) {
   dmpc::DistributedMpc<double> c(model, tuning, scheme);
-  c.reset(dmpc::Vector<double>::Zero(model.total_states()), dmpc::Vector<double>::Zero(model.total_inputs()));
+  c.reset(dmpc::Vector<double>::Zero(model.total_states()),
+          dmpc::Vector<double>::Zero(model.total_inputs()));
   dmpc::Matrix<double> ref(model.total_outputs(), tuning.horizon.prediction);
   for (Index i = 0; i < model.subsystems(); ++i) ref.row(i).setConstant(reference_of(i));
   dmpc::Vector<double> x = initial_state(model), u(model.total_inputs());
@@ -106,11 +107,15 @@ dmpc::ControllerNodeResult run_controller(const dmpc::CoupledModel<double>& mode
   io.state = [&](std::int64_t, const std::vector<double>& m, Eigen::Ref<dmpc::Vector<double>> x) {
     x = Eigen::Map<const dmpc::Vector<double>>(m.data() + model.state_offset(i), model.states(i));
   };
-  io.reference = [&](std::int64_t, Eigen::Ref<dmpc::Matrix<double>> r) { r.setConstant(reference_of(i)); };
-  io.on_step = [&](std::int64_t, const dmpc::LocalStep<double>& step) { moves.push_back(step.u(0)); };
+  io.reference = [&](std::int64_t, Eigen::Ref<dmpc::Matrix<double>> r) {
+    r.setConstant(reference_of(i));
+  };
+  io.on_step = [&](std::int64_t, const dmpc::LocalStep<double>& step) {
+    moves.push_back(step.u(0));
+  };
   const dmpc::ControllerNodeResult r = controller.run(io);  // handshake, the rounds, drain
-  stats = node->stats();  // before the bye, which is counted
-  controller.leave();     // the peers stop waiting for this node
+  stats = node->stats();                                    // before the bye, which is counted
+  controller.leave();                                       // the peers stop waiting for this node
   return r;
 }
 
@@ -177,14 +182,15 @@ LoopRun run_loop(const dmpc::CoupledModel<double>& model, const dmpc::Tuning<dou
     threads.emplace_back([&, i] {
       const auto u = static_cast<size_t>(i);
       try {
-        run.controllers[u] = run_controller(model, tuning, scheme, i, endpoints, samples[u], run.moves[u],
-                                            run.controller_stats[u]);
+        run.controllers[u] = run_controller(model, tuning, scheme, i, endpoints, samples[u],
+                                            run.moves[u], run.controller_stats[u]);
       } catch (const std::exception& e) {
         run.errors[u] = e.what();
       }
     });
   try {
-    run.plant = run_plant(model, endpoints, plant_samples, run.applied, run.arrived, run.plant_stats);
+    run.plant = run_plant(model, endpoints, plant_samples, run.applied, run.arrived,
+                          run.plant_stats);
   } catch (const std::exception& e) {
     run.errors[static_cast<size_t>(N)] = e.what();
   }
@@ -196,7 +202,8 @@ constexpr int kN = 3;
 constexpr int kSamples = 30;
 
 dmpc::Tuning<double> chain_tuning(const dmpc::CoupledModel<double>& model) {
-  return dmpc::Tuning<double>::uniform(model, {.horizon = dmpc::Horizon::make(20, 4), .move_weight = 0.1, .beta = 0.9});
+  return dmpc::Tuning<double>::uniform(
+      model, {.horizon = dmpc::Horizon::make(20, 4), .move_weight = 0.1, .beta = 0.9});
 }
 
 // -------------------------------------------------------------------------------------------
@@ -224,7 +231,8 @@ void check_equal_to_in_process(dmpc::Scheme scheme) {
     EXPECT_LE((run.applied[ku] - expected[ku]).cwiseAbs().maxCoeff(), 1e-12) << "sample " << k;
     for (int i = 0; i < kN; ++i) {
       EXPECT_TRUE(run.arrived[ku][static_cast<size_t>(i)]) << "sample " << k << " controller " << i;
-      EXPECT_LE(std::abs(run.moves[static_cast<size_t>(i)][ku] - expected[ku](i)), 1e-12) << k << " " << i;
+      EXPECT_LE(std::abs(run.moves[static_cast<size_t>(i)][ku] - expected[ku](i)), 1e-12)
+          << k << " " << i;
     }
   }
   EXPECT_GT(expected.back().cwiseAbs().maxCoeff(), 1e-3);  // the loop does move
@@ -232,7 +240,8 @@ void check_equal_to_in_process(dmpc::Scheme scheme) {
   for (int i = 0; i < kN; ++i)
     for (int j = 0; j <= kN; ++j) {
       if (j != i) {
-        EXPECT_EQ(run.controller_stats[static_cast<size_t>(i)].peers[static_cast<size_t>(j)].misses, 0);
+        EXPECT_EQ(run.controller_stats[static_cast<size_t>(i)].peers[static_cast<size_t>(j)].misses,
+                  0);
       }
     }
   for (int j = 0; j < kN; ++j) EXPECT_EQ(run.plant_stats.peers[static_cast<size_t>(j)].misses, 0);
@@ -245,8 +254,12 @@ void check_equal_to_in_process(dmpc::Scheme scheme) {
   EXPECT_GT(run.plant.wall_seconds, 0.0);
 }
 
-TEST(NodeLoops, DmpcOverLoopbackEqualsInProcessRun) { check_equal_to_in_process(dmpc::Scheme::Distributed); }
-TEST(NodeLoops, CpDmpcOverLoopbackEqualsInProcessRun) { check_equal_to_in_process(dmpc::Scheme::PlanningSet); }
+TEST(NodeLoops, DmpcOverLoopbackEqualsInProcessRun) {
+  check_equal_to_in_process(dmpc::Scheme::Distributed);
+}
+TEST(NodeLoops, CpDmpcOverLoopbackEqualsInProcessRun) {
+  check_equal_to_in_process(dmpc::Scheme::PlanningSet);
+}
 
 // Controller 1 stops after 10 samples and says bye: until then the loop is the in-process one;
 // afterwards the plant holds its last move (zero-order hold) and nobody waits for it or counts
@@ -266,7 +279,11 @@ TEST(NodeLoops, ControllerThatLeavesIsHeldAndNotWaitedFor) {
   EXPECT_EQ(run.controllers[0].samples_done, kSamples);
   EXPECT_EQ(run.controllers[2].samples_done, kSamples);
   for (int k = 0; k < stop; ++k)
-    EXPECT_LE((run.applied[static_cast<size_t>(k)] - expected[static_cast<size_t>(k)]).cwiseAbs().maxCoeff(), 1e-12) << k;
+    EXPECT_LE((run.applied[static_cast<size_t>(k)] - expected[static_cast<size_t>(k)])
+                  .cwiseAbs()
+                  .maxCoeff(),
+              1e-12)
+        << k;
   const double last = run.moves[1].back();
   for (int k = stop; k < kSamples; ++k) {
     EXPECT_FALSE(run.arrived[static_cast<size_t>(k)][1]) << k;
@@ -297,7 +314,9 @@ TEST(NodeLoops, MakeAndRunCheckTheNodeAndTheCallbacks) {
   s.links = dmpc::neighbourhood_links(model, 0, 2);
   auto node0 = std::make_shared<dmpc::ZmqNode>(s);
   const auto scheme = dmpc::Scheme::PlanningSet;
-  auto local = [&](Index i) { return dmpc::LocalController<double>::make(model, i, tuning, scheme); };
+  auto local = [&](Index i) {
+    return dmpc::LocalController<double>::make(model, i, tuning, scheme);
+  };
   const std::vector<Index> sizes{local(0).message_size(), local(1).message_size()};
   dmpc::ControllerNodeOptions o;
   o.measurement_size = 4;
@@ -306,19 +325,23 @@ TEST(NodeLoops, MakeAndRunCheckTheNodeAndTheCallbacks) {
   expect_field([&] { dmpc::ControllerNode<double>::make(node0, local(1), sizes, o); }, "local");
   auto bad = o;
   bad.plant = 1;  // a controller
-  expect_field([&] { dmpc::ControllerNode<double>::make(node0, local(0), sizes, bad); }, "options.plant");
+  expect_field([&] { dmpc::ControllerNode<double>::make(node0, local(0), sizes, bad); },
+               "options.plant");
   bad.plant = 3;  // no such node
-  expect_field([&] { dmpc::ControllerNode<double>::make(node0, local(0), sizes, bad); }, "options.plant");
+  expect_field([&] { dmpc::ControllerNode<double>::make(node0, local(0), sizes, bad); },
+               "options.plant");
   bad = o;
   bad.measurement_size = 5000;
-  expect_field([&] { dmpc::ControllerNode<double>::make(node0, local(0), sizes, bad); }, "options.measurement_size");
+  expect_field([&] { dmpc::ControllerNode<double>::make(node0, local(0), sizes, bad); },
+               "options.measurement_size");
   {
     // A controller linked to its peer only: the plant is not among its links.
     auto t = s;
     t.bind = "tcp://127.0.0.1:*";
     t.links = {1};
     auto unlinked = std::make_shared<dmpc::ZmqNode>(t);
-    expect_field([&] { dmpc::ControllerNode<double>::make(unlinked, local(0), sizes, o); }, "options.plant");
+    expect_field([&] { dmpc::ControllerNode<double>::make(unlinked, local(0), sizes, o); },
+                 "options.plant");
   }
   auto cn = dmpc::ControllerNode<double>::make(node0, local(0), sizes, o);
   EXPECT_EQ(cn.options().plant, 2);  // -1: the node after the controllers
@@ -356,7 +379,8 @@ TEST(Options, EveryBadFieldIsNamed) {
   c.measurement_size = 1;
   c.samples = 1;
   EXPECT_NO_THROW(c.validate());
-  auto bad_c = [&](const std::string& field, const std::function<void(dmpc::ControllerNodeOptions&)>& f) {
+  auto bad_c = [&](const std::string& field,
+                   const std::function<void(dmpc::ControllerNodeOptions&)>& f) {
     auto o = c;
     f(o);
     expect_field([&] { o.validate(); }, field);
@@ -375,7 +399,8 @@ TEST(Options, EveryBadFieldIsNamed) {
   p.measurement_size = 1;
   p.samples = 1;
   EXPECT_NO_THROW(p.validate());
-  auto bad_p = [&](const std::string& field, const std::function<void(dmpc::PlantNodeOptions&)>& f) {
+  auto bad_p = [&](const std::string& field,
+                   const std::function<void(dmpc::PlantNodeOptions&)>& f) {
     auto o = p;
     f(o);
     expect_field([&] { o.validate(); }, field);
@@ -405,7 +430,8 @@ TEST(Options, EveryBadFieldIsNamed) {
   d.controllers = 2;
   d.results = "/tmp/x-";
   EXPECT_NO_THROW(d.validate());
-  auto bad_d = [&](const std::string& field, const std::function<void(dmpc::LocalDeploymentOptions&)>& f) {
+  auto bad_d = [&](const std::string& field,
+                   const std::function<void(dmpc::LocalDeploymentOptions&)>& f) {
     auto o = d;
     f(o);
     expect_field([&] { o.validate(); }, field);
@@ -433,7 +459,9 @@ struct HeldPort {
     sockaddr_in a{};
     a.sin_family = AF_INET;
     a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    if (fd < 0 || ::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 || ::listen(fd, 1) != 0) return;
+    if (fd < 0 || ::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 ||
+        ::listen(fd, 1) != 0)
+      return;
     socklen_t len = sizeof a;
     ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len);
     port = ntohs(a.sin_port);
@@ -531,7 +559,8 @@ TEST(Launcher, TimeoutKillsWhatIsLeft) {
   auto o = shell();
   o.timeout = ms(300);
   const auto t0 = Clock::now();
-  const auto r = dmpc::launch_local_processes({{"quick", {"-c", "exit 0"}, ""}, {"sleeper", {"-c", "exec sleep 30"}, ""}}, o);
+  const auto r = dmpc::launch_local_processes(
+      {{"quick", {"-c", "exit 0"}, ""}, {"sleeper", {"-c", "exec sleep 30"}, ""}}, o);
   EXPECT_LT(Clock::now() - t0, std::chrono::seconds(10));
   EXPECT_TRUE(r.timed_out);
   ASSERT_EQ(r.processes.size(), 2u);
@@ -548,7 +577,8 @@ TEST(Launcher, RestartsWhatTheRuleReturnsAfterTheDelay) {
   std::vector<std::string> seen;
   o.restart = [&seen](const dmpc::ProcessOutcome& p) -> std::optional<dmpc::ProcessSpec> {
     seen.push_back(p.name);
-    if (p.name == "dies" && p.signal == SIGKILL) return dmpc::ProcessSpec{"dies-again", {"-c", "exit 7"}, ""};
+    if (p.name == "dies" && p.signal == SIGKILL)
+      return dmpc::ProcessSpec{"dies-again", {"-c", "exit 7"}, ""};
     return std::nullopt;
   };
   const auto r = dmpc::launch_local_processes({{"dies", {"-c", "kill -9 $$"}, ""}}, o);
@@ -564,11 +594,18 @@ TEST(Launcher, RestartsWhatTheRuleReturnsAfterTheDelay) {
 TEST(Launcher, ErrorsAreClear) {
   expect_field([] { dmpc::launch_local_processes({}, shell()); }, "processes");
   expect_field([] { dmpc::launch_local_processes({{"", {}, ""}}, shell()); }, "processes[0].name");
-  expect_field([] { dmpc::launch_local_processes({{"a", {"-c", "exit 0"}, ""}, {"a", {}, ""}}, shell()); },
-               "processes[1].name");
+  expect_field(
+      [] {
+        dmpc::launch_local_processes({{"a", {"-c", "exit 0"}, ""}, {"a", {}, ""}}, shell());
+      },
+      "processes[1].name");
   auto bad = shell();
   bad.timeout = ms(-5);
-  expect_field([&] { dmpc::launch_local_processes({{"a", {"-c", "exit 0"}, ""}}, bad); }, "options.timeout");
+  expect_field(
+      [&] {
+        dmpc::launch_local_processes({{"a", {"-c", "exit 0"}, ""}}, bad);
+      },
+      "options.timeout");
   // A program that cannot run: LaunchError naming it and the process.
   auto missing = shell();
   missing.program = "/nonexistent/dmpc-node";
@@ -587,9 +624,12 @@ TEST(Launcher, ErrorsAreClear) {
     return std::nullopt;
   };
   const auto t0 = Clock::now();
-  expect_field([&] {
-    dmpc::launch_local_processes({{"first", {"-c", "exit 0"}, ""}, {"second", {"-c", "exec sleep 30"}, ""}}, again);
-  }, "restart");
+  expect_field(
+      [&] {
+        dmpc::launch_local_processes(
+            {{"first", {"-c", "exit 0"}, ""}, {"second", {"-c", "exec sleep 30"}, ""}}, again);
+      },
+      "restart");
   EXPECT_LT(Clock::now() - t0, std::chrono::seconds(10));  // the sleeper was killed, not waited for
 }
 
@@ -618,16 +658,16 @@ TEST(Launcher, DeploymentPlanWritesTheNodeCommandLines) {
   ASSERT_EQ(plan.processes.size(), 3u);
   using Args = std::vector<std::string>;
   EXPECT_EQ(plan.processes[0].name, "plant");
-  EXPECT_EQ(plan.processes[0].args,
-            (Args{"--role", "plant", "--scheme", "cpdmpc", "--endpoints", list, "--out", "/tmp/run-plant.json"}));
+  EXPECT_EQ(plan.processes[0].args, (Args{"--role", "plant", "--scheme", "cpdmpc", "--endpoints",
+                                          list, "--out", "/tmp/run-plant.json"}));
   EXPECT_EQ(plan.processes[0].result_file, "/tmp/run-plant.json");
   EXPECT_EQ(plan.processes[1].name, "controller0");
   EXPECT_EQ(plan.processes[1].args,
             (Args{"--role", "controller", "--id", "0", "--die-at-sample", "5", "--scheme", "cpdmpc",
                   "--endpoints", list, "--out", "/tmp/run-controller0.json"}));
   EXPECT_EQ(plan.processes[2].args,
-            (Args{"--role", "controller", "--id", "1", "--scheme", "cpdmpc", "--endpoints", list, "--out",
-                  "/tmp/run-controller1.json"}));
+            (Args{"--role", "controller", "--id", "1", "--scheme", "cpdmpc", "--endpoints", list,
+                  "--out", "/tmp/run-controller1.json"}));
   EXPECT_EQ(plan.launch.program, "/bin/true");
   EXPECT_EQ(plan.launch.timeout, ms(1234));
   EXPECT_EQ(plan.launch.restart_delay, ms(50));
@@ -638,8 +678,9 @@ TEST(Launcher, DeploymentPlanWritesTheNodeCommandLines) {
   const auto joiner = plan.launch.restart(ended);
   ASSERT_TRUE(joiner.has_value());
   EXPECT_EQ(joiner->name, "controller0-rejoin");
-  EXPECT_EQ(joiner->args, (Args{"--role", "controller", "--id", "0", "--scheme", "cpdmpc", "--endpoints", list,
-                                "--out", "/tmp/run-controller0-rejoin.json", "--rejoin"}));
+  EXPECT_EQ(joiner->args,
+            (Args{"--role", "controller", "--id", "0", "--scheme", "cpdmpc", "--endpoints", list,
+                  "--out", "/tmp/run-controller0-rejoin.json", "--rejoin"}));
   EXPECT_EQ(joiner->result_file, "/tmp/run-controller0-rejoin.json");
   ended.name = "controller0-rejoin";  // a joiner is not restarted again
   EXPECT_FALSE(plan.launch.restart(ended).has_value());
@@ -665,7 +706,8 @@ TEST(Docs, UsageExampleIsThisTestsCode) {
   ASSERT_NE(b, std::string::npos);
   const std::string snippet = source.substr(a + begin.size(), b - a - begin.size());
   EXPECT_NE(docs.find("```cpp\n" + snippet + "```\n"), std::string::npos)
-      << "docs/distributed.md does not quote this block of " << DMPC_THIS_TEST_SOURCE << ":\n" << snippet;
+      << "docs/distributed.md does not quote this block of " << DMPC_THIS_TEST_SOURCE << ":\n"
+      << snippet;
 }
 
 }  // namespace

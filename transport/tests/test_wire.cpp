@@ -71,7 +71,12 @@ TEST(Wire, LayoutIsLittleEndianAndDocumented) {
 }
 
 TEST(Wire, RoundTripKeepsEveryBit) {
-  const std::vector<double> payload{0.0, -0.0, 1e-310, -1.5e300, 0.1, std::nextafter(1.0, 2.0),
+  const std::vector<double> payload{0.0,
+                                    -0.0,
+                                    1e-310,
+                                    -1.5e300,
+                                    0.1,
+                                    std::nextafter(1.0, 2.0),
                                     std::numeric_limits<double>::max(),
                                     std::numeric_limits<double>::denorm_min()};
   const Bytes b = frame_of(Kind::Measurement, 2, 123456789012LL, payload, 7);
@@ -118,9 +123,26 @@ TEST(Wire, EveryCorruptedFieldIsRejectedWithItsReason) {
       {"count larger than payload", [](Bytes& b) { put_u32(b, 12, 3); }, Reject::Truncated},
       {"count smaller than payload", [](Bytes& b) { put_u32(b, 12, 1); }, Reject::LengthMismatch},
       {"negative sample", [](Bytes& b) { b[23] = 0x80; }, Reject::BadSample},
-      {"NaN", [](Bytes& b) { b[24 + 7] = 0x7F; b[24 + 6] = 0xF8; }, Reject::NonFinite},
-      {"+Inf", [](Bytes& b) { std::memset(&b[32], 0, 8); b[39] = 0x7F; b[38] = 0xF0; }, Reject::NonFinite},
-      {"-Inf", [](Bytes& b) { std::memset(&b[32], 0, 8); b[39] = 0xFF; b[38] = 0xF0; }, Reject::NonFinite},
+      {"NaN",
+       [](Bytes& b) {
+         b[24 + 7] = 0x7F;
+         b[24 + 6] = 0xF8;
+       },
+       Reject::NonFinite},
+      {"+Inf",
+       [](Bytes& b) {
+         std::memset(&b[32], 0, 8);
+         b[39] = 0x7F;
+         b[38] = 0xF0;
+       },
+       Reject::NonFinite},
+      {"-Inf",
+       [](Bytes& b) {
+         std::memset(&b[32], 0, 8);
+         b[39] = 0xFF;
+         b[38] = 0xF0;
+       },
+       Reject::NonFinite},
   };
   for (const auto& c : cases) {
     Bytes b = frame_of(Kind::Plan, 1, 5, {0.25, -3.0});
@@ -170,7 +192,6 @@ TEST(Wire, EveryReasonHasAName) {
 
 // ------------------------------------------------------------------------ two nodes, one process
 
-
 std::vector<dmpc::NodeSettings> pair_settings() {
   const auto ports = dmpc::free_loopback_ports(2);
   EXPECT_EQ(ports.size(), 2u);
@@ -211,7 +232,9 @@ TEST(Node, HandshakeRoundMissAndDeadPeer) {
   const double p2[2] = {5.0, 6.0};
   b->send(Kind::Plan, 2, p2, 2);
   a->pump(std::chrono::milliseconds(50));
-  const auto short_deadline = [] { return dmpc::ZmqNode::Clock::now() + std::chrono::milliseconds(50); };
+  const auto short_deadline = [] {
+    return dmpc::ZmqNode::Clock::now() + std::chrono::milliseconds(50);
+  };
   EXPECT_EQ(a->gather(Kind::Plan, 1, {1}, short_deadline()), 0);
   EXPECT_EQ(a->stats().peers[1].misses, 1);
   EXPECT_EQ(a->stats().peers[1].early, 1);
@@ -317,8 +340,8 @@ TEST(Node, SettingsAreValidated) {
   s.faults.drop_probability = 1.5;
   EXPECT_THROW(dmpc::ZmqNode{s}, dmpc::InvalidArgument);
   s.faults.drop_probability = 0;
-  for (const std::vector<int>& links : {std::vector<int>{0}, std::vector<int>{2},
-                                        std::vector<int>{-1}, std::vector<int>{1, 1}}) {
+  for (const std::vector<int>& links :
+       {std::vector<int>{0}, std::vector<int>{2}, std::vector<int>{-1}, std::vector<int>{1, 1}}) {
     s.links = links;
     EXPECT_THROW(dmpc::ZmqNode{s}, dmpc::InvalidArgument);  // itself, out of range, twice
   }

@@ -73,14 +73,18 @@ DMPC_FUNC Index krylov_dimension(Index n, const SpectralOptions& o) {
 }
 
 DMPC_FUNC void validate_spectral_options(const SpectralOptions& o) {
-  if (o.method != EigenMethod::Auto && o.method != EigenMethod::Dense && o.method != EigenMethod::Sparse)
+  if (o.method != EigenMethod::Auto && o.method != EigenMethod::Dense &&
+      o.method != EigenMethod::Sparse)
     throw InvalidArgument("options.method", "is not an EigenMethod");
-  if (o.dense_max_dimension < 0) throw InvalidArgument("options.dense_max_dimension", "must be >= 0");
-  if (!(o.dense_memory_limit_bytes >= 0)) throw InvalidArgument("options.dense_memory_limit_bytes", "must be >= 0");
+  if (o.dense_max_dimension < 0)
+    throw InvalidArgument("options.dense_max_dimension", "must be >= 0");
+  if (!(o.dense_memory_limit_bytes >= 0))
+    throw InvalidArgument("options.dense_memory_limit_bytes", "must be >= 0");
   if (o.eigenvalues < 1) throw InvalidArgument("options.eigenvalues", "must be >= 1");
   if (o.krylov_dimension != 0 && o.krylov_dimension < o.eigenvalues + 2)
     throw InvalidArgument("options.krylov_dimension",
-                          "must be 0 (automatic) or >= eigenvalues + 2 = " + std::to_string(o.eigenvalues + 2));
+                          "must be 0 (automatic) or >= eigenvalues + 2 = " +
+                              std::to_string(o.eigenvalues + 2));
   if (o.max_iterations < 1) throw InvalidArgument("options.max_iterations", "must be >= 1");
   if (o.krylov_retries < 0) throw InvalidArgument("options.krylov_retries", "must be >= 0");
   if (!(o.tolerance > 0) || !std::isfinite(o.tolerance))
@@ -118,9 +122,11 @@ SpectralResult<Scalar> sparse_path(const SparseMatrix<Scalar>& M, const Spectral
   std::vector<Scalar> rungs{tol};
   while (static_cast<double>(rungs.back()) * 100 <= o.loosest_tolerance * (1 + 1e-12))
     rungs.push_back(rungs.back() * Scalar(100));
-  if (static_cast<double>(rungs.back()) < o.loosest_tolerance) rungs.push_back(static_cast<Scalar>(o.loosest_tolerance));
-  const Index budget = std::max<Index>(
-      30, static_cast<Index>(static_cast<double>(o.max_iterations) * std::min(1.0, 2000.0 / static_cast<double>(n))));
+  if (static_cast<double>(rungs.back()) < o.loosest_tolerance)
+    rungs.push_back(static_cast<Scalar>(o.loosest_tolerance));
+  const Index budget =
+      std::max<Index>(30, static_cast<Index>(static_cast<double>(o.max_iterations) *
+                                             std::min(1.0, 2000.0 / static_cast<double>(n))));
   Index attempt = 0;
   for (size_t rung = 0; rung < rungs.size(); ++rung) {
     const bool last = rung + 1 == rungs.size();
@@ -137,12 +143,14 @@ SpectralResult<Scalar> sparse_path(const SparseMatrix<Scalar>& M, const Spectral
       // the rest of the vector uninitialized. They are the nev of largest modulus.
       ritz = solver.ritz_values().head(nev);
       for (Index k = 0; k < nev; ++k) residuals(k) = solver.residual(k);
-      s << (attempt ? "; " : "") << "Arnoldi nev=" << nev << " ncv=" << ncv << " tol=" << static_cast<double>(rungs[rung]);
+      s << (attempt ? "; " : "") << "Arnoldi nev=" << nev << " ncv=" << ncv
+        << " tol=" << static_cast<double>(rungs[rung]);
       if (r.converged) {
         r.tolerance = static_cast<double>(rungs[rung]);
         break;
       }
-      s << " did not converge (" << nconv << " of " << nev << " after " << solver.num_iterations() << " iterations)";
+      s << " did not converge (" << nconv << " of " << nev << " after " << solver.num_iterations()
+        << " iterations)";
       if (!last || retry >= o.krylov_retries || ncv >= n) break;
       s << ", restarted with a larger ncv";
       ncv = std::min(2 * ncv, n);
@@ -165,7 +173,8 @@ SpectralResult<Scalar> sparse_path(const SparseMatrix<Scalar>& M, const Spectral
   r.spectral_radius = rho;
   if (!r.converged) {
     s << ": did not converge (" << nconv << " of " << nev << " Ritz values met the tolerance after "
-      << r.iterations << " iterations in all); spectral_radius is the largest Ritz modulus, an estimate"
+      << r.iterations
+      << " iterations in all); spectral_radius is the largest Ritz modulus, an estimate"
       << " with residual " << static_cast<double>(r.residual)
       << ": raise max_iterations, krylov_dimension or tolerance, or use EigenMethod::Dense";
   }
@@ -195,7 +204,8 @@ DMPC_FUNC double dense_memory_bytes(Index n, std::size_t scalar_bytes) {
   return 6.0 * static_cast<double>(n) * static_cast<double>(n) * static_cast<double>(scalar_bytes);
 }
 
-DMPC_FUNC MethodChoice choose_method(Index n, std::size_t scalar_bytes, const SpectralOptions& options) {
+DMPC_FUNC MethodChoice choose_method(Index n, std::size_t scalar_bytes,
+                                     const SpectralOptions& options) {
   detail::validate_spectral_options(options);
   if (n < 0) throw InvalidArgument("matrix", "negative dimension");
   const double bytes = dense_memory_bytes(n, scalar_bytes);
@@ -206,21 +216,22 @@ DMPC_FUNC MethodChoice choose_method(Index n, std::size_t scalar_bytes, const Sp
     case EigenMethod::Dense:
       if (!fits)
         throw InvalidArgument("method", "Dense for n = " + std::to_string(n) + " needs about " +
-                                            detail::bytes_text(bytes) + ", over dense_memory_limit_bytes = " +
+                                            detail::bytes_text(bytes) +
+                                            ", over dense_memory_limit_bytes = " +
                                             detail::bytes_text(options.dense_memory_limit_bytes) +
                                             "; use EigenMethod::Sparse or Auto");
       c.method = EigenMethod::Dense;
       break;
-    case EigenMethod::Sparse:
-      c.method = EigenMethod::Sparse;
-      break;
+    case EigenMethod::Sparse: c.method = EigenMethod::Sparse; break;
     case EigenMethod::Auto:
-      c.method = n <= options.dense_max_dimension && fits ? EigenMethod::Dense : EigenMethod::Sparse;
+      c.method = n <= options.dense_max_dimension && fits ? EigenMethod::Dense
+                                                          : EigenMethod::Sparse;
       break;
   }
   if (c.method == EigenMethod::Sparse && !krylov_ok) {
     c.method = EigenMethod::Dense;
-    c.note = "dense fallback: n = " + std::to_string(n) + " is too small for the Krylov solver (needs n >= eigenvalues + 3 = " +
+    c.note = "dense fallback: n = " + std::to_string(n) +
+             " is too small for the Krylov solver (needs n >= eigenvalues + 3 = " +
              std::to_string(options.eigenvalues + 3) + ")";
   }
   return c;
@@ -261,8 +272,10 @@ SpectralResult<Scalar> dense_spectral_radius(const Matrix<Scalar>& M) {
 }
 
 template <typename Scalar>
-SpectralResult<Scalar> spectral_radius(const SparseMatrix<Scalar>& M, const SpectralOptions& options) {
-  if (M.rows() != M.cols()) throw InvalidArgument("matrix", "must be square, is " + detail::dims(M.rows(), M.cols()));
+SpectralResult<Scalar> spectral_radius(const SparseMatrix<Scalar>& M,
+                                       const SpectralOptions& options) {
+  if (M.rows() != M.cols())
+    throw InvalidArgument("matrix", "must be square, is " + detail::dims(M.rows(), M.cols()));
   const Index n = M.rows();
   const MethodChoice choice = choose_method(n, sizeof(Scalar), options);
   bool all_zero = true;

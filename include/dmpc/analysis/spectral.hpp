@@ -85,8 +85,8 @@ struct SpectralResult {
   double tolerance = 0;
   /// n, the size of the matrix.
   Index dimension = 0;
-  Index nonzeros = 0;                ///< stored entries of the sparse matrix (dense input: n^2)
-  std::string note;                  ///< why a fallback ran, why it did not converge, ...
+  Index nonzeros = 0;  ///< stored entries of the sparse matrix (dense input: n^2)
+  std::string note;    ///< why a fallback ran, why it did not converge, ...
 };
 
 /// Bytes the dense path needs for an n x n matrix: the dense matrix and EigenSolver's work
@@ -111,7 +111,8 @@ MethodChoice choose_method(Index n, std::size_t scalar_bytes, const SpectralOpti
 /// eigenvalues; a matrix whose stored entries are all zero gives radius 0 without iterating.
 /// Non-convergence is reported (converged = false, with the best estimate), never thrown.
 template <typename Scalar>
-SpectralResult<Scalar> spectral_radius(const SparseMatrix<Scalar>& M, const SpectralOptions& options = {});
+SpectralResult<Scalar> spectral_radius(const SparseMatrix<Scalar>& M,
+                                       const SpectralOptions& options = {});
 
 /// The dense oracle on a dense matrix (no memory check: the matrix exists already).
 template <typename Scalar>
@@ -120,8 +121,10 @@ SpectralResult<Scalar> dense_spectral_radius(const Matrix<Scalar>& M);
 #ifndef DMPC_HEADER_ONLY
 extern template ComplexVector<double> sorted_eigenvalues(const Matrix<double>&);
 extern template ComplexVector<float> sorted_eigenvalues(const Matrix<float>&);
-extern template SpectralResult<double> spectral_radius(const SparseMatrix<double>&, const SpectralOptions&);
-extern template SpectralResult<float> spectral_radius(const SparseMatrix<float>&, const SpectralOptions&);
+extern template SpectralResult<double> spectral_radius(const SparseMatrix<double>&,
+                                                       const SpectralOptions&);
+extern template SpectralResult<float> spectral_radius(const SparseMatrix<float>&,
+                                                      const SpectralOptions&);
 extern template SpectralResult<double> dense_spectral_radius(const Matrix<double>&);
 extern template SpectralResult<float> dense_spectral_radius(const Matrix<float>&);
 #endif

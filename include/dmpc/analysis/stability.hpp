@@ -55,13 +55,18 @@ StabilityReport<Scalar> check_stability(const Controller<Scalar>& controller,
 /// uses the tuning's InteractionPrediction, so Psi = -Xi Cbar T B<- E' with E' the shifted E
 /// by default (the printed (24) drops the minus sign that (23) implies).
 template <typename Scalar>
-Matrix<Scalar> paper_form_closed_loop(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning);
+Matrix<Scalar> paper_form_closed_loop(const CoupledModel<Scalar>& model,
+                                      const Tuning<Scalar>& tuning);
 
 #ifndef DMPC_HEADER_ONLY
-extern template StabilityReport<double> check_stability(const Controller<double>&, const SpectralOptions&);
-extern template StabilityReport<float> check_stability(const Controller<float>&, const SpectralOptions&);
-extern template Matrix<double> paper_form_closed_loop(const CoupledModel<double>&, const Tuning<double>&);
-extern template Matrix<float> paper_form_closed_loop(const CoupledModel<float>&, const Tuning<float>&);
+extern template StabilityReport<double> check_stability(const Controller<double>&,
+                                                        const SpectralOptions&);
+extern template StabilityReport<float> check_stability(const Controller<float>&,
+                                                       const SpectralOptions&);
+extern template Matrix<double> paper_form_closed_loop(const CoupledModel<double>&,
+                                                      const Tuning<double>&);
+extern template Matrix<float> paper_form_closed_loop(const CoupledModel<float>&,
+                                                     const Tuning<float>&);
 #endif
 
 }  // namespace dmpc

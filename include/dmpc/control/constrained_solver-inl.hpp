@@ -29,8 +29,9 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 
 // Fills [lo, hi] (n entries) from optional bound vectors, checking sizes, NaN and order.
 template <typename Scalar>
-void bound_pair(const Vector<Scalar>& mn, const Vector<Scalar>& mx, Index n, const std::string& field,
-                const char* lo_name, const char* hi_name, Vector<Scalar>& lo, Vector<Scalar>& hi) {
+void bound_pair(const Vector<Scalar>& mn, const Vector<Scalar>& mx, Index n,
+                const std::string& field, const char* lo_name, const char* hi_name,
+                Vector<Scalar>& lo, Vector<Scalar>& hi) {
   const Scalar inf = std::numeric_limits<Scalar>::infinity();
   lo = Vector<Scalar>::Constant(n, -inf);
   hi = Vector<Scalar>::Constant(n, inf);
@@ -38,20 +39,22 @@ void bound_pair(const Vector<Scalar>& mn, const Vector<Scalar>& mx, Index n, con
     detail::require_size(mn, n, 1, field + "." + lo_name);
     for (Index i = 0; i < n; ++i)
       if (std::isnan(static_cast<double>(mn(i))) || mn(i) == inf)
-        throw InvalidArgument(field + "." + lo_name, "entry " + std::to_string(i) + " is NaN or +inf");
+        throw InvalidArgument(field + "." + lo_name,
+                              "entry " + std::to_string(i) + " is NaN or +inf");
     lo = mn;
   }
   if (mx.size() > 0) {
     detail::require_size(mx, n, 1, field + "." + hi_name);
     for (Index i = 0; i < n; ++i)
       if (std::isnan(static_cast<double>(mx(i))) || mx(i) == -inf)
-        throw InvalidArgument(field + "." + hi_name, "entry " + std::to_string(i) + " is NaN or -inf");
+        throw InvalidArgument(field + "." + hi_name,
+                              "entry " + std::to_string(i) + " is NaN or -inf");
     hi = mx;
   }
   for (Index i = 0; i < n; ++i)
     if (lo(i) > hi(i))
-      throw InvalidArgument(field + "." + lo_name, "entry " + std::to_string(i) + " exceeds " + hi_name +
-                                                     " (inverted bounds)");
+      throw InvalidArgument(field + "." + lo_name, "entry " + std::to_string(i) + " exceeds " +
+                                                       hi_name + " (inverted bounds)");
 }
 
 template <typename Scalar>
@@ -69,12 +72,14 @@ void check_bounds(const Bounds<Scalar>& b, Index nu, Index ny, const std::string
   bound_pair(b.y_min, b.y_max, ny, field, "y_min", "y_max", lo, hi);
   if (!(std::isfinite(static_cast<double>(b.output_penalty)) && b.output_penalty >= Scalar(0)))
     throw InvalidArgument(field + ".output_penalty", "must be finite and >= 0");
-  if (!(std::isfinite(static_cast<double>(b.output_penalty_quadratic)) && b.output_penalty_quadratic > Scalar(0)))
+  if (!(std::isfinite(static_cast<double>(b.output_penalty_quadratic)) &&
+        b.output_penalty_quadratic > Scalar(0)))
     throw InvalidArgument(field + ".output_penalty_quadratic", "must be finite and > 0");
 }
 
 template <typename Scalar>
-void ConstrainedSolver<Scalar>::setup(const ConstraintData<Scalar>& data, const std::string& field) {
+void ConstrainedSolver<Scalar>::setup(const ConstraintData<Scalar>& data,
+                                      const std::string& field) {
   d_ = data;
   const auto& b = d_.bounds;
   check_bounds(b, d_.nu, d_.ny, field);
@@ -85,7 +90,8 @@ void ConstrainedSolver<Scalar>::setup(const ConstraintData<Scalar>& data, const 
 
   nd_ = d_.plan_map.cols();
   const Index nu = d_.nu, Nu = d_.Nu, Np = d_.Np, ny = d_.ny;
-  const bool has_u = b.has_input_bounds(), has_du = b.has_move_bounds(), has_y = b.has_output_bounds();
+  const bool has_u = b.has_input_bounds(), has_du = b.has_move_bounds(),
+             has_y = b.has_output_bounds();
   needs_free_output_ = false;
   nsoft_ = 0;
   if (b.empty()) {
@@ -93,12 +99,17 @@ void ConstrainedSolver<Scalar>::setup(const ConstraintData<Scalar>& data, const 
   } else if (d_.handling == ConstraintHandling::Saturate) {
     path_ = ConstraintPath::Saturate;
   } else if (d_.planning_set) {
-    if (!has_y) path_ = nu == 1 ? ConstraintPath::Clamp : ConstraintPath::BoxDecision;
-    else path_ = nu == 1 ? ConstraintPath::Scalar1D : ConstraintPath::Dense;
+    if (!has_y)
+      path_ = nu == 1 ? ConstraintPath::Clamp : ConstraintPath::BoxDecision;
+    else
+      path_ = nu == 1 ? ConstraintPath::Scalar1D : ConstraintPath::Dense;
   } else {
-    if (has_y || (has_u && has_du)) path_ = ConstraintPath::Dense;
-    else if (has_du) path_ = ConstraintPath::BoxDecision;
-    else path_ = ConstraintPath::BoxLevels;
+    if (has_y || (has_u && has_du))
+      path_ = ConstraintPath::Dense;
+    else if (has_du)
+      path_ = ConstraintPath::BoxDecision;
+    else
+      path_ = ConstraintPath::BoxLevels;
   }
   const bool box = path_ == ConstraintPath::BoxDecision || path_ == ConstraintPath::BoxLevels;
   if (box && d_.solver.box_solver == BoxSolver::DualActiveSet) path_ = ConstraintPath::Dense;
@@ -165,7 +176,8 @@ void ConstrainedSolver<Scalar>::setup(const ConstraintData<Scalar>& data, const 
     Matrix<Scalar> H = Matrix<Scalar>::Zero(n, n);
     H.topLeftCorner(nd_, nd_) = d_.hessian;
     // The QP is half the cost (11a): a violation v costs rho v + rho2 v^2 there.
-    if (nsoft_ > 0) H.bottomRightCorner(nsoft_, nsoft_).diagonal().setConstant(b.output_penalty_quadratic);
+    if (nsoft_ > 0)
+      H.bottomRightCorner(nsoft_, nsoft_).diagonal().setConstant(b.output_penalty_quadratic);
     DenseQpSettings<Scalar> ds;
     ds.max_iterations = d_.solver.max_iterations;
     ds.tolerance = d_.solver.tolerance;
@@ -216,16 +228,18 @@ bool ConstrainedSolver<Scalar>::decision_box(const Eigen::Ref<const Vector<Scala
 }
 
 template <typename Scalar>
-bool ConstrainedSolver<Scalar>::saturate_first_move(Eigen::Ref<Vector<Scalar>> theta,
-                                                    const Eigen::Ref<const Vector<Scalar>>& u_prev) const {
+bool ConstrainedSolver<Scalar>::saturate_first_move(
+    Eigen::Ref<Vector<Scalar>> theta, const Eigen::Ref<const Vector<Scalar>>& u_prev) const {
   // The move is changed only where a bound is active: recomputing du as (u_prev + du) - u_prev
   // would round it, and report a clip, even when nothing was clipped.
   bool clipped = false;
   for (Index c = 0; c < d_.nu; ++c) {
     Scalar du = std::min(std::max(theta(c), du_lo_(c)), du_hi_(c));
     const Scalar u = u_prev(c) + du;
-    if (u < u_lo_(c)) du = u_lo_(c) - u_prev(c);  // input limits win
-    else if (u > u_hi_(c)) du = u_hi_(c) - u_prev(c);
+    if (u < u_lo_(c))
+      du = u_lo_(c) - u_prev(c);  // input limits win
+    else if (u > u_hi_(c))
+      du = u_hi_(c) - u_prev(c);
     if (du != theta(c)) clipped = true;
     theta(c) = du;
   }
@@ -233,9 +247,9 @@ bool ConstrainedSolver<Scalar>::saturate_first_move(Eigen::Ref<Vector<Scalar>> t
 }
 
 template <typename Scalar>
-Scalar ConstrainedSolver<Scalar>::scalar_soft_minimum(Scalar h, Scalar f, Scalar lo, Scalar hi,
-                                                      const Eigen::Ref<const Vector<Scalar>>& y_free,
-                                                      Scalar& violation) {
+Scalar ConstrainedSolver<Scalar>::scalar_soft_minimum(
+    Scalar h, Scalar f, Scalar lo, Scalar hi, const Eigen::Ref<const Vector<Scalar>>& y_free,
+    Scalar& violation) {
   // Minimise 0.5 h d^2 + f d + sum_r (rho/2 v_r + rho2/2 v_r^2), v_r = max(0, a_r d - b_r), over
   // [lo, hi]: convex and piecewise quadratic, so walk its pieces between the breakpoints b_r/a_r.
   const Scalar rho = d_.bounds.output_penalty, rho2 = d_.bounds.output_penalty_quadratic;
@@ -265,10 +279,14 @@ Scalar ConstrainedSolver<Scalar>::scalar_soft_minimum(Scalar h, Scalar f, Scalar
   for (Index seg = 0; seg <= nb; ++seg) {
     const Scalar end = seg < nb ? breaks_(seg) : hi;
     Scalar probe;
-    if (std::isfinite(static_cast<double>(start)) && std::isfinite(static_cast<double>(end))) probe = (start + end) / 2;
-    else if (std::isfinite(static_cast<double>(end))) probe = end - 1;
-    else if (std::isfinite(static_cast<double>(start))) probe = start + 1;
-    else probe = 0;
+    if (std::isfinite(static_cast<double>(start)) && std::isfinite(static_cast<double>(end)))
+      probe = (start + end) / 2;
+    else if (std::isfinite(static_cast<double>(end)))
+      probe = end - 1;
+    else if (std::isfinite(static_cast<double>(start)))
+      probe = start + 1;
+    else
+      probe = 0;
     Scalar alpha = h, gamma = f;
     for (Index k = 0; k < 2 * m; ++k) {
       Scalar a, bb;
@@ -293,9 +311,9 @@ Scalar ConstrainedSolver<Scalar>::scalar_soft_minimum(Scalar h, Scalar f, Scalar
 }
 
 template <typename Scalar>
-StepReport<Scalar> ConstrainedSolver<Scalar>::solve(Eigen::Ref<Vector<Scalar>> theta,
-                                                    const Eigen::Ref<const Vector<Scalar>>& u_prev,
-                                                    const Eigen::Ref<const Vector<Scalar>>& y_free) {
+StepReport<Scalar> ConstrainedSolver<Scalar>::solve(
+    Eigen::Ref<Vector<Scalar>> theta, const Eigen::Ref<const Vector<Scalar>>& u_prev,
+    const Eigen::Ref<const Vector<Scalar>>& y_free) {
   StepReport<Scalar> rep;
   const Index nu = d_.nu, Nu = d_.Nu;
   const Scalar inf = std::numeric_limits<Scalar>::infinity();
@@ -330,9 +348,7 @@ StepReport<Scalar> ConstrainedSolver<Scalar>::solve(Eigen::Ref<Vector<Scalar>> t
     return true;
   };
   switch (path_) {
-    case ConstraintPath::None:
-      rep.status = StepStatus::Unconstrained;
-      return rep;
+    case ConstraintPath::None: rep.status = StepStatus::Unconstrained; return rep;
     case ConstraintPath::Saturate:
       // Only the applied move is clipped; theta is both the applied move (its first n_ui rows)
       // and the broadcast, so the broadcast must be the plan of the move actually applied,
@@ -344,7 +360,8 @@ StepReport<Scalar> ConstrainedSolver<Scalar>::solve(Eigen::Ref<Vector<Scalar>> t
       // from it, beta_j^l d_j (eq. 13; used shifted one sample in eqs. 15-17), is the plan whose
       // first move was applied. (The unclipped d_i would keep the optimal tail but announce a
       // first move that never happened; a planning-set plan cannot carry both.)
-      rep.status = saturate_first_move(theta, u_prev) ? StepStatus::Saturated : StepStatus::Unconstrained;
+      rep.status = saturate_first_move(theta, u_prev) ? StepStatus::Saturated
+                                                      : StepStatus::Unconstrained;
       return rep;
     case ConstraintPath::Clamp: {
       // n_ui = 1: the cost is a convex parabola in d, so its minimiser over an interval is the
@@ -360,7 +377,8 @@ StepReport<Scalar> ConstrainedSolver<Scalar>::solve(Eigen::Ref<Vector<Scalar>> t
       Scalar viol = 0;
       theta(0) = scalar_soft_minimum(h, -h * theta_unc_(0), lo_(0), hi_(0), y_free, viol);
       rep.max_output_violation = std::max(Scalar(0), viol);
-      rep.status = rep.max_output_violation > d_.solver.tolerance ? StepStatus::SoftViolated : StepStatus::Solved;
+      rep.status = rep.max_output_violation > d_.solver.tolerance ? StepStatus::SoftViolated
+                                                                  : StepStatus::Solved;
       return rep;
     }
     case ConstraintPath::BoxDecision: {

@@ -14,12 +14,12 @@ namespace detail {
 /// What the constrained step needs from the controller, all offline.
 template <typename Scalar>
 struct ConstraintData {
-  bool planning_set = false;    ///< decision is d_i (plan = E_i d_i), else the plan itself
+  bool planning_set = false;  ///< decision is d_i (plan = E_i d_i), else the plan itself
   Index nu = 0, ny = 0, Np = 1, Nu = 1;
   Scalar beta = Scalar(1);
-  Matrix<Scalar> plan_map;      ///< G: plan over Nu = G theta
-  Matrix<Scalar> output_map;    ///< Phi_y: predicted outputs over Np per unit theta
-  Matrix<Scalar> hessian;       ///< H of 0.5 theta' H theta + f' theta (f = -H theta_unconstrained)
+  Matrix<Scalar> plan_map;    ///< G: plan over Nu = G theta
+  Matrix<Scalar> output_map;  ///< Phi_y: predicted outputs over Np per unit theta
+  Matrix<Scalar> hessian;     ///< H of 0.5 theta' H theta + f' theta (f = -H theta_unconstrained)
   Bounds<Scalar> bounds;
   ConstraintHandling handling = ConstraintHandling::Exact;
   SolverOptions<Scalar> solver;
@@ -27,14 +27,14 @@ struct ConstraintData {
 
 /// Which method solves the constrained problem; chosen once, from which bounds are present.
 enum class ConstraintPath {
-  None,        ///< no bounds
-  Saturate,    ///< ConstraintHandling::Saturate
-  Clamp,       ///< CP-DMPC, n_ui = 1, hard bounds only: clamp of the closed form (exact)
-  Scalar1D,    ///< CP-DMPC, n_ui = 1, with soft outputs: exact convex piecewise minimisation
-  BoxDecision, ///< box in theta (DMPC/CMPC move bounds only; CP-DMPC n_ui > 1 hard bounds only)
-  BoxLevels,   ///< DMPC/CMPC input bounds only: box in the input levels u(k..k+Nu-1)
-  Dense,       ///< everything else (and the box problems with BoxSolver::DualActiveSet):
-               ///< dense QP (Goldfarb-Idnani) with slacks for soft outputs
+  None,         ///< no bounds
+  Saturate,     ///< ConstraintHandling::Saturate
+  Clamp,        ///< CP-DMPC, n_ui = 1, hard bounds only: clamp of the closed form (exact)
+  Scalar1D,     ///< CP-DMPC, n_ui = 1, with soft outputs: exact convex piecewise minimisation
+  BoxDecision,  ///< box in theta (DMPC/CMPC move bounds only; CP-DMPC n_ui > 1 hard bounds only)
+  BoxLevels,    ///< DMPC/CMPC input bounds only: box in the input levels u(k..k+Nu-1)
+  Dense,        ///< everything else (and the box problems with BoxSolver::DualActiveSet):
+                ///< dense QP (Goldfarb-Idnani) with slacks for soft outputs
 };
 const char* to_string(ConstraintPath p);
 
@@ -57,21 +57,23 @@ class ConstrainedSolver {
   /// both applies (first n_ui entries) and broadcasts; a clipped first move keeps the rest of
   /// the unconstrained decision (Saturate mode, Infeasible fallback). u_prev = u_i(k-1);
   /// y_free = predicted outputs over Np with no own moves (only read if needs_free_output()).
-  StepReport<Scalar> solve(Eigen::Ref<Vector<Scalar>> theta, const Eigen::Ref<const Vector<Scalar>>& u_prev,
+  StepReport<Scalar> solve(Eigen::Ref<Vector<Scalar>> theta,
+                           const Eigen::Ref<const Vector<Scalar>>& u_prev,
                            const Eigen::Ref<const Vector<Scalar>>& y_free);
 
  private:
   bool decision_box(const Eigen::Ref<const Vector<Scalar>>& u_prev);
-  bool saturate_first_move(Eigen::Ref<Vector<Scalar>> theta, const Eigen::Ref<const Vector<Scalar>>& u_prev) const;
-  Scalar scalar_soft_minimum(Scalar h, Scalar f, Scalar lo, Scalar hi, const Eigen::Ref<const Vector<Scalar>>& y_free,
-                             Scalar& violation);
+  bool saturate_first_move(Eigen::Ref<Vector<Scalar>> theta,
+                           const Eigen::Ref<const Vector<Scalar>>& u_prev) const;
+  Scalar scalar_soft_minimum(Scalar h, Scalar f, Scalar lo, Scalar hi,
+                             const Eigen::Ref<const Vector<Scalar>>& y_free, Scalar& violation);
 
   ConstraintData<Scalar> d_;
   ConstraintPath path_ = ConstraintPath::None;
   bool needs_free_output_ = false;
   Index nd_ = 0, nsoft_ = 0;
   Vector<Scalar> u_lo_, u_hi_, du_lo_, du_hi_, y_lo_, y_hi_;  // per subsystem, +-inf filled
-  Vector<Scalar> du_coef_, u_coef_;                          // planning set: beta^l, sum beta^m
+  Vector<Scalar> du_coef_, u_coef_;                           // planning set: beta^l, sum beta^m
   Matrix<Scalar> levels_from_decision_, hessian_levels_map_;  // BoxLevels: theta = D z - c
   BoxQpSolver<Scalar> box_;
   Vector<Scalar> scale_;  // Jacobi scaling of the box problems

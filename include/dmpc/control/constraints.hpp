@@ -18,11 +18,11 @@ namespace dmpc {
 template <typename Scalar>
 struct Bounds {
   /// Lower input levels (hard); u_max the upper ones.
-  Vector<Scalar> u_min, u_max;    ///< n_ui entries each, absolute input levels
+  Vector<Scalar> u_min, u_max;  ///< n_ui entries each, absolute input levels
   /// Lower moves du = u(k) - u(k-1) (hard); du_max the upper ones.
   Vector<Scalar> du_min, du_max;  ///< n_ui entries each, moves per sample
   /// Lower outputs over the prediction horizon (soft); y_max the upper ones.
-  Vector<Scalar> y_min, y_max;    ///< n_yi entries each, outputs (soft)
+  Vector<Scalar> y_min, y_max;  ///< n_yi entries each, outputs (soft)
   /// Weight of the linear (exact) term of the soft-output penalty, per unit violation.
   Scalar output_penalty = Scalar(1e4);
   /// Weight of the quadratic term of the soft-output penalty.
@@ -51,15 +51,15 @@ const char* to_string(ConstraintHandling h);
 
 /// Status of the last constrained step.
 enum class StepStatus {
-  Unconstrained,  ///< no bounds configured: the closed form (eq. 23)
-  Solved,         ///< constrained optimum found (hard bounds met, soft ones as cheap as possible)
-  SoftViolated,   ///< solved, but an output bound is violated (the softened problem's answer)
-  Saturated,      ///< Saturate mode: the move or the input was clipped
-  IterationLimit, ///< the solver stopped at its limit; its best feasible iterate is applied
-  Infeasible,     ///< the hard bounds cannot all be met; the unconstrained move is applied,
-                  ///< clipped to the move bounds and then to the input bounds (the input
-                  ///< range wins); the broadcast plan is that clipped move followed by the
-                  ///< unconstrained plan's tail (DMPC), or the clipped d_i (CP-DMPC)
+  Unconstrained,   ///< no bounds configured: the closed form (eq. 23)
+  Solved,          ///< constrained optimum found (hard bounds met, soft ones as cheap as possible)
+  SoftViolated,    ///< solved, but an output bound is violated (the softened problem's answer)
+  Saturated,       ///< Saturate mode: the move or the input was clipped
+  IterationLimit,  ///< the solver stopped at its limit; its best feasible iterate is applied
+  Infeasible,      ///< the hard bounds cannot all be met; the unconstrained move is applied,
+                   ///< clipped to the move bounds and then to the input bounds (the input
+                   ///< range wins); the broadcast plan is that clipped move followed by the
+                   ///< unconstrained plan's tail (DMPC), or the clipped d_i (CP-DMPC)
 };
 /// The status as a lower-case identifier ("unconstrained", "solved", "soft_violated", ...).
 const char* to_string(StepStatus s);
@@ -69,8 +69,8 @@ template <typename Scalar>
 struct StepReport {
   /// How the local problem met its bounds.
   StepStatus status = StepStatus::Unconstrained;
-  Index iterations = 0;                 ///< solver iterations (0 for the closed forms)
-  Scalar max_output_violation = 0;      ///< largest predicted soft-bound violation
+  Index iterations = 0;             ///< solver iterations (0 for the closed forms)
+  Scalar max_output_violation = 0;  ///< largest predicted soft-bound violation
 };
 
 }  // namespace dmpc

@@ -64,7 +64,8 @@ Tuning<Scalar> merge_tuning(const Tuning<Scalar>& tuning) {
       du = du || bi.has_move_bounds();
       y = y || bi.has_output_bounds();
       b.output_penalty = std::max(b.output_penalty, bi.output_penalty);
-      b.output_penalty_quadratic = std::max(b.output_penalty_quadratic, bi.output_penalty_quadratic);
+      b.output_penalty_quadratic = std::max(b.output_penalty_quadratic,
+                                            bi.output_penalty_quadratic);
     }
     stack(&Bounds<Scalar>::u_min, 0, -inf, u, b.u_min);
     stack(&Bounds<Scalar>::u_max, 0, inf, u, b.u_max);
@@ -78,7 +79,8 @@ Tuning<Scalar> merge_tuning(const Tuning<Scalar>& tuning) {
 }
 
 template <typename Scalar>
-CentralizedMpc<Scalar>::CentralizedMpc(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning,
+CentralizedMpc<Scalar>::CentralizedMpc(const CoupledModel<Scalar>& model,
+                                       const Tuning<Scalar>& tuning,
                                        const SolverOptions<Scalar>& solver)
     : model_(model), tuning_(tuning) {
   validate(tuning, model, Scheme::Centralized);
@@ -123,8 +125,9 @@ SparseMatrix<Scalar> CentralizedMpc<Scalar>::closed_loop_sparse() const {
 
 // ---------------------------------------------------------------------------- DMPC, CP-DMPC
 template <typename Scalar>
-DistributedMpc<Scalar>::DistributedMpc(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning,
-                                       Scheme scheme, const ControllerOptions<Scalar>& options)
+DistributedMpc<Scalar>::DistributedMpc(const CoupledModel<Scalar>& model,
+                                       const Tuning<Scalar>& tuning, Scheme scheme,
+                                       const ControllerOptions<Scalar>& options)
     : model_(model), tuning_(tuning), scheme_(scheme), exchange_(options.exchange) {
   if (scheme == Scheme::Centralized)
     throw InvalidArgument("scheme", "DistributedMpc is for dmpc or cpdmpc; use CentralizedMpc");
@@ -215,8 +218,10 @@ void DistributedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
   detail::require_length(x.size(), model_.total_states(), "x");
   detail::require_length(u.size(), model_.total_inputs(), "u");
   detail::require_size(reference, model_.total_outputs(), tuning_.horizon.prediction, "reference");
-  if (exchange_) step_exchange(x, reference, u);
-  else step_in_process(x, reference, u);
+  if (exchange_)
+    step_exchange(x, reference, u);
+  else
+    step_in_process(x, reference, u);
   ++sample_;
 }
 
@@ -233,7 +238,8 @@ void DistributedMpc<Scalar>::step_in_process(const Eigen::Ref<const Vector<Scala
   bool finite = true;
   for (Index i = 0; i < N; ++i)
     finite &= locals_[static_cast<size_t>(i)].compute_in_place(xd + model_.state_offset(i),
-                                                               rd + model_.output_offset(i), rstride);
+                                                               rd + model_.output_offset(i),
+                                                               rstride);
   if (!finite) {
     for (Index i = 0; i < N; ++i) {
       const auto xi = x.segment(model_.state_offset(i), model_.states(i));
@@ -374,7 +380,8 @@ SparseMatrix<Scalar> DistributedMpc<Scalar>::closed_loop_sparse() const {
       const auto& lj = locals_[static_cast<size_t>(j)];
       const Index nuj = lj.inputs();
       // du_j = -Kx_j[first nuj rows] x_j - sum_l K_jl(1)[first nuj rows] m_l
-      add(xo[ui], xo[static_cast<size_t>(j)], Matrix<Scalar>(Bij * lj.state_gain().topRows(nuj)), Scalar(-1));
+      add(xo[ui], xo[static_cast<size_t>(j)], Matrix<Scalar>(Bij * lj.state_gain().topRows(nuj)),
+          Scalar(-1));
       for (Index l : lj.neighbours())
         add(xo[ui], nx + mo[static_cast<size_t>(l)],
             Matrix<Scalar>(Bij * lj.peer_gain(l, 1).topRows(nuj)), Scalar(-1));

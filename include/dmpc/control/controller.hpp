@@ -150,13 +150,13 @@ class DistributedMpc final : public Controller<Scalar> {
   Tuning<Scalar> tuning_;
   Scheme scheme_;
   std::vector<LocalController<Scalar>> locals_;
-  std::vector<Scalar> arena_;          // every controller's online block, in order
-  Index arena_start_ = 0;              // first cache-line-aligned number of arena_
-  std::vector<Index> placement_;       // where controller i's block starts (from arena_start_)
-  std::vector<Delivery> deliveries_;   // in-process exchange, grouped by listener
-  std::vector<Index> delivery_end_;    // deliveries of listener i end at delivery_end_[i]
-  std::vector<Inbox<Scalar>> inboxes_;             // exchange path only
-  mutable std::vector<Message<Scalar>> sent_;      // filled when last_messages() is asked
+  std::vector<Scalar> arena_;           // every controller's online block, in order
+  Index arena_start_ = 0;               // first cache-line-aligned number of arena_
+  std::vector<Index> placement_;        // where controller i's block starts (from arena_start_)
+  std::vector<Delivery> deliveries_;    // in-process exchange, grouped by listener
+  std::vector<Index> delivery_end_;     // deliveries of listener i end at delivery_end_[i]
+  std::vector<Inbox<Scalar>> inboxes_;  // exchange path only
+  mutable std::vector<Message<Scalar>> sent_;  // filled when last_messages() is asked
   std::shared_ptr<Exchange<Scalar>> exchange_;
   std::int64_t sample_ = 0;
 };
@@ -182,8 +182,9 @@ extern template class DistributedMpc<double>;
 extern template class DistributedMpc<float>;
 extern template std::unique_ptr<Controller<double>> make_controller(
     const CoupledModel<double>&, const Tuning<double>&, Scheme, const ControllerOptions<double>&);
-extern template std::unique_ptr<Controller<float>> make_controller(
-    const CoupledModel<float>&, const Tuning<float>&, Scheme, const ControllerOptions<float>&);
+extern template std::unique_ptr<Controller<float>> make_controller(const CoupledModel<float>&,
+                                                                   const Tuning<float>&, Scheme,
+                                                                   const ControllerOptions<float>&);
 extern template CoupledModel<double> merge_subsystems(const CoupledModel<double>&);
 extern template CoupledModel<float> merge_subsystems(const CoupledModel<float>&);
 extern template Tuning<double> merge_tuning(const Tuning<double>&);

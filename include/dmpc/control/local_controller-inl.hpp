@@ -24,8 +24,8 @@ namespace detail {
 /// block (r, c) = C A^(r-c) Bx for r >= c, from the Markov parameters A^l Bx computed by
 /// recursion, so the dense Np*n x Np*n Toeplitz T_i is never formed.
 template <typename Scalar>
-Matrix<Scalar> plan_response(const Matrix<Scalar>& A, const Matrix<Scalar>& C, const Matrix<Scalar>& Bx,
-                             Index Np, Index Nu, bool terminal) {
+Matrix<Scalar> plan_response(const Matrix<Scalar>& A, const Matrix<Scalar>& C,
+                             const Matrix<Scalar>& Bx, Index Np, Index Nu, bool terminal) {
   const Index ny = C.rows(), nx = A.rows(), m = Bx.cols();
   Matrix<Scalar> Z = Matrix<Scalar>::Zero(Np * ny + (terminal ? nx : 0), Nu * m);
   Matrix<Scalar> P = Bx, CP(ny, m), next(nx, m);
@@ -43,7 +43,8 @@ Matrix<Scalar> plan_response(const Matrix<Scalar>& A, const Matrix<Scalar>& C, c
 
 /// The free response of z to the state: [C A; C A^2; ...; C A^Np; (A^Np)] (eq. 14g).
 template <typename Scalar>
-Matrix<Scalar> state_response(const Matrix<Scalar>& A, const Matrix<Scalar>& C, Index Np, bool terminal) {
+Matrix<Scalar> state_response(const Matrix<Scalar>& A, const Matrix<Scalar>& C, Index Np,
+                              bool terminal) {
   const Index ny = C.rows(), nx = A.rows();
   Matrix<Scalar> Z(Np * ny + (terminal ? nx : 0), nx);
   Matrix<Scalar> P = A, next(nx, nx);
@@ -60,7 +61,8 @@ Matrix<Scalar> state_response(const Matrix<Scalar>& A, const Matrix<Scalar>& C, 
 
 /// Wz Z for the block-diagonal weight Wz = blkdiag(Q, ..., Q, P) of the tracked quantities.
 template <typename Scalar>
-Matrix<Scalar> weigh(const Matrix<Scalar>& Z, const Matrix<Scalar>& Q, const Matrix<Scalar>& P, Index Np) {
+Matrix<Scalar> weigh(const Matrix<Scalar>& Z, const Matrix<Scalar>& Q, const Matrix<Scalar>& P,
+                     Index Np) {
   const Index ny = Q.rows();
   Matrix<Scalar> W(Z.rows(), Z.cols());
   for (Index l = 0; l < Np; ++l) W.middleRows(l * ny, ny).noalias() = Q * Z.middleRows(l * ny, ny);
@@ -71,7 +73,8 @@ Matrix<Scalar> weigh(const Matrix<Scalar>& Z, const Matrix<Scalar>& Q, const Mat
 /// The parts of the tuning that belong to controller `id` (and its neighbours' beta); its
 /// bounds are checked when the constrained step is set up.
 template <typename Scalar>
-void validate_local(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& model, Index id, Scheme scheme) {
+void validate_local(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& model, Index id,
+                    Scheme scheme) {
   validate_shape(tuning, model.subsystems(), scheme);
   validate_weights(tuning, model, id);
   if (scheme == Scheme::PlanningSet) {
@@ -122,8 +125,10 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   const Index ny = c.outputs(), nxm = c.states();
   const bool terminal = tuning.terminal_cost == TerminalCost::Riccati;
   if (terminal)
-    c.terminal_ = solve_dare<Scalar>(c.aug_.A, c.aug_.B, c.aug_.C.transpose() * w.Q * c.aug_.C, w.R);
-  const Matrix<Scalar> Zown = detail::plan_response<Scalar>(c.aug_.A, c.aug_.C, c.aug_.B, Np, Nu, terminal);
+    c.terminal_ = solve_dare<Scalar>(c.aug_.A, c.aug_.B, c.aug_.C.transpose() * w.Q * c.aug_.C,
+                                     w.R);
+  const Matrix<Scalar> Zown = detail::plan_response<Scalar>(c.aug_.A, c.aug_.C, c.aug_.B, Np, Nu,
+                                                            terminal);
   const Matrix<Scalar> Zplan = Zown * c.plan_map_;  // Phi (eqs. 18, 21), plus the terminal rows
   c.phi_ = Zplan.topRows(Np * ny);
 
@@ -184,7 +189,8 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
     const Matrix<Scalar> Gj = plan_map_of(j);
     link.message_size = Gj.cols();
     const Matrix<Scalar>& Bij = c.aug_.couplings[k].B;  // same order as neighbours_
-    const Matrix<Scalar> Zj = detail::plan_response<Scalar>(c.aug_.A, c.aug_.C, Bij, Np, Nu, terminal);
+    const Matrix<Scalar> Zj = detail::plan_response<Scalar>(c.aug_.A, c.aug_.C, Bij, Np, Nu,
+                                                            terminal);
     const Matrix<Scalar> KZ = K * Zj;
     for (Index age = 1; age <= Nu; ++age) {
       const Matrix<Scalar> P = plan_shift<Scalar>(model.inputs(j), Nu, age - 1 + s) * Gj;
@@ -289,7 +295,8 @@ template <typename Scalar>
 void LocalController<Scalar>::absorb(const Inbox<Scalar>& inbox) {
   if (inbox.size() != links_.size())
     throw InvalidArgument("inbox", "must have one slot per neighbour (" +
-                                       std::to_string(links_.size()) + "), has " + std::to_string(inbox.size()));
+                                       std::to_string(links_.size()) + "), has " +
+                                       std::to_string(inbox.size()));
   // Check every slot first, so that a bad message leaves the controller as it was.
   for (size_t k = 0; k < inbox.size(); ++k) {
     const auto& link = links_[k];
@@ -302,7 +309,8 @@ void LocalController<Scalar>::absorb(const Inbox<Scalar>& inbox) {
                                                std::to_string(link.peer));
     if (m.payload.size() != link.message_size)
       throw InvalidArgument(f + ".payload", "has " + std::to_string(m.payload.size()) +
-                                                " numbers, expected " + std::to_string(link.message_size));
+                                                " numbers, expected " +
+                                                std::to_string(link.message_size));
     if (!m.payload.allFinite()) throw InvalidArgument(f + ".payload", "is not finite");
   }
   for (size_t k = 0; k < inbox.size(); ++k) {
@@ -318,8 +326,10 @@ template <typename Scalar>
 void LocalController<Scalar>::load_held_messages() {
   for (auto& link : links_) {
     const bool fresh = link.held.sample >= 0 && sample_ - link.held.sample == 1;
-    if (fresh) input().segment(link.offset, link.message_size) = link.held.payload;
-    else input().segment(link.offset, link.message_size).setZero();
+    if (fresh)
+      input().segment(link.offset, link.message_size) = link.held.payload;
+    else
+      input().segment(link.offset, link.message_size).setZero();
   }
 }
 
@@ -332,12 +342,14 @@ bool LocalController<Scalar>::compute(const Eigen::Ref<const Vector<Scalar>>& x,
 }
 
 template <typename Scalar>
-bool LocalController<Scalar>::compute(const Scalar* x, const Scalar* reference, Index reference_stride) {
+bool LocalController<Scalar>::compute(const Scalar* x, const Scalar* reference,
+                                      Index reference_stride) {
   return compute_in_place(x, reference, reference_stride);
 }
 
 template <typename Scalar>
-DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_in_place(const Scalar* x, const Scalar* reference,
+DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_in_place(const Scalar* x,
+                                                                  const Scalar* reference,
                                                                   Index reference_stride) {
   // Plain loops over contiguous storage: at these sizes (a few states, one output, a few
   // dozen gains) Eigen's dynamic-size kernels cost more in dispatch than in arithmetic.
@@ -389,8 +401,8 @@ DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_from_input(bool exchang
       if (link.held.sample < 0) continue;
       const std::int64_t age = sample_ - link.held.sample;
       if (age <= 1 || age > horizon_.control) continue;  // fresh (done) or expired
-      theta_rows.noalias() -=
-          link.gain_by_age[static_cast<size_t>(age - 1)].topRows(rows_) * link.held.payload;
+      theta_rows.noalias() -= link.gain_by_age[static_cast<size_t>(age - 1)].topRows(rows_) *
+                              link.held.payload;
     }
   }
   // Every input entry meets every decision entry in a product (even a zero gain: 0 * NaN and
@@ -454,8 +466,10 @@ const LocalStep<Scalar>& LocalController<Scalar>::step(
   absorb(inbox);
   load_held_messages();
   auto in = input();
-  if (have_prev_) in.segment(state_offset_, nx_) = x - x_prev();
-  else in.segment(state_offset_, nx_).setZero();
+  if (have_prev_)
+    in.segment(state_offset_, nx_) = x - x_prev();
+  else
+    in.segment(state_offset_, nx_).setZero();
   in.segment(state_offset_ + nx_, ny_).noalias() = output_matrix() * x;
   Eigen::Map<Matrix<Scalar>>(in.data(), ny_, horizon_.prediction) = reference;
   if (!compute_from_input(true)) diagnose(x, reference, "x", "reference");
@@ -465,8 +479,8 @@ const LocalStep<Scalar>& LocalController<Scalar>::step(
 
 template <typename Scalar>
 const LocalStep<Scalar>& LocalController<Scalar>::step_augmented(
-    const Eigen::Ref<const Vector<Scalar>>& x_aug, const Eigen::Ref<const Matrix<Scalar>>& reference,
-    const Inbox<Scalar>& inbox) {
+    const Eigen::Ref<const Vector<Scalar>>& x_aug,
+    const Eigen::Ref<const Matrix<Scalar>>& reference, const Inbox<Scalar>& inbox) {
   detail::require_length(x_aug.size(), aug_.A.rows(), "x_aug");
   detail::require_size(reference, outputs(), horizon_.prediction, "reference");
   absorb(inbox);

@@ -17,7 +17,8 @@ namespace detail {
 /// n rounded up to whole `bytes` (a power of two): where the parts of an online block start.
 template <typename Scalar>
 constexpr Index online_round_up(Index n, Index bytes = EIGEN_DEFAULT_ALIGN_BYTES) {
-  const Index per = bytes >= static_cast<Index>(sizeof(Scalar)) ? bytes / static_cast<Index>(sizeof(Scalar)) : 1;
+  const Index per =
+      bytes >= static_cast<Index>(sizeof(Scalar)) ? bytes / static_cast<Index>(sizeof(Scalar)) : 1;
   return (n + per - 1) / per * per;
 }
 
@@ -91,9 +92,9 @@ class Boxed {
 /// What one local step produces.
 template <typename Scalar>
 struct LocalStep {
-  Vector<Scalar> du;        ///< the applied move du_i(k|k)
-  Vector<Scalar> u;         ///< u_i(k) = u_i(k-1) + du_i(k|k)
-  Message<Scalar> message;  ///< what it broadcasts for sample k
+  Vector<Scalar> du;          ///< the applied move du_i(k|k)
+  Vector<Scalar> u;           ///< u_i(k) = u_i(k-1) + du_i(k|k)
+  Message<Scalar> message;    ///< what it broadcasts for sample k
   StepReport<Scalar> report;  ///< how the bounds were met (Unconstrained without bounds)
 };
 
@@ -197,8 +198,8 @@ class LocalController {
   /// After compute() returned false: throws InvalidArgument naming `x_field` or
   /// `reference_field` if one of them is not finite, else NumericalError.
   [[noreturn]] void diagnose(const Eigen::Ref<const Vector<Scalar>>& x,
-                             const Eigen::Ref<const Matrix<Scalar>>& reference,
-                             const char* x_field, const char* reference_field) const;
+                             const Eigen::Ref<const Matrix<Scalar>>& reference, const char* x_field,
+                             const char* reference_field) const;
   /// The message of the last step (its payload is the decision, message_size() numbers).
   const Message<Scalar>& message() const { return last_step().message; }
   /// The last committed step (du, u, message, report). Filled from the online storage when

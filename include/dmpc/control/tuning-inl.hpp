@@ -39,7 +39,8 @@ void require_symmetric(const Matrix<Scalar>& M, const std::string& field) {
 }  // namespace detail
 
 template <typename Scalar>
-Weights<Scalar> Weights<Scalar>::make(Matrix<Scalar> Q, Matrix<Scalar> R, const std::string& field) {
+Weights<Scalar> Weights<Scalar>::make(Matrix<Scalar> Q, Matrix<Scalar> R,
+                                      const std::string& field) {
   detail::require_symmetric(Q, field + ".Q");
   detail::require_symmetric(R, field + ".R");
   Eigen::SelfAdjointEigenSolver<Matrix<Scalar>> eq(Q, Eigen::EigenvaluesOnly);
@@ -103,7 +104,8 @@ void validate_shape(const Tuning<Scalar>& tuning, Index N, Scheme scheme) {
   per_subsystem(tuning.weights.size(), "weights");
   if (!tuning.bounds.empty() && static_cast<Index>(tuning.bounds.size()) != N)
     throw InvalidArgument("bounds", "must be empty or have one entry per subsystem (" +
-                                        std::to_string(N) + "), has " + std::to_string(tuning.bounds.size()));
+                                        std::to_string(N) + "), has " +
+                                        std::to_string(tuning.bounds.size()));
   if (scheme == Scheme::PlanningSet) per_subsystem(tuning.beta.size(), "beta");
 }
 
@@ -130,7 +132,8 @@ void validate(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& model, S
   for (Index i = 0; i < N; ++i) detail::validate_weights(tuning, model, i);
   for (size_t i = 0; i < tuning.bounds.size(); ++i)
     detail::check_bounds(tuning.bounds[i], model.inputs(static_cast<Index>(i)),
-                         model.outputs(static_cast<Index>(i)), detail::indexed("bounds", static_cast<Index>(i)));
+                         model.outputs(static_cast<Index>(i)),
+                         detail::indexed("bounds", static_cast<Index>(i)));
   if (scheme == Scheme::PlanningSet)
     for (Index i = 0; i < N; ++i) detail::validate_beta(tuning, i);
 }

@@ -59,9 +59,9 @@ enum class MovePenalty {
 /// An optional terminal cost x(k+Np)' P x(k+Np) on the augmented state's deviation from its
 /// set-point [0 ; r(k+Np)] (conventions section 5 / issue "terminal cost").
 enum class TerminalCost {
-  None,      ///< the paper's cost (11a)
-  Riccati,   ///< P from the discrete algebraic Riccati equation of the controller's own
-             ///< augmented model (A_i, B_ii, C_i' Q_i C_i, R_i); for CMPC the centralized one
+  None,     ///< the paper's cost (11a)
+  Riccati,  ///< P from the discrete algebraic Riccati equation of the controller's own
+            ///< augmented model (A_i, B_ii, C_i' Q_i C_i, R_i); for CMPC the centralized one
 };
 
 /// What Tuning::uniform gives every subsystem, by name:
@@ -73,10 +73,10 @@ enum class TerminalCost {
 /// (in C++20, `{.horizon = ..., .move_weight = 0.01}`; fields in this order).
 template <typename Scalar>
 struct UniformTuning {
-  Horizon horizon;               ///< Np and Nu
-  Scalar output_weight = 1;      ///< Q_i = output_weight * I (11a)
-  Scalar move_weight = 1;        ///< R_i = move_weight * I (11a)
-  Scalar beta = 1;               ///< beta_i of the planning set (eq. 13), CP-DMPC only
+  Horizon horizon;           ///< Np and Nu
+  Scalar output_weight = 1;  ///< Q_i = output_weight * I (11a)
+  Scalar move_weight = 1;    ///< R_i = move_weight * I (11a)
+  Scalar beta = 1;           ///< beta_i of the planning set (eq. 13), CP-DMPC only
 };
 
 /// The control problem a controller solves besides the model: horizons, weights, planning set,
@@ -93,7 +93,7 @@ struct Tuning {
   MovePenalty move_penalty = MovePenalty::PlanningSet;
   /// The terminal cost (default: none, the paper's cost).
   TerminalCost terminal_cost = TerminalCost::None;
-  std::vector<Bounds<Scalar>> bounds;   ///< empty: unconstrained; else one per subsystem
+  std::vector<Bounds<Scalar>> bounds;  ///< empty: unconstrained; else one per subsystem
   /// Solve the constrained problem (default) or only saturate the unconstrained move.
   ConstraintHandling constraint_handling = ConstraintHandling::Exact;
 

@@ -29,8 +29,10 @@ AugmentedSubsystem<Scalar> augment(const CoupledModel<Scalar>& model, Index i) {
   a.A.bottomLeftCorner(q, n) = s.C * s.A;
   a.A.bottomRightCorner(q, q).setIdentity();
   for (const auto& c : s.couplings) {
-    if (c.from == i) a.B = detail::augment_input(c.B, s.C);
-    else a.couplings.push_back(Coupling<Scalar>{c.from, detail::augment_input(c.B, s.C)});
+    if (c.from == i)
+      a.B = detail::augment_input(c.B, s.C);
+    else
+      a.couplings.push_back(Coupling<Scalar>{c.from, detail::augment_input(c.B, s.C)});
   }
   a.C = Matrix<Scalar>::Zero(q, n + q);
   a.C.rightCols(q).setIdentity();

@@ -10,13 +10,15 @@
 namespace dmpc {
 
 // ---------------------------------------------------------------------------- graph
-DMPC_FUNC CouplingGraph::CouplingGraph(std::vector<std::vector<Index>> in_lists) : in_(std::move(in_lists)) {
+DMPC_FUNC CouplingGraph::CouplingGraph(std::vector<std::vector<Index>> in_lists)
+    : in_(std::move(in_lists)) {
   const Index N = static_cast<Index>(in_.size());
   std::vector<Index> out_count(static_cast<size_t>(N), 0);
   for (const auto& list : in_)
     for (Index j : list) ++out_count[static_cast<size_t>(j)];
   out_.resize(static_cast<size_t>(N));
-  for (Index j = 0; j < N; ++j) out_[static_cast<size_t>(j)].reserve(static_cast<size_t>(out_count[static_cast<size_t>(j)]));
+  for (Index j = 0; j < N; ++j)
+    out_[static_cast<size_t>(j)].reserve(static_cast<size_t>(out_count[static_cast<size_t>(j)]));
   for (Index i = 0; i < N; ++i)  // increasing i: every out-list comes out sorted
     for (Index j : in_[static_cast<size_t>(i)]) out_[static_cast<size_t>(j)].push_back(i);
   edges_ = 0;
@@ -67,28 +69,37 @@ SparseMatrix<Scalar> from_triplets(Index rows, Index cols, const Triplets<Scalar
 template <typename Scalar>
 SparseMatrix<Scalar> CoupledModel<Scalar>::sparse_A() const {
   detail::Triplets<Scalar> t;
-  for (Index i = 0; i < subsystems(); ++i) detail::add_block(t, state_offset(i), state_offset(i), subsystem(i).A);
+  for (Index i = 0; i < subsystems(); ++i)
+    detail::add_block(t, state_offset(i), state_offset(i), subsystem(i).A);
   return detail::from_triplets(total_states(), total_states(), t);
 }
 template <typename Scalar>
 SparseMatrix<Scalar> CoupledModel<Scalar>::sparse_B() const {
   detail::Triplets<Scalar> t;
   for (Index i = 0; i < subsystems(); ++i)
-    for (const auto& c : subsystem(i).couplings) detail::add_block(t, state_offset(i), input_offset(c.from), c.B);
+    for (const auto& c : subsystem(i).couplings)
+      detail::add_block(t, state_offset(i), input_offset(c.from), c.B);
   return detail::from_triplets(total_states(), total_inputs(), t);
 }
 template <typename Scalar>
 SparseMatrix<Scalar> CoupledModel<Scalar>::sparse_C() const {
   detail::Triplets<Scalar> t;
-  for (Index i = 0; i < subsystems(); ++i) detail::add_block(t, output_offset(i), state_offset(i), subsystem(i).C);
+  for (Index i = 0; i < subsystems(); ++i)
+    detail::add_block(t, output_offset(i), state_offset(i), subsystem(i).C);
   return detail::from_triplets(total_outputs(), total_states(), t);
 }
 template <typename Scalar>
-Matrix<Scalar> CoupledModel<Scalar>::stacked_A() const { return Matrix<Scalar>(sparse_A()); }
+Matrix<Scalar> CoupledModel<Scalar>::stacked_A() const {
+  return Matrix<Scalar>(sparse_A());
+}
 template <typename Scalar>
-Matrix<Scalar> CoupledModel<Scalar>::stacked_B() const { return Matrix<Scalar>(sparse_B()); }
+Matrix<Scalar> CoupledModel<Scalar>::stacked_B() const {
+  return Matrix<Scalar>(sparse_B());
+}
 template <typename Scalar>
-Matrix<Scalar> CoupledModel<Scalar>::stacked_C() const { return Matrix<Scalar>(sparse_C()); }
+Matrix<Scalar> CoupledModel<Scalar>::stacked_C() const {
+  return Matrix<Scalar>(sparse_C());
+}
 
 template <typename Scalar>
 CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems) {
@@ -167,17 +178,18 @@ CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems) {
         const std::string fc = indexed(f + ".couplings", static_cast<Index>(k));
         if (c.from < 0 || c.from >= N)
           throw InvalidArgument(fc + ".from", "is " + std::to_string(c.from) +
-                                                  ", not a subsystem (0.." + std::to_string(N - 1) + ")");
+                                                  ", not a subsystem (0.." + std::to_string(N - 1) +
+                                                  ")");
         check_block(c.B, c.from, fc + ".B");
       }
       std::vector<size_t> order(s.couplings.size());
       for (size_t k = 0; k < order.size(); ++k) order[k] = k;
-      std::sort(order.begin(), order.end(), [&](size_t a, size_t b) {
-        return s.couplings[a].from < s.couplings[b].from;
-      });
+      std::sort(order.begin(), order.end(),
+                [&](size_t a, size_t b) { return s.couplings[a].from < s.couplings[b].from; });
       for (size_t k = 1; k < order.size(); ++k)
         if (s.couplings[order[k]].from == s.couplings[order[k - 1]].from) {
-          const size_t later = std::max(order[k], order[k - 1]), first = std::min(order[k], order[k - 1]);
+          const size_t later = std::max(order[k], order[k - 1]),
+                       first = std::min(order[k], order[k - 1]);
           throw InvalidArgument(indexed(f + ".couplings", static_cast<Index>(later)) + ".from",
                                 "duplicates couplings[" + std::to_string(first) + "] (from " +
                                     std::to_string(s.couplings[later].from) + ")");
@@ -190,8 +202,10 @@ CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems) {
     }
     auto& in = in_lists[static_cast<size_t>(i)];
     for (size_t k = 0; k < blocks.size(); ++k) {
-      if (blocks[k].from == i) m.own_slot_[static_cast<size_t>(i)] = static_cast<Index>(k);
-      else in.push_back(blocks[k].from);
+      if (blocks[k].from == i)
+        m.own_slot_[static_cast<size_t>(i)] = static_cast<Index>(k);
+      else
+        in.push_back(blocks[k].from);
     }
     s.B.clear();
     s.B.shrink_to_fit();

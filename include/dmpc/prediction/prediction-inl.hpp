@@ -78,8 +78,7 @@ Matrix<Scalar> plan_shift(Index nu, Index Nu, Index steps) {
   detail::check_horizon(Nu, Nu);
   if (steps < 0) throw InvalidArgument("steps", "must be >= 0");
   Matrix<Scalar> M = Matrix<Scalar>::Zero(Nu * nu, Nu * nu);
-  for (Index l = 0; l + steps < Nu; ++l)
-    M.block(l * nu, (l + steps) * nu, nu, nu).setIdentity();
+  for (Index l = 0; l + steps < Nu; ++l) M.block(l * nu, (l + steps) * nu, nu, nu).setIdentity();
   return M;
 }
 

@@ -43,7 +43,8 @@ void validate_settings(Index max_iterations, Scalar tolerance) {
     throw InvalidArgument("settings.max_iterations",
                           "must be >= 1, is " + std::to_string(max_iterations));
   if (!std::isfinite(tolerance) || !(tolerance > 0))
-    throw InvalidArgument("settings.tolerance", "must be positive and finite, is " + num(tolerance));
+    throw InvalidArgument("settings.tolerance",
+                          "must be positive and finite, is " + num(tolerance));
 }
 
 // Validates H and returns its symmetric part; writes lambda_min and lambda_max.
@@ -89,9 +90,8 @@ void validate_bounds(const ConstRef<Scalar>& lower, const ConstRef<Scalar>& uppe
     if (l == inf<Scalar>()) throw InvalidArgument(detail::indexed("lower", i), "is +infinity");
     if (u == -inf<Scalar>()) throw InvalidArgument(detail::indexed("upper", i), "is -infinity");
     if (l > u)
-      throw InvalidArgument(detail::indexed("lower", i),
-                            "exceeds " + detail::indexed("upper", i) + " (" + num(l) + " > " +
-                                num(u) + ")");
+      throw InvalidArgument(detail::indexed("lower", i), "exceeds " + detail::indexed("upper", i) +
+                                                             " (" + num(l) + " > " + num(u) + ")");
   }
 }
 
@@ -136,23 +136,21 @@ void BoxQpSolver<Scalar>::setup(const Matrix<Scalar>& H, const Settings& setting
   mu_ = mu;
   // Constant momentum for strongly convex f (Nesterov's constant step scheme III).
   beta_ = (std::sqrt(L) - std::sqrt(mu)) / (std::sqrt(L) + std::sqrt(mu));
-  for (Vector<Scalar>* v : {&z_, &z_prev_, &y_, &w_, &Hy_, &g_, &Hv_, &gv_, &wv_})
-    v->setZero(n_);
+  for (Vector<Scalar>* v : {&z_, &z_prev_, &y_, &w_, &Hy_, &g_, &Hv_, &gv_, &wv_}) v->setZero(n_);
 }
 
 template <typename Scalar>
-typename BoxQpSolver<Scalar>::Eval BoxQpSolver<Scalar>::evaluate(const Vector<Scalar>& point,
-                                                                 const detail::ConstRef<Scalar>& f,
-                                                                 const detail::ConstRef<Scalar>& lower,
-                                                                 const detail::ConstRef<Scalar>& upper) {
+typename BoxQpSolver<Scalar>::Eval BoxQpSolver<Scalar>::evaluate(
+    const Vector<Scalar>& point, const detail::ConstRef<Scalar>& f,
+    const detail::ConstRef<Scalar>& lower, const detail::ConstRef<Scalar>& upper) {
   Hv_.noalias() = H_ * point;
   gv_ = Hv_ + f;
   wv_ = point - (Scalar(1) / L_) * gv_;  // same rounding as the step in solve()
   wv_ = wv_.cwiseMax(lower).cwiseMin(upper);
   Eval e;
   e.gradient_map = L_ * (point - wv_).template lpNorm<Eigen::Infinity>();
-  e.scale = std::max({Scalar(1), f.template lpNorm<Eigen::Infinity>(),
-                      Hv_.template lpNorm<Eigen::Infinity>()});
+  e.scale = std::max(
+      {Scalar(1), f.template lpNorm<Eigen::Infinity>(), Hv_.template lpNorm<Eigen::Infinity>()});
   e.objective = point.dot(Scalar(0.5) * Hv_ + f);
   return e;
 }
@@ -217,8 +215,7 @@ QpResult<Scalar> BoxQpSolver<Scalar>::solve(const detail::ConstRef<Scalar>& f,
   QpResult<Scalar> res;
   res.status = status;
   res.iterations = k;
-  res.primal_residual = std::max(
-      {Scalar(0), (lower - z_).maxCoeff(), (z_ - upper).maxCoeff()});
+  res.primal_residual = std::max({Scalar(0), (lower - z_).maxCoeff(), (z_ - upper).maxCoeff()});
   res.dual_residual = detail::finite_or_inf(e.gradient_map);
   res.objective = detail::finite_or_inf(e.objective);
   const bool met = std::isfinite(e.gradient_map) && std::isfinite(e.objective) &&
@@ -394,12 +391,11 @@ QpResult<Scalar> DenseQpSolver<Scalar>::solve(const detail::ConstRef<Scalar>& f,
       const Index nfree = n - q_;
       const Scalar d2_sq = d_.tail(nfree).squaredNorm();
       const bool dependent = nfree == 0 || std::sqrt(d2_sq) <= dep_tol * d_.norm();
-      const Scalar s = np_.dot(x_) - b;  // < 0 while p is violated
+      const Scalar s = np_.dot(x_) - b;                                 // < 0 while p is violated
       if (equality && dependent && std::abs(s) <= threshold(b)) break;  // implied by the others
       if (q_ > 0) {
         r_.head(q_) = d_.head(q_);
-        R_.topLeftCorner(q_, q_).template triangularView<Eigen::Upper>().solveInPlace(
-            r_.head(q_));
+        R_.topLeftCorner(q_, q_).template triangularView<Eigen::Upper>().solveInPlace(r_.head(q_));
       }
       // (b) partial step t1 (largest step keeping active inequality multipliers >= 0) and
       // full step t2 (makes p active).

@@ -107,7 +107,8 @@ class BoxQpSolver {
   /// ("lower[i]"); throws std::logic_error before setup().
   ///
   /// Stopping criterion (Solved): the gradient map at the returned z,
-  ///   g(z) = L (z - P(z - (Hz + f) / L)),   ||g(z)||_inf <= tolerance * max(1, ||f||_inf, ||Hz||_inf).
+  ///   g(z) = L (z - P(z - (Hz + f) / L)),   ||g(z)||_inf <= tolerance * max(1, ||f||_inf,
+  ///   ||Hz||_inf).
   /// g(z) = 0 exactly at the optimum, and unlike the raw gradient it is continuous at the
   /// bounds. It is tried on z_{k+1} (one extra product) only when the free gradient map at
   /// y_k already passes. If the warm start passes, it is returned with 0 iterations.
@@ -124,7 +125,7 @@ class BoxQpSolver {
   Index size() const { return n_; }
   /// The settings of the last setup().
   const Settings& settings() const { return settings_; }
-  Scalar lipschitz() const { return L_; }         ///< lambda_max(H)
+  Scalar lipschitz() const { return L_; }          ///< lambda_max(H)
   Scalar strong_convexity() const { return mu_; }  ///< lambda_min(H)
   Scalar momentum() const { return beta_; }        ///< (sqrt(L) - sqrt(mu)) / (sqrt(L) + sqrt(mu))
 
@@ -212,7 +213,7 @@ class DenseQpSolver {
   Settings settings_;
   Index n_ = 0, m_ = 0, q_ = 0;
   Matrix<Scalar> H_, Gt_, J0_, J_, R_;  // Gt_ = G' so that rows of G are contiguous
-  Matrix<Scalar> chol_;  // lower Cholesky factor L of H = L L'
+  Matrix<Scalar> chol_;                 // lower Cholesky factor L of H = L L'
   Vector<Scalar> row_norm_, x_, x_backup_, d_, step_, r_, u_, np_, Gx_, lambda_, work_;
   std::vector<Index> active_row_;    // size n: row of G of active constraint j < q_
   std::vector<Scalar> active_sign_;  // +1: lower bound (normal G_i), -1: upper (normal -G_i)

@@ -35,8 +35,8 @@ Matrix<Scalar> solve_dare(const Matrix<Scalar>& A, const Matrix<Scalar>& B, cons
   const Scalar tol = Scalar(std::is_same<Scalar, float>::value ? 1e-6 : 1e-14);
   for (Index it = 0; it < max_iterations; ++it) {
     Eigen::PartialPivLU<Matrix<Scalar>> W(I + Gk * Hk);
-    const Matrix<Scalar> WA = W.solve(Ak);          // W^-1 A_k
-    const Matrix<Scalar> WG = W.solve(Gk);          // W^-1 G_k
+    const Matrix<Scalar> WA = W.solve(Ak);  // W^-1 A_k
+    const Matrix<Scalar> WG = W.solve(Gk);  // W^-1 G_k
     const Matrix<Scalar> Hn = Hk + Ak.transpose() * Hk * WA;
     Gk = Gk + Ak * WG * Ak.transpose();
     Ak = Ak * WA;
@@ -45,7 +45,8 @@ Matrix<Scalar> solve_dare(const Matrix<Scalar>& A, const Matrix<Scalar>& B, cons
     if (!Hk.allFinite()) break;
     if (change <= tol * std::max(Scalar(1), Hk.cwiseAbs().maxCoeff())) return Hk;
   }
-  throw NumericalError("the Riccati equation did not converge (is (A, B) stabilisable and (A, Q) detectable?)");
+  throw NumericalError(
+      "the Riccati equation did not converge (is (A, B) stabilisable and (A, Q) detectable?)");
 }
 
 template <typename Scalar>
@@ -53,7 +54,8 @@ Scalar dare_residual(const Matrix<Scalar>& A, const Matrix<Scalar>& B, const Mat
                      const Matrix<Scalar>& R, const Matrix<Scalar>& P) {
   const Matrix<Scalar> BtPA = B.transpose() * P * A;
   const Matrix<Scalar> res = A.transpose() * P * A -
-                             BtPA.transpose() * (R + B.transpose() * P * B).ldlt().solve(BtPA) + Q - P;
+                             BtPA.transpose() * (R + B.transpose() * P * B).ldlt().solve(BtPA) + Q -
+                             P;
   return res.cwiseAbs().maxCoeff() / std::max(Scalar(1), P.cwiseAbs().maxCoeff());
 }
 

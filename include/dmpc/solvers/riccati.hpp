@@ -23,10 +23,12 @@ extern template Matrix<double> solve_dare(const Matrix<double>&, const Matrix<do
                                           const Matrix<double>&, const Matrix<double>&, Index);
 extern template Matrix<float> solve_dare(const Matrix<float>&, const Matrix<float>&,
                                          const Matrix<float>&, const Matrix<float>&, Index);
-extern template double dare_residual(const Matrix<double>&, const Matrix<double>&, const Matrix<double>&,
-                                     const Matrix<double>&, const Matrix<double>&);
-extern template float dare_residual(const Matrix<float>&, const Matrix<float>&, const Matrix<float>&,
-                                    const Matrix<float>&, const Matrix<float>&);
+extern template double dare_residual(const Matrix<double>&, const Matrix<double>&,
+                                     const Matrix<double>&, const Matrix<double>&,
+                                     const Matrix<double>&);
+extern template float dare_residual(const Matrix<float>&, const Matrix<float>&,
+                                    const Matrix<float>&, const Matrix<float>&,
+                                    const Matrix<float>&);
 #endif
 
 }  // namespace dmpc

@@ -65,8 +65,9 @@ ClosedLoopResult run_closed_loop(Controller<double>& c, const ClosedLoopOptions&
   o.validate();
   const CoupledModel<double>& model = c.model();
   if (model.total_states() != 4 || model.total_inputs() != 2 || model.total_outputs() != 2)
-    throw InvalidArgument("controller", "is not built on the four-tank model (4 states, 2 inputs, "
-                                        "2 outputs)");
+    throw InvalidArgument("controller",
+                          "is not built on the four-tank model (4 states, 2 inputs, "
+                          "2 outputs)");
   const double Ts = o.Ts_seconds;
   const FourTankLimits& lim = o.simulator.limits;
   const OperatingPoint op = operating_point(o.parameters);

@@ -34,8 +34,7 @@ std::string num(double v) {
 
 std::string vec(const Levels& h) {
   std::ostringstream s;
-  s << std::setprecision(12) << "[" << h(0) << ", " << h(1) << ", " << h(2) << ", " << h(3)
-    << "]";
+  s << std::setprecision(12) << "[" << h(0) << ", " << h(1) << ", " << h(2) << ", " << h(3) << "]";
   return s.str();
 }
 
@@ -77,7 +76,8 @@ const char* const kFlowNames[2] = {"q_a", "q_b"};
 
 void require_finite_flows(const Flows& q) {
   for (int k = 0; k < 2; ++k)
-    if (!std::isfinite(q(k))) throw InvalidArgument(kFlowNames[k], "is not finite (" + num(q(k)) + ")");
+    if (!std::isfinite(q(k)))
+      throw InvalidArgument(kFlowNames[k], "is not finite (" + num(q(k)) + ")");
 }
 
 // Slope of the outflow term -(a_i/S) sqrt(2 g h_i) for h_i > 0: -(a_i/S) sqrt(g / (2 h_i)).
@@ -113,7 +113,8 @@ void FourTankLimits::validate() const { validate_limits(*this, ""); }
 void SimulatorSettings::validate() const {
   require_positive(reltol, "reltol");
   require_positive(abstol_m, "abstol_m");
-  if (max_steps < 1) throw InvalidArgument("max_steps", "must be >= 1, is " + std::to_string(max_steps));
+  if (max_steps < 1)
+    throw InvalidArgument("max_steps", "must be >= 1, is " + std::to_string(max_steps));
   validate_limits(limits, "limits.");
 }
 
@@ -178,8 +179,10 @@ Jacobian jacobian(const FourTankParameters& p, const Levels& h, const Flows& q) 
     const std::string f = detail::indexed("h", i);
     require_finite(h(i), f);
     if (!(h(i) > 0.0))
-      throw InvalidArgument(f, "must be > 0: the outflow sqrt(h) has no derivative at an empty "
-                               "tank (is " + num(h(i)) + " m)");
+      throw InvalidArgument(f,
+                            "must be > 0: the outflow sqrt(h) has no derivative at an empty "
+                            "tank (is " +
+                                num(h(i)) + " m)");
   }
   require_finite_flows(q);
   const Eigen::Vector4d a = p.outlet_areas();
@@ -189,10 +192,8 @@ Jacobian jacobian(const FourTankParameters& p, const Levels& h, const Flows& q) 
   // Tanks 3 and 4 drain into tanks 1 and 2.
   J.A(0, 2) = -J.A(2, 2);
   J.A(1, 3) = -J.A(3, 3);
-  J.B << p.gamma_a / p.S, 0.0,
-         0.0, p.gamma_b / p.S,
-         0.0, (1.0 - p.gamma_b) / p.S,
-         (1.0 - p.gamma_a) / p.S, 0.0;
+  J.B << p.gamma_a / p.S, 0.0, 0.0, p.gamma_b / p.S, 0.0, (1.0 - p.gamma_b) / p.S,
+      (1.0 - p.gamma_a) / p.S, 0.0;
   return J;
 }
 
@@ -367,7 +368,8 @@ void check_setup(int flag, const char* call) {
 template <typename T>
 T* check_created(T* p, const char* call) {
   if (p == nullptr)
-    throw std::runtime_error(std::string("dmpc::plants::four_tank: CVODE setup: ") + call + " returned NULL");
+    throw std::runtime_error(std::string("dmpc::plants::four_tank: CVODE setup: ") + call +
+                             " returned NULL");
   return p;
 }
 
@@ -387,13 +389,13 @@ struct FourTankSimulator::Impl {
   SimulatorSettings s;
   Levels h = Levels::Zero();
   double t_s = 0.0;
-  Flows q = Flows::Zero();        // flows of the interval being integrated (read by the RHS)
-  bool need_reinit = true;        // flows changed / state reset / after a failure
-  double t_reinit_s = 0.0;        // wall time [s] of CVODE's t = 0 (the last re-initialisation)
-  double t_cvode_h = 0.0;         // CVODE's current time [h] since the last re-initialisation
+  Flows q = Flows::Zero();  // flows of the interval being integrated (read by the RHS)
+  bool need_reinit = true;  // flows changed / state reset / after a failure
+  double t_reinit_s = 0.0;  // wall time [s] of CVODE's t = 0 (the last re-initialisation)
+  double t_cvode_h = 0.0;   // CVODE's current time [h] since the last re-initialisation
   LimitViolations last;
   long flow_violations = 0, level_violations = 0, steps = 0, cvode_steps = 0;
-  std::string cvode_message;      // last message from CVODE's error handler
+  std::string cvode_message;  // last message from CVODE's error handler
 
   // Declaration order matters: destroyed in reverse, the integrator before the objects it uses
   // and the context last.
@@ -417,8 +419,8 @@ struct FourTankSimulator::Impl {
   // Newton-iteration matrix only, so it may differ from the true Jacobian where that does not
   // exist: at h_i <= 0 the clamped outflow is constant (slope 0); for tiny h_i > 0 the slope is
   // evaluated at no less than 1e-20 m to stay finite.
-  static int jac_fn(sunrealtype, N_Vector y, N_Vector, SUNMatrix Jm, void* data, N_Vector,
-                    N_Vector, N_Vector) {
+  static int jac_fn(sunrealtype, N_Vector y, N_Vector, SUNMatrix Jm, void* data, N_Vector, N_Vector,
+                    N_Vector) {
     const auto* self = static_cast<const Impl*>(data);
     const double* yv = N_VGetArrayPointer(y);
     const Eigen::Vector4d a = self->p.outlet_areas();
@@ -440,8 +442,8 @@ struct FourTankSimulator::Impl {
     // Keep the message for the exception instead of printing it; must not throw into C.
     try {
       auto* self = static_cast<Impl*>(data);
-      self->cvode_message = std::string(module ? module : "") + "::" +
-                            (function ? function : "") + ": " + (msg ? msg : "");
+      self->cvode_message = std::string(module ? module : "") + "::" + (function ? function : "") +
+                            ": " + (msg ? msg : "");
     } catch (...) {
     }
   }
@@ -478,8 +480,9 @@ struct FourTankSimulator::Impl {
     need_reinit = true;  // CVODE's history no longer matches the (unchanged) state
     std::ostringstream m;
     m << std::setprecision(12) << "dmpc::plants::four_tank: integration failed at t = " << t_fail_s
-      << " s (interval [" << t_s << ", " << t_end_s << "] s): " << why << "; state h = "
-      << vec(state) << " m; flows q = [" << q_now(0) << ", " << q_now(1) << "] m^3/h";
+      << " s (interval [" << t_s << ", " << t_end_s << "] s): " << why
+      << "; state h = " << vec(state) << " m; flows q = [" << q_now(0) << ", " << q_now(1)
+      << "] m^3/h";
     if (!cvode_message.empty()) m << "; CVODE says: " << cvode_message;
     throw IntegrationError(m.str(), t_fail_s, state, flag);
   }

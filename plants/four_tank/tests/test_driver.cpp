@@ -185,10 +185,13 @@ TEST(FourTankDriverErrors, BadOptionsAreRejectedBeforeAnythingRuns) {
   o.simulator.reltol = 0;
   EXPECT_EQ(field_of([&] { pl::run_closed_loop(*c, o); }), "reltol");
   // A controller of another plant.
-  const auto scalar = dmpc::make_single_model<double>(Mat::Constant(1, 1, 0.9), Mat::Constant(1, 1, 1.0),
+  const auto scalar = dmpc::make_single_model<double>(Mat::Constant(1, 1, 0.9),
+                                                      Mat::Constant(1, 1, 1.0),
                                                       Mat::Constant(1, 1, 1.0));
   auto other = dmpc::make_controller(
-      scalar, dmpc::Tuning<double>::uniform(scalar, {.horizon = dmpc::Horizon::make(2, 1), .move_weight = 1.0}),
+      scalar,
+      dmpc::Tuning<double>::uniform(scalar,
+                                    {.horizon = dmpc::Horizon::make(2, 1), .move_weight = 1.0}),
       dmpc::Scheme::Centralized);
   EXPECT_EQ(field_of([&] { pl::run_closed_loop(*other, pl::ClosedLoopOptions{}); }), "controller");
 }

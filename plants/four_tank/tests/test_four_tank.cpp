@@ -15,10 +15,10 @@
 namespace {
 
 using dmpc::InvalidArgument;
+using dmpc::plants::four_tank::Flows;
 using dmpc::plants::four_tank::FourTankLimits;
 using dmpc::plants::four_tank::FourTankParameters;
 using dmpc::plants::four_tank::FourTankSimulator;
-using dmpc::plants::four_tank::Flows;
 using dmpc::plants::four_tank::IntegrationError;
 using dmpc::plants::four_tank::Levels;
 using dmpc::plants::four_tank::Pairing;
@@ -320,7 +320,8 @@ TEST(FourTankSimulator, RejectsNonFiniteFlowsAndTimes) {
   EXPECT_EQ(field_of([&] { sim.step(Flows(1.63, 2.0), 0.0); }), "dt_seconds");
   EXPECT_EQ(sim.levels(), before);
   EXPECT_EQ(sim.time_seconds(), 0.0);
-  EXPECT_EQ(field_of([&] { FourTankSimulator s(FourTankParameters{}, Levels(0.5, -0.1, 0.5, 0.5)); }),
+  EXPECT_EQ(field_of(
+                [&] { FourTankSimulator s(FourTankParameters{}, Levels(0.5, -0.1, 0.5, 0.5)); }),
             "h_initial_m[1]");
   SimulatorSettings bad;
   bad.max_steps = 0;

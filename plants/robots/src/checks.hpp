@@ -20,7 +20,8 @@ inline std::string num(double v) {
 }
 
 inline void require_positive(double v, const std::string& field) {
-  if (!std::isfinite(v) || !(v > 0)) throw InvalidArgument(field, "must be > 0 and finite, is " + num(v));
+  if (!std::isfinite(v) || !(v > 0))
+    throw InvalidArgument(field, "must be > 0 and finite, is " + num(v));
 }
 
 }  // namespace checks

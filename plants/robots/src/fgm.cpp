@@ -66,9 +66,11 @@ void FgmSettings::validate(const std::string& prefix) const {
   require_positive(tolerance, prefix + ".tolerance");
   require_positive(initial_lipschitz, prefix + ".initial_lipschitz");
   if (!std::isfinite(lipschitz_shrink) || !(lipschitz_shrink > 0) || !(lipschitz_shrink <= 1))
-    throw InvalidArgument(prefix + ".lipschitz_shrink", "must be in (0, 1], is " + num(lipschitz_shrink));
+    throw InvalidArgument(prefix + ".lipschitz_shrink",
+                          "must be in (0, 1], is " + num(lipschitz_shrink));
   if (!std::isfinite(lipschitz_grow) || !(lipschitz_grow > 1))
-    throw InvalidArgument(prefix + ".lipschitz_grow", "must be > 1 and finite, is " + num(lipschitz_grow));
+    throw InvalidArgument(prefix + ".lipschitz_grow",
+                          "must be > 1 and finite, is " + num(lipschitz_grow));
   if (max_backtracks < 1)
     throw InvalidArgument(prefix + ".max_backtracks",
                           "must be >= 1, is " + std::to_string(max_backtracks));

@@ -79,7 +79,8 @@ double broadcast_energy(const RadioSettings& radio, const std::vector<Vec2>& pos
   for (Index j = 0; j < N; ++j) {
     if (j == sender) continue;
     // Conventions section 7: one transmission and one reception per peer.
-    const double d = (positions[static_cast<size_t>(j)] - positions[static_cast<size_t>(sender)]).norm();
+    const double d =
+        (positions[static_cast<size_t>(j)] - positions[static_cast<size_t>(sender)]).norm();
     e += transmit_energy(radio, d, bits) + receive_energy(radio, bits);
   }
   return e;
@@ -90,7 +91,8 @@ double broadcast_energy(const RadioSettings& radio, const std::vector<Vec2>& pos
 
 void Scenario::validate() const {
   require_positive(Ts, "scenario.Ts");
-  if (steps < 1) throw InvalidArgument("scenario.steps", "must be >= 1, is " + std::to_string(steps));
+  if (steps < 1)
+    throw InvalidArgument("scenario.steps", "must be >= 1, is " + std::to_string(steps));
   if (robot_start.empty()) throw InvalidArgument("scenario.robot_start", "has zero robots");
   for (size_t i = 0; i < robot_start.size(); ++i)
     require_finite2(robot_start[i], detail::indexed("scenario.robot_start", static_cast<Index>(i)));

@@ -17,7 +17,8 @@ RunResult simulate(const Scenario& scenario, const ControllerSettings& settings,
   radio.validate();
   const Index N = scenario.robots(), T = scenario.steps;
   const double Ts = scenario.Ts;
-  const double q = settings.standoff_weight, r = settings.move_weight, Rs = settings.standoff_radius;
+  const double q = settings.standoff_weight, r = settings.move_weight,
+               Rs = settings.standoff_radius;
   const double ds2 = settings.safety_distance * settings.safety_distance;
 
   std::vector<LocalController> ctl;
@@ -45,11 +46,13 @@ RunResult simulate(const Scenario& scenario, const ControllerSettings& settings,
 
   double min_pair = std::numeric_limits<double>::infinity();
   auto record = [&](Index k) {
-    for (Index i = 0; i < N; ++i) res.positions.row(k).segment<2>(2 * i) = P[static_cast<size_t>(i)].transpose();
+    for (Index i = 0; i < N; ++i)
+      res.positions.row(k).segment<2>(2 * i) = P[static_cast<size_t>(i)].transpose();
     res.target.row(k) = xt.transpose();
     for (Index i = 0; i < N; ++i)
       for (Index j = i + 1; j < N; ++j)
-        min_pair = std::min(min_pair, (P[static_cast<size_t>(i)] - P[static_cast<size_t>(j)]).norm());
+        min_pair = std::min(min_pair,
+                            (P[static_cast<size_t>(i)] - P[static_cast<size_t>(j)]).norm());
   };
   record(0);
 
@@ -58,7 +61,8 @@ RunResult simulate(const Scenario& scenario, const ControllerSettings& settings,
     // Every robot solves with what it received at k-1 (step 4-6 of Algorithm 1).
     for (Index i = 0; i < N; ++i) {
       const auto t0 = Clock::now();
-      const SolveInfo& info = ctl[static_cast<size_t>(i)].step(k, P[static_cast<size_t>(i)], xt, inbox);
+      const SolveInfo& info = ctl[static_cast<size_t>(i)].step(k, P[static_cast<size_t>(i)], xt,
+                                                               inbox);
       const auto t1 = Clock::now();
       res.solve_time(k, i) = std::chrono::duration<double>(t1 - t0).count();
       res.iterations(k, i) = static_cast<double>(info.fgm.iterations);
@@ -95,7 +99,8 @@ RunResult simulate(const Scenario& scenario, const ControllerSettings& settings,
       res.performance_index += q * err * err;
       for (Index j = i + 1; j < N; ++j) {
         const double s2 = (P[static_cast<size_t>(i)] - P[static_cast<size_t>(j)]).squaredNorm();
-        if (s2 < ds2) res.collision_cost += settings.collision_weight * (1 - s2 / ds2) * (1 - s2 / ds2);
+        if (s2 < ds2)
+          res.collision_cost += settings.collision_weight * (1 - s2 / ds2) * (1 - s2 / ds2);
       }
     }
   }

@@ -55,7 +55,8 @@ void TrackingCost::set_state(const Vec2& position, const Vec2& previous_velocity
 void TrackingCost::set_target(const Vec4& target_now) {
   // Eqs. (36)-(37) rolled out: P_t(k+l) = P_t(k) + l Ts v_t.
   for (Index l = 0; l < s_.Np; ++l)
-    target_.col(l) = target_now.head<2>() + (static_cast<double>(l + 1) * Ts_) * target_now.tail<2>();
+    target_.col(l) = target_now.head<2>() +
+                     (static_cast<double>(l + 1) * Ts_) * target_now.tail<2>();
 }
 
 Eigen::Ref<Eigen::Matrix2Xd> TrackingCost::peer_prediction(Index p) {
@@ -83,7 +84,8 @@ void TrackingCost::bounds(double v_max, Eigen::Ref<Eigen::VectorXd> lower,
   // for each l, and their intersection is the exact feasible box (it contains d = 0 whenever
   // v(k-1) is feasible).
   for (Index a = 0; a < 2; ++a) {
-    double lo = -std::numeric_limits<double>::infinity(), hi = std::numeric_limits<double>::infinity();
+    double lo = -std::numeric_limits<double>::infinity(),
+           hi = std::numeric_limits<double>::infinity();
     for (Index l = 0; l < s_.Nu; ++l) {
       lo = std::max(lo, (-v_max - v_prev_[a]) / c_[l]);
       hi = std::min(hi, (v_max - v_prev_[a]) / c_[l]);
@@ -194,7 +196,8 @@ LocalController::LocalController(Index id, const Scenario& scenario,
       cost_(validated(scenario, settings), scenario.Ts, std::max<Index>(scenario.robots() - 1, 0),
             scheme) {
   if (id < 0 || id >= N_)
-    throw InvalidArgument("id", "must be in [0, " + std::to_string(N_) + "), is " + std::to_string(id));
+    throw InvalidArgument("id",
+                          "must be in [0, " + std::to_string(N_) + "), is " + std::to_string(id));
   fgm_.setup(cost_.size(), s_.fgm);
   z_.setZero(cost_.size());
   lower_.setZero(cost_.size());
@@ -245,26 +248,30 @@ void LocalController::predict_peer(Index j, Index slot, std::int64_t k, const Me
   const size_t js = static_cast<size_t>(j);
   const Vec2 pos = m.payload.head<2>();
   if (m.sample > last_peer_sample_[js]) {  // a new message: slide the two-position window
-    prev_peer_valid_[js] = (last_peer_sample_[js] >= 0 && m.sample == last_peer_sample_[js] + 1) ? 1 : 0;
+    prev_peer_valid_[js] =
+        (last_peer_sample_[js] >= 0 && m.sample == last_peer_sample_[js] + 1) ? 1 : 0;
     prev_peer_pos_.col(j) = last_peer_pos_.col(j);
     last_peer_pos_.col(j) = pos;
     last_peer_sample_[js] = m.sample;
   }
   // The peer's plan starts from v_j(k-2), which is not in the message: for a single integrator
   // it is the difference of its last two broadcast positions over Ts (0 before that: v(-1) = 0).
-  const Vec2 base = prev_peer_valid_[js] ? Vec2((pos - prev_peer_pos_.col(j)) / scenario_.Ts) : Vec2::Zero();
+  const Vec2 base = prev_peer_valid_[js] ? Vec2((pos - prev_peer_pos_.col(j)) / scenario_.Ts)
+                                         : Vec2::Zero();
   if (scheme_ == Scheme::PlanningSet && n == 5) {
     // A peer that sends beta only once (send_beta_every_sample = false) keeps the last one.
     const double beta = m.payload[4];
     if (!std::isfinite(beta) || beta < 0)
       throw InvalidArgument(detail::indexed("inbox", j) + ".payload",
-                            "carries beta = " + std::to_string(beta) + " (must be >= 0 and finite)");
+                            "carries beta = " + std::to_string(beta) +
+                                " (must be >= 0 and finite)");
     if (beta != peer_beta_[js]) {
       accumulate_planning_set(beta, Nu, peer_c_.col(j));
       peer_beta_[js] = beta;
     }
   }
-  // v_j(k-1+l) from the plan made at k-1 (held beyond it), then P_j(k+l) = P_j(k+l-1) + Ts v_j(k-1+l).
+  // v_j(k-1+l) from the plan made at k-1 (held beyond it), then P_j(k+l) = P_j(k+l-1) + Ts
+  // v_j(k-1+l).
   Vec2 v = base, P = pos;
   for (Index l = 0; l <= Np; ++l) {
     const Index m_idx = std::min(l, Nu - 1);
@@ -305,7 +312,8 @@ const SolveInfo& LocalController::step(std::int64_t k, const Vec2& position, con
     z_ *= s_.beta;
   }
   info_.fgm = fgm_.solve(cost_, lower_, upper_, z_, lipschitz_);
-  if (std::isfinite(info_.fgm.lipschitz) && info_.fgm.lipschitz > 0) lipschitz_ = info_.fgm.lipschitz;
+  if (std::isfinite(info_.fgm.lipschitz) && info_.fgm.lipschitz > 0)
+    lipschitz_ = info_.fgm.lipschitz;
   info_.objective = info_.fgm.objective;
   cost_.velocities(z_, V_);
   // The box on d is exact, so this clamp removes rounding only (at most an ulp).
@@ -313,13 +321,14 @@ const SolveInfo& LocalController::step(std::int64_t k, const Vec2& position, con
 
   msg_.sender = id_;
   msg_.sample = k;
-  if (scheme_ == Scheme::PlanningSet && !s_.send_beta_every_sample && !first_ && msg_.payload.size() == 5)
+  if (scheme_ == Scheme::PlanningSet && !s_.send_beta_every_sample && !first_ &&
+      msg_.payload.size() == 5)
     msg_.payload.conservativeResize(4);  // beta went out with the first message
   msg_.payload.head<2>() = position;
   if (scheme_ == Scheme::Distributed) {
     for (Index l = 0; l < Nu; ++l)
-      msg_.payload.segment<2>(2 + 2 * l) =
-          V_.segment<2>(2 * l) - (l == 0 ? v_prev_ : Vec2(V_.segment<2>(2 * l - 2)));
+      msg_.payload.segment<2>(2 + 2 * l) = V_.segment<2>(2 * l) -
+                                           (l == 0 ? v_prev_ : Vec2(V_.segment<2>(2 * l - 2)));
   } else {
     msg_.payload.segment<2>(2) = z_.head<2>();
     if (msg_.payload.size() == 5) msg_.payload[4] = s_.beta;

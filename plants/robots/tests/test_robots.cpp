@@ -16,8 +16,8 @@
 namespace {
 
 using namespace dmpc::plants::robots;
-using dmpc::Scheme;
 using dmpc::Index;
+using dmpc::Scheme;
 using Eigen::VectorXd;
 
 // ---------------------------------------------------------------------------------------------
@@ -78,7 +78,7 @@ struct CostFixture {
       Eigen::Matrix2Xd Pj(2, s.Np);
       for (Index l = 0; l < s.Np; ++l)
         Pj.col(l) = P0 + Vec2(0.8 * static_cast<double>(l) + 1.0 + static_cast<double>(p),
-                                 0.3 - 1.5 * static_cast<double>(p));
+                              0.3 - 1.5 * static_cast<double>(p));
       peers.push_back(Pj);
       cost.peer_prediction(p) = Pj;
     }
@@ -111,10 +111,14 @@ VectorXd random_vector(std::mt19937_64& rng, Index n, double lo, double hi) {
     const bool at_lower = z[i] - lower[i] <= 1e-12 * std::max(1.0, std::abs(lower[i]));
     const bool at_upper = upper[i] - z[i] <= 1e-12 * std::max(1.0, std::abs(upper[i]));
     double violation = 0;
-    if (at_lower && at_upper) violation = 0;
-    else if (at_lower) violation = std::max(0.0, -g[i]);
-    else if (at_upper) violation = std::max(0.0, g[i]);
-    else violation = std::abs(g[i]);
+    if (at_lower && at_upper)
+      violation = 0;
+    else if (at_lower)
+      violation = std::max(0.0, -g[i]);
+    else if (at_upper)
+      violation = std::max(0.0, g[i]);
+    else
+      violation = std::abs(g[i]);
     if (violation > tol)
       return ::testing::AssertionFailure()
              << "KKT violated at " << i << ": z = " << z[i] << ", g = " << g[i] << " in ["
@@ -162,7 +166,9 @@ double min_pair_distance(const RunResult& r) {
   for (Index k = 0; k < r.positions.rows(); ++k)
     for (Index i = 0; i < r.robots; ++i)
       for (Index j = i + 1; j < r.robots; ++j)
-        m = std::min(m, (r.positions.row(k).segment<2>(2 * i) - r.positions.row(k).segment<2>(2 * j)).norm());
+        m = std::min(
+            m,
+            (r.positions.row(k).segment<2>(2 * i) - r.positions.row(k).segment<2>(2 * j)).norm());
   return m;
 }
 
@@ -259,7 +265,8 @@ TEST_P(RobotDefaultScenario, NoCollisionAndEndsOnTheStandOffCircle) {
   EXPECT_GE(min_pair_distance(r), sc.collision_distance);
   const double tolerance = 0.1;  // [m], the stated tolerance
   for (Index i = 0; i < r.robots; ++i) {
-    const double dist = (r.positions.row(sc.steps).segment<2>(2 * i) - r.target.row(sc.steps).head<2>()).norm();
+    const double dist =
+        (r.positions.row(sc.steps).segment<2>(2 * i) - r.target.row(sc.steps).head<2>()).norm();
     EXPECT_NEAR(dist, s.standoff_radius, tolerance) << "robot " << i;
   }
   EXPECT_LE(r.velocities.cwiseAbs().maxCoeff(), sc.v_max);
@@ -269,7 +276,9 @@ TEST_P(RobotDefaultScenario, NoCollisionAndEndsOnTheStandOffCircle) {
 
 INSTANTIATE_TEST_SUITE_P(BothControllers, RobotDefaultScenario,
                          ::testing::Values(Scheme::Distributed, Scheme::PlanningSet),
-                         [](const auto& case_info) { return std::string(to_string(case_info.param)); });
+                         [](const auto& case_info) {
+                           return std::string(to_string(case_info.param));
+                         });
 
 // ---------------------------------------------------------------------------------------------
 // The fast gradient method on convex problems: KKT to tolerance
@@ -299,7 +308,8 @@ TEST(RobotFgm, StronglyConvexQuadraticWithBoxReachesKkt) {
     ASSERT_EQ(r.status, FgmStatus::Converged) << "trial " << trial;
     const VectorXd g = q.H * z + q.f;
     EXPECT_TRUE(box_kkt(z, g, lower, upper, 1e-9)) << "trial " << trial;
-    EXPECT_NEAR(r.objective, 0.5 * z.dot(q.H * z) + q.f.dot(z), 1e-12 * std::max(1.0, std::abs(r.objective)));
+    EXPECT_NEAR(r.objective, 0.5 * z.dot(q.H * z) + q.f.dot(z),
+                1e-12 * std::max(1.0, std::abs(r.objective)));
     // Convex: every KKT point is the minimiser; no feasible neighbour is better.
     for (Index i = 0; i < n; ++i)
       for (double h : {-1e-4, 1e-4}) {
@@ -421,7 +431,8 @@ TEST(RobotTrackingCost, PlanningSetBoxIsExact) {
         EXPECT_GE(hi[a], 0.0);
       }
       for (int corner = 0; corner < 4; ++corner) {
-        const VectorXd d = (VectorXd(2) << (corner & 1 ? hi[0] : lo[0]), (corner & 2 ? hi[1] : lo[1])).finished();
+        const VectorXd d =
+            (VectorXd(2) << (corner & 1 ? hi[0] : lo[0]), (corner & 2 ? hi[1] : lo[1])).finished();
         fx.cost.velocities(d, V);
         EXPECT_LE(V.cwiseAbs().maxCoeff(), vmax * (1 + 1e-12));
         for (Index a = 0; a < 2; ++a) {  // tight in each component
@@ -436,7 +447,8 @@ TEST(RobotTrackingCost, PlanningSetBoxIsExact) {
 
 TEST(RobotTrackingCost, EveryAcceptedStepDecreasesTheCost) {
   // Starts far from the optimum, with a too-small first Lipschitz estimate so that backtracking
-  // and (usually) restarts fire; the test re-evaluates its reference cost on every accepted iterate.
+  // and (usually) restarts fire; the test re-evaluates its reference cost on every accepted
+  // iterate.
   std::mt19937_64 rng(5);
   Index restarts = 0;
   size_t accepted = 0;
@@ -497,7 +509,8 @@ TEST(RobotFgm, RestartKeepsANonconvexValleyMonotone) {
   EXPECT_NEAR(z[0], 1.0, 1e-5);
   EXPECT_NEAR(z[1], 1.0, 1e-5);
   const auto& tr = fgm.trace_objective();
-  for (size_t k = 1; k < tr.size(); ++k) EXPECT_LE(tr[k], tr[k - 1] + 1e-12 * std::max(1.0, tr[k - 1]));
+  for (size_t k = 1; k < tr.size(); ++k)
+    EXPECT_LE(tr[k], tr[k - 1] + 1e-12 * std::max(1.0, tr[k - 1]));
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -520,14 +533,16 @@ TEST(RobotMessages, ReceiverRebuildsTheSendersPredictedPositions) {
     VectorXd plan0_prev;
     Vec2 P0_prev;
     for (std::int64_t k = 0; k < 8; ++k) {
-      for (Index i = 0; i < 3; ++i) ctl[static_cast<size_t>(i)].step(k, P[static_cast<size_t>(i)], xt, inbox);
+      for (Index i = 0; i < 3; ++i)
+        ctl[static_cast<size_t>(i)].step(k, P[static_cast<size_t>(i)], xt, inbox);
       if (k >= 1) {
         const Eigen::Matrix2Xd pred = ctl[1].cost().peer_prediction(0);
         Vec2 Pp = P0_prev;
         for (Index m = 0; m <= s.Np; ++m) {
           Pp += sc.Ts * plan0_prev.segment<2>(2 * std::min(m, s.Nu - 1));
           if (m >= 1) {
-            EXPECT_LT((pred.col(m - 1) - Pp).norm(), 1e-12) << to_string(v) << " k " << k << " l " << m;
+            EXPECT_LT((pred.col(m - 1) - Pp).norm(), 1e-12)
+                << to_string(v) << " k " << k << " l " << m;
           }
         }
       }
@@ -535,9 +550,11 @@ TEST(RobotMessages, ReceiverRebuildsTheSendersPredictedPositions) {
       P0_prev = P[0];
       EXPECT_EQ(ctl[0].message().numbers(), v == Scheme::Distributed ? 2 + 2 * s.Nu : 5);
       EXPECT_EQ(ctl[0].message().payload.head<2>(), P[0]);  // the position goes out too
-      for (Index i = 0; i < 3; ++i) inbox[static_cast<size_t>(i)] = ctl[static_cast<size_t>(i)].message();
       for (Index i = 0; i < 3; ++i)
-        P[static_cast<size_t>(i)] = robot_step(P[static_cast<size_t>(i)], ctl[static_cast<size_t>(i)].velocity(), sc.Ts);
+        inbox[static_cast<size_t>(i)] = ctl[static_cast<size_t>(i)].message();
+      for (Index i = 0; i < 3; ++i)
+        P[static_cast<size_t>(i)] = robot_step(P[static_cast<size_t>(i)],
+                                               ctl[static_cast<size_t>(i)].velocity(), sc.Ts);
       xt = target_step(xt, sc.Ts);
     }
   }
@@ -549,7 +566,9 @@ TEST(RobotMessages, ReceiverRebuildsTheSendersPredictedPositions) {
 TEST(RobotValidation, BadSettingsNameTheField) {
   const Scenario sc;
   const ControllerSettings cs;
-  auto run = [](const Scenario& s, const ControllerSettings& c) { simulate(s, c, Scheme::Distributed); };
+  auto run = [](const Scenario& s, const ControllerSettings& c) {
+    simulate(s, c, Scheme::Distributed);
+  };
   {
     ControllerSettings c = cs;
     c.standoff_radius = -1;
@@ -641,7 +660,8 @@ TEST(RobotValidation, BadSettingsNameTheField) {
   inbox[1].sample = 4;
   inbox[1].payload = VectorXd::Zero(10);
   expect_field([&] { c.step(2, sc.robot_start[0], Vec4::Zero(), inbox); }, "inbox[1].sample");
-  expect_field([&] { c.step(2, sc.robot_start[0], Vec4::Zero(), dmpc::Inbox<double>(2)); }, "inbox");
+  expect_field([&] { c.step(2, sc.robot_start[0], Vec4::Zero(), dmpc::Inbox<double>(2)); },
+               "inbox");
 }
 
 TEST(RobotMessages, BetaSentOnceIsKeptForThatPeer) {
@@ -664,7 +684,8 @@ TEST(RobotMessages, BetaSentOnceIsKeptForThatPeer) {
   VectorXd plan0_prev;
   Vec2 P0_prev = Vec2::Zero();  // set at k = 0, read from k = 2 on
   for (std::int64_t k = 0; k < 8; ++k) {
-    for (Index i = 0; i < 3; ++i) ctl[static_cast<size_t>(i)].step(k, P[static_cast<size_t>(i)], xt, inbox);
+    for (Index i = 0; i < 3; ++i)
+      ctl[static_cast<size_t>(i)].step(k, P[static_cast<size_t>(i)], xt, inbox);
     if (k >= 2) {
       ASSERT_EQ(inbox[0].numbers(), 4);  // no beta in robot 0's message of k-1
       const Eigen::Matrix2Xd pred = ctl[1].cost().peer_prediction(0);
@@ -678,9 +699,11 @@ TEST(RobotMessages, BetaSentOnceIsKeptForThatPeer) {
     }
     plan0_prev = ctl[0].plan();
     P0_prev = P[0];
-    for (Index i = 0; i < 3; ++i) inbox[static_cast<size_t>(i)] = ctl[static_cast<size_t>(i)].message();
     for (Index i = 0; i < 3; ++i)
-      P[static_cast<size_t>(i)] = robot_step(P[static_cast<size_t>(i)], ctl[static_cast<size_t>(i)].velocity(), sc.Ts);
+      inbox[static_cast<size_t>(i)] = ctl[static_cast<size_t>(i)].message();
+    for (Index i = 0; i < 3; ++i)
+      P[static_cast<size_t>(i)] = robot_step(P[static_cast<size_t>(i)],
+                                             ctl[static_cast<size_t>(i)].velocity(), sc.Ts);
     xt = target_step(xt, sc.Ts);
   }
 }
@@ -691,7 +714,8 @@ TEST(RobotMessages, BetaSentOnceIsKeptForThatPeer) {
 TEST(RobotPerturbation, IsSeededAndReproducible) {
   const Scenario base;
   const Perturbation p;
-  const Scenario a = perturbed(base, p, 42, 3), b = perturbed(base, p, 42, 3), c = perturbed(base, p, 42, 4);
+  const Scenario a = perturbed(base, p, 42, 3), b = perturbed(base, p, 42, 3),
+                 c = perturbed(base, p, 42, 4);
   EXPECT_EQ(a.target_velocity, b.target_velocity);
   EXPECT_EQ(a.robot_start[2], b.robot_start[2]);
   EXPECT_NE(a.target_velocity, c.target_velocity);
@@ -716,11 +740,14 @@ TEST(RobotAllocation, OnlineStepsAndSolvesDoNotAllocate) {
     long allocations = 0;
     for (std::int64_t k = 0; k < 10; ++k) {
       dmpc_test::AllocationWindow window;
-      for (Index i = 0; i < 3; ++i) ctl[static_cast<size_t>(i)].step(k, P[static_cast<size_t>(i)], xt, inbox);
-      for (Index i = 0; i < 3; ++i) inbox[static_cast<size_t>(i)] = ctl[static_cast<size_t>(i)].message();
+      for (Index i = 0; i < 3; ++i)
+        ctl[static_cast<size_t>(i)].step(k, P[static_cast<size_t>(i)], xt, inbox);
+      for (Index i = 0; i < 3; ++i)
+        inbox[static_cast<size_t>(i)] = ctl[static_cast<size_t>(i)].message();
       allocations += window.stop();
       for (Index i = 0; i < 3; ++i)
-        P[static_cast<size_t>(i)] = robot_step(P[static_cast<size_t>(i)], ctl[static_cast<size_t>(i)].velocity(), sc.Ts);
+        P[static_cast<size_t>(i)] = robot_step(P[static_cast<size_t>(i)],
+                                               ctl[static_cast<size_t>(i)].velocity(), sc.Ts);
       xt = target_step(xt, sc.Ts);
     }
     EXPECT_EQ(allocations, 0) << to_string(v);

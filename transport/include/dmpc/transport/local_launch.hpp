@@ -53,8 +53,8 @@ struct ProcessOutcome {
   std::string result_file;  ///< as in its ProcessSpec
   /// Its process id.
   int pid = -1;
-  int exit_code = -1;  ///< its exit status; -1 when a signal ended it
-  int signal = 0;      ///< the signal that ended it; 0 when it exited
+  int exit_code = -1;              ///< its exit status; -1 when a signal ended it
+  int signal = 0;                  ///< the signal that ended it; 0 when it exited
   bool killed_at_timeout = false;  ///< still running at the timeout, killed (signal SIGKILL)
 };
 
@@ -95,9 +95,9 @@ LaunchResult launch_local_processes(const std::vector<ProcessSpec>& processes,
 ///   --out `<file>`                             its result file,
 ///   --rejoin                                   (a restarted controller) join the running loop.
 struct LocalDeploymentOptions {
-  int controllers = 0;  ///< N, >= 1
-  PortSearch ports;     ///< where the N + 1 ports are looked for (its count is ignored)
-  std::string program;  ///< empty: this process's own executable
+  int controllers = 0;            ///< N, >= 1
+  PortSearch ports;               ///< where the N + 1 ports are looked for (its count is ignored)
+  std::string program;            ///< empty: this process's own executable
   std::vector<std::string> args;  ///< every process gets these (after its role)
   /// Extra arguments of controller i's first start (fault injection, say): empty, or N lists.
   std::vector<std::vector<std::string>> controller_args;
@@ -112,10 +112,10 @@ struct LocalDeploymentOptions {
 
 /// The planned deployment: ports, endpoints, the command lines and how to launch them.
 struct LocalDeployment {
-  std::vector<int> ports;               ///< node i's PUB port on ports.host
-  std::vector<std::string> endpoints;   ///< "tcp://<host>:<port>" of node i
-  std::vector<ProcessSpec> processes;   ///< "plant", then "controller0" .. "controller<N-1>"
-  LaunchOptions launch;                 ///< program, timeout and the restart rule
+  std::vector<int> ports;              ///< node i's PUB port on ports.host
+  std::vector<std::string> endpoints;  ///< "tcp://<host>:<port>" of node i
+  std::vector<ProcessSpec> processes;  ///< "plant", then "controller0" .. "controller<N-1>"
+  LaunchOptions launch;                ///< program, timeout and the restart rule
 };
 
 /// Picks the ports (pick_free_ports: TransportError when too few are free) and writes every

@@ -76,7 +76,7 @@ bool is_data(Kind kind);  ///< Plan, Measurement, Move
 /// by the node, which knows the peers and the expected sizes.
 enum class Reject : std::uint8_t {
   Ok = 0,
-  Truncated,       ///< shorter than the header + trailer, or than its count says
+  Truncated,  ///< shorter than the header + trailer, or than its count says
   BadMagic,
   BadVersion,
   TooLong,         ///< count > max_numbers
@@ -192,18 +192,18 @@ struct NodeSettings {
   /// counted (they are otherwise filtered out by ZeroMQ before they arrive).
   std::vector<wire::Kind> subscribe;
   std::chrono::milliseconds hello_interval{20};  ///< beacon period during the handshake
-  int dead_after = 5;                  ///< consecutive missed rounds before a peer is dead
-  int linger_ms = 500;                 ///< ZMQ_LINGER: bounded flush of unsent frames at close
-  int send_hwm = 1000;                 ///< ZMQ_SNDHWM (per subscriber; PUB drops beyond it)
-  int recv_hwm = 1000;                 ///< ZMQ_RCVHWM
-  int reconnect_ivl_ms = 20;           ///< ZMQ_RECONNECT_IVL: how soon a restarted peer is found
+  int dead_after = 5;         ///< consecutive missed rounds before a peer is dead
+  int linger_ms = 500;        ///< ZMQ_LINGER: bounded flush of unsent frames at close
+  int send_hwm = 1000;        ///< ZMQ_SNDHWM (per subscriber; PUB drops beyond it)
+  int recv_hwm = 1000;        ///< ZMQ_RCVHWM
+  int reconnect_ivl_ms = 20;  ///< ZMQ_RECONNECT_IVL: how soon a restarted peer is found
   std::int64_t max_frame_bytes = 1 << 20;  ///< ZMQ_MAXMSGSIZE: larger frames drop the connection
   /// wire::Limits::max_numbers of the frames this node accepts.
   std::uint32_t max_numbers = wire::kDefaultMaxNumbers;
-  std::size_t max_pending = 64;        ///< early frames kept per (kind, sender)
-  std::uint32_t incarnation = 0;       ///< 0: drawn at random
-  bool meter_tcp = true;               ///< count kernel TCP bytes (TCP_INFO) of every connection
-  bool log = true;                     ///< one line on stderr per dead / revived / rejoined peer
+  std::size_t max_pending = 64;   ///< early frames kept per (kind, sender)
+  std::uint32_t incarnation = 0;  ///< 0: drawn at random
+  bool meter_tcp = true;          ///< count kernel TCP bytes (TCP_INFO) of every connection
+  bool log = true;                ///< one line on stderr per dead / revived / rejoined peer
   /// Fault injection on the frames this node sends (none by default).
   FaultSettings faults;
 };
@@ -211,22 +211,22 @@ struct NodeSettings {
 /// What a node counted about one peer.
 struct PeerStats {
   std::array<std::int64_t, wire::kKindSlots> accepted{};  ///< frames accepted, per kind
-  std::int64_t misses = 0;     ///< rounds that ended without this peer's frame
-  std::int64_t stale = 0;      ///< frames for a round already closed, dropped
-  std::int64_t early = 0;      ///< frames for a later round, kept
-  std::int64_t overflow = 0;   ///< early frames dropped because max_pending were held
+  std::int64_t misses = 0;    ///< rounds that ended without this peer's frame
+  std::int64_t stale = 0;     ///< frames for a round already closed, dropped
+  std::int64_t early = 0;     ///< frames for a later round, kept
+  std::int64_t overflow = 0;  ///< early frames dropped because max_pending were held
   /// Misses since its last accepted frame (dead at dead_after).
   std::int64_t consecutive_misses = 0;
-  bool dead = false;           ///< dead_after consecutive misses and nothing since
-  bool left = false;           ///< said bye
-  std::int64_t left_at = -1;   ///< the last sample it sent data for, as its bye says
+  bool dead = false;          ///< dead_after consecutive misses and nothing since
+  bool left = false;          ///< said bye
+  std::int64_t left_at = -1;  ///< the last sample it sent data for, as its bye says
   /// @{
   /// How often it was declared dead, came back in the same incarnation (revival), and came
   /// back in a new one (restart).
   std::int64_t dead_events = 0, revivals = 0, restarts = 0;
   /// @}
-  std::int64_t dead_at = -1;     ///< sample of the round that declared it dead (last time)
-  std::int64_t revived_at = -1;  ///< sample of the first frame after (last time)
+  std::int64_t dead_at = -1;      ///< sample of the round that declared it dead (last time)
+  std::int64_t revived_at = -1;   ///< sample of the first frame after (last time)
   std::uint32_t incarnation = 0;  ///< the one heard last (0: never)
 };
 
@@ -238,15 +238,15 @@ struct TcpCounters {
   /// tcpi_segs_in
   std::int64_t segments_in = 0;
   std::int64_t header_bytes_out = 0;  ///< IPv4 + TCP headers of segments_out (20 + 20 + options)
-  int connections = 0;              ///< open connections seen (accepted + connected)
-  int accepted = 0;   ///< of them, subscribers connected to this node's PUB
-  int connected = 0;  ///< of them, this node's SUB connected to a publisher
+  int connections = 0;                ///< open connections seen (accepted + connected)
+  int accepted = 0;                   ///< of them, subscribers connected to this node's PUB
+  int connected = 0;                  ///< of them, this node's SUB connected to a publisher
 };
 
 /// What a node counted: rejected and ignored frames, what it sent and dropped, per peer, TCP.
 struct NodeStats {
   std::array<std::int64_t, wire::kRejectReasons> rejected{};  ///< per reason (index 0 unused)
-  std::int64_t ignored = 0;  ///< valid frames of a kind or sender this node does not consume
+  std::int64_t ignored = 0;       ///< valid frames of a kind or sender this node does not consume
   std::int64_t before_hello = 0;  ///< data frames of a peer not heard yet (dropped, not an error)
   /// @{
   /// Frames sent, their bytes, and the bytes of their payloads, per kind.

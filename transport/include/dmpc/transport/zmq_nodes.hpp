@@ -157,8 +157,8 @@ struct PlantNodeOptions {
   /// The held inputs before a controller's first move, stacked in controller order; empty:
   /// zeros.
   std::vector<double> initial_inputs;
-  std::uint32_t measurement_size = 0;  ///< numbers in each Measurement frame, >= 1
-  std::int64_t samples = 0;            ///< samples 0..samples-1, >= 1
+  std::uint32_t measurement_size = 0;            ///< numbers in each Measurement frame, >= 1
+  std::int64_t samples = 0;                      ///< samples 0..samples-1, >= 1
   std::chrono::milliseconds move_deadline{300};  ///< a round's wait for the moves
   /// The handshake's limit (HandshakeFailed beyond it).
   std::chrono::milliseconds handshake_timeout{10000};

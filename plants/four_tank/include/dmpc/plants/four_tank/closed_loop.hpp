@@ -46,9 +46,9 @@ struct TuningOptions {
   Pairing pairing = Pairing::QaToSubsystem1;  ///< must be the pairing of the model
   Index np = 15;                              ///< prediction horizon [samples]
   Index nu = 4;                               ///< control horizon [samples], <= np
-  double q = 1.0;      ///< Q_i of (11a), per step [1/m^2]
-  double r = 0.01;     ///< R_i of (11a), per step [1/(m^3/h)^2]
-  double beta = 0.1;   ///< CP-DMPC planning-set parameter (eq. 13)
+  double q = 1.0;                             ///< Q_i of (11a), per step [1/m^2]
+  double r = 0.01;                            ///< R_i of (11a), per step [1/(m^3/h)^2]
+  double beta = 0.1;                          ///< CP-DMPC planning-set parameter (eq. 13)
   /// None (the paper's cost) or Riccati.
   TerminalCost terminal_cost = TerminalCost::None;
   /// Pump limits as hard bounds on every local problem (false: unconstrained).
@@ -73,11 +73,11 @@ struct ClosedLoopSample {
   long k = 0;
   /// t = k Ts [s].
   double t_seconds = 0;
-  Levels h_m = Levels::Zero();           ///< measured levels at t
-  Flows q_m3_per_h = Flows::Zero();      ///< flows applied over (t, t + Ts]
+  Levels h_m = Levels::Zero();                  ///< measured levels at t
+  Flows q_m3_per_h = Flows::Zero();             ///< flows applied over (t, t + Ts]
   Eigen::Vector2d u = Eigen::Vector2d::Zero();  ///< controller output (subsystem order, deviation)
-  Eigen::Vector2d r_m = Eigen::Vector2d::Zero(); ///< set-point at t (setpoint(t)) [m]
-  Flows dq_m3_per_h = Flows::Zero();     ///< q(k) - q(k-1), q(-1) = q0
+  Eigen::Vector2d r_m = Eigen::Vector2d::Zero();  ///< set-point at t (setpoint(t)) [m]
+  Flows dq_m3_per_h = Flows::Zero();              ///< q(k) - q(k-1), q(-1) = q0
   double step_us = 0;     ///< wall time of Controller::step [us] (steady_clock)
   long numbers_sent = 0;  ///< numbers in the messages of this sample
 };
@@ -110,8 +110,9 @@ struct ClosedLoopResult {
   /// final levels, the last flows and input held, a zero move, step_us NaN, nothing sent.
   std::vector<ClosedLoopSample> samples;
   std::map<StepStatus, long> status_counts;  ///< local problems per status (absent: none)
-  double max_bound_violation = 0;  ///< largest excess of an applied flow over the pump range [m^3/h]
-  long flow_violation_steps = 0;   ///< the simulator's counts (SimulatorSettings::limits)
+  double max_bound_violation =
+      0;                          ///< largest excess of an applied flow over the pump range [m^3/h]
+  long flow_violation_steps = 0;  ///< the simulator's counts (SimulatorSettings::limits)
   /// Steps whose levels left the rig's range (SimulatorSettings::limits).
   long level_violation_steps = 0;
   /// CVODE's internal steps over the run.

@@ -53,15 +53,15 @@ struct FourTankParameters {
 /// Physical limits of the rig (HD-MPC benchmark), conventions section 6. Data only: the plant
 /// does not enforce them (the controllers must); the simulator reports violations.
 struct FourTankLimits {
-  double qa_max = 3.26;            ///< [m^3/h]
-  double qb_max = 4.0;             ///< [m^3/h]
-  double q_min = 0.0;              ///< both pumps [m^3/h]
-  double level_min = 0.2;          ///< every tank [m]
-  double level_max_tanks12 = 1.36; ///< tanks 1 and 2 [m]
-  double level_max_tanks34 = 1.30; ///< tanks 3 and 4 [m]
+  double qa_max = 3.26;             ///< [m^3/h]
+  double qb_max = 4.0;              ///< [m^3/h]
+  double q_min = 0.0;               ///< both pumps [m^3/h]
+  double level_min = 0.2;           ///< every tank [m]
+  double level_max_tanks12 = 1.36;  ///< tanks 1 and 2 [m]
+  double level_max_tanks34 = 1.30;  ///< tanks 3 and 4 [m]
 
-  Flows q_max() const { return {qa_max, qb_max}; }      ///< (q_a, q_b) [m^3/h]
-  Levels level_max() const {                              ///< (h1..h4) [m]
+  Flows q_max() const { return {qa_max, qb_max}; }  ///< (q_a, q_b) [m^3/h]
+  Levels level_max() const {                        ///< (h1..h4) [m]
     return {level_max_tanks12, level_max_tanks12, level_max_tanks34, level_max_tanks34};
   }
   /// Throws InvalidArgument naming the field when a bound is not finite or min > max.
@@ -211,11 +211,11 @@ class IntegrationError : public std::runtime_error {
 
 /// CVODE's settings for FourTankSimulator, and the limits it counts violations against.
 struct SimulatorSettings {
-  double reltol = 1e-8;        ///< CVODE relative tolerance [-]
-  double abstol_m = 1e-10;     ///< CVODE absolute tolerance on every level [m]
-  long max_steps = 100000;     ///< CVODE internal steps allowed per step() call (>= 1)
+  double reltol = 1e-8;           ///< CVODE relative tolerance [-]
+  double abstol_m = 1e-10;        ///< CVODE absolute tolerance on every level [m]
+  long max_steps = 100000;        ///< CVODE internal steps allowed per step() call (>= 1)
   bool analytic_jacobian = true;  ///< CVodeSetJacFn with the analytic Jacobian (else CVODE's DQ)
-  FourTankLimits limits{};     ///< what violations are reported against
+  FourTankLimits limits{};        ///< what violations are reported against
   /// Throws InvalidArgument naming the field.
   void validate() const;
 };
@@ -254,8 +254,8 @@ class FourTankSimulator {
   /// Sets the state and the clock; the next step re-initialises CVODE.
   void reset(const Levels& h_m, double t_seconds = 0.0);
 
-  const Levels& levels() const;   ///< [m]
-  double time_seconds() const;    ///< [s]
+  const Levels& levels() const;  ///< [m]
+  double time_seconds() const;   ///< [s]
   /// The plant's parameters.
   const FourTankParameters& parameters() const;
   /// The settings, as validated.

@@ -27,7 +27,7 @@ namespace robots {
 
 /// Settings of the projected fast gradient method (ProjectedFgm).
 struct FgmSettings {
-  Index max_iterations = 2000;     ///< gradient steps per solve, >= 1
+  Index max_iterations = 2000;  ///< gradient steps per solve, >= 1
   /// Stationarity tolerance: ||z - P(z - grad f(z))||_inf <= tolerance (units of the gradient;
   /// for a box this is the KKT residual). > 0 and finite.
   double tolerance = 1e-6;
@@ -37,7 +37,7 @@ struct FgmSettings {
   double lipschitz_shrink = 0.8;
   /// The factor of L on each backtracking step, > 1 (see lipschitz_shrink).
   double lipschitz_grow = 2.0;
-  Index max_backtracks = 60;       ///< per iteration, >= 1; exceeding it is a NumericalFailure
+  Index max_backtracks = 60;  ///< per iteration, >= 1; exceeding it is a NumericalFailure
   /// Throws InvalidArgument("<prefix>.<field>"), prefix "fgm" by default.
   void validate(const std::string& prefix = "fgm") const;
 };
@@ -55,12 +55,12 @@ const char* to_string(FgmStatus status) noexcept;
 struct FgmResult {
   /// How the solve ended.
   FgmStatus status = FgmStatus::NumericalFailure;
-  Index iterations = 0;   ///< gradient steps taken (accepted or rejected by the restart test)
-  Index evaluations = 0;  ///< calls of SmoothObjective::evaluate
-  Index restarts = 0;     ///< momentum restarts (the monotonicity safeguard fired)
-  double objective = 0;   ///< f at the returned z
+  Index iterations = 0;     ///< gradient steps taken (accepted or rejected by the restart test)
+  Index evaluations = 0;    ///< calls of SmoothObjective::evaluate
+  Index restarts = 0;       ///< momentum restarts (the monotonicity safeguard fired)
+  double objective = 0;     ///< f at the returned z
   double stationarity = 0;  ///< ||z - P(z - grad f(z))||_inf at the returned z
-  double lipschitz = 0;   ///< the final local Lipschitz estimate
+  double lipschitz = 0;     ///< the final local Lipschitz estimate
 };
 
 /// A smooth cost f(z) on R^n. evaluate() must be allocation-free for the solver to be.
@@ -90,9 +90,9 @@ class SmoothObjective {
 ///     use the change integrated from the gradients instead, (g(z) + g(z+))'(z+ - z) / 2
 ///     (Hager and Zhang 2005's approximate Wolfe test); without it the solver stalls there,
 ///     with L driven up by rounding noise.
-/// Momentum: y_{k+1} = z_{k+1} + (t_k - 1)/t_{k+1} (z_{k+1} - z_k), t_{k+1} = (1 + sqrt(1 + 4 t_k^2))/2.
-/// Every iterate z_k is feasible. Stopping: ||z - P(z - grad f(z))||_inf <= tolerance at an
-/// accepted iterate (for a box this is exactly the first-order KKT residual).
+/// Momentum: y_{k+1} = z_{k+1} + (t_k - 1)/t_{k+1} (z_{k+1} - z_k), t_{k+1} = (1 + sqrt(1 + 4
+/// t_k^2))/2. Every iterate z_k is feasible. Stopping: ||z - P(z - grad f(z))||_inf <= tolerance at
+/// an accepted iterate (for a box this is exactly the first-order KKT residual).
 class ProjectedFgm {
  public:
   ProjectedFgm() = default;

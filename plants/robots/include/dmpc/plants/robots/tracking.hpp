@@ -60,11 +60,11 @@ Vec4 target_step(const Vec4& target, double Ts);
 
 /// Settings of the first-order radio model of eq. (39) and of the message encoding.
 struct RadioSettings {
-  double alpha1 = 45e-9;           ///< electronics energy [J/bit]
-  double alpha2 = 10e-12;          ///< amplifier energy [J/bit/m^n]
-  double path_loss_exponent = 2;   ///< n [-]
+  double alpha1 = 45e-9;              ///< electronics energy [J/bit]
+  double alpha2 = 10e-12;             ///< amplifier energy [J/bit/m^n]
+  double path_loss_exponent = 2;      ///< n [-]
   double rx_energy_per_bit = 135e-9;  ///< E_rx [J/bit]
-  Index bits_per_number = 64;      ///< r = numbers * bits_per_number [bit]
+  Index bits_per_number = 64;         ///< r = numbers * bits_per_number [bit]
   /// Throws InvalidArgument("radio.<field>") for a negative or non-finite constant, n < 0, or
   /// bits_per_number < 1.
   void validate() const;
@@ -84,14 +84,14 @@ double broadcast_energy(const RadioSettings& radio, const std::vector<Vec2>& pos
 
 /// The tracking scenario. Defaults: the paper's starts (section 5.2), Ts = 1 s, t = 0..30 s.
 struct Scenario {
-  double Ts = 1.0;                 ///< sampling time [s], > 0
-  Index steps = 30;                ///< samples simulated (t = 0, Ts, ..., steps Ts), >= 1
+  double Ts = 1.0;   ///< sampling time [s], > 0
+  Index steps = 30;  ///< samples simulated (t = 0, Ts, ..., steps Ts), >= 1
   std::vector<Vec2> robot_start{Vec2(20, 0), Vec2(-20, 0), Vec2(0, -10)};  ///< [m]
-  Vec2 target_start{-10, -10};     ///< [m]
+  Vec2 target_start{-10, -10};                                             ///< [m]
   /// [m/s]. Not given by the paper; chosen so that the target crosses the area diagonally,
   /// from (-10, -10) to (10, 10) in the 30 s run (conventions section 7).
   Vec2 target_velocity{2.0 / 3.0, 2.0 / 3.0};
-  double v_max = 2.0;              ///< |v_x|, |v_y| <= v_max [m/s], > 0
+  double v_max = 2.0;  ///< |v_x|, |v_y| <= v_max [m/s], > 0
   /// Two robots closer than this have collided [m] (for the assessment only; the controllers
   /// use ControllerSettings::safety_distance). >= 0.
   double collision_distance = 2.0;
@@ -115,14 +115,14 @@ void validate_scheme(Scheme scheme, const std::string& field = "scheme");
 /// The local problem of robot i (conventions section 7). Defaults: the paper's Q_i = R_i = I,
 /// Np = Nu = 4, beta = 1 (section 5.2.1); the rest is not given by the paper.
 struct ControllerSettings {
-  Index Np = 4;                    ///< prediction horizon, >= Nu
-  Index Nu = 4;                    ///< control horizon, >= 1
-  double standoff_weight = 1.0;    ///< q of eq. (38) (Q_i = I) [1/m^2], >= 0
-  double move_weight = 1.0;        ///< r, R_i = r I_2 on the velocity moves [s^2/m^2], >= 0
-  double standoff_radius = 5.0;    ///< R_s of eq. (38) [m], >= 0
-  double safety_distance = 4.0;    ///< d_s: the collision penalty acts below it [m], > 0
-  double collision_weight = 100.0; ///< w_c: the penalty at contact [-], >= 0
-  double beta = 1.0;               ///< planning-set ratio of eq. (13), >= 0 (CP-DMPC)
+  Index Np = 4;                     ///< prediction horizon, >= Nu
+  Index Nu = 4;                     ///< control horizon, >= 1
+  double standoff_weight = 1.0;     ///< q of eq. (38) (Q_i = I) [1/m^2], >= 0
+  double move_weight = 1.0;         ///< r, R_i = r I_2 on the velocity moves [s^2/m^2], >= 0
+  double standoff_radius = 5.0;     ///< R_s of eq. (38) [m], >= 0
+  double safety_distance = 4.0;     ///< d_s: the collision penalty acts below it [m], > 0
+  double collision_weight = 100.0;  ///< w_c: the penalty at contact [-], >= 0
+  double beta = 1.0;                ///< planning-set ratio of eq. (13), >= 0 (CP-DMPC)
   /// CP-DMPC: send beta_i in every message (true, paper Algorithm 1 step 4 and conventions
   /// section 7) or only in the first one (false; later messages are d_i and the position).
   bool send_beta_every_sample = true;
@@ -161,7 +161,8 @@ class TrackingCost : public SmoothObjective {
   void velocities(const Eigen::Ref<const Eigen::VectorXd>& z, Eigen::Ref<Eigen::VectorXd> V) const;
   /// The box on z that is exactly |v_x|, |v_y| <= v_max over the plan (CP-DMPC: per component
   /// of d the intersection over l of [(-v_max - v(k-1)) / c_l, (v_max - v(k-1)) / c_l]).
-  void bounds(double v_max, Eigen::Ref<Eigen::VectorXd> lower, Eigen::Ref<Eigen::VectorXd> upper) const;
+  void bounds(double v_max, Eigen::Ref<Eigen::VectorXd> lower,
+              Eigen::Ref<Eigen::VectorXd> upper) const;
 
   /// The three parts of the cost at z.
   struct Terms {
