@@ -2,7 +2,8 @@
 # One entry point for a fresh Debian 12 machine:
 #   scripts/dev.sh example   install dependencies, build (release), run the four-tank example
 #                            and plot it with gnuplot (PNGs in out/four_tank-*/)
-#   scripts/dev.sh test      install dependencies, build and run every test, then again under
+#   scripts/dev.sh test      install dependencies, check the format (clang-format), build with
+#                            warnings as errors and run every test, then again under
 #                            AddressSanitizer + UndefinedBehaviorSanitizer
 #   scripts/dev.sh deps      only install the Debian packages
 #   scripts/dev.sh format-check   clang-format --dry-run --Werror over the tree's C++ sources
@@ -18,10 +19,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 # doxygen: the test `doxygen` (cmake/DmpcDoxygen.cmake) builds the API reference and fails on
-# any warning.
+# any warning; clang-format: the format check that scripts/dev.sh test runs first.
 PACKAGES=(g++ cmake make libeigen3-dev libsundials-dev libcli11-dev nlohmann-json3-dev
           libgtest-dev libbenchmark-dev libzmq3-dev cppzmq-dev gnuplot-nox libspectra-dev
-          doxygen)
+          doxygen clang-format)
 
 apt_install() {
   local sudo=""
@@ -137,6 +138,7 @@ case "${1:-}" in
     ;;
   test)
     install_deps
+    format_check
     cmake --preset release
     cmake --build --preset release
     ctest --preset release
