@@ -2,11 +2,6 @@
 // spectral radius, simulation), instantiated once for double and float; the headers declare
 // the same instantiations `extern template`. The layers below come from
 // src/instantiations.cpp.
-// GCC >= 12 flags Spectra's UpperHessenbergEigen (Eigen temporaries) with a false positive
-// -Wuse-after-free once inlined; the pragma must precede the first Eigen include.
-#if defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 12
-#pragma GCC diagnostic ignored "-Wuse-after-free"
-#endif
 
 #ifdef DMPC_HEADER_ONLY
 #error "src/ is the compiled library; header-only mode (DMPC_HEADER_ONLY) compiles nothing here"

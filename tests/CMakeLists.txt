@@ -15,10 +15,11 @@ dmpc_add_test(test_version SOURCES test_version.cpp LIBS dmpc::dmpc)
 target_compile_definitions(test_version PRIVATE DMPC_TEST_PROJECT_VERSION="${PROJECT_VERSION}")
 
 # -- the same tests in header-only mode (dmpc::header_only: every definition from the headers)
-# A few executables only: each compiles the library's templates it uses again.
+# Two executables only, each compiles the templates it uses again (test_stability builds all
+# three controllers and both spectral paths, so it instantiates nearly the whole library).
 option(DMPC_TEST_HEADER_ONLY "Also build a few core tests against dmpc::header_only" ON)
 if(DMPC_TEST_HEADER_ONLY)
-  foreach(_t model control stability)
+  foreach(_t model stability)
     dmpc_add_test(test_${_t}_header_only SOURCES test_${_t}.cpp LIBS dmpc::header_only
                   TEST_PREFIX "header_only.")
   endforeach()

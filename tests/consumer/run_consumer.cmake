@@ -3,8 +3,8 @@
 #                                     install dmpc, then find_package (and use the plant modules,
 #                                     the ZeroMQ transport)
 #   -DMODE=subdirectory -DDMPC_SOURCE_DIR=... -DWORK_DIR=...
-# Both modes build and run the compiled consumer (dmpc::dmpc) and the header-only one
-# (dmpc::header_only, long double).
+# Both modes build and run the compiled consumer (dmpc::dmpc); the installed mode also the
+# header-only one (dmpc::header_only, long double: one heavy translation unit, so not twice).
 file(REMOVE_RECURSE ${WORK_DIR})
 set(consumer_src ${CMAKE_CURRENT_LIST_DIR})
 if(MODE STREQUAL "installed")
@@ -23,7 +23,8 @@ if(MODE STREQUAL "installed")
 else()
   # Debug: this rebuilds the core from source, and -O0 compiles it fastest.
   set(args -DDMPC_SOURCE_DIR=${DMPC_SOURCE_DIR} -DDMPC_BUILD_PLANTS=OFF -DDMPC_BUILD_TOOLS=OFF
-           -DDMPC_BUILD_IO=OFF -DDMPC_BUILD_ZMQ=OFF -DCMAKE_BUILD_TYPE=Debug)
+           -DDMPC_BUILD_IO=OFF -DDMPC_BUILD_ZMQ=OFF -DCMAKE_BUILD_TYPE=Debug
+           -DDMPC_CONSUMER_HEADER_ONLY=OFF)
 endif()
 execute_process(COMMAND ${CMAKE_COMMAND} -S ${consumer_src} -B ${WORK_DIR}/build
                         -DCMAKE_BUILD_TYPE=Release ${args} RESULT_VARIABLE rc)
@@ -34,7 +35,11 @@ execute_process(COMMAND ${CMAKE_COMMAND} --build ${WORK_DIR}/build -j2 RESULT_VA
 if(rc)
   message(FATAL_ERROR "build failed: ${rc}")
 endif()
-foreach(exe consumer consumer_header_only)
+set(exes consumer)
+if(MODE STREQUAL "installed")
+  list(APPEND exes consumer_header_only)
+endif()
+foreach(exe IN LISTS exes)
   execute_process(COMMAND ${WORK_DIR}/build/${exe} RESULT_VARIABLE rc)
   if(rc)
     message(FATAL_ERROR "${exe} failed: ${rc}")
