@@ -98,8 +98,11 @@ tidy() {
   fi
   echo "tidy: ${#files[@]} library sources, $("$CLANG_TIDY" --version | grep -m1 -i version)"
   # -Wno-unknown-warning-option: the database holds GCC's flags (-Wduplicated-cond, ...).
+  # -std=c++17: CMake writes no -std flag when GCC's default (gnu++17) already satisfies
+  # cxx_std_17, and clang-tidy 14 would parse the sources as C++14.
   printf '%s\0' "${files[@]}" | xargs -0 -n 1 -P "${TIDY_JOBS:-1}" \
-    "$CLANG_TIDY" -p "$dir" --quiet --extra-arg=-Wno-unknown-warning-option
+    "$CLANG_TIDY" -p "$dir" --quiet --extra-arg=-Wno-unknown-warning-option \
+    --extra-arg=-std=c++17
 }
 
 # Figures of one four_tank run (examples/plots/four_tank.gp); fails unless every PNG was written.

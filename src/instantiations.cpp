@@ -24,6 +24,8 @@
 
 namespace dmpc {
 
+// The argument is a type, which cannot be parenthesised.
+// NOLINTBEGIN(bugprone-macro-parentheses)
 #define DMPC_INSTANTIATE(S)                                                                        \
   /* model/ */                                                                                     \
   template class CoupledModel<S>;                                                                  \
@@ -65,6 +67,7 @@ namespace dmpc {
                                                           const ControllerOptions<S>&);            \
   template CoupledModel<S> merge_subsystems(const CoupledModel<S>&);                               \
   template Tuning<S> merge_tuning(const Tuning<S>&);
+// NOLINTEND(bugprone-macro-parentheses)
 DMPC_INSTANTIATE(double)
 DMPC_INSTANTIATE(float)
 #undef DMPC_INSTANTIATE

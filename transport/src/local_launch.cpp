@@ -12,16 +12,24 @@
 
 #include <arpa/inet.h>
 #include <netinet/in.h>
-#include <signal.h>
+#include <signal.h>  // NOLINT(modernize-deprecated-headers): POSIX kill() and sigaction
 #include <spawn.h>
 #include <sys/prctl.h>
 #include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
-extern char** environ;
+// POSIX: the program declares environ itself (glibc declares it only under _GNU_SOURCE).
+extern char** environ;  // NOLINT(readability-redundant-declaration)
 
 namespace dmpc {
+namespace {
+// strerror's text without its static buffer (GNU strerror_r returns the message).
+std::string error_text(int err) {
+  char buf[256];
+  return ::strerror_r(err, buf, sizeof buf);
+}
+}  // namespace
 
 namespace {
 
@@ -44,7 +52,7 @@ bool port_free(const in_addr& host, int port) {
 std::string own_executable() {
   char buf[4096];
   const ssize_t n = ::readlink("/proc/self/exe", buf, sizeof buf - 1);
-  if (n <= 0) throw LaunchError(std::string("cannot read /proc/self/exe: ") + std::strerror(errno));
+  if (n <= 0) throw LaunchError(std::string("cannot read /proc/self/exe: ") + error_text(errno));
   return std::string(buf, static_cast<size_t>(n));
 }
 
@@ -118,8 +126,10 @@ LaunchResult launch_local_processes(const std::vector<ProcessSpec>& processes,
   std::vector<Running> procs;
   auto start = [&](const ProcessSpec& spec) {
     std::vector<char*> argv;
-    argv.push_back(const_cast<char*>(program.c_str()));
-    for (const auto& a : spec.args) argv.push_back(const_cast<char*>(a.c_str()));
+    // posix_spawn takes char* const argv[] for C's sake and does not write through it.
+    argv.push_back(const_cast<char*>(program.c_str()));  // NOLINT(*-pro-type-const-cast)
+    for (const auto& a : spec.args)
+      argv.push_back(const_cast<char*>(a.c_str()));  // NOLINT(*-pro-type-const-cast)
     argv.push_back(nullptr);
     if (!spec.result_file.empty()) std::remove(spec.result_file.c_str());
     pid_t pid = -1;
@@ -128,7 +138,7 @@ LaunchResult launch_local_processes(const std::vector<ProcessSpec>& processes,
     if (rc != 0) {
       kill_all(procs, false);
       throw LaunchError("cannot start '" + program + "' for process '" + spec.name +
-                        "': " + std::strerror(rc));
+                        "': " + error_text(rc));
     }
     Running r;
     r.outcome.name = spec.name;
@@ -162,7 +172,7 @@ LaunchResult launch_local_processes(const std::vector<ProcessSpec>& processes,
         procs[n].running = false;  // not ours to reap any more
         kill_all(procs, false);
         throw LaunchError("waitpid for process '" + procs[n].outcome.name +
-                          "': " + std::strerror(err));
+                          "': " + error_text(err));
       }
       procs[n].running = false;
       if (WIFEXITED(status)) procs[n].outcome.exit_code = WEXITSTATUS(status);
@@ -250,7 +260,7 @@ LocalDeployment plan_local_deployment(const LocalDeploymentOptions& o) {
         if (ended.name == "controller" + std::to_string(i)) {
           ProcessSpec s = spec(ended.name + "-rejoin",
                                {"--role", "controller", "--id", std::to_string(i)});
-          s.args.push_back("--rejoin");
+          s.args.emplace_back("--rejoin");
           return s;
         }
       return std::nullopt;

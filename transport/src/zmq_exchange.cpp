@@ -24,7 +24,7 @@ std::vector<int> neighbourhood_links(const CouplingGraph& graph, int node, int p
   // Both lists are sorted: merge them without duplicates.
   size_t a = 0, b = 0;
   while (a < in.size() || b < out.size()) {
-    Index next;
+    Index next = 0;
     if (b == out.size() || (a < in.size() && in[a] < out[b]))
       next = in[a++];
     else if (a == in.size() || out[b] < in[a])

@@ -105,8 +105,8 @@ struct ZmqNode::Impl {
   std::vector<Conn> conns;
   TcpCounters closed;  // connections that went away, as last read
 
-  explicit Impl(NodeSettings settings) : s(std::move(settings)) {
-    nodes = static_cast<int>(s.endpoints.size());
+  explicit Impl(NodeSettings settings)
+      : s(std::move(settings)), nodes(static_cast<int>(s.endpoints.size())) {
     if (nodes < 1 || nodes > 65535)
       throw InvalidArgument("settings.endpoints", "must list 1 .. 65535 nodes");
     if (s.id < 0 || s.id >= nodes)
@@ -199,6 +199,8 @@ struct ZmqNode::Impl {
     }
   }
 
+  Impl(const Impl&) = delete;  // owns the sockets and the context
+  Impl& operator=(const Impl&) = delete;
   ~Impl() {
     try {
       if (mon_pub) {
@@ -418,8 +420,8 @@ struct ZmqNode::Impl {
     while (mon.recv(ev, zmq::recv_flags::dontwait)) {
       if (ev.more()) (void)mon.recv(addr, zmq::recv_flags::dontwait);
       if (ev.size() < 6) continue;
-      std::uint16_t event;
-      std::int32_t value;
+      std::uint16_t event = 0;
+      std::int32_t value = 0;
       std::memcpy(&event, ev.data(), 2);
       std::memcpy(&value, static_cast<const char*>(ev.data()) + 2, 4);
       if (event == ZMQ_EVENT_ACCEPTED || event == ZMQ_EVENT_CONNECTED) {

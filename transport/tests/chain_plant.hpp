@@ -2,8 +2,11 @@
 // on i-1, i, i+1 (sparse couplings), and its linear plant step, block by block (O(couplings)).
 #pragma once
 
+#include <dmpc/control/controller.hpp>
 #include <dmpc/model/subsystem.hpp>
 
+#include <cmath>
+#include <functional>
 #include <utility>
 #include <vector>
 
@@ -43,6 +46,34 @@ inline dmpc::Vector<double> plant_step(const dmpc::CoupledModel<double>& m,
       xi += c.B * u.segment(m.input_offset(c.from), m.inputs(c.from));
   }
   return next;
+}
+
+/// The initial state of the transport tests: x_k(0) = 0.1 cos(1.3 k).
+inline dmpc::Vector<double> initial_state(const dmpc::CoupledModel<double>& m) {
+  dmpc::Vector<double> x(m.total_states());
+  for (dmpc::Index k = 0; k < x.size(); ++k) x(k) = 0.1 * std::cos(1.3 * static_cast<double>(k));
+  return x;
+}
+
+/// The oracle of the transport tests: the same loop in one process with the core's own
+/// in-process exchange, from initial_state(), subsystem i tracking the constant
+/// reference_of(i); the applied moves of every sample.
+inline std::vector<dmpc::Vector<double>> in_process_moves(
+    const dmpc::CoupledModel<double>& model, const dmpc::Tuning<double>& tuning,
+    dmpc::Scheme scheme, int samples, const std::function<double(dmpc::Index)>& reference_of) {
+  dmpc::DistributedMpc<double> c(model, tuning, scheme);
+  c.reset(dmpc::Vector<double>::Zero(model.total_states()),
+          dmpc::Vector<double>::Zero(model.total_inputs()));
+  dmpc::Matrix<double> ref(model.total_outputs(), tuning.horizon.prediction);
+  for (dmpc::Index i = 0; i < model.subsystems(); ++i) ref.row(i).setConstant(reference_of(i));
+  dmpc::Vector<double> x = initial_state(model), u(model.total_inputs());
+  std::vector<dmpc::Vector<double>> us;
+  for (int k = 0; k < samples; ++k) {
+    c.step(x, ref, u);
+    us.push_back(u);
+    x = plant_step(model, x, u);
+  }
+  return us;
 }
 
 }  // namespace dmpc_transport_test

@@ -32,35 +32,11 @@ constexpr int kChain = 32;
 dmpc::CoupledModel<double> chain_model(int n) {
   return dmpc_transport_test::chain_model(n, 0.002, 0.001);
 }
+using dmpc_transport_test::in_process_moves;
+using dmpc_transport_test::initial_state;
 using dmpc_transport_test::plant_step;
 
 double reference_of(int i) { return 0.2 + 0.5 * std::sin(0.7 * i); }
-
-dmpc::Vector<double> initial_state(const dmpc::CoupledModel<double>& m) {
-  dmpc::Vector<double> x(m.total_states());
-  for (Index k = 0; k < x.size(); ++k) x(k) = 0.1 * std::cos(1.3 * static_cast<double>(k));
-  return x;
-}
-
-// The reference oracle: the same loop in one process, no exchange.
-std::vector<dmpc::Vector<double>> in_process_moves(const dmpc::CoupledModel<double>& model,
-                                                   const dmpc::Tuning<double>& tuning,
-                                                   dmpc::Scheme scheme, int samples) {
-  dmpc::DistributedMpc<double> c(model, tuning, scheme);
-  c.reset(dmpc::Vector<double>::Zero(model.total_states()),
-          dmpc::Vector<double>::Zero(model.total_inputs()));
-  dmpc::Matrix<double> ref(model.total_outputs(), tuning.horizon.prediction);
-  for (Index i = 0; i < model.subsystems(); ++i)
-    ref.row(i).setConstant(reference_of(static_cast<int>(i)));
-  dmpc::Vector<double> x = initial_state(model), u(model.total_inputs());
-  std::vector<dmpc::Vector<double>> us;
-  for (int k = 0; k < samples; ++k) {
-    c.step(x, ref, u);
-    us.push_back(u);
-    x = plant_step(model, x, u);
-  }
-  return us;
-}
 
 struct ControllerResult {
   std::string error;
@@ -214,7 +190,8 @@ void check_chain(dmpc::Scheme scheme) {
   const auto tuning = dmpc::Tuning<double>::uniform(
       model, {.horizon = dmpc::Horizon::make(30, 4), .move_weight = 0.1, .beta = 0.9});
   const int samples = 40;
-  const auto expected = in_process_moves(model, tuning, scheme, samples);
+  const auto expected = in_process_moves(model, tuning, scheme, samples,
+                                         [](Index i) { return reference_of(static_cast<int>(i)); });
   const ChainRun run = run_chain(model, tuning, scheme, samples);
 
   ASSERT_EQ(run.plant_error, "");

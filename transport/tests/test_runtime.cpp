@@ -45,34 +45,11 @@ void expect_field(const std::function<void()>& f, const std::string& field) {
 dmpc::CoupledModel<double> chain_model(int n) {
   return dmpc_transport_test::chain_model(n, 0.01, 0.01);
 }
+using dmpc_transport_test::in_process_moves;
+using dmpc_transport_test::initial_state;
 using dmpc_transport_test::plant_step;
 
 double reference_of(Index i) { return 0.3 + 0.4 * std::sin(1.1 * static_cast<double>(i)); }
-
-dmpc::Vector<double> initial_state(const dmpc::CoupledModel<double>& m) {
-  dmpc::Vector<double> x(m.total_states());
-  for (Index k = 0; k < x.size(); ++k) x(k) = 0.1 * std::cos(1.3 * static_cast<double>(k));
-  return x;
-}
-
-// The oracle: the same loop in one process with the core's own exchange.
-std::vector<dmpc::Vector<double>> in_process_moves(const dmpc::CoupledModel<double>& model,
-                                                   const dmpc::Tuning<double>& tuning,
-                                                   dmpc::Scheme scheme, int samples) {
-  dmpc::DistributedMpc<double> c(model, tuning, scheme);
-  c.reset(dmpc::Vector<double>::Zero(model.total_states()),
-          dmpc::Vector<double>::Zero(model.total_inputs()));
-  dmpc::Matrix<double> ref(model.total_outputs(), tuning.horizon.prediction);
-  for (Index i = 0; i < model.subsystems(); ++i) ref.row(i).setConstant(reference_of(i));
-  dmpc::Vector<double> x = initial_state(model), u(model.total_inputs());
-  std::vector<dmpc::Vector<double>> us;
-  for (int k = 0; k < samples; ++k) {
-    c.step(x, ref, u);
-    us.push_back(u);
-    x = plant_step(model, x, u);
-  }
-  return us;
-}
 
 std::vector<std::string> loopback_endpoints(int n) {
   std::vector<std::string> e;
@@ -212,7 +189,7 @@ dmpc::Tuning<double> chain_tuning(const dmpc::CoupledModel<double>& model) {
 void check_equal_to_in_process(dmpc::Scheme scheme) {
   const auto model = chain_model(kN);
   const auto tuning = chain_tuning(model);
-  const auto expected = in_process_moves(model, tuning, scheme, kSamples);
+  const auto expected = in_process_moves(model, tuning, scheme, kSamples, reference_of);
   const LoopRun run = run_loop(model, tuning, scheme, std::vector<int>(kN, kSamples), kSamples);
   for (const auto& e : run.errors) ASSERT_EQ(e, "");
   EXPECT_EQ(run.plant.status, dmpc::NodeStatus::Done);
@@ -269,7 +246,7 @@ TEST(NodeLoops, ControllerThatLeavesIsHeldAndNotWaitedFor) {
   const auto tuning = chain_tuning(model);
   const auto scheme = dmpc::Scheme::PlanningSet;
   const int stop = 10;
-  const auto expected = in_process_moves(model, tuning, scheme, kSamples);
+  const auto expected = in_process_moves(model, tuning, scheme, kSamples, reference_of);
   const auto t0 = Clock::now();
   const LoopRun run = run_loop(model, tuning, scheme, {kSamples, stop, kSamples}, kSamples);
   const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();

@@ -85,6 +85,8 @@ CentralizedMpc<Scalar>::CentralizedMpc(const CoupledModel<Scalar>& model,
     : model_(model), tuning_(tuning) {
   validate(tuning, model, Scheme::Centralized);
   validate(solver);
+  // Built after the checks above, so not in the member initialisers.
+  // NOLINTNEXTLINE(cppcoreguidelines-prefer-member-initializer)
   law_ = LocalController<Scalar>::make(merge_subsystems(model), 0, merge_tuning(tuning),
                                        Scheme::Centralized, solver);
   this->reports_.resize(1);

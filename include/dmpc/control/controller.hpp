@@ -51,6 +51,14 @@ class Controller {
   virtual SparseMatrix<Scalar> closed_loop_sparse() const = 0;
 
  protected:
+  // Declared because the virtual destructor would otherwise suppress the implicit moves, and
+  // a derived controller's move would copy reports_ (and could throw).
+  Controller() = default;                                  ///< for the derived controllers
+  Controller(const Controller&) = default;                 ///< copies the reports
+  Controller(Controller&&) noexcept = default;             ///< moves the reports
+  Controller& operator=(const Controller&) = default;      ///< copies the reports
+  Controller& operator=(Controller&&) noexcept = default;  ///< moves the reports
+
   /// Filled by step(), returned by last_reports().
   std::vector<StepReport<Scalar>> reports_;
 };
@@ -105,9 +113,9 @@ class DistributedMpc final : public Controller<Scalar> {
   DistributedMpc& operator=(const DistributedMpc&) = delete;
   ~DistributedMpc() override = default;
   /// Moves the controllers with their arena.
-  DistributedMpc(DistributedMpc&&) = default;  // the arena moves with its storage
+  DistributedMpc(DistributedMpc&&) noexcept = default;  // the arena moves with its storage
   /// Moves the controllers with their arena.
-  DistributedMpc& operator=(DistributedMpc&&) = default;
+  DistributedMpc& operator=(DistributedMpc&&) noexcept = default;
 
   Scheme scheme() const override { return scheme_; }
   const CoupledModel<Scalar>& model() const override { return model_; }

@@ -27,6 +27,9 @@ constexpr Index online_round_up(Index n, Index bytes = EIGEN_DEFAULT_ALIGN_BYTES
 /// a large plant streams through memory in controller order). Copying makes an owning copy;
 /// moving keeps the block where it is.
 template <typename Scalar>
+// operator=(OnlineStorage) by value is both the copy and the move assignment (copy and swap),
+// which the rule-of-five check does not recognise.
+// NOLINTNEXTLINE(cppcoreguidelines-special-member-functions)
 class OnlineStorage {
  public:
   OnlineStorage() = default;
@@ -40,6 +43,7 @@ class OnlineStorage {
     o.size_ = 0;
   }
   ~OnlineStorage() = default;
+  // One assignment for copies and moves (copy and swap).
   OnlineStorage& operator=(OnlineStorage o) noexcept {
     swap(o);
     return *this;

@@ -131,7 +131,7 @@ class BoxQpSolver {
 
  private:
   struct Eval {
-    Scalar gradient_map, scale, objective;
+    Scalar gradient_map = 0, scale = 0, objective = 0;
   };
   // Gradient map, its scale and the objective at `point` (uses Hv_, gv_, wv_).
   Eval evaluate(const Vector<Scalar>& point, const Eigen::Ref<const Vector<Scalar>>& f,

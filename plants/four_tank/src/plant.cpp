@@ -246,26 +246,26 @@ int owned_pump(int subsystem, Pairing pairing) {
   return subsystem == 0 ? first : 1 - first;
 }
 
-Eigen::Vector4d states_to_subsystem_order(const Eigen::Vector4d& x) {
+Eigen::Vector4d states_to_subsystem_order(const Eigen::Vector4d& plant_order) {
   Eigen::Vector4d s;
-  for (int k = 0; k < 4; ++k) s(k) = x(kStateOrder[k]);
+  for (int k = 0; k < 4; ++k) s(k) = plant_order(kStateOrder[k]);
   return s;
 }
 
-Eigen::Vector4d states_to_plant_order(const Eigen::Vector4d& s) {
+Eigen::Vector4d states_to_plant_order(const Eigen::Vector4d& subsystem_order) {
   Eigen::Vector4d x;
-  for (int k = 0; k < 4; ++k) x(kStateOrder[k]) = s(k);
+  for (int k = 0; k < 4; ++k) x(kStateOrder[k]) = subsystem_order(k);
   return x;
 }
 
-Eigen::Vector2d inputs_to_subsystem_order(const Eigen::Vector2d& u, Pairing pairing) {
-  return {u(owned_pump(0, pairing)), u(owned_pump(1, pairing))};
+Eigen::Vector2d inputs_to_subsystem_order(const Eigen::Vector2d& plant_order, Pairing pairing) {
+  return {plant_order(owned_pump(0, pairing)), plant_order(owned_pump(1, pairing))};
 }
 
-Eigen::Vector2d inputs_to_plant_order(const Eigen::Vector2d& s, Pairing pairing) {
+Eigen::Vector2d inputs_to_plant_order(const Eigen::Vector2d& subsystem_order, Pairing pairing) {
   Eigen::Vector2d u;
-  u(owned_pump(0, pairing)) = s(0);
-  u(owned_pump(1, pairing)) = s(1);
+  u(owned_pump(0, pairing)) = subsystem_order(0);
+  u(owned_pump(1, pairing)) = subsystem_order(1);
   return u;
 }
 
@@ -378,7 +378,7 @@ std::string flag_name(int flag) {
   char* name = CVodeGetReturnFlagName(flag);
   if (name == nullptr) return "flag " + std::to_string(flag);
   std::string s = std::string(name) + " (" + std::to_string(flag) + ")";
-  std::free(name);
+  std::free(name);  // NOLINT(cppcoreguidelines-no-malloc): SUNDIALS allocated it with malloc
   return s;
 }
 
@@ -438,6 +438,8 @@ struct FourTankSimulator::Impl {
     return 0;
   }
 
+  // The signature is SUNDIALS' CVErrHandlerFn (a non-const msg).
+  // NOLINTNEXTLINE(readability-non-const-parameter)
   static void err_fn(int, const char* module, const char* function, char* msg, void* data) {
     // Keep the message for the exception instead of printing it; must not throw into C.
     try {
@@ -466,6 +468,9 @@ struct FourTankSimulator::Impl {
     check_setup(CVodeSetMaxNumSteps(mem.get(), s.max_steps), "CVodeSetMaxNumSteps");
   }
 
+  // Writes the levels into the CVODE state vector y: not const in meaning, although y is only
+  // a handle.
+  // NOLINTNEXTLINE(readability-make-member-function-const)
   void write_y(const Levels& v) {
     double* yv = N_VGetArrayPointer(y.get());
     for (int i = 0; i < 4; ++i) yv[i] = v(i);
