@@ -66,15 +66,17 @@ DMPC_INSTANTIATE_ESTIMATION(double)
 DMPC_INSTANTIATE_ESTIMATION(float)
 #undef DMPC_INSTANTIATE_ESTIMATION
 
-/* analysis/loss : mean-square stability under message loss. */
+/* analysis/loss : mean-square stability under message loss, the single-failure modes. */
 // NOLINTBEGIN(bugprone-macro-parentheses)
-#define DMPC_INSTANTIATE_LOSS(S)                                                               \
-  template std::vector<std::pair<Index, Index>> loss_links(const DistributedMpc<S>&);          \
-  template Matrix<S> loss_mode_matrix(const DistributedMpc<S>&, const std::vector<Index>&);    \
-  template MeanSquareReport<S> check_mean_square(const Controller<S>&, S, const LossOptions&); \
-  template MeanSquareReport<S> check_mean_square(const Controller<S>&, const std::vector<S>&,  \
-                                                 const LossOptions&);                          \
-  template MaxLossReport<S> max_loss(const Controller<S>&, const LossOptions&);
+#define DMPC_INSTANTIATE_LOSS(S)                                                                 \
+  template std::vector<std::pair<Index, Index>> loss_links(const DistributedMpc<S>&);            \
+  template Matrix<S> loss_mode_matrix(const DistributedMpc<S>&, const std::vector<Index>&);      \
+  template MeanSquareReport<S> check_mean_square(const Controller<S>&, S, const LossOptions&);   \
+  template MeanSquareReport<S> check_mean_square(const Controller<S>&, const std::vector<S>&,    \
+                                                 const LossOptions&);                            \
+  template MaxLossReport<S> max_loss(const Controller<S>&, const LossOptions&);                  \
+  template FailureReport<S> check_failure_modes(const Controller<S>&, const std::vector<Index>&, \
+                                                const SpectralOptions&);
 // NOLINTEND(bugprone-macro-parentheses)
 DMPC_INSTANTIATE_LOSS(double)
 DMPC_INSTANTIATE_LOSS(float)

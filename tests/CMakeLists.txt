@@ -18,15 +18,17 @@ dmpc_add_test(test_output_feedback SOURCES test_output_feedback.cpp LIBS dmpc::d
 dmpc_add_test(test_version SOURCES test_version.cpp LIBS dmpc::dmpc)
 target_compile_definitions(test_version PRIVATE DMPC_TEST_PROJECT_VERSION="${PROJECT_VERSION}")
 
-# -- the same tests in header-only mode (dmpc::header_only: every definition from the headers)
-# Two executables only, each compiles the templates it uses again (test_stability builds all
-# three controllers and both spectral paths, so it instantiates nearly the whole library).
-option(DMPC_TEST_HEADER_ONLY "Also build a few core tests against dmpc::header_only" ON)
+# -- header-only mode (dmpc::header_only: every definition from the headers) ------------------
+# test_model again, with a second translation unit that includes the whole library: a
+# definition in a header that is not inline (a missing DMPC_FUNC) is then defined twice and the
+# link fails. Instantiating the rest of the library for another Scalar is the installed
+# header-only consumer's job (tests/consumer, long double: the three controllers and the
+# stability check); a header-only test_stability would compile the whole library again for
+# double (about a sixth of the release build) and check nothing the compiled tests do not.
+option(DMPC_TEST_HEADER_ONLY "Also build test_model against dmpc::header_only" ON)
 if(DMPC_TEST_HEADER_ONLY)
-  foreach(_t model stability)
-    dmpc_add_test(test_${_t}_header_only SOURCES test_${_t}.cpp LIBS dmpc::header_only
-                  TEST_PREFIX "header_only.")
-  endforeach()
+  dmpc_add_test(test_model_header_only SOURCES test_model.cpp header_only_second_unit.cpp
+                LIBS dmpc::header_only TEST_PREFIX "header_only.")
 endif()
 
 # -- the include graph of include/dmpc/ points one way (model -> ... -> analysis -> transport)

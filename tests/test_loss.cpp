@@ -17,6 +17,7 @@
 #include <memory>
 #include <random>
 
+#include "support/expect_field.hpp"
 #include "support/sanitized.hpp"
 #include "test_systems.hpp"
 
@@ -291,4 +292,122 @@ TEST(Loss, BadInputIsNamed) {
   dmpc::LossOptions o;
   o.steps = 1;
   EXPECT_EQ(field([&] { dmpc::check_mean_square<double>(d, 0.1, o); }), "options.steps");
+}
+
+// -- single-failure modes (issue 13, part 4): controller `dead` silent, its input held -------
+
+namespace {
+
+// The plant without subsystem `dead`'s controller, built by hand: its subsystem and every
+// input block of its input removed (nobody moves that input any more).
+dmpc::CoupledModel<double> without(const dmpc::CoupledModel<double>& m, Index dead) {
+  std::vector<dmpc::Subsystem<double>> subs;
+  for (Index i = 0; i < m.subsystems(); ++i) {
+    if (i == dead) continue;
+    dmpc::Subsystem<double> s = m.subsystem(i);  // the sparse form: s.couplings
+    std::vector<dmpc::Coupling<double>> kept;
+    for (auto c : s.couplings) {
+      if (c.from == dead) continue;
+      if (c.from > dead) --c.from;
+      kept.push_back(std::move(c));
+    }
+    s.couplings = std::move(kept);
+    subs.push_back(std::move(s));
+  }
+  return dmpc::make_model(std::move(subs));
+}
+
+}  // namespace
+
+// The survivors' loop equals the loop of DMPC / CP-DMPC designed from scratch on the reduced
+// plant: the failure needs no new gains, and nothing of the dead controller is left in it.
+TEST(Failure, SurvivorsLoopIsTheLoopOfTheReducedPlant) {
+  const auto m = three_subsystems();
+  const dmpc::UniformTuning<double> spec{.horizon = dmpc::Horizon::make(10, 3),
+                                         .move_weight = 0.1,
+                                         .beta = 0.6};
+  for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
+    const dmpc::DistributedMpc<double> ctl(m, Tuning::uniform(m, spec), s);
+    const auto report = dmpc::check_failure_modes(ctl);
+    ASSERT_EQ(report.modes.size(), 3u);
+    for (Index dead = 0; dead < 3; ++dead) {
+      const auto reduced_model = without(m, dead);
+      const dmpc::DistributedMpc<double> reduced(reduced_model,
+                                                 Tuning::uniform(reduced_model, spec), s);
+      const Mat expected = reduced.closed_loop_matrix();
+      const Mat failed = Mat(ctl.closed_loop_sparse(std::vector<Index>{dead}));
+      ASSERT_EQ(failed.rows(), expected.rows()) << dmpc::to_string(s) << " dead " << dead;
+      EXPECT_LT((failed - expected).norm(), 1e-10 * (1 + expected.norm()))
+          << dmpc::to_string(s) << " dead " << dead;
+      const auto& mode = report.modes[static_cast<size_t>(dead)];
+      EXPECT_EQ(mode.dead, dead);
+      EXPECT_NEAR(mode.survivors.spectral_radius, dmpc::check_stability(reduced).spectral_radius,
+                  1e-10);
+      EXPECT_NEAR(mode.dead_plant_radius, 0.9, 1e-10);  // three_subsystems scales every A to 0.9
+      EXPECT_EQ(mode.stable, mode.survivors.spectral_radius < 1);
+    }
+  }
+}
+
+// The real controllers, one of them dead from sample K0 on (its messages lost, the plant holds
+// its input): the survivors' states decay at the certified rate of the survivors' loop, which
+// differs from the nominal one.
+TEST(Failure, HeldInputRunsDecayAtTheSurvivorsRate) {
+  const auto m = three_subsystems(11, 0.9, 0.6);
+  const Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
+  const Index dead = 1, K0 = 5, K1 = 60, K2 = 200;
+  for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
+    const dmpc::DistributedMpc<double> plain(m, t, s);
+    const double nominal = dmpc::check_stability(plain).spectral_radius;
+    const auto mode = dmpc::check_failure_modes(plain, {dead}).modes.at(0);
+    ASSERT_TRUE(mode.survivors.converged);
+    EXPECT_GT(std::abs(mode.survivors.spectral_radius - nominal), 0.005) << dmpc::to_string(s);
+    auto ctl = lossy_controller(m, t, s, [&](Index, Index sender, std::int64_t k) {
+      return sender == dead && k >= K0;
+    });
+    const Mat A = m.stacked_A(), B = m.stacked_B(), C = m.stacked_C();
+    Vec x = Vec::Ones(m.total_states()), u(m.total_inputs()), held(m.total_inputs());
+    ctl->reset(x, Vec::Zero(m.total_inputs()));
+    const Mat ref = Mat::Zero(m.total_outputs(), t.horizon.prediction);
+    // The survivors' part of z: their state moves and outputs (the velocity form, eq. 8).
+    auto survivors = [&](const Vec& xk, const Vec& xprev) {
+      std::vector<double> z;
+      const Vec y = C * xk;
+      for (Index i = 0; i < m.subsystems(); ++i) {
+        if (i == dead) continue;
+        for (Index r = 0; r < m.states(i); ++r)
+          z.push_back(xk(m.state_offset(i) + r) - xprev(m.state_offset(i) + r));
+        for (Index r = 0; r < m.outputs(i); ++r) z.push_back(y(m.output_offset(i) + r));
+      }
+      return Eigen::Map<Vec>(z.data(), static_cast<Index>(z.size())).norm();
+    };
+    double n1 = 0, n2 = 0;
+    for (Index k = 0; k < K2; ++k) {
+      ctl->step(x, ref, u);
+      if (k == K0 - 1) held = u;
+      if (k >= K0)
+        u.segment(m.input_offset(dead), m.inputs(dead)) = held.segment(m.input_offset(dead),
+                                                                       m.inputs(dead));
+      const Vec next = A * x + B * u;
+      if (k + 1 == K1) n1 = survivors(next, x);
+      if (k + 1 == K2) n2 = survivors(next, x);
+      x = next;
+    }
+    const double rate = std::pow(n2 / n1, 1.0 / double(K2 - K1));
+    EXPECT_NEAR(rate, mode.survivors.spectral_radius, 1e-3) << dmpc::to_string(s);
+  }
+}
+
+TEST(Failure, BadInputIsNamed) {
+  const auto m = three_subsystems();
+  const Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
+  const auto cmpc = dmpc::make_controller(m, t, Scheme::Centralized);
+  expect_field([&] { dmpc::check_failure_modes(*cmpc); }, "controller");
+  const dmpc::DistributedMpc<double> d(m, t, Scheme::Distributed);
+  expect_field([&] { dmpc::check_failure_modes(d, {0, 3}); }, "dead[1]");
+  expect_field([&] { d.closed_loop_sparse(std::vector<Index>{-1}); }, "silent[0]");
+  expect_field([&] { d.closed_loop_sparse(std::vector<Index>{2, 2}); }, "silent[1]");
+  EXPECT_EQ(Mat(d.closed_loop_sparse(std::vector<Index>{})), d.closed_loop_matrix());
 }

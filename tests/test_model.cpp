@@ -1,6 +1,9 @@
 // Model layer: validation, eq. (7) augmentation against the original model, ZOH discretisation.
 #include <dmpc/model/augmented.hpp>
 #include <dmpc/model/discretize.hpp>
+// Every header, for test_model_header_only: with header_only_second_unit.cpp it makes two
+// units that include the whole library (a non-inline definition in a header fails the link).
+#include <dmpc/dmpc.hpp>
 
 #include <gtest/gtest.h>
 

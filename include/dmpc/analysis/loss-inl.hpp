@@ -245,12 +245,12 @@ S moment_radius(MomentOperator<S, Second>& op, const LossOptions& o, bool& conve
 }
 
 template <typename Scalar>
-const DistributedMpc<Scalar>& distributed(const Controller<Scalar>& c) {
+const DistributedMpc<Scalar>& distributed(
+    const Controller<Scalar>& c, const char* what =
+                                     "mean-square stability under loss needs DMPC or CP-DMPC (CMPC "
+                                     "exchanges no messages)") {
   const auto* d = dynamic_cast<const DistributedMpc<Scalar>*>(&c);
-  if (d == nullptr)
-    throw InvalidArgument("controller",
-                          "mean-square stability under loss needs DMPC or "
-                          "CP-DMPC (CMPC exchanges no messages)");
+  if (d == nullptr) throw InvalidArgument("controller", what);
   return *d;
 }
 
@@ -451,6 +451,36 @@ MeanSquareReport<Scalar> check_mean_square(const Controller<Scalar>& controller,
   const auto& c = detail::distributed(controller);
   const auto links = detail::make_loss_loop(c).links.size();
   return check_mean_square(controller, std::vector<Scalar>(links, loss), options);
+}
+
+template <typename Scalar>
+FailureReport<Scalar> check_failure_modes(const Controller<Scalar>& controller,
+                                          const std::vector<Index>& dead,
+                                          const SpectralOptions& options) {
+  const auto& c = detail::distributed(
+      controller, "failure modes need DMPC or CP-DMPC (CMPC has no local controller to lose)");
+  const Index N = c.model().subsystems();
+  std::vector<Index> which = dead;
+  if (which.empty())
+    for (Index i = 0; i < N; ++i) which.push_back(i);
+  for (size_t k = 0; k < which.size(); ++k)
+    if (which[k] < 0 || which[k] >= N)
+      throw InvalidArgument(detail::indexed("dead", static_cast<Index>(k)),
+                            "must be a subsystem index in 0.." + std::to_string(N - 1) + ", is " +
+                                std::to_string(which[k]));
+  FailureReport<Scalar> r;
+  r.all_stable = true;
+  for (const Index i : which) {
+    FailureMode<Scalar> m;
+    m.dead = i;
+    m.survivors = spectral_radius(c.closed_loop_sparse(std::vector<Index>{i}), options);
+    m.dead_plant_radius = dense_spectral_radius(c.model().subsystem(i).A).spectral_radius;
+    m.stable = m.survivors.converged && m.survivors.spectral_radius < Scalar(1) &&
+               m.dead_plant_radius < Scalar(1);
+    r.all_stable = r.all_stable && m.stable;
+    r.modes.push_back(std::move(m));
+  }
+  return r;
 }
 
 template <typename Scalar>

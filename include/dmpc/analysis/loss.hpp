@@ -1,8 +1,10 @@
 // Mean-square stability of DMPC and CP-DMPC under message loss (issue 13, part 1): the
 // unconstrained closed loop as a Markov jump linear system whose mode is the age of the newest
-// message on every link.
+// message on every link. And the single-failure modes (issue 13, part 4): the loop after a
+// local controller has died and the plant holds its input.
 #pragma once
 
+#include <dmpc/analysis/spectral.hpp>
 #include <dmpc/control/controller.hpp>
 
 #include <cstdint>
@@ -127,7 +129,50 @@ template <typename Scalar>
 MaxLossReport<Scalar> max_loss(const Controller<Scalar>& controller,
                                const LossOptions& options = {});
 
+/// One single-failure mode of check_failure_modes: controller `dead` is silent and the plant
+/// holds its input.
+template <typename Scalar>
+struct FailureMode {
+  /// The controller that died.
+  Index dead = 0;
+  /// The survivors' loop, DistributedMpc::closed_loop_sparse({dead}): its spectral radius.
+  SpectralResult<Scalar> survivors;
+  /// rho(A_dead) of the dead subsystem's own model (eq. 1): with its input held, its states
+  /// follow the survivors' inputs through A_dead alone, so they settle iff this is < 1. (Its
+  /// outputs then settle at an offset from their set-points: nothing regulates them.)
+  Scalar dead_plant_radius = 0;
+  /// survivors.converged, survivors.spectral_radius < 1 and dead_plant_radius < 1.
+  bool stable = false;
+};
+
+/// The verdicts of check_failure_modes, one per failure checked.
+template <typename Scalar>
+struct FailureReport {
+  /// In the order asked for (every controller, in order, when none was named).
+  std::vector<FailureMode<Scalar>> modes;
+  /// Every mode stable.
+  bool all_stable = false;
+};
+
+/// The single-failure modes of a DMPC or CP-DMPC controller (InvalidArgument "controller"
+/// otherwise) under the "hold" fallback: for each controller in `dead` (default: every one),
+/// the survivors' unconstrained loop with its input held and its messages gone, and its own
+/// plant's radius. A safe value or a ramp to it changes only the forcing the survivors see (a
+/// known input sequence), not these loops. Each mode is one spectral_radius on a matrix the
+/// size of the plant's loop: checking all N modes of a large plant costs N of those, so name
+/// the ones wanted. Bad indices throw InvalidArgument("dead[k]").
+template <typename Scalar>
+FailureReport<Scalar> check_failure_modes(const Controller<Scalar>& controller,
+                                          const std::vector<Index>& dead = {},
+                                          const SpectralOptions& options = {});
+
 #ifndef DMPC_HEADER_ONLY
+extern template FailureReport<double> check_failure_modes(const Controller<double>&,
+                                                          const std::vector<Index>&,
+                                                          const SpectralOptions&);
+extern template FailureReport<float> check_failure_modes(const Controller<float>&,
+                                                         const std::vector<Index>&,
+                                                         const SpectralOptions&);
 extern template std::vector<std::pair<Index, Index>> loss_links(const DistributedMpc<double>&);
 extern template std::vector<std::pair<Index, Index>> loss_links(const DistributedMpc<float>&);
 extern template Matrix<double> loss_mode_matrix(const DistributedMpc<double>&,

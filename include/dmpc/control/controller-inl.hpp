@@ -355,19 +355,45 @@ void DistributedMpc<Scalar>::step_exchange(const Eigen::Ref<const Vector<Scalar>
 
 template <typename Scalar>
 SparseMatrix<Scalar> DistributedMpc<Scalar>::closed_loop_sparse() const {
+  return closed_loop_sparse(std::vector<Index>{});
+}
+
+template <typename Scalar>
+SparseMatrix<Scalar> DistributedMpc<Scalar>::closed_loop_sparse(
+    const std::vector<Index>& silent) const {
   // z = [x ; m_1(k-1) ; ... ; m_N(k-1)] with x the stacked augmented state (eq. 8).
   //   m(k) = Theta x(k) + Psi m(k-1),  du(k) = F m(k),  x(k+1) = A x(k) + B du(k)
   //   => z(k+1) = [[A + B F Theta, B F Psi], [Theta, Psi]] z(k)      (conventions section 4)
   // Block row of subsystem i: x_i(k+1) = A_i x_i + sum_{j in {i} U in(i)} B_ij du_j(k), and
   // du_j(k) = first n_uj rows of theta_j = -K_x,j x_j - sum_{l in in(j)} K_jl m_l (+ reference).
   // A controller whose message nobody uses (message size 0) still moves: its decision rows
-  // are taken from its own law, so its message part of z is empty.
+  // are taken from its own law, so its message part of z is empty. A silent controller has no
+  // block (its du is 0 and nobody reads its state or message); a survivor's message that only
+  // silent controllers listened to has none either.
   const Index N = model_.subsystems();
+  std::vector<char> dead(static_cast<size_t>(N), 0);
+  for (size_t k = 0; k < silent.size(); ++k) {
+    const Index i = silent[k];
+    if (i < 0 || i >= N)
+      throw InvalidArgument(detail::indexed("silent", static_cast<Index>(k)),
+                            "must be a subsystem index in 0.." + std::to_string(N - 1) + ", is " +
+                                std::to_string(i));
+    if (dead[static_cast<size_t>(i)] != 0)
+      throw InvalidArgument(detail::indexed("silent", static_cast<Index>(k)),
+                            "names subsystem " + std::to_string(i) + " twice");
+    dead[static_cast<size_t>(i)] = 1;
+  }
+  auto alive = [&](Index i) { return dead[static_cast<size_t>(i)] == 0; };
+  auto heard = [&](Index i) {  // the message of i has a living listener
+    const auto& ls = locals_[static_cast<size_t>(i)].listeners();
+    return alive(i) && std::any_of(ls.begin(), ls.end(), alive);
+  };
   std::vector<Index> xo(static_cast<size_t>(N) + 1, 0), mo(static_cast<size_t>(N) + 1, 0);
   for (Index i = 0; i < N; ++i) {
     const auto& l = locals_[static_cast<size_t>(i)];
-    xo[static_cast<size_t>(i) + 1] = xo[static_cast<size_t>(i)] + l.augmented().A.rows();
-    mo[static_cast<size_t>(i) + 1] = mo[static_cast<size_t>(i)] + l.message_size();
+    xo[static_cast<size_t>(i) + 1] = xo[static_cast<size_t>(i)] +
+                                     (alive(i) ? l.augmented().A.rows() : 0);
+    mo[static_cast<size_t>(i) + 1] = mo[static_cast<size_t>(i)] + (heard(i) ? l.message_size() : 0);
   }
   const Index nx = xo.back(), nm = mo.back(), n = nx + nm;
   std::vector<Eigen::Triplet<Scalar, Index>> t;
@@ -377,28 +403,32 @@ SparseMatrix<Scalar> DistributedMpc<Scalar>::closed_loop_sparse() const {
         if (M(r, c) != Scalar(0)) t.emplace_back(r0 + r, c0 + c, sign * M(r, c));
   };
   for (Index i = 0; i < N; ++i) {
+    if (!alive(i)) continue;
     const auto ui = static_cast<size_t>(i);
     const auto& li = locals_[ui];
     const auto& a = li.augmented();
     add(xo[ui], xo[ui], a.A, Scalar(1));
-    // Inputs acting on x_i: its own (j = i) and its neighbours' moves.
+    // Inputs acting on x_i: its own (j = i) and its neighbours' moves (none from the dead).
     auto input_terms = [&](Index j, const Matrix<Scalar>& Bij) {
+      if (!alive(j)) return;
       const auto& lj = locals_[static_cast<size_t>(j)];
       const Index nuj = lj.inputs();
       // du_j = -Kx_j[first nuj rows] x_j - sum_l K_jl(1)[first nuj rows] m_l
       add(xo[ui], xo[static_cast<size_t>(j)], Matrix<Scalar>(Bij * lj.state_gain().topRows(nuj)),
           Scalar(-1));
       for (Index l : lj.neighbours())
-        add(xo[ui], nx + mo[static_cast<size_t>(l)],
-            Matrix<Scalar>(Bij * lj.peer_gain(l, 1).topRows(nuj)), Scalar(-1));
+        if (alive(l))
+          add(xo[ui], nx + mo[static_cast<size_t>(l)],
+              Matrix<Scalar>(Bij * lj.peer_gain(l, 1).topRows(nuj)), Scalar(-1));
     };
     input_terms(i, a.B);
     for (const auto& c : a.couplings) input_terms(c.from, c.B);
     // The message row: m_i(k) = theta_i = -Kx_i x_i - sum_l K_il(1) m_l(k-1).
-    if (li.message_size() > 0) {
+    if (heard(i)) {
       add(nx + mo[ui], xo[ui], li.state_gain(), Scalar(-1));
       for (Index l : li.neighbours())
-        add(nx + mo[ui], nx + mo[static_cast<size_t>(l)], li.peer_gain(l, 1), Scalar(-1));
+        if (alive(l))
+          add(nx + mo[ui], nx + mo[static_cast<size_t>(l)], li.peer_gain(l, 1), Scalar(-1));
     }
   }
   SparseMatrix<Scalar> M(n, n);

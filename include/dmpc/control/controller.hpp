@@ -131,6 +131,17 @@ class DistributedMpc final : public Controller<Scalar> {
   Index numbers_sent_per_sample() const override;
   Matrix<Scalar> closed_loop_matrix() const override;
   SparseMatrix<Scalar> closed_loop_sparse() const override;
+  /// The unconstrained closed loop after the controllers in `silent` have died with the
+  /// plant holding their inputs (du = 0) and nothing of them heard any more (their messages
+  /// absent, as after Nu samples of loss). Nobody reads a dead controller's blocks, so they are
+  /// left out of z, and so is the message of a survivor that only dead controllers listened
+  /// to: what remains is the survivors' loop. The dead subsystems' own states follow it
+  /// through eig(A_i) (check_failure_modes). No new gains are needed: each local cost (11a)
+  /// covers only the subsystem's own outputs and moves, so a survivor's law with a peer's
+  /// moves known is its own law with that peer's message term replaced by the known moves
+  /// (zero for a held input). Empty `silent`: closed_loop_sparse(). Throws
+  /// InvalidArgument("silent[k]") for an index out of range or named twice.
+  SparseMatrix<Scalar> closed_loop_sparse(const std::vector<Index>& silent) const;
 
   /// Local controller i (throws std::out_of_range for a bad i).
   const LocalController<Scalar>& local(Index i) const { return locals_.at(static_cast<size_t>(i)); }
