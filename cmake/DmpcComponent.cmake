@@ -31,7 +31,8 @@ endfunction()
 # dmpc_add_test(<name> SOURCES <src>... LIBS <lib>... [TEST_PREFIX <prefix>] [SERIAL]): a
 # GoogleTest executable whose tests ctest discovers (named <prefix><Suite>.<test>); it may
 # include the shared test helpers of tests/ (tests/support/...). SERIAL: its tests run alone
-# (the test presets run two at a time), for tests with wall-clock deadlines.
+# (the test presets run two at a time), for tests with wall-clock deadlines. The sources are
+# compiled with DMPC_TEST_OPTIMIZATION after the build type's flags, when it is set.
 function(dmpc_add_test name)
   cmake_parse_arguments(T "SERIAL" "TEST_PREFIX" "SOURCES;LIBS" ${ARGN})
   find_package(GTest REQUIRED)
@@ -42,6 +43,9 @@ function(dmpc_add_test name)
   target_compile_features(${name} PRIVATE cxx_std_20)
   target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest GTest::gtest_main)
   target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR}/tests)
+  if(DMPC_TEST_OPTIMIZATION)
+    target_compile_options(${name} PRIVATE ${DMPC_TEST_OPTIMIZATION})
+  endif()
   set(serial "")
   if(T_SERIAL)
     set(serial PROPERTIES RUN_SERIAL TRUE)

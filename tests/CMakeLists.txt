@@ -65,7 +65,7 @@ if(DMPC_INSTALL)
                    -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer-installed
                    -DWITH_PLANTS=${_with_plants} -DWITH_ZMQ=${_with_zmq}
                    -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake)
-  set_tests_properties(consumer_find_package PROPERTIES TIMEOUT 600)
+  set_tests_properties(consumer_find_package PROPERTIES TIMEOUT 600 COST 900)
   # The core alone with every component's dependency hidden (issue 11: find_package(dmpc)
   # must not need SUNDIALS, ZeroMQ, nlohmann-json or Spectra for dmpc::dmpc).
   add_test(NAME consumer_core_only
@@ -86,7 +86,8 @@ add_test(NAME consumer_add_subdirectory
          COMMAND ${CMAKE_COMMAND} -DMODE=subdirectory -DDMPC_SOURCE_DIR=${PROJECT_SOURCE_DIR}
                  -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer-subdir
                  -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake)
-set_tests_properties(consumer_add_subdirectory PROPERTIES TIMEOUT 900)
+# The two consumers that compile the most start first (COST), beside the short tests.
+set_tests_properties(consumer_add_subdirectory PROPERTIES TIMEOUT 900 COST 1000)
 
 # -- four-tank reproduction (paper section 5.1, docs/four_tank.md): closed loop on the CVODE plant
 if(TARGET dmpc::plants)
