@@ -53,7 +53,8 @@ configure_file(cmake/version.hpp.in ${DMPC_GENERATED_INCLUDE_DIR}/dmpc/version.h
 # two cores at once.
 set(DMPC_CORE_SOURCES
   src/instantiations.cpp
-  src/instantiations_analysis.cpp)
+  src/instantiations_analysis.cpp
+  src/instantiations_pairing.cpp)
 add_library(dmpc ${DMPC_CORE_SOURCES})
 add_library(dmpc::dmpc ALIAS dmpc)
 target_compile_features(dmpc PUBLIC cxx_std_17)

@@ -34,6 +34,10 @@ if(TARGET dmpc::plants)
   find_package(nlohmann_json 3 REQUIRED)
   add_executable(four_tank four_tank.cpp)
   target_link_libraries(four_tank PRIVATE dmpc::plants CLI11::CLI11 nlohmann_json::nlohmann_json)
+  if(TARGET dmpc::io)  # --write-config (the configuration format and its reader)
+    target_link_libraries(four_tank PRIVATE dmpc::io)
+    target_compile_definitions(four_tank PRIVATE DMPC_FOUR_TANK_HAVE_IO)
+  endif()
   # Figures 6-9 (docs/four_tank.md) into ${CMAKE_BINARY_DIR}/four_tank/<run>/: the paper's
   # tuning under both pairings and the certified tuning. Nothing is written into the source
   # tree; docs/figures/four_tank/ holds copies made by hand (command in docs/four_tank.md).

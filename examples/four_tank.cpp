@@ -12,6 +12,9 @@
 // an exception from a controller) or the output could not be written.
 #include <dmpc/dmpc.hpp>
 #include <dmpc/plants/four_tank.hpp>  // the plant and its closed-loop driver
+#ifdef DMPC_FOUR_TANK_HAVE_IO
+#include <dmpc/io/config.hpp>  // --write-config: the configuration format and its reader
+#endif
 
 #include <CLI/CLI.hpp>
 #include <nlohmann/json.hpp>
@@ -58,6 +61,7 @@ struct Settings {
   bool preview = false;
   double duration_s = 6000.0;
   std::string out = "four_tank_out";
+  std::string write_config;  // --write-config FILE: the linear model and tuning as a config
   // Output feedback (docs/estimation.md).
   std::string measure = "states";
   double noise_std = 0.0;
@@ -385,6 +389,69 @@ json scenario_json(const Settings& s, const pl::OperatingPoint& op, const pl::Fo
   return j;
 }
 
+#ifdef DMPC_FOUR_TANK_HAVE_IO
+// --write-config: the controllers' linear model (eqs. 30-34, ZOH at Ts, subsystem order) and the
+// tuning as a configuration (docs/config_format.md), then the round trip: the file is read back
+// with dmpc::io::load_config and every controller's certificate from it is compared with the one
+// from the model in memory. The pump bounds are not part of the format (the certificate is of the
+// unconstrained loop, which they do not change). Returns false when the certificates differ.
+bool write_config_file(const std::string& path, const Settings& s,
+                       const dmpc::CoupledModel<double>& model,
+                       const dmpc::Tuning<double>& tuning) {
+  auto matrix = [](const Mat& m) {
+    json rows = json::array();
+    for (Eigen::Index i = 0; i < m.rows(); ++i) {
+      json row = json::array();
+      for (Eigen::Index j = 0; j < m.cols(); ++j) row.push_back(m(i, j));
+      rows.push_back(std::move(row));
+    }
+    return rows;
+  };
+  json subsystems = json::array();
+  for (Eigen::Index i = 0; i < model.subsystems(); ++i) {
+    const auto& sub = model.subsystem(i);
+    json b = json::object();
+    for (const auto& c : sub.couplings) b[std::to_string(c.from)] = matrix(c.B);
+    subsystems.push_back({{"A", matrix(sub.A)}, {"B", std::move(b)}, {"C", matrix(sub.C)}});
+  }
+  json config;
+  config["description"] =
+      "Four-tank (paper section 5.1), written by four_tank --write-config: the controllers' "
+      "linear model, eqs. (30)-(34) linearised at the operating point, ZOH at Ts = 5 s (the "
+      "sample_time label is in seconds), deviation variables x = h - h0 [m], u = q - q0 [m^3/h], "
+      "states (x1, x3 | x2, x4), outputs (h1 | h2); pairing " +
+      s.pairing + " (" +
+      (s.pairing == "qb-to-1" ? "subsystem 0 (tanks 1, 3) owns q_b, subsystem 1 owns q_a"
+                              : "subsystem 0 (tanks 1, 3) owns q_a, subsystem 1 owns q_b") +
+      "). Tuning Np " + std::to_string(s.np) + ", Nu " + std::to_string(s.nu) + ", Q " +
+      json(s.q).dump() + ", R " + json(s.r).dump() + ", beta " + json(s.beta).dump() +
+      ", terminal cost " + s.terminal_cost + "; the pump limits are not in this format.";
+  config["model"] = {{"time", "discrete"}, {"sample_time", kTs}, {"subsystems", subsystems}};
+  config["tuning"] = dmpc::io::tuning_to_json(tuning);
+  {
+    std::ofstream f(path, std::ios::binary);
+    f << config.dump(2) << "\n";
+    f.close();
+    if (!f) throw std::runtime_error("cannot write '" + path + "'");
+  }
+  const auto loaded = dmpc::io::load_config(path);
+  bool same = true;
+  std::cout << "wrote " << path << "; certificate from memory / from the file:\n";
+  for (const char* name : {"cmpc", "dmpc", "cpdmpc"}) {
+    const dmpc::Scheme scheme = dmpc::parse_scheme(name, "scheme");
+    const double a =
+        dmpc::check_stability(*dmpc::make_controller(model, tuning, scheme)).spectral_radius;
+    const double b =
+        dmpc::check_stability(*dmpc::make_controller(loaded.model, loaded.tuning, scheme))
+            .spectral_radius;
+    const bool ok = std::abs(a - b) <= 1e-12 * std::max(1.0, std::abs(a));
+    same = same && ok;
+    std::cout << std::left << std::setw(7) << name << std::right << " " << std::setprecision(12)
+              << a << " / " << b << (ok ? "  same" : "  DIFFERENT") << std::defaultfloat << "\n";
+  }
+  return same;
+}
+#endif
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -440,6 +507,10 @@ int main(int argc, char** argv) {
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
   app.add_option("--out", s.out, "Output directory (created)")->capture_default_str();
+  app.add_option("--write-config", s.write_config,
+                 "Write the linear model and the tuning as a configuration file "
+                 "(docs/config_format.md), check that it reads back to the same certificates, "
+                 "and exit (no simulation)");
   app.add_option("--measure", s.measure,
                  "states: the controllers get the four levels; levels: only h1, h2 are measured "
                  "and Kalman filters estimate the state (docs/estimation.md)")
@@ -502,11 +573,19 @@ int main(int argc, char** argv) {
   int status = 0;
   json summary;
   try {
-    std::filesystem::create_directories(s.out);
     const pl::OperatingPoint op = pl::operating_point(params);
     // Every controller uses the same two-subsystem model (eqs. 33-34); CMPC merges it.
     const auto model = pl::subsystem_model_zoh(params, pairing, kTs);
     const auto tuning = pl::make_tuning(model, tuning_options(s, limits), params);
+    if (!s.write_config.empty()) {
+#ifdef DMPC_FOUR_TANK_HAVE_IO
+      return write_config_file(s.write_config, s, model, tuning) ? 0 : kExitFailure;
+#else
+      std::cerr << "four_tank: --write-config needs dmpc::io (DMPC_BUILD_IO)\n";
+      return kExitUsage;
+#endif
+    }
+    std::filesystem::create_directories(s.out);
     summary["scenario"] = scenario_json(s, op, limits, samples);
     json controllers = json::object();
     for (const auto& name : names) {

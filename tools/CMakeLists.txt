@@ -7,8 +7,10 @@ find_package(CLI11 REQUIRED)
 
 add_executable(dmpc-stability dmpc_stability.cpp)
 target_link_libraries(dmpc-stability PRIVATE dmpc::io CLI11::CLI11)
+add_executable(dmpc-tune dmpc_tune.cpp)
+target_link_libraries(dmpc-tune PRIVATE dmpc::io CLI11::CLI11)
 if(DMPC_INSTALL)
-  install(TARGETS dmpc-stability RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+  install(TARGETS dmpc-stability dmpc-tune RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 endif()
 
 if(DMPC_BUILD_TESTS)
@@ -116,4 +118,51 @@ endif()
   add_test(NAME dmpc-stability.help
            COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0 -DEXPECT_STDOUT=--controllers -P ${_expect}
                    -- ${_tool} --help)
+
+  # dmpc-tune --pairing-report (docs/tuning.md). The four-tank numbers are analytic (Johansson
+  # 2000): lambda_11 = gamma_a gamma_b / (gamma_a + gamma_b - 1) = -0.4 for q_a on h1, so
+  # NI = 1 / lambda = -2.5 for that pairing and 1 / (1 - lambda) = 0.7143 for the other.
+  set(_tune $<TARGET_FILE:dmpc-tune>)
+  add_test(NAME dmpc-tune.two_tanks
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0 -DEXPECT_STDOUT=compatible -P ${_expect}
+                   -- ${_tune} ${_configs}/two_tanks.json --pairing-report
+                      --out ${CMAKE_CURRENT_BINARY_DIR}/two_tanks_pairing.json)
+  add_test(NAME dmpc-tune.four_tank_qa_to_1
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0
+                   "-DEXPECT_STDOUT=y0 <- u0, y1 <- u1: NI = -2.5 < 0" -P ${_expect}
+                   -- ${_tune} ${_configs}/four_tank_qa_to_1.json --pairing-report)
+  add_test(NAME dmpc-tune.four_tank_qb_to_1
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0
+                   "-DEXPECT_STDOUT=y0 <- u0, y1 <- u1: NI = 0.7143 > 0" -P ${_expect}
+                   -- ${_tune} ${_configs}/four_tank_qb_to_1.json --pairing-report
+                      --frequency 0.01)
+  set(_integrating ${CMAKE_CURRENT_BINARY_DIR}/integrating.json)
+  file(WRITE ${_integrating} [=[{
+  "model": {"time": "discrete",
+            "subsystems": [{"A": [[1.0]], "B": {"0": [[1.0]]}, "C": [[1.0]]}]},
+  "tuning": {"prediction_horizon": 5, "control_horizon": 2,
+             "weights": [{"Q": 1.0, "R": 1.0}], "beta": 1.0}
+}]=])
+  add_test(NAME dmpc-tune.integrating
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=2 "-DEXPECT_STDERR=model.subsystems[0].A"
+                   -P ${_expect} -- ${_tune} ${_integrating} --pairing-report --frequency 0.1)
+  set(_wide ${CMAKE_CURRENT_BINARY_DIR}/wide.json)
+  file(WRITE ${_wide} [=[{
+  "model": {"time": "discrete",
+            "subsystems": [{"A": [[0.5]], "B": {"0": [[1.0, 0.5]]}, "C": [[1.0]]}]},
+  "tuning": {"prediction_horizon": 5, "control_horizon": 2,
+             "weights": [{"Q": 1.0, "R": 1.0}], "beta": 1.0}
+}]=])
+  add_test(NAME dmpc-tune.not_square
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=2 "-DEXPECT_STDERR=model: has 1 outputs and 2"
+                   -P ${_expect} -- ${_tune} ${_wide} --pairing-report)
+  add_test(NAME dmpc-tune.bad_syntax
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=2 -DEXPECT_STDERR=byte -P ${_expect}
+                   -- ${_tune} ${_bad_syntax} --pairing-report)
+  add_test(NAME dmpc-tune.no_mode
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=1 -DEXPECT_STDERR=--pairing-report -P ${_expect}
+                   -- ${_tune} ${_configs}/two_tanks.json)
+  add_test(NAME dmpc-tune.help
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0 -DEXPECT_STDOUT=--pairing-report -P ${_expect}
+                   -- ${_tune} --help)
 endif()

@@ -1,0 +1,356 @@
+// dmpc-tune: the tuning assistant of issue 15. Today one mode, --pairing-report: for a model and
+// tuning read from JSON (docs/config_format.md) it prints, as a table, the pairing analysis
+// (dmpc/analysis/pairing.hpp): the steady-state gain and relative gain array (RGA), the RGA at
+// the closed-loop bandwidth, and for every candidate pairing of input blocks to subsystems the
+// Niederlinski index, the paired relative gains and the verdict of the steady-state conditions
+// for decentralised integral control; next to them the certificate (Theorem 6) of each
+// controller with the configured tuning. --out writes the same as JSON (docs/tuning.md).
+//
+// Exit status: 0 success, 1 bad command line, 2 bad configuration (the message on stderr
+// names the JSON path of the offending field; a model the analysis cannot take, e.g. an
+// integrating subsystem or a non-square plant, counts as one), 3 any other failure.
+#include <dmpc/analysis/pairing.hpp>
+#include <dmpc/analysis/stability.hpp>
+#include <dmpc/io/config.hpp>
+
+#include <CLI/CLI.hpp>
+#include <Eigen/Eigenvalues>
+
+#include <algorithm>
+#include <cmath>
+#include <exception>
+#include <fstream>
+#include <iomanip>
+#include <iostream>
+#include <optional>
+#include <sstream>
+#include <string>
+#include <vector>
+
+namespace {
+
+using json = nlohmann::ordered_json;
+using Mat = dmpc::Matrix<double>;
+
+constexpr int kExitUsage = 1;
+constexpr int kExitBadConfig = 2;
+constexpr int kExitFailure = 3;
+constexpr double kPi = 3.14159265358979323846;
+
+// what() without the library's "dmpc: <field>: " prefix, which is printed separately.
+std::string problem_of(const dmpc::InvalidArgument& e) {
+  const std::string prefix = "dmpc: " + e.field() + ": ";
+  const std::string what = e.what();
+  return what.compare(0, prefix.size(), prefix) == 0 ? what.substr(prefix.size()) : what;
+}
+
+// JSON with two-space indentation, but an array of scalars on one line, so that a matrix
+// prints one row per line (as dmpc-stability writes it).
+void write_json(std::ostream& os, const json& j, int indent) {
+  const auto scalar = [](const json& e) { return !e.is_structured(); };
+  const std::string pad(static_cast<std::size_t>(indent) + 2, ' ');
+  if (j.is_array() && std::all_of(j.begin(), j.end(), scalar)) {
+    os << '[';
+    for (std::size_t k = 0; k < j.size(); ++k) os << (k ? ", " : "") << j[k].dump();
+    os << ']';
+  } else if (j.is_array()) {
+    os << "[\n";
+    for (std::size_t k = 0; k < j.size(); ++k) {
+      os << pad;
+      write_json(os, j[k], indent + 2);
+      os << (k + 1 < j.size() ? ",\n" : "\n");
+    }
+    os << std::string(static_cast<std::size_t>(indent), ' ') << ']';
+  } else if (j.is_object() && !j.empty()) {
+    os << "{\n";
+    std::size_t k = 0;
+    for (const auto& item : j.items()) {
+      os << pad << json(item.key()).dump() << ": ";
+      write_json(os, item.value(), indent + 2);
+      os << (++k < j.size() ? ",\n" : "\n");
+    }
+    os << std::string(static_cast<std::size_t>(indent), ' ') << '}';
+  } else {
+    os << j.dump();
+  }
+}
+
+json matrix_json(const Mat& m) {
+  json rows = json::array();
+  for (Eigen::Index i = 0; i < m.rows(); ++i) {
+    json row = json::array();
+    for (Eigen::Index j = 0; j < m.cols(); ++j) row.push_back(m(i, j));
+    rows.push_back(std::move(row));
+  }
+  return rows;
+}
+
+// "y0 <- u1, y1 <- u0": subsystem i's outputs with the input block owned by subsystem p[i].
+std::string pairing_label(const std::vector<dmpc::Index>& p) {
+  std::string s;
+  for (std::size_t i = 0; i < p.size(); ++i)
+    s += (i ? ", " : "") + std::string("y") + std::to_string(i) + " <- u" + std::to_string(p[i]);
+  return s;
+}
+
+std::string number(double v, int precision = 5) {
+  std::ostringstream os;
+  os << std::setprecision(precision) << v;
+  return os.str();
+}
+
+void print_matrix(std::ostream& os, const std::string& title, const Mat& m) {
+  os << title << "\n";
+  for (Eigen::Index i = 0; i < m.rows(); ++i) {
+    os << "  ";
+    for (Eigen::Index j = 0; j < m.cols(); ++j) os << std::setw(13) << number(m(i, j), 6);
+    os << "\n";
+  }
+}
+
+// Rows y<i>.<k> and columns u<j>.<k> of the stacked gain: who each index belongs to.
+json labels(const dmpc::CoupledModel<double>& m, bool outputs) {
+  json l = json::array();
+  for (dmpc::Index i = 0; i < m.subsystems(); ++i) {
+    const dmpc::Index n = outputs ? m.outputs(i) : m.inputs(i);
+    for (dmpc::Index k = 0; k < n; ++k)
+      l.push_back((outputs ? "y" : "u") + std::to_string(i) + "." + std::to_string(k));
+  }
+  return l;
+}
+
+double plant_spectral_radius(const dmpc::CoupledModel<double>& m) {
+  double rho = 0;
+  for (dmpc::Index i = 0; i < m.subsystems(); ++i) {
+    const Mat& A = m.subsystem(i).A;
+    if (A.size() == 0) continue;
+    rho = std::max(rho, Eigen::EigenSolver<Mat>(A, false).eigenvalues().cwiseAbs().maxCoeff());
+  }
+  return rho;
+}
+
+// The analysis' field names are the core's (subsystems[i].A, model, G): as JSON paths.
+std::string config_path_of(const std::string& field) {
+  if (field.rfind("subsystems", 0) == 0) return "model." + field;
+  if (field == "G") return "model (its gain)";
+  return field;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{
+      "Tuning assistant (issue 15). --pairing-report: the relative gain array at steady state "
+      "and at the closed-loop bandwidth, the Niederlinski index and, for every pairing of input "
+      "blocks to subsystems, whether it passes the steady-state conditions for decentralised "
+      "integral control, for a model and tuning read from a JSON file (docs/config_format.md; "
+      "docs/tuning.md).",
+      "dmpc-tune"};
+  std::string config_path;
+  std::string output_path;
+  bool pairing_report = false;
+  std::optional<double> frequency;
+  app.add_option("config,-c,--config", config_path, "The JSON configuration file")->required();
+  app.add_flag("--pairing-report", pairing_report,
+               "Print the pairing analysis as a table (and with --out write it as JSON)");
+  app.add_option("--out", output_path, "Write the report as JSON to this file");
+  app.add_option("--frequency", frequency,
+                 "The frequency of the second RGA, in rad per time unit of the model's "
+                 "sample_time (rad per sample when the file gives none); default: the closed-loop "
+                 "bandwidth -ln(rho) of the configured CMPC, or the plant's slowest mode when "
+                 "that loop is not stable")
+      ->check(CLI::PositiveNumber);
+  dmpc::io::ReadLimits limits;
+  app.add_option("--max-bytes", limits.max_bytes, "Largest configuration file, in bytes")
+      ->capture_default_str();
+  app.add_option("--max-horizon", limits.work.max_horizon, "Largest prediction horizon")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
+  app.footer("Exit status: 0 success, 1 bad command line, 2 bad configuration, 3 other failure.");
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : kExitUsage;  // --help exits 0
+  }
+  if (!pairing_report) {
+    std::cerr << "dmpc-tune: nothing to do: give --pairing-report (see --help)\n";
+    return kExitUsage;
+  }
+
+  dmpc::io::Config<double> config;
+  try {
+    config = dmpc::io::load_config(config_path, limits);
+  } catch (const dmpc::InvalidArgument& e) {
+    std::cerr << "dmpc-tune: invalid configuration: " << e.field() << ": " << problem_of(e) << "\n";
+    return kExitBadConfig;
+  }
+  const dmpc::CoupledModel<double>& model = config.model;
+  const double ts = config.sample_time ? *config.sample_time : 1.0;
+  const std::string unit = config.sample_time ? "rad per time unit of sample_time" : "rad/sample";
+
+  json out;
+  out["config"] = config_path;
+  if (!config.description.empty()) out["description"] = config.description;
+  out["model"] = dmpc::io::model_summary_to_json(config);
+  out["tuning"] = dmpc::io::tuning_to_json(config.tuning);
+  json certificates = json::object();
+  double cmpc_rho = -1;
+  try {
+    for (const char* name : {"cmpc", "dmpc", "cpdmpc"}) {
+      dmpc::ControllerOptions<double> options;
+      options.limits = limits.work;
+      const auto controller = dmpc::make_controller(model, config.tuning,
+                                                    dmpc::parse_scheme(name, "scheme"), options);
+      const auto report = dmpc::check_stability(*controller);
+      certificates[name] = {{"spectral_radius", report.spectral_radius}, {"stable", report.stable}};
+      if (std::string(name) == "cmpc" && report.converged) cmpc_rho = report.spectral_radius;
+    }
+  } catch (const std::exception& e) {
+    std::cerr << "dmpc-tune: " << e.what() << "\n";
+    return kExitFailure;
+  }
+
+  // The frequency of the second RGA, in rad/sample, and where it came from.
+  json fj;
+  double theta = 0;
+  if (frequency) {
+    theta = *frequency * ts;
+    fj["source"] = "--frequency";
+  } else if (cmpc_rho > 0 && cmpc_rho < 1) {
+    theta = dmpc::closed_loop_bandwidth(cmpc_rho);
+    fj["source"] = "cmpc_closed_loop";
+    fj["definition"] =
+        "-ln(rho) rad/sample, rho the spectral radius of the configured CMPC's closed loop: the "
+        "inverse of its dominant time constant in samples";
+  } else {
+    const double rho_a = plant_spectral_radius(model);
+    if (!(rho_a > 0 && rho_a < 1)) {
+      std::cerr << "dmpc-tune: the configured CMPC is not stable (spectral radius "
+                << number(cmpc_rho) << ") and the plant has no stable slowest mode (spectral "
+                << "radius " << number(rho_a) << "): give --frequency\n";
+      return kExitUsage;
+    }
+    theta = std::min(kPi, -std::log(rho_a));
+    fj["source"] = "open_loop_plant";
+    fj["definition"] =
+        "the configured CMPC is not stable (spectral radius " + number(cmpc_rho) +
+        "), so it has no bandwidth: -ln(rho_A) rad/sample instead, rho_A the spectral radius of "
+        "the plant's A (its slowest mode)";
+  }
+  if (!(theta > 0 && theta <= kPi)) {
+    std::cerr << "dmpc-tune: --frequency " << number(*frequency) << " is " << number(theta)
+              << " rad/sample, must be in (0, pi]\n";
+    return kExitUsage;
+  }
+  fj["rad_per_sample"] = theta;
+  if (config.sample_time) fj["rad_per_time_unit"] = theta / ts;
+
+  dmpc::PairingReport<double> r;
+  try {
+    r = dmpc::analyze_pairings(model, theta);
+  } catch (const dmpc::InvalidArgument& e) {
+    std::cerr << "dmpc-tune: the pairing analysis cannot take this configuration: "
+              << config_path_of(e.field()) << ": " << problem_of(e) << "\n";
+    return kExitBadConfig;
+  }
+
+  out["frequency"] = std::move(fj);
+  out["plant"] = {{"spectral_radius", r.plant_spectral_radius}, {"stable", r.plant_stable}};
+  out["rows"] = labels(model, true);
+  out["columns"] = labels(model, false);
+  out["steady_state_gain"] = matrix_json(r.steady_state_gain);
+  out["rga"] = matrix_json(r.rga);
+  out["rga_magnitude_at_frequency"] = matrix_json(r.rga_magnitude_at_frequency);
+  json candidates = json::array();
+  for (const auto& c : r.candidates) {
+    json cj;
+    cj["pairing"] = pairing_label(c.input_block);
+    cj["input_block"] = c.input_block;
+    cj["configured"] = c.configured;
+    if (c.verdict == dmpc::PairingVerdict::PairedGainSingular)
+      cj["niederlinski"] = nullptr;
+    else
+      cj["niederlinski"] = c.niederlinski;
+    cj["scalar_blocks"] = c.scalar_blocks;
+    cj["rga_number"] = c.rga_number;
+    cj["rga_number_at_frequency"] = c.rga_number_at_frequency;
+    cj["verdict"] = dmpc::to_string(c.verdict);
+    cj["explanation"] = c.explanation;
+    json blocks = json::array();
+    for (const auto& b : c.blocks) {
+      json bj{{"subsystem", b.subsystem},
+              {"input_block", b.input_block},
+              {"relative_gain", b.relative_gain},
+              {"relative_gain_magnitude_at_frequency", b.relative_gain_magnitude_at_frequency},
+              {"gain", matrix_json(b.gain)}};
+      if (b.gain.size() > 1) bj["block_relative_gain"] = matrix_json(b.block_relative_gain);
+      blocks.push_back(std::move(bj));
+    }
+    cj["blocks"] = std::move(blocks);
+    candidates.push_back(std::move(cj));
+  }
+  out["candidates"] = std::move(candidates);
+  out["certificates"] = certificates;
+  out["conditions"] =
+      "For a stable plant under decentralised control with integral action in every loop: "
+      "NI < 0 means unstable (or unstable once a loop is detuned or opened) for every tuning, "
+      "so NI > 0 is necessary (Niederlinski; Grosdidier, Morari & Holt 1985); a negative paired "
+      "relative gain means no integrity, so positive paired gains are necessary too; for a 2x2 "
+      "with scalar blocks NI > 0 is also sufficient. They do not judge controllers that exchange "
+      "plans (DMPC, CP-DMPC) or CMPC: the certificates do.";
+
+  // The table.
+  std::ostream& os = std::cout;
+  os << "dmpc-tune pairing report: " << config_path << "\n";
+  os << "plant: " << model.subsystems() << " subsystems, spectral radius of A "
+     << number(r.plant_spectral_radius, 6) << (r.plant_stable ? " (stable)" : " (NOT stable)")
+     << "\n";
+  os << "frequency: " << number(theta) << " rad/sample";
+  if (config.sample_time) os << " = " << number(theta / ts) << " " << unit;
+  os << " (" << out["frequency"]["source"].get<std::string>() << ")\n";
+  print_matrix(os, "steady-state gain G(1) (rows y by subsystem, columns u by owner):",
+               r.steady_state_gain);
+  print_matrix(os, "RGA at steady state:", r.rga);
+  print_matrix(os, "|RGA| at the frequency:", r.rga_magnitude_at_frequency);
+  os << std::left << std::setw(24) << "pairing" << std::setw(6) << "conf" << std::right
+     << std::setw(12) << "NI" << std::setw(22) << "paired lambda(1)" << std::setw(22)
+     << "|lambda(jw)|" << std::setw(10) << "RGA no." << std::setw(12) << "RGA no.(w)"
+     << "  verdict\n";
+  for (const auto& c : r.candidates) {
+    std::string l, lw;
+    for (const auto& b : c.blocks) {
+      l += (l.empty() ? "" : ", ") + number(b.relative_gain, 4);
+      lw += (lw.empty() ? "" : ", ") + number(b.relative_gain_magnitude_at_frequency, 4);
+    }
+    os << std::left << std::setw(24) << pairing_label(c.input_block) << std::setw(6)
+       << (c.configured ? "yes" : "") << std::right << std::setw(12)
+       << (c.verdict == dmpc::PairingVerdict::PairedGainSingular ? "-" : number(c.niederlinski))
+       << std::setw(22) << l << std::setw(22) << lw << std::setw(10) << number(c.rga_number, 4)
+       << std::setw(12) << number(c.rga_number_at_frequency, 4) << "  "
+       << dmpc::to_string(c.verdict) << "\n";
+  }
+  for (const auto& c : r.candidates)
+    os << "  " << pairing_label(c.input_block) << ": " << c.explanation << "\n";
+  os << "certificates of the configured tuning (Theorem 6, spectral radius):";
+  for (const auto& item : certificates.items())
+    os << " " << item.key() << " " << number(item.value()["spectral_radius"].get<double>(), 6)
+       << (item.value()["stable"].get<bool>() ? " stable" : " UNSTABLE") << ";";
+  os << "\n" << std::flush;
+  if (!std::cout) {
+    std::cerr << "dmpc-tune: cannot write to standard output\n";
+    return kExitFailure;
+  }
+
+  if (!output_path.empty()) {
+    std::ostringstream text;
+    write_json(text, out, 0);
+    std::ofstream file(output_path, std::ios::binary);
+    file << text.str() << "\n";
+    file.close();
+    if (!file) {
+      std::cerr << "dmpc-tune: cannot write '" << output_path << "'\n";
+      return kExitFailure;
+    }
+  }
+  return 0;
+}
