@@ -4,6 +4,7 @@
 // steady-state RGA, lambda = gamma_1 gamma_2 / (gamma_1 + gamma_2 - 1) (Johansson 2000).
 #include <dmpc/analysis/pairing.hpp>
 
+#include <Eigen/LU>
 #include <gtest/gtest.h>
 
 #include <cmath>
