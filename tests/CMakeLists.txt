@@ -16,13 +16,13 @@ dmpc_add_test(test_scale SOURCES test_scale.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_estimation SOURCES test_estimation.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_output_feedback SOURCES test_output_feedback.cpp LIBS dmpc::dmpc)
 dmpc_add_test(test_version SOURCES test_version.cpp LIBS dmpc::dmpc)
+target_compile_definitions(test_version PRIVATE DMPC_TEST_PROJECT_VERSION="${PROJECT_VERSION}")
 # Pairing analysis (issue 15): with the plant module, also the four-tank's analytic RGA.
 dmpc_add_test(test_pairing SOURCES test_pairing.cpp LIBS dmpc::dmpc)
 if(TARGET dmpc::plants)
   target_link_libraries(test_pairing PRIVATE dmpc::plants)
   target_compile_definitions(test_pairing PRIVATE DMPC_TEST_HAVE_FOUR_TANK)
 endif()
-target_compile_definitions(test_version PRIVATE DMPC_TEST_PROJECT_VERSION="${PROJECT_VERSION}")
 
 # -- the same tests in header-only mode (dmpc::header_only: every definition from the headers)
 # Two executables only, each compiles the templates it uses again (test_stability builds all

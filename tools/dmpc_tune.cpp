@@ -216,6 +216,10 @@ int main(int argc, char** argv) {
   if (frequency) {
     theta = *frequency * ts;
     fj["source"] = "--frequency";
+    fj["definition"] = config.sample_time
+                           ? "given on the command line, in rad per time unit of sample_time"
+                           : "given on the command line, in rad/sample (the file has no "
+                             "sample_time)";
   } else if (cmpc_rho > 0 && cmpc_rho < 1) {
     theta = dmpc::closed_loop_bandwidth(cmpc_rho);
     fj["source"] = "cmpc_closed_loop";

@@ -66,16 +66,16 @@ template <typename Scalar>
 ComplexMatrix<Scalar> relative_gain_array(const ComplexMatrix<Scalar>& G,
                                           const std::string& field = "G");
 
-/// The Niederlinski index of a pairing in which output block i (rows row_offsets[i] ..
-/// row_offsets[i+1]-1) is paired with input block pairing[i] (columns col_offsets[pairing[i]]
-/// ..): NI = det(G P) / prod_i det(G_i,pairing[i]), where G P reorders the column blocks so the
-/// paired blocks lie on the diagonal (so the sign of the permutation is included: for a 2x2
-/// with the off-diagonal pairing NI = -det G / (g12 g21)). With 1x1 blocks this is the classic
-/// index det G / prod g_ii of the reordered G. Offsets have one more entry than blocks, start at
-/// 0 and end at G's size; pairing must be a permutation whose paired blocks are square. Throws
-/// InvalidArgument naming "G", "row_offsets", "col_offsets" or "pairing" (the offending
-/// argument); a paired block that is singular throws InvalidArgument("pairing") as well (the
-/// index does not exist: that pairing has no gain to control with).
+/// The Niederlinski index of a pairing in which output block i (rows from row_offsets[i] to
+/// row_offsets[i+1]-1) is paired with input block pairing[i] (columns from
+/// col_offsets[pairing[i]]): NI = det(G P) / prod_i det(G_i,pairing[i]), where G P reorders the
+/// column blocks so the paired blocks lie on the diagonal (so the sign of the permutation is
+/// included: for a 2x2 with the off-diagonal pairing NI = -det G / (g12 g21)). With 1x1 blocks this
+/// is the classic index det G / prod g_ii of the reordered G. Offsets have one more entry than
+/// blocks, start at 0 and end at G's size; pairing must be a permutation whose paired blocks are
+/// square. Throws InvalidArgument naming "G", "row_offsets", "col_offsets" or "pairing" (the
+/// offending argument); a paired block that is singular throws InvalidArgument("pairing") as well
+/// (the index does not exist: that pairing has no gain to control with).
 template <typename Scalar>
 Scalar niederlinski_index(const Matrix<Scalar>& G, const std::vector<Index>& row_offsets,
                           const std::vector<Index>& col_offsets, const std::vector<Index>& pairing);
