@@ -37,6 +37,17 @@ if(TARGET dmpc::plants)
   if(TARGET dmpc::io)  # --write-config (the configuration format and its reader)
     target_link_libraries(four_tank PRIVATE dmpc::io)
     target_compile_definitions(four_tank PRIVATE DMPC_FOUR_TANK_HAVE_IO)
+    # The round trip: the file read back gives every controller the same certificate (the
+    # program compares them and exits 3 otherwise). The script comes from tools/.
+    set(_expect ${CMAKE_BINARY_DIR}/tools/expect_exit.cmake)
+    if(DMPC_BUILD_TESTS AND EXISTS ${_expect})
+      foreach(_pairing qa-to-1 qb-to-1)
+        add_test(NAME four_tank.write_config.${_pairing}
+                 COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0 "-DEXPECT_STDOUT=cpdmpc" -P ${_expect}
+                         -- $<TARGET_FILE:four_tank> --pairing ${_pairing}
+                            --write-config ${CMAKE_CURRENT_BINARY_DIR}/four_tank_${_pairing}.json)
+      endforeach()
+    endif()
   endif()
   # Figures 6-9 (docs/four_tank.md) into ${CMAKE_BINARY_DIR}/four_tank/<run>/: the paper's
   # tuning under both pairings and the certified tuning. Nothing is written into the source
