@@ -362,33 +362,43 @@ PairingReport<Scalar> analyze_pairings(const CoupledModel<Scalar>& model, Scalar
     const std::string what = c.scalar_blocks ? "paired relative gains"
                                              : "det of the block relative gains";
     std::string e;
-    if (!r.plant_stable)
-      e = "the plant is not stable (spectral radius " +
-          detail::format_number(r.plant_spectral_radius) +
-          " >= 1), so the theorems' hypothesis fails and the verdict is only indicative; ";
+    const std::string ni = "NI = " + detail::format_number(c.niederlinski);
+    std::string paired = what;
+    paired += " ";
+    paired += gains;
+    if (!r.plant_stable) {
+      e += "the plant is not stable (spectral radius ";
+      e += detail::format_number(r.plant_spectral_radius);
+      e += " >= 1), so the theorems' hypothesis fails and the verdict is only indicative; ";
+    }
     if (!exists) {
       c.niederlinski = 0;
       c.verdict = PairingVerdict::PairedGainSingular;
-      e += "the steady-state gain of paired block " + std::to_string(singular) +
-           " is singular: that subsystem has no steady-state gain to control with";
+      e += "the steady-state gain of paired block ";
+      e += std::to_string(singular);
+      e += " is singular: that subsystem has no steady-state gain to control with";
     } else if (c.niederlinski < 0) {
       c.verdict = PairingVerdict::IntegralUnstable;
-      e += "NI = " + detail::format_number(c.niederlinski) +
-           " < 0: decentralised integral control with this pairing is unstable, or loses "
+      e += ni;
+      e += " < 0: decentralised integral control with this pairing is unstable, or loses "
            "stability when a loop is detuned or opened, for every tuning (Niederlinski; NI > 0 "
-           "is necessary); " +
-           what + " " + gains;
+           "is necessary); ";
+      e += paired;
     } else if (negative_gain) {
       c.verdict = PairingVerdict::NoIntegrity;
-      e += "NI = " + detail::format_number(c.niederlinski) + " > 0 but " + what + " " + gains +
-           " include a negative one: no integrity (the loop is unstable alone, or opening or "
+      e += ni;
+      e += " > 0 but ";
+      e += paired;
+      e += " include a negative one: no integrity (the loop is unstable alone, or opening or "
            "saturating it destabilises the rest)";
     } else {
       c.verdict = PairingVerdict::Compatible;
-      e += "NI = " + detail::format_number(c.niederlinski) + " > 0, " + what + " " + gains +
-           (c.scalar_blocks ? " all > 0" : "") +
-           ": the necessary conditions for decentralised integral control hold" +
-           (N == 2 && c.scalar_blocks ? " (sufficient for a 2x2)" : " (not sufficient)");
+      e += ni;
+      e += " > 0, ";
+      e += paired;
+      if (c.scalar_blocks) e += " all > 0";
+      e += ": the necessary conditions for decentralised integral control hold";
+      e += N == 2 && c.scalar_blocks ? " (sufficient for a 2x2)" : " (not sufficient)";
     }
     c.explanation = std::move(e);
     r.candidates.push_back(std::move(c));
