@@ -590,6 +590,17 @@ json stability_to_json(const StabilityReport<double>& report, bool eigenvalues) 
   return j;
 }
 
+json failure_modes_to_json(const FailureReport<double>& report) {
+  json modes = json::array();
+  for (const auto& m : report.modes)
+    modes.push_back({{"dead", m.dead},
+                     {"spectral_radius", m.survivors.spectral_radius},
+                     {"dead_plant_radius", m.dead_plant_radius},
+                     {"stable", m.stable},
+                     {"converged", m.survivors.converged}});
+  return modes;
+}
+
 json model_summary_to_json(const Config<double>& config) {
   const auto& m = config.model;
   json j;

@@ -2,6 +2,7 @@
 // stability reports as JSON. Part of the separate target dmpc::io (needs nlohmann-json).
 #pragma once
 
+#include <dmpc/analysis/loss.hpp>
 #include <dmpc/analysis/stability.hpp>
 #include <dmpc/control/options.hpp>
 #include <dmpc/control/tuning.hpp>
@@ -71,6 +72,11 @@ Config<double> load_config(const std::string& path, const ReadLimits& limits = {
 /// {"spectral_radius", "stable", "closed_loop_size"} and, if asked,
 /// "eigenvalues": [[re, im], ...] sorted by decreasing modulus (as in the report).
 nlohmann::json stability_to_json(const StabilityReport<double>& report, bool eigenvalues);
+
+/// The single-failure modes (check_failure_modes): an array with one {"dead",
+/// "spectral_radius" (the survivors' loop), "dead_plant_radius", "stable", "converged"} per
+/// mode.
+nlohmann::json failure_modes_to_json(const FailureReport<double>& report);
 
 /// The sizes of the model: {"time", "sample_time" (if any), "subsystems", "states", "inputs",
 /// "outputs" (one entry per subsystem, physical model), "coupled_from" (for each i, the j != i
