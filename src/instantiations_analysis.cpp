@@ -1,14 +1,15 @@
 // The compiled library, second part: the definitions of the analysis layer (stability check,
-// spectral radius, simulation) and of the estimation layer (Kalman filter, local estimators,
-// disturbance model, target calculation), instantiated once for double and float; the headers
-// declare the same instantiations `extern template`. The layers below come from
-// src/instantiations.cpp.
+// spectral radius, simulation, loss, sensitivity of the certificate) and of the estimation layer
+// (Kalman filter, local estimators, disturbance model, target calculation), instantiated once for
+// double and float; the headers declare the same instantiations `extern template`. The layers below
+// come from src/instantiations.cpp.
 
 #ifdef DMPC_HEADER_ONLY
 #error "src/ is the compiled library; header-only mode (DMPC_HEADER_ONLY) compiles nothing here"
 #endif
 
 #include <dmpc/analysis/loss-inl.hpp>
+#include <dmpc/analysis/sensitivity-inl.hpp>
 #include <dmpc/analysis/simulation-inl.hpp>
 #include <dmpc/analysis/spectral-inl.hpp>
 #include <dmpc/analysis/stability-inl.hpp>
@@ -79,5 +80,20 @@ DMPC_INSTANTIATE_ESTIMATION(float)
 DMPC_INSTANTIATE_LOSS(double)
 DMPC_INSTANTIATE_LOSS(float)
 #undef DMPC_INSTANTIATE_LOSS
+
+/* analysis/sensitivity : the derivative of the certificate (issue 15, part 3). */
+// NOLINTBEGIN(bugprone-macro-parentheses)
+#define DMPC_INSTANTIATE_SENSITIVITY(S)                                                \
+  template ClosedLoopDerivative<S> closed_loop_derivative(const CoupledModel<S>&,      \
+                                                          const Tuning<S>&, Scheme,    \
+                                                          const SensitivityParameter&, \
+                                                          const SensitivityOptions&);  \
+  template CertificateSensitivity<S> certificate_sensitivity(const CoupledModel<S>&,   \
+                                                             const Tuning<S>&, Scheme, \
+                                                             const SensitivityOptions&);
+// NOLINTEND(bugprone-macro-parentheses)
+DMPC_INSTANTIATE_SENSITIVITY(double)
+DMPC_INSTANTIATE_SENSITIVITY(float)
+#undef DMPC_INSTANTIATE_SENSITIVITY
 
 }  // namespace dmpc

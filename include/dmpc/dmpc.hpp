@@ -22,6 +22,7 @@
 #include <dmpc/analysis/stability.hpp>
 #include <dmpc/analysis/simulation.hpp>
 #include <dmpc/analysis/loss.hpp>
+#include <dmpc/analysis/sensitivity.hpp>
 #include <dmpc/version.hpp>
 // clang-format on
 
