@@ -129,8 +129,8 @@ std::vector<Case> cases() {
 std::vector<Tuning> variants(const Tuning& base) {
   std::vector<Tuning> out;
   for (auto tc : {dmpc::TerminalCost::None, dmpc::TerminalCost::Riccati})
-    for (auto ip : {dmpc::InteractionPrediction::Shifted,
-                    dmpc::InteractionPrediction::PaperLiteral}) {
+    for (auto ip :
+         {dmpc::InteractionPrediction::Shifted, dmpc::InteractionPrediction::PaperLiteral}) {
       Tuning t = base;
       t.terminal_cost = tc;
       t.interaction = ip;
@@ -151,8 +151,7 @@ TEST(Sensitivity, ReconstructedClosedLoopIsTheControllers) {
     for (const auto& t : variants(c.tuning))
       for (Scheme s : kSchemes) {
         const Mat M = controller_matrix(c.model, t, s);
-        const auto d = dmpc::closed_loop_derivative(c.model, t, s,
-                                                    SensitivityParameter::r_scale());
+        const auto d = dmpc::closed_loop_derivative(c.model, t, s, SensitivityParameter::r_scale());
         ASSERT_EQ(d.closed_loop.rows(), M.rows()) << describe(t, s);
         ASSERT_EQ(d.closed_loop.cols(), M.cols()) << describe(t, s);
         const double err = (d.closed_loop - M).cwiseAbs().maxCoeff() /
@@ -204,8 +203,8 @@ TEST(Sensitivity, SpectralRadiusDerivativeMatchesFiniteDifferences) {
           const double fd =
               rho_difference([&](double h) { return controller_rho(c.model, moved(t, p, h), s); });
           const double err = std::abs(analytic - fd) / std::abs(fd);
-          EXPECT_LE(err, 1e-5) << describe(t, s) << " " << name_of(p) << ": analytic "
-                               << analytic << ", finite differences " << fd;
+          EXPECT_LE(err, 1e-5) << describe(t, s) << " " << name_of(p) << ": analytic " << analytic
+                               << ", finite differences " << fd;
           worst_rho_error = std::max(worst_rho_error, err);
         }
       }
@@ -225,9 +224,7 @@ TEST(Sensitivity, BetaDoesNotEnterCmpcOrDmpc) {
     EXPECT_FALSE(r.d_rho_d_beta.has_value());
     EXPECT_NE(r.note.find("beta does not enter"), std::string::npos) << r.note;
     expect_field(
-        [&] {
-          dmpc::closed_loop_derivative(c.model, c.tuning, s, SensitivityParameter::beta(0));
-        },
+        [&] { dmpc::closed_loop_derivative(c.model, c.tuning, s, SensitivityParameter::beta(0)); },
         "parameter");
     // ... and the closed loop indeed does not move with it.
     Tuning t = c.tuning;
@@ -304,8 +301,7 @@ TEST(Sensitivity, BadInputNamesTheField) {
   const double inf = std::numeric_limits<double>::infinity();
   Tuning t = c.tuning;
   t.beta[1] = nan;
-  expect_field([&] { dmpc::certificate_sensitivity(c.model, t, Scheme::PlanningSet); },
-               "beta[1]");
+  expect_field([&] { dmpc::certificate_sensitivity(c.model, t, Scheme::PlanningSet); }, "beta[1]");
   t.beta[1] = inf;
   expect_field(
       [&] {

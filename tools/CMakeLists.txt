@@ -62,6 +62,25 @@ if(DEFINED EXPECT_CONTROLLERS)
     endif()
   endforeach()
 endif()
+# With EXPECT_SENSITIVITY: every controller has a "sensitivity" entry with a numeric
+# d_rho_d_r_scale, and d_rho_d_beta is an array for cpdmpc, null for the others.
+if(EXPECT_SENSITIVITY)
+  string(JSON n LENGTH "${out}" controllers)
+  math(EXPR lastc "${n} - 1")
+  foreach(k RANGE 0 ${lastc})
+    string(JSON name MEMBER "${out}" controllers ${k})
+    string(JSON ts ERROR_VARIABLE jerr TYPE "${out}" controllers ${name} sensitivity d_rho_d_r_scale)
+    string(JSON tb ERROR_VARIABLE jerr2 TYPE "${out}" controllers ${name} sensitivity d_rho_d_beta)
+    if(name STREQUAL "cpdmpc")
+      set(want_b ARRAY)
+    else()
+      set(want_b NULL)
+    endif()
+    if(jerr OR jerr2 OR NOT ts STREQUAL "NUMBER" OR NOT tb STREQUAL want_b)
+      message(FATAL_ERROR "controller ${name}: sensitivity d_rho_d_r_scale is ${ts}, d_rho_d_beta is ${tb} (expected NUMBER, ${want_b}) ${jerr} ${jerr2}\n${report}")
+    endif()
+  endforeach()
+endif()
 ]=])
 
   # Malformed inputs: a syntax error, and a well-formed file whose R is not positive definite.
@@ -98,6 +117,15 @@ endif()
   add_test(NAME dmpc-stability.bad_estimator
            COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=2 "-DEXPECT_STDERR=estimator.subsystems[0].V"
                    -P ${_expect} -- ${_tool} ${_bad_estimator})
+  # --sensitivity: d rho / d beta_i (CP-DMPC) and d rho / d(R scale) for each controller.
+  add_test(NAME dmpc-stability.sensitivity
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0 -DEXPECT_CONTROLLERS=3 -DEXPECT_SENSITIVITY=ON
+                   "-DEXPECT_STDOUT=first-order eigenvalue perturbation" -P ${_expect}
+                   -- ${_tool} ${_configs}/two_tanks.json --sensitivity)
+  add_test(NAME dmpc-stability.sensitivity_too_large
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=3 -DEXPECT_STDERR=options.max_dimension
+                   -P ${_expect} -- ${_tool} ${_configs}/two_tanks.json --sensitivity
+                   --sensitivity-max-dimension 3)
   add_test(NAME dmpc-stability.one_controller
            COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0 -DEXPECT_CONTROLLERS=1 -P ${_expect}
                    -- ${_tool} --config ${_configs}/two_tanks.json --controllers cpdmpc)

@@ -1,16 +1,20 @@
 // dmpc-stability: reads a model and a tuning from JSON (docs/config_format.md) and prints,
 // as JSON, the stability verdict of each requested controller: the spectral radius of its
-// unconstrained closed loop (Theorem 6, eqs. 25-27; conventions section 4).
+// unconstrained closed loop (Theorem 6, eqs. 25-27; conventions section 4) and, with
+// --sensitivity, its derivatives with respect to beta_i and the R scale
+// (docs/stability_sensitivity.md).
 //
 // Exit status: 0 success, 1 bad command line, 2 bad configuration (the message on stderr
 // names the JSON path of the offending field), 3 any other failure (e.g. writing the output).
 #include <dmpc/analysis/loss.hpp>
+#include <dmpc/analysis/sensitivity.hpp>
 #include <dmpc/analysis/stability.hpp>
 #include <dmpc/io/config.hpp>
 
 #include <CLI/CLI.hpp>
 
 #include <algorithm>
+#include <cmath>
 #include <exception>
 #include <fstream>
 #include <iostream>
@@ -63,6 +67,24 @@ void write_json(std::ostream& os, const nlohmann::json& j, int indent) {
   }
 }
 
+// The "sensitivity" entry of one controller (docs/stability_sensitivity.md).
+nlohmann::json sensitivity_to_json(const dmpc::CertificateSensitivity<double>& s) {
+  nlohmann::json j;
+  j["method"] = dmpc::sensitivity_method();
+  j["differentiable"] = s.differentiable;
+  j["d_rho_d_beta"] = s.d_rho_d_beta ? nlohmann::json(*s.d_rho_d_beta) : nlohmann::json(nullptr);
+  j["d_rho_d_r_scale"] = s.d_rho_d_r_scale ? nlohmann::json(*s.d_rho_d_r_scale)
+                                           : nlohmann::json(nullptr);
+  j["spectral_radius"] = s.spectral_radius;
+  j["dominant_eigenvalue"] = {s.dominant_eigenvalue.real(), s.dominant_eigenvalue.imag()};
+  j["conjugate_pair"] = s.conjugate_pair;
+  j["modulus_gap"] = s.modulus_gap;
+  j["condition_number"] = std::isfinite(s.condition_number) ? nlohmann::json(s.condition_number)
+                                                            : nlohmann::json(nullptr);
+  if (!s.note.empty()) j["note"] = s.note;
+  return j;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -83,6 +105,15 @@ int main(int argc, char** argv) {
   app.add_flag("--eigenvalues", eigenvalues,
                "Include the closed-loop eigenvalues as [re, im], by decreasing modulus");
   app.add_option("-o,--output", output_path, "Write the JSON to this file instead of stdout");
+  bool sensitivity = false;
+  dmpc::SensitivityOptions sensitivity_options;
+  app.add_flag("--sensitivity", sensitivity,
+               "Also report d rho / d beta_i (CP-DMPC) and d rho / d(R scale) by first-order "
+               "eigenvalue perturbation (dense)");
+  app.add_option("--sensitivity-max-dimension", sensitivity_options.max_dimension,
+                 "Largest closed loop the dense sensitivity computation handles")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
   std::optional<double> loss;
   app.add_option("--loss", loss,
                  "Also check DMPC and CP-DMPC for mean-square stability when every link loses "
@@ -142,6 +173,11 @@ int main(int argc, char** argv) {
       nlohmann::json j = dmpc::io::stability_to_json(dmpc::check_stability(*controller),
                                                      eigenvalues);
       j["numbers_sent_per_sample"] = controller->numbers_sent_per_sample();
+      if (sensitivity) {
+        sensitivity_options.limits = limits.work;
+        j["sensitivity"] = sensitivity_to_json(dmpc::certificate_sensitivity(
+            config.model, config.tuning, controller->scheme(), sensitivity_options));
+      }
       if (loss && name != "cmpc") {
         const auto ms = dmpc::check_mean_square<double>(*controller, *loss);
         const auto ml = dmpc::max_loss(*controller);

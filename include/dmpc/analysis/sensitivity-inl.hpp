@@ -189,13 +189,13 @@ SensitivityLaw<Scalar> make_sensitivity_law(const CoupledModel<Scalar>& model, I
   L.K = L.llt.solve(L.WZ.transpose());
   L.Sz = sensitivity_state_response<Scalar>(L.aug.A, L.aug.C, Np, L.terminal);
   L.Kx.noalias() = L.K * L.Sz;
-  const Index s = (L.planning && tuning.interaction == InteractionPrediction::PaperLiteral) ? 0
-                                                                                             : 1;
+  const Index s = (L.planning && tuning.interaction == InteractionPrediction::PaperLiteral) ? 0 : 1;
   for (size_t k = 0; k < L.neighbours.size(); ++k) {
     const Index j = L.neighbours[k];
     const Matrix<Scalar> Gj = plan_map_of(j);
-    const Matrix<Scalar> Zj = sensitivity_plan_response<Scalar>(L.aug.A, L.aug.C, L.aug.couplings[k].B, Np,
-                                                    Nu, L.terminal);
+    const Matrix<Scalar> Zj = sensitivity_plan_response<Scalar>(L.aug.A, L.aug.C,
+                                                                L.aug.couplings[k].B, Np, Nu,
+                                                                L.terminal);
     L.KZ.push_back(L.K * Zj);
     L.shift.push_back(plan_shift<Scalar>(model.inputs(j), Nu, s));
     L.shift_G.push_back(L.shift.back() * Gj);
@@ -299,8 +299,8 @@ SensitivitySystem<Scalar> make_sensitivity_system(const CoupledModel<Scalar>& mo
   SensitivitySystem<Scalar> S;
   S.scheme = scheme;
   if (scheme == Scheme::Centralized) {
-    S.laws.push_back(make_sensitivity_law<Scalar>(merge_subsystems(model), 0,
-                                                  merge_tuning(tuning), scheme));
+    S.laws.push_back(
+        make_sensitivity_law<Scalar>(merge_subsystems(model), 0, merge_tuning(tuning), scheme));
   } else {
     for (Index i = 0; i < model.subsystems(); ++i)
       S.laws.push_back(make_sensitivity_law<Scalar>(model, i, tuning, scheme));
@@ -348,8 +348,8 @@ Matrix<Scalar> assemble_closed_loop(
     auto input_terms = [&](size_t j, const Matrix<Scalar>& Bij) {
       if (zero(j)) return;
       const auto& Lj = S.laws[j];
-      M.block(S.xo[i], S.xo[j], a.A.rows(), Lj.aug.A.rows()).noalias() -=
-          Bij * kx(j).topRows(Lj.nu);
+      M.block(S.xo[i], S.xo[j], a.A.rows(), Lj.aug.A.rows()).noalias() -= Bij *
+                                                                          kx(j).topRows(Lj.nu);
       for (size_t k = 0; k < Lj.neighbours.size(); ++k) {
         const auto l = static_cast<size_t>(Lj.neighbours[k]);
         M.block(S.xo[i], S.nx + S.mo[l], a.A.rows(), S.laws[l].message_size).noalias() -=
@@ -362,8 +362,8 @@ Matrix<Scalar> assemble_closed_loop(
       M.block(S.nx + S.mo[i], S.xo[i], Li.message_size, a.A.rows()) -= kx(i);
       for (size_t k = 0; k < Li.neighbours.size(); ++k) {
         const auto l = static_cast<size_t>(Li.neighbours[k]);
-        M.block(S.nx + S.mo[i], S.nx + S.mo[l], Li.message_size, S.laws[l].message_size) -=
-            peer(i, k);
+        M.block(S.nx + S.mo[i], S.nx + S.mo[l], Li.message_size, S.laws[l].message_size) -= peer(i,
+                                                                                                 k);
       }
     }
   }
@@ -386,8 +386,7 @@ std::vector<SensitivityLawDerivative<Scalar>> law_derivatives(const SensitivityS
   // of q in every law that listens to q (eqs. 15-17; conventions section 3).
   const Index q = p.subsystem;
   const auto uq = static_cast<size_t>(q);
-  const Matrix<Scalar> dE = planning_set_dE<Scalar>(S.laws[uq].nu, S.laws[uq].Nu,
-                                                    tuning.beta[uq]);
+  const Matrix<Scalar> dE = planning_set_dE<Scalar>(S.laws[uq].nu, S.laws[uq].Nu, tuning.beta[uq]);
   for (size_t i = 0; i < S.laws.size(); ++i) {
     const auto& L = S.laws[i];
     if (i == uq) {
@@ -423,8 +422,10 @@ void check_sensitivity_input(const CoupledModel<Scalar>& model, const Tuning<Sca
   if (n > options.max_dimension)
     throw InvalidArgument("options.max_dimension",
                           "the closed loop of " + std::string(to_string(scheme)) + " has " +
-                              std::to_string(n) + " states, more than the dense sensitivity "
-                              "computation handles (" + std::to_string(options.max_dimension) +
+                              std::to_string(n) +
+                              " states, more than the dense sensitivity "
+                              "computation handles (" +
+                              std::to_string(options.max_dimension) +
                               "); raise the limit (O(n^3) time, O(n^2) memory)");
 }
 
@@ -462,8 +463,7 @@ ClosedLoopDerivative<Scalar> closed_loop_derivative(const CoupledModel<Scalar>& 
 
 template <typename Scalar>
 CertificateSensitivity<Scalar> certificate_sensitivity(const CoupledModel<Scalar>& model,
-                                                       const Tuning<Scalar>& tuning,
-                                                       Scheme scheme,
+                                                       const Tuning<Scalar>& tuning, Scheme scheme,
                                                        const SensitivityOptions& options) {
   using Complex = std::complex<Scalar>;
   using CVector = Eigen::Matrix<Complex, Eigen::Dynamic, 1>;
@@ -483,8 +483,9 @@ CertificateSensitivity<Scalar> certificate_sensitivity(const CoupledModel<Scalar
   const auto S = detail::make_sensitivity_system<Scalar>(model, tuning, scheme);
   const Matrix<Scalar> Ms = detail::assemble_closed_loop<Scalar>(S, nullptr);
   if (Ms.rows() != M.rows() || Ms.cols() != M.cols())
-    throw NumericalError("the sensitivity code's closed loop is " + detail::dims(Ms.rows(), Ms.cols()) +
-                         ", the controller's " + detail::dims(M.rows(), M.cols()));
+    throw NumericalError("the sensitivity code's closed loop is " +
+                         detail::dims(Ms.rows(), Ms.cols()) + ", the controller's " +
+                         detail::dims(M.rows(), M.cols()));
   const Scalar scale = std::max(Scalar(1), M.size() ? M.cwiseAbs().maxCoeff() : Scalar(0));
   r.reconstruction_error = M.size() ? (Ms - M).cwiseAbs().maxCoeff() / scale : Scalar(0);
   if (!(r.reconstruction_error <= std::sqrt(std::numeric_limits<Scalar>::epsilon())))

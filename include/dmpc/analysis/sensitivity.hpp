@@ -135,24 +135,28 @@ struct CertificateSensitivity {
 /// the eigenvalue solver fails or the sensitivity code's M disagrees with the controller's.
 template <typename Scalar>
 CertificateSensitivity<Scalar> certificate_sensitivity(const CoupledModel<Scalar>& model,
-                                                       const Tuning<Scalar>& tuning,
-                                                       Scheme scheme,
+                                                       const Tuning<Scalar>& tuning, Scheme scheme,
                                                        const SensitivityOptions& options = {});
 
 /// "first-order eigenvalue perturbation": the method, as dmpc-stability --sensitivity prints it.
 inline const char* sensitivity_method() { return "first-order eigenvalue perturbation"; }
 
 #ifndef DMPC_HEADER_ONLY
-extern template ClosedLoopDerivative<double> closed_loop_derivative(
-    const CoupledModel<double>&, const Tuning<double>&, Scheme, const SensitivityParameter&,
-    const SensitivityOptions&);
-extern template ClosedLoopDerivative<float> closed_loop_derivative(
-    const CoupledModel<float>&, const Tuning<float>&, Scheme, const SensitivityParameter&,
-    const SensitivityOptions&);
-extern template CertificateSensitivity<double> certificate_sensitivity(
-    const CoupledModel<double>&, const Tuning<double>&, Scheme, const SensitivityOptions&);
-extern template CertificateSensitivity<float> certificate_sensitivity(
-    const CoupledModel<float>&, const Tuning<float>&, Scheme, const SensitivityOptions&);
+extern template ClosedLoopDerivative<double> closed_loop_derivative(const CoupledModel<double>&,
+                                                                    const Tuning<double>&, Scheme,
+                                                                    const SensitivityParameter&,
+                                                                    const SensitivityOptions&);
+extern template ClosedLoopDerivative<float> closed_loop_derivative(const CoupledModel<float>&,
+                                                                   const Tuning<float>&, Scheme,
+                                                                   const SensitivityParameter&,
+                                                                   const SensitivityOptions&);
+extern template CertificateSensitivity<double> certificate_sensitivity(const CoupledModel<double>&,
+                                                                       const Tuning<double>&,
+                                                                       Scheme,
+                                                                       const SensitivityOptions&);
+extern template CertificateSensitivity<float> certificate_sensitivity(const CoupledModel<float>&,
+                                                                      const Tuning<float>&, Scheme,
+                                                                      const SensitivityOptions&);
 #endif
 
 }  // namespace dmpc
