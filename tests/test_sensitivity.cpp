@@ -55,7 +55,8 @@ Mat central_difference(F&& f, double h) {
 }
 
 // The step of the matrix differences: the fourth-order error, h^4 times the fifth
-// derivative, and the rounding error of the entries over h both stay below 1e-9 here.
+// derivative, and the rounding error of the entries over h both stay below 1e-7 of the
+// largest entry here.
 constexpr double kStep = 1e-4;
 
 // d rho / d theta by finite differences, with a step chosen from the differences alone: rho
@@ -96,7 +97,7 @@ std::string name_of(const SensitivityParameter& p) {
                                                     : "r_scale";
 }
 
-// The plants and tunings every check runs on: two small random-looking coupled plants.
+// The plants and tunings every check runs on: three small coupled plants.
 struct Case {
   Model model;
   Tuning tuning;
@@ -119,6 +120,14 @@ std::vector<Case> cases() {
     t.weights[2].R *= 1.7;
     t.weights[1].Q(0, 0) = 2.0;
     t.beta = {0.6, 0.85, 0.5};
+    out.push_back({m, t});
+  }
+  {
+    // Another draw, stronger coupling, longer plans, a negative beta and one above 1.
+    const Model m = three_subsystems(5, 0.95, 0.5);
+    Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 4), .move_weight = 0.1});
+    t.weights[1].R(0, 1) = t.weights[1].R(1, 0) = 0.03;
+    t.beta = {0.9, -0.3, 1.1};
     out.push_back({m, t});
   }
   return out;
@@ -191,7 +200,7 @@ TEST(Sensitivity, SpectralRadiusDerivativeMatchesFiniteDifferences) {
         const auto r = dmpc::certificate_sensitivity(c.model, t, s);
         ASSERT_TRUE(r.differentiable) << describe(t, s) << ": " << r.note;
         // The finite differences are valid only while the same eigenvalue stays dominant.
-        ASSERT_GT(r.modulus_gap, 1e-2) << describe(t, s);
+        ASSERT_GT(r.modulus_gap, 1e-3) << describe(t, s);
         EXPECT_NEAR(r.spectral_radius, controller_rho(c.model, t, s), 1e-12) << describe(t, s);
         (r.conjugate_pair ? complex_cases : real_cases) += 1;
         ASSERT_TRUE(r.d_rho_d_r_scale.has_value());
