@@ -271,6 +271,25 @@ TEST(Sensitivity, TiedDominantEigenvaluesAreNotDifferentiable) {
   }
 }
 
+// The refusal of a (numerically) defective eigenvalue, on its threshold: the closed loop is
+// not normal, so the condition number of its dominant eigenvalue exceeds 1 and a threshold of
+// 1 refuses it; the default threshold accepts it.
+TEST(Sensitivity, IllConditionedDominantEigenvalueIsRefused) {
+  const auto c = cases()[1];
+  const auto accepted = dmpc::certificate_sensitivity(c.model, c.tuning, Scheme::PlanningSet);
+  ASSERT_TRUE(accepted.differentiable) << accepted.note;
+  ASSERT_GT(accepted.condition_number, 1.0);
+  dmpc::SensitivityOptions o;
+  o.max_condition = 1.0;
+  const auto r = dmpc::certificate_sensitivity(c.model, c.tuning, Scheme::PlanningSet, o);
+  EXPECT_FALSE(r.differentiable);
+  EXPECT_FALSE(r.d_rho_d_beta.has_value());
+  EXPECT_FALSE(r.d_rho_d_r_scale.has_value());
+  EXPECT_NE(r.note.find("defective"), std::string::npos) << r.note;
+  EXPECT_EQ(r.condition_number, accepted.condition_number);
+  EXPECT_EQ(r.spectral_radius, accepted.spectral_radius);
+}
+
 // float: the same derivative as in double, to float accuracy (the derivatives here are small
 // against rho, 8e-7 and 5e-5 for rho = 0.996, so float keeps two to three digits of them).
 TEST(Sensitivity, FloatAgreesWithDouble) {
