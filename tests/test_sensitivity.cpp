@@ -337,6 +337,9 @@ TEST(Sensitivity, BadInputNamesTheField) {
                                      SensitivityParameter::beta(0));
       },
       "beta[1]");
+  t = c.tuning;  // Nu = 3: beta^2 overflows double
+  t.beta[2] = -1e200;
+  expect_field([&] { dmpc::certificate_sensitivity(c.model, t, Scheme::PlanningSet); }, "beta[2]");
   t = c.tuning;
   t.beta.pop_back();
   expect_field([&] { dmpc::certificate_sensitivity(c.model, t, Scheme::PlanningSet); }, "beta");

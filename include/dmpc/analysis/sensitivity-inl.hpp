@@ -417,6 +417,23 @@ void check_sensitivity_input(const CoupledModel<Scalar>& model, const Tuning<Sca
       scheme != Scheme::PlanningSet)
     throw InvalidArgument("scheme", "is not a Scheme value");
   validate(tuning, model, scheme);
+  if (scheme == Scheme::PlanningSet) {
+    // E(beta) and dE/dbeta (eq. 14e) must be finite: |beta|^(Nu-1) and (Nu-1) |beta|^(Nu-2)
+    // within Scalar's range.
+    const Index Nu = tuning.horizon.control;
+    for (Index i = 0; i < model.subsystems(); ++i) {
+      const double b = std::abs(static_cast<double>(tuning.beta[static_cast<size_t>(i)]));
+      const double top = static_cast<double>(std::numeric_limits<Scalar>::max());
+      const double lg = std::log(std::max(b, 1.0));
+      if (Nu > 1 && (static_cast<double>(Nu - 1) * lg >= std::log(top) ||
+                     std::log(static_cast<double>(Nu - 1)) + static_cast<double>(Nu - 2) * lg >=
+                         std::log(top)))
+        throw InvalidArgument(indexed("beta", i),
+                              "is out of range: beta^(Nu-1) of the planning set (eq. 14e) or its "
+                              "derivative overflows at Nu = " +
+                                  std::to_string(Nu));
+    }
+  }
   check_work(model, tuning, scheme, options.limits);
   const Index n = closed_loop_dimension(model, tuning, scheme);
   if (n > options.max_dimension)
@@ -471,6 +488,7 @@ CertificateSensitivity<Scalar> certificate_sensitivity(const CoupledModel<Scalar
   CertificateSensitivity<Scalar> r;
   r.scheme = scheme;
   r.beta_enters = scheme == Scheme::PlanningSet;
+  r.condition_number = std::numeric_limits<Scalar>::infinity();  // until it is computed
 
   // The certificate as check_stability computes it: the controller's own closed loop.
   ControllerOptions<Scalar> copts;
@@ -497,9 +515,9 @@ CertificateSensitivity<Scalar> certificate_sensitivity(const CoupledModel<Scalar
   if (!r.beta_enters)
     r.note = std::string("beta does not enter ") + to_string(scheme) +
              ": only CP-DMPC's planning set and interaction prediction use it";
-  auto refuse = [&](const std::string& why) {
+  // Not differentiable: no derivative is reported, the note says why.
+  auto refuse = [&r](const std::string& why) {
     r.differentiable = false;
-    r.condition_number = std::numeric_limits<Scalar>::infinity();
     r.note = r.note.empty() ? why : r.note + "; " + why;
     return r;
   };
@@ -561,14 +579,10 @@ CertificateSensitivity<Scalar> certificate_sensitivity(const CoupledModel<Scalar
       options.max_condition > 0
           ? options.max_condition
           : 0.01 / std::sqrt(static_cast<double>(std::numeric_limits<Scalar>::epsilon()));
-  if (!(static_cast<double>(r.condition_number) <= max_condition)) {
-    const Scalar cond = r.condition_number;
-    refuse("the dominant eigenvalue is defective or nearly so (condition number " +
-           std::to_string(static_cast<double>(cond)) + " > max_condition " +
-           std::to_string(max_condition) + "): rho is not differentiable");
-    r.condition_number = cond;
-    return r;
-  }
+  if (!(static_cast<double>(r.condition_number) <= max_condition))
+    return refuse("the dominant eigenvalue is defective or nearly so (condition number " +
+                  std::to_string(static_cast<double>(r.condition_number)) + " > max_condition " +
+                  std::to_string(max_condition) + "): rho is not differentiable");
   r.differentiable = true;
 
   // d lambda = u^T dM v / (u^T v), d rho = Re(conj(lambda) d lambda) / |lambda|.

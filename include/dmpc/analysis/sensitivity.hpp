@@ -72,7 +72,8 @@ struct ClosedLoopDerivative {
 /// matrices du_j(k+l|k-1) = beta_j^(l+s) d_j(k-1) and, with TerminalCost::Riccati, dP from the
 /// Stein equation dP = Acl' dP Acl + K_lqr' dR K_lqr of the Riccati equation.
 /// Throws InvalidArgument naming the field for a bad model or tuning (as validate: e.g.
-/// "beta[1]" not finite), "parameter" for Beta under a scheme that has no beta (CMPC, DMPC),
+/// "beta[1]" not finite; for CP-DMPC also "beta[i]" so large that beta^(Nu-1) overflows
+/// Scalar), "parameter" for Beta under a scheme that has no beta (CMPC, DMPC),
 /// "parameter.subsystem" for a subsystem out of range, "options.<field>" for bad options or a
 /// closed loop larger than options.max_dimension.
 template <typename Scalar>
