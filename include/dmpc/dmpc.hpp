@@ -23,6 +23,7 @@
 #include <dmpc/analysis/simulation.hpp>
 #include <dmpc/analysis/loss.hpp>
 #include <dmpc/analysis/pairing.hpp>
+#include <dmpc/analysis/sensitivity.hpp>
 #include <dmpc/version.hpp>
 // clang-format on
 
