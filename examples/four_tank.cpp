@@ -609,8 +609,8 @@ int main(int argc, char** argv) {
         j["mean_square"] = mean_square_json(*c, s.message_loss);
 #ifdef DMPC_FOUR_TANK_HAVE_IO
       // Each controller dead in turn, its pump held (issue 13 part 4).
-      if (name != "cmpc") j["failure_modes"] = dmpc::io::failure_modes_to_json(
-                              dmpc::check_failure_modes(*c));
+      if (name != "cmpc")
+        j["failure_modes"] = dmpc::io::failure_modes_to_json(dmpc::check_failure_modes(*c));
 #endif
       if (!est.empty()) {
         // The certificate of the loop with the estimators (check_stability with estimators).

@@ -128,6 +128,11 @@ endif()
            COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=3 -DEXPECT_STDERR=options.max_dimension
                    -P ${_expect} -- ${_tool} ${_configs}/two_tanks.json --sensitivity
                    --sensitivity-max-dimension 3)
+  # Each local controller dead in turn (issue 13 part 4).
+  add_test(NAME dmpc-stability.failures
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0 -DEXPECT_CONTROLLERS=3
+                   -DEXPECT_STDOUT=dead_plant_radius -P ${_expect}
+                   -- ${_tool} ${_configs}/two_tanks.json --failures)
   add_test(NAME dmpc-stability.one_controller
            COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0 -DEXPECT_CONTROLLERS=1 -P ${_expect}
                    -- ${_tool} --config ${_configs}/two_tanks.json --controllers cpdmpc)

@@ -2,7 +2,8 @@
 // as JSON, the stability verdict of each requested controller: the spectral radius of its
 // unconstrained closed loop (Theorem 6, eqs. 25-27; conventions section 4) and, with
 // --sensitivity, its derivatives with respect to beta_i and the R scale
-// (docs/stability_sensitivity.md).
+// (docs/stability_sensitivity.md); with --failures, each local controller dead in turn with
+// its input held (docs/faults.md); with --loss, the mean-square check under message loss.
 //
 // Exit status: 0 success, 1 bad command line, 2 bad configuration (the message on stderr
 // names the JSON path of the offending field), 3 any other failure (e.g. writing the output).
@@ -114,6 +115,10 @@ int main(int argc, char** argv) {
                  "Largest closed loop the dense sensitivity computation handles")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
+  bool failures = false;
+  app.add_flag("--failures", failures,
+               "Also check DMPC and CP-DMPC with each local controller dead and its input held "
+               "(\"failure_modes\"; one eigenvalue problem per subsystem)");
   std::optional<double> loss;
   app.add_option("--loss", loss,
                  "Also check DMPC and CP-DMPC for mean-square stability when every link loses "
@@ -178,6 +183,9 @@ int main(int argc, char** argv) {
         j["sensitivity"] = sensitivity_to_json(dmpc::certificate_sensitivity(
             config.model, config.tuning, controller->scheme(), sensitivity_options));
       }
+      if (failures && name != "cmpc")
+        j["failure_modes"] =
+            dmpc::io::failure_modes_to_json(dmpc::check_failure_modes(*controller));
       if (loss && name != "cmpc") {
         const auto ms = dmpc::check_mean_square<double>(*controller, *loss);
         const auto ml = dmpc::max_loss(*controller);

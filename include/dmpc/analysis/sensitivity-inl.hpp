@@ -4,6 +4,7 @@
 
 #include <dmpc/analysis/sensitivity.hpp>
 #include <dmpc/prediction/prediction.hpp>
+#include <dmpc/prediction/responses.hpp>
 #include <dmpc/solvers/riccati.hpp>
 
 #include <Eigen/Cholesky>
@@ -19,60 +20,6 @@
 namespace dmpc {
 
 namespace detail {
-
-// The prediction pieces of LocalController::make (local_controller-inl.hpp), rebuilt here:
-// that file's definitions cannot be included into a second translation unit of the compiled
-// library. certificate_sensitivity checks that the M built from them is the controller's.
-
-/// Response of the tracked quantities [y(k+1) ; ... ; y(k+Np) ; (x(k+Np))] to a move plan
-/// through Bx: block (r, c) = C A^(r-c) Bx for r >= c (eqs. 14i-14k, 18).
-template <typename Scalar>
-Matrix<Scalar> sensitivity_plan_response(const Matrix<Scalar>& A, const Matrix<Scalar>& C,
-                                         const Matrix<Scalar>& Bx, Index Np, Index Nu,
-                                         bool terminal) {
-  const Index ny = C.rows(), nx = A.rows(), m = Bx.cols();
-  Matrix<Scalar> Z = Matrix<Scalar>::Zero(Np * ny + (terminal ? nx : 0), Nu * m);
-  Matrix<Scalar> P = Bx, CP(ny, m), next(nx, m);
-  for (Index l = 0; l < Np; ++l) {  // P = A^l Bx
-    CP.noalias() = C * P;
-    for (Index c = 0; c < Nu && l + c < Np; ++c) Z.block((l + c) * ny, c * m, ny, m) = CP;
-    if (terminal && Np - 1 - l < Nu) Z.block(Np * ny, (Np - 1 - l) * m, nx, m) = P;
-    if (l + 1 < Np) {
-      next.noalias() = A * P;
-      P.swap(next);
-    }
-  }
-  return Z;
-}
-
-/// The free response [C A ; ... ; C A^Np ; (A^Np)] (eq. 14g).
-template <typename Scalar>
-Matrix<Scalar> sensitivity_state_response(const Matrix<Scalar>& A, const Matrix<Scalar>& C,
-                                          Index Np, bool terminal) {
-  const Index ny = C.rows(), nx = A.rows();
-  Matrix<Scalar> Z(Np * ny + (terminal ? nx : 0), nx);
-  Matrix<Scalar> P = A, next(nx, nx);
-  for (Index l = 0; l < Np; ++l) {  // P = A^(l+1)
-    Z.middleRows(l * ny, ny).noalias() = C * P;
-    if (l + 1 < Np) {
-      next.noalias() = A * P;
-      P.swap(next);
-    }
-  }
-  if (terminal) Z.bottomRows(nx) = P;
-  return Z;
-}
-
-/// blkdiag(Q, ..., Q, P) Z (P empty: no terminal rows).
-template <typename Scalar>
-Matrix<Scalar> sensitivity_weigh(const Matrix<Scalar>& Z, const Matrix<Scalar>& Q,
-                                 const Matrix<Scalar>& P, Index Np) {
-  const Index ny = Q.rows();
-  Matrix<Scalar> W(Z.rows(), Z.cols());
-  for (Index l = 0; l < Np; ++l) W.middleRows(l * ny, ny).noalias() = Q * Z.middleRows(l * ny, ny);
-  if (P.size()) W.bottomRows(P.rows()).noalias() = P * Z.bottomRows(P.rows());
-  return W;
-}
 
 /// One unconstrained local law of LocalController::make (eq. 23), rebuilt with everything its
 /// derivative needs. Tracked quantities z = [outputs over Np ; x(k+Np) with a terminal cost],
@@ -167,7 +114,7 @@ SensitivityLaw<Scalar> make_sensitivity_law(const CoupledModel<Scalar>& model, I
     L.Klqr = S.ldlt().solve(BP * L.aug.A);
     L.Acl = L.aug.A - L.aug.B * L.Klqr;
   }
-  L.Zown = sensitivity_plan_response<Scalar>(L.aug.A, L.aug.C, L.aug.B, Np, Nu, L.terminal);
+  L.Zown = plan_response<Scalar>(L.aug.A, L.aug.C, L.aug.B, Np, Nu, L.terminal);
   L.Zplan = L.Zown * L.G;
   Matrix<Scalar> penalty;
   if (L.printed_penalty) {
@@ -179,7 +126,7 @@ SensitivityLaw<Scalar> make_sensitivity_law(const CoupledModel<Scalar>& model, I
       penalty.noalias() += Gl.transpose() * w.R * Gl;
     }
   }
-  L.WZ = sensitivity_weigh<Scalar>(L.Zplan, w.Q, L.P, Np);
+  L.WZ = weigh<Scalar>(L.Zplan, w.Q, L.P, Np);
   L.H.noalias() = L.Zplan.transpose() * L.WZ;
   L.H += penalty;
   L.llt.compute(L.H);
@@ -187,15 +134,14 @@ SensitivityLaw<Scalar> make_sensitivity_law(const CoupledModel<Scalar>& model, I
     throw NumericalError("the Hessian of subsystem " + std::to_string(id) +
                          " is not positive definite");
   L.K = L.llt.solve(L.WZ.transpose());
-  L.Sz = sensitivity_state_response<Scalar>(L.aug.A, L.aug.C, Np, L.terminal);
+  L.Sz = state_response<Scalar>(L.aug.A, L.aug.C, Np, L.terminal);
   L.Kx.noalias() = L.K * L.Sz;
   const Index s = (L.planning && tuning.interaction == InteractionPrediction::PaperLiteral) ? 0 : 1;
   for (size_t k = 0; k < L.neighbours.size(); ++k) {
     const Index j = L.neighbours[k];
     const Matrix<Scalar> Gj = plan_map_of(j);
-    const Matrix<Scalar> Zj = sensitivity_plan_response<Scalar>(L.aug.A, L.aug.C,
-                                                                L.aug.couplings[k].B, Np, Nu,
-                                                                L.terminal);
+    const Matrix<Scalar> Zj = plan_response<Scalar>(L.aug.A, L.aug.C, L.aug.couplings[k].B, Np, Nu,
+                                                    L.terminal);
     L.KZ.push_back(L.K * Zj);
     L.shift.push_back(plan_shift<Scalar>(model.inputs(j), Nu, s));
     L.shift_G.push_back(L.shift.back() * Gj);
@@ -227,7 +173,7 @@ SensitivityLawDerivative<Scalar> law_derivative(const SensitivityLaw<Scalar>& L,
     Matrix<Scalar> dZplan, dWZ = Matrix<Scalar>::Zero(nz, nd);
     if (dG) {
       dZplan = L.Zown * (*dG);
-      dWZ += sensitivity_weigh<Scalar>(dZplan, L.Q, L.P, L.Np);
+      dWZ += weigh<Scalar>(dZplan, L.Q, L.P, L.Np);
     }
     if (dP.size()) dWZ.bottomRows(dP.rows()).noalias() += dP * L.Zplan.bottomRows(dP.rows());
     // dH = dZ' W Z + Z' (W dZ + dW Z) + d(penalty).
