@@ -54,14 +54,20 @@ find_package(Spectra 1.0 CONFIG REQUIRED)
 set(DMPC_GENERATED_INCLUDE_DIR ${CMAKE_CURRENT_BINARY_DIR}/include)
 configure_file(cmake/version.hpp.in ${DMPC_GENERATED_INCLUDE_DIR}/dmpc/version.hpp @ONLY)
 
-# Two translation units (layers below analysis, and analysis), so that the library builds on
-# two cores at once.
+# Three translation units (layers below analysis, analysis, the pairing analysis), so that the
+# library builds on two cores at once.
 set(DMPC_CORE_SOURCES
   src/instantiations.cpp
   src/instantiations_analysis.cpp
   src/instantiations_pairing.cpp)
 add_library(dmpc ${DMPC_CORE_SOURCES})
 add_library(dmpc::dmpc ALIAS dmpc)
+# The float instantiations can be left out of dmpc::dmpc (half its build): code that uses
+# float then fails to link (dmpc::header_only still has every Scalar).
+option(DMPC_INSTANTIATE_FLOAT "Compile dmpc::dmpc for float as well as double" ON)
+if(NOT DMPC_INSTANTIATE_FLOAT)
+  target_compile_definitions(dmpc PRIVATE DMPC_NO_FLOAT_INSTANTIATIONS)
+endif()
 target_compile_features(dmpc PUBLIC cxx_std_17)
 target_include_directories(dmpc PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>

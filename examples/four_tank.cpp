@@ -398,21 +398,14 @@ json scenario_json(const Settings& s, const pl::OperatingPoint& op, const pl::Fo
 bool write_config_file(const std::string& path, const Settings& s,
                        const dmpc::CoupledModel<double>& model,
                        const dmpc::Tuning<double>& tuning) {
-  auto matrix = [](const Mat& m) {
-    json rows = json::array();
-    for (Eigen::Index i = 0; i < m.rows(); ++i) {
-      json row = json::array();
-      for (Eigen::Index j = 0; j < m.cols(); ++j) row.push_back(m(i, j));
-      rows.push_back(std::move(row));
-    }
-    return rows;
-  };
   json subsystems = json::array();
   for (Eigen::Index i = 0; i < model.subsystems(); ++i) {
     const auto& sub = model.subsystem(i);
     json b = json::object();
-    for (const auto& c : sub.couplings) b[std::to_string(c.from)] = matrix(c.B);
-    subsystems.push_back({{"A", matrix(sub.A)}, {"B", std::move(b)}, {"C", matrix(sub.C)}});
+    for (const auto& c : sub.couplings) b[std::to_string(c.from)] = dmpc::io::matrix_to_json(c.B);
+    subsystems.push_back({{"A", dmpc::io::matrix_to_json(sub.A)},
+                          {"B", std::move(b)},
+                          {"C", dmpc::io::matrix_to_json(sub.C)}});
   }
   json config;
   config["description"] =

@@ -74,7 +74,9 @@ namespace dmpc {
   template class ActiveSetBoxQpSolver<S>;
 // NOLINTEND(bugprone-macro-parentheses)
 DMPC_INSTANTIATE(double)
+#ifndef DMPC_NO_FLOAT_INSTANTIATIONS  // option DMPC_INSTANTIATE_FLOAT
 DMPC_INSTANTIATE(float)
+#endif
 #undef DMPC_INSTANTIATE
 
 }  // namespace dmpc

@@ -32,7 +32,9 @@ namespace dmpc {
   template SimulationLog<S> simulate(const CoupledModel<S>&, Controller<S>&, const Vector<S>&, \
                                      const Vector<S>&, Index, const ReferenceFunction<S>&, bool);
 DMPC_INSTANTIATE(double)
+#ifndef DMPC_NO_FLOAT_INSTANTIATIONS  // option DMPC_INSTANTIATE_FLOAT
 DMPC_INSTANTIATE(float)
+#endif
 #undef DMPC_INSTANTIATE
 
 /* estimation/ : its own macro, so that the analysis macro above is untouched by it. */
@@ -64,7 +66,9 @@ DMPC_INSTANTIATE(float)
   template S estimation_error_radius(const std::vector<LocalEstimator<S>>&);
 // NOLINTEND(bugprone-macro-parentheses)
 DMPC_INSTANTIATE_ESTIMATION(double)
+#ifndef DMPC_NO_FLOAT_INSTANTIATIONS  // option DMPC_INSTANTIATE_FLOAT
 DMPC_INSTANTIATE_ESTIMATION(float)
+#endif
 #undef DMPC_INSTANTIATE_ESTIMATION
 
 /* analysis/loss : mean-square stability under message loss, the single-failure modes. */
@@ -80,7 +84,9 @@ DMPC_INSTANTIATE_ESTIMATION(float)
                                                 const SpectralOptions&);
 // NOLINTEND(bugprone-macro-parentheses)
 DMPC_INSTANTIATE_LOSS(double)
+#ifndef DMPC_NO_FLOAT_INSTANTIATIONS  // option DMPC_INSTANTIATE_FLOAT
 DMPC_INSTANTIATE_LOSS(float)
+#endif
 #undef DMPC_INSTANTIATE_LOSS
 
 /* analysis/sensitivity : the derivative of the certificate (issue 15, part 3). */
@@ -95,7 +101,9 @@ DMPC_INSTANTIATE_LOSS(float)
                                                              const SensitivityOptions&);
 // NOLINTEND(bugprone-macro-parentheses)
 DMPC_INSTANTIATE_SENSITIVITY(double)
+#ifndef DMPC_NO_FLOAT_INSTANTIATIONS  // option DMPC_INSTANTIATE_FLOAT
 DMPC_INSTANTIATE_SENSITIVITY(float)
+#endif
 #undef DMPC_INSTANTIATE_SENSITIVITY
 
 }  // namespace dmpc

@@ -28,7 +28,9 @@ namespace dmpc {
   template S closed_loop_bandwidth(S);
 // NOLINTEND(bugprone-macro-parentheses)
 DMPC_INSTANTIATE_PAIRING(double)
+#ifndef DMPC_NO_FLOAT_INSTANTIATIONS  // option DMPC_INSTANTIATE_FLOAT
 DMPC_INSTANTIATE_PAIRING(float)
+#endif
 #undef DMPC_INSTANTIATE_PAIRING
 
 }  // namespace dmpc

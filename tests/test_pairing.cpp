@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "support/expect_field.hpp"
+#include "support/matrix_literal.hpp"
 
 #ifdef DMPC_TEST_HAVE_FOUR_TANK
 #include <dmpc/plants/four_tank.hpp>
@@ -26,13 +27,7 @@ using Vec = dmpc::Vector<double>;
 using CMat = dmpc::ComplexMatrix<double>;
 using dmpc_test::expect_field;
 
-Mat mat(Index r, Index c, std::initializer_list<double> v) {
-  Mat m(r, c);
-  auto it = v.begin();
-  for (Index i = 0; i < r; ++i)
-    for (Index j = 0; j < c; ++j) m(i, j) = *it++;
-  return m;
-}
+using dmpc_test::mat;
 
 // Two scalar subsystems x_i(k+1) = a_i x_i + b_i0 u_0 + b_i1 u_1, y_i = x_i: G(1) entries are
 // b_ij / (1 - a_i), known by hand.

@@ -37,37 +37,6 @@ std::string problem_of(const dmpc::InvalidArgument& e) {
   return what.compare(0, prefix.size(), prefix) == 0 ? what.substr(prefix.size()) : what;
 }
 
-// JSON with two-space indentation, but an array of scalars on one line, so that a matrix
-// prints one row per line and an eigenvalue as [re, im].
-void write_json(std::ostream& os, const nlohmann::json& j, int indent) {
-  const auto scalar = [](const nlohmann::json& e) { return !e.is_structured(); };
-  const std::string pad(static_cast<std::size_t>(indent) + 2, ' ');
-  if (j.is_array() && std::all_of(j.begin(), j.end(), scalar)) {
-    os << '[';
-    for (std::size_t k = 0; k < j.size(); ++k) os << (k ? ", " : "") << j[k].dump();
-    os << ']';
-  } else if (j.is_array()) {
-    os << "[\n";
-    for (std::size_t k = 0; k < j.size(); ++k) {
-      os << pad;
-      write_json(os, j[k], indent + 2);
-      os << (k + 1 < j.size() ? ",\n" : "\n");
-    }
-    os << std::string(static_cast<std::size_t>(indent), ' ') << ']';
-  } else if (j.is_object() && !j.empty()) {
-    os << "{\n";
-    std::size_t k = 0;
-    for (const auto& item : j.items()) {
-      os << pad << nlohmann::json(item.key()).dump() << ": ";
-      write_json(os, item.value(), indent + 2);
-      os << (++k < j.size() ? ",\n" : "\n");
-    }
-    os << std::string(static_cast<std::size_t>(indent), ' ') << '}';
-  } else {
-    os << j.dump();
-  }
-}
-
 // The "sensitivity" entry of one controller (docs/stability_sensitivity.md).
 nlohmann::json sensitivity_to_json(const dmpc::CertificateSensitivity<double>& s) {
   nlohmann::json j;
@@ -222,7 +191,7 @@ int main(int argc, char** argv) {
   out["controllers"] = std::move(checks);
 
   std::ostringstream text_stream;
-  write_json(text_stream, out, 0);
+  dmpc::io::write_json(text_stream, out, 0);
   const std::string text = text_stream.str() + "\n";
   if (output_path.empty()) {
     std::cout << text << std::flush;

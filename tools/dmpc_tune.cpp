@@ -44,47 +44,6 @@ std::string problem_of(const dmpc::InvalidArgument& e) {
   return what.compare(0, prefix.size(), prefix) == 0 ? what.substr(prefix.size()) : what;
 }
 
-// JSON with two-space indentation, but an array of scalars on one line, so that a matrix
-// prints one row per line (as dmpc-stability writes it).
-void write_json(std::ostream& os, const json& j, int indent) {
-  const auto scalar = [](const json& e) { return !e.is_structured(); };
-  const std::string pad(static_cast<std::size_t>(indent) + 2, ' ');
-  if (j.is_array() && std::all_of(j.begin(), j.end(), scalar)) {
-    os << '[';
-    for (std::size_t k = 0; k < j.size(); ++k) os << (k ? ", " : "") << j[k].dump();
-    os << ']';
-  } else if (j.is_array()) {
-    os << "[\n";
-    for (std::size_t k = 0; k < j.size(); ++k) {
-      os << pad;
-      write_json(os, j[k], indent + 2);
-      os << (k + 1 < j.size() ? ",\n" : "\n");
-    }
-    os << std::string(static_cast<std::size_t>(indent), ' ') << ']';
-  } else if (j.is_object() && !j.empty()) {
-    os << "{\n";
-    std::size_t k = 0;
-    for (const auto& item : j.items()) {
-      os << pad << json(item.key()).dump() << ": ";
-      write_json(os, item.value(), indent + 2);
-      os << (++k < j.size() ? ",\n" : "\n");
-    }
-    os << std::string(static_cast<std::size_t>(indent), ' ') << '}';
-  } else {
-    os << j.dump();
-  }
-}
-
-json matrix_json(const Mat& m) {
-  json rows = json::array();
-  for (Eigen::Index i = 0; i < m.rows(); ++i) {
-    json row = json::array();
-    for (Eigen::Index j = 0; j < m.cols(); ++j) row.push_back(m(i, j));
-    rows.push_back(std::move(row));
-  }
-  return rows;
-}
-
 // "y0 <- u1, y1 <- u0": subsystem i's outputs with the input block owned by subsystem p[i].
 std::string pairing_label(const std::vector<dmpc::Index>& p) {
   std::string s;
@@ -262,9 +221,9 @@ int main(int argc, char** argv) {
   out["plant"] = {{"spectral_radius", r.plant_spectral_radius}, {"stable", r.plant_stable}};
   out["rows"] = labels(model, true);
   out["columns"] = labels(model, false);
-  out["steady_state_gain"] = matrix_json(r.steady_state_gain);
-  out["rga"] = matrix_json(r.rga);
-  out["rga_magnitude_at_frequency"] = matrix_json(r.rga_magnitude_at_frequency);
+  out["steady_state_gain"] = dmpc::io::matrix_to_json(r.steady_state_gain);
+  out["rga"] = dmpc::io::matrix_to_json(r.rga);
+  out["rga_magnitude_at_frequency"] = dmpc::io::matrix_to_json(r.rga_magnitude_at_frequency);
   json candidates = json::array();
   for (const auto& c : r.candidates) {
     json cj;
@@ -286,8 +245,9 @@ int main(int argc, char** argv) {
               {"input_block", b.input_block},
               {"relative_gain", b.relative_gain},
               {"relative_gain_magnitude_at_frequency", b.relative_gain_magnitude_at_frequency},
-              {"gain", matrix_json(b.gain)}};
-      if (b.gain.size() > 1) bj["block_relative_gain"] = matrix_json(b.block_relative_gain);
+              {"gain", dmpc::io::matrix_to_json(b.gain)}};
+      if (b.gain.size() > 1)
+        bj["block_relative_gain"] = dmpc::io::matrix_to_json(b.block_relative_gain);
       blocks.push_back(std::move(bj));
     }
     cj["blocks"] = std::move(blocks);
@@ -347,7 +307,7 @@ int main(int argc, char** argv) {
 
   if (!output_path.empty()) {
     std::ostringstream text;
-    write_json(text, out, 0);
+    dmpc::io::write_json(text, out, 0);
     std::ofstream file(output_path, std::ios::binary);
     file << text.str() << "\n";
     file.close();

@@ -432,16 +432,6 @@ class PathTracker {
   std::vector<Frame> frames_;
 };
 
-json matrix_to_json(const Mat& M) {
-  json rows = json::array();
-  for (Index r = 0; r < M.rows(); ++r) {
-    json row = json::array();
-    for (Index c = 0; c < M.cols(); ++c) row.push_back(M(r, c));
-    rows.push_back(std::move(row));
-  }
-  return rows;
-}
-
 // The optional "estimator" section (docs/config_format.md): the disturbance model for all
 // subsystems and one filter per subsystem. Each filter is built here (LocalEstimator::make
 // checks sizes, definiteness and detectability), its errors named by their JSON path.
@@ -523,6 +513,45 @@ std::vector<EstimatorSettings<double>> read_estimator(const json& j,
 }
 
 }  // namespace
+
+json matrix_to_json(const Mat& M) {
+  json rows = json::array();
+  for (Index r = 0; r < M.rows(); ++r) {
+    json row = json::array();
+    for (Index c = 0; c < M.cols(); ++c) row.push_back(M(r, c));
+    rows.push_back(std::move(row));
+  }
+  return rows;
+}
+
+void write_json(std::ostream& os, const json& j, int indent) {
+  const auto scalar = [](const json& e) { return !e.is_structured(); };
+  const std::string pad(static_cast<std::size_t>(indent) + 2, ' ');
+  if (j.is_array() && std::all_of(j.begin(), j.end(), scalar)) {
+    os << '[';
+    for (std::size_t k = 0; k < j.size(); ++k) os << (k ? ", " : "") << j[k].dump();
+    os << ']';
+  } else if (j.is_array()) {
+    os << "[\n";
+    for (std::size_t k = 0; k < j.size(); ++k) {
+      os << pad;
+      write_json(os, j[k], indent + 2);
+      os << (k + 1 < j.size() ? ",\n" : "\n");
+    }
+    os << std::string(static_cast<std::size_t>(indent), ' ') << ']';
+  } else if (j.is_object() && !j.empty()) {
+    os << "{\n";
+    std::size_t k = 0;
+    for (const auto& item : j.items()) {
+      os << pad << json(item.key()).dump() << ": ";
+      write_json(os, item.value(), indent + 2);
+      os << (++k < j.size() ? ",\n" : "\n");
+    }
+    os << std::string(static_cast<std::size_t>(indent), ' ') << '}';
+  } else {
+    os << j.dump();
+  }
+}
 
 Config<double> parse_config(const json& document, const ReadLimits& limits) {
   require_object(document, "", {"description", "model", "tuning", "estimator"});

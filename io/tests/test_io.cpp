@@ -14,6 +14,8 @@
 #include <limits>
 #include <string>
 
+#include "support/matrix_literal.hpp"
+
 namespace {
 
 using dmpc::Index;
@@ -32,13 +34,7 @@ template <typename A, typename B>
   return ::testing::AssertionSuccess();
 }
 
-Mat mat(Index r, Index c, std::initializer_list<double> v) {
-  Mat m(r, c);
-  auto it = v.begin();
-  for (Index i = 0; i < r; ++i)
-    for (Index j = 0; j < c; ++j) m(i, j) = *it++;
-  return m;
-}
+using dmpc_test::mat;
 
 // Two discrete-time subsystems: 2 states and 1 input, 1 state and 1 input; u_1 acts on
 // subsystem 0, u_0 does not act on subsystem 1. Non-default options on purpose.

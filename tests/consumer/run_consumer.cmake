@@ -49,10 +49,11 @@ if(MODE STREQUAL "installed")
   list(APPEND args "-DDMPC_CONSUMER_COMPONENTS=${components}")
 else()
   # No build type: this rebuilds the core from source, and -O0 without debug information
-  # compiles it fastest.
+  # compiles it fastest; the consumer uses double only, so the float instantiations are left
+  # out (DMPC_INSTANTIATE_FLOAT, which this also tests).
   set(args -DDMPC_SOURCE_DIR=${DMPC_SOURCE_DIR} -DDMPC_BUILD_PLANTS=OFF -DDMPC_BUILD_TOOLS=OFF
            -DDMPC_BUILD_IO=OFF -DDMPC_BUILD_ZMQ=OFF -DCMAKE_BUILD_TYPE=None
-           -DDMPC_CONSUMER_HEADER_ONLY=OFF)
+           -DDMPC_INSTANTIATE_FLOAT=OFF -DDMPC_CONSUMER_HEADER_ONLY=OFF)
 endif()
 execute_process(COMMAND ${CMAKE_COMMAND} -S ${consumer_src} -B ${WORK_DIR}/build
                         -DCMAKE_BUILD_TYPE=Release ${args} RESULT_VARIABLE rc

@@ -524,7 +524,7 @@ TEST(RobotMessages, ReceiverRebuildsTheSendersPredictedPositions) {
     xt << sc.target_start, sc.target_velocity;
     dmpc::Inbox<double> inbox(3);
     VectorXd plan0_prev;
-    Vec2 P0_prev;
+    Vec2 P0_prev = Vec2::Zero();  // read from k = 1 on
     for (std::int64_t k = 0; k < 8; ++k) {
       for (Index i = 0; i < 3; ++i)
         ctl[static_cast<size_t>(i)].step(k, P[static_cast<size_t>(i)], xt, inbox);

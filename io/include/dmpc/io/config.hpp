@@ -13,6 +13,7 @@
 
 #include <cstddef>
 #include <optional>
+#include <ostream>
 #include <string>
 #include <vector>
 
@@ -72,6 +73,14 @@ Config<double> load_config(const std::string& path, const ReadLimits& limits = {
 /// {"spectral_radius", "stable", "closed_loop_size"} and, if asked,
 /// "eigenvalues": [[re, im], ...] sorted by decreasing modulus (as in the report).
 nlohmann::json stability_to_json(const StabilityReport<double>& report, bool eigenvalues);
+
+/// A matrix as the format writes it: an array of rows.
+nlohmann::json matrix_to_json(const Matrix<double>& M);
+
+/// JSON with two-space indentation, but an array of scalars on one line, so that a matrix
+/// prints one row per line and an eigenvalue as [re, im] (the tools' output). `indent`: the
+/// column the value starts at.
+void write_json(std::ostream& os, const nlohmann::json& j, int indent = 0);
 
 /// The single-failure modes (check_failure_modes): an array with one {"dead",
 /// "spectral_radius" (the survivors' loop), "dead_plant_radius", "stable", "converged"} per
