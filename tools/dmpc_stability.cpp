@@ -24,18 +24,14 @@
 #include <string>
 #include <vector>
 
+#include "tool_common.hpp"
+
 namespace {
 
-constexpr int kExitUsage = 1;
-constexpr int kExitBadConfig = 2;
-constexpr int kExitFailure = 3;
-
-// what() without the library's "dmpc: <field>: " prefix, which is printed separately.
-std::string problem_of(const dmpc::InvalidArgument& e) {
-  const std::string prefix = "dmpc: " + e.field() + ": ";
-  const std::string what = e.what();
-  return what.compare(0, prefix.size(), prefix) == 0 ? what.substr(prefix.size()) : what;
-}
+using dmpc::tools::kExitBadConfig;
+using dmpc::tools::kExitFailure;
+using dmpc::tools::kExitUsage;
+using dmpc::tools::problem_of;
 
 // The "sensitivity" entry of one controller (docs/stability_sensitivity.md).
 nlohmann::json sensitivity_to_json(const dmpc::CertificateSensitivity<double>& s) {

@@ -27,22 +27,18 @@
 #include <string>
 #include <vector>
 
+#include "tool_common.hpp"
+
 namespace {
 
 using json = nlohmann::ordered_json;
 using Mat = dmpc::Matrix<double>;
 
-constexpr int kExitUsage = 1;
-constexpr int kExitBadConfig = 2;
-constexpr int kExitFailure = 3;
+using dmpc::tools::kExitBadConfig;
+using dmpc::tools::kExitFailure;
+using dmpc::tools::kExitUsage;
+using dmpc::tools::problem_of;
 constexpr double kPi = 3.14159265358979323846;
-
-// what() without the library's "dmpc: <field>: " prefix, which is printed separately.
-std::string problem_of(const dmpc::InvalidArgument& e) {
-  const std::string prefix = "dmpc: " + e.field() + ": ";
-  const std::string what = e.what();
-  return what.compare(0, prefix.size(), prefix) == 0 ? what.substr(prefix.size()) : what;
-}
 
 // "y0 <- u1, y1 <- u0": subsystem i's outputs with the input block owned by subsystem p[i].
 std::string pairing_label(const std::vector<dmpc::Index>& p) {
