@@ -2,7 +2,10 @@
 // analytic values, the frequency response against a simulation of the model driven by a
 // sinusoid, the bad inputs named, and (with the plant module) the quadruple tank's analytic
 // steady-state RGA, lambda = gamma_1 gamma_2 / (gamma_1 + gamma_2 - 1) (Johansson 2000).
+// The certified tuning search (issue 15, part 2): what it returns is checked by rolling the
+// actual controllers' closed loop out with step(), not by the certificate code.
 #include <dmpc/analysis/pairing.hpp>
+#include <dmpc/analysis/tuning_search.hpp>
 
 #include <Eigen/LU>
 #include <gtest/gtest.h>
@@ -250,6 +253,160 @@ TEST(Pairing, BadInputsNameTheField) {
   expect_field([&] { dmpc::analyze_pairings(fine, 0.1, few); }, "max_pairings");
   expect_field([] { dmpc::closed_loop_bandwidth(1.02); }, "spectral_radius");
   EXPECT_NEAR(dmpc::closed_loop_bandwidth(std::exp(-0.05)), 0.05, 1e-14);
+}
+
+// --- the certified tuning search (tuning_search.hpp) ------------------------------------------
+
+// The two-subsystem plant of examples/configs/two_scalar_coupled.json.
+dmpc::CoupledModel<double> coupled_pair() {
+  return two_scalar(0.9, 0.8, mat(2, 2, {0.5, 0.4, 0.4, 0.5}));
+}
+
+dmpc::Tuning<double> uniform_tuning(const dmpc::CoupledModel<double>& m, Index np, Index nu,
+                                    double r, double beta) {
+  dmpc::UniformTuning<double> u;
+  u.horizon = dmpc::Horizon::make(np, nu);
+  u.move_weight = r;
+  u.beta = beta;
+  return dmpc::Tuning<double>::uniform(m, u);
+}
+
+// Brute force, independent of the certificate code: the controller's own step() driving the
+// plant x(k+1) = A x + B u from x(0) = x0, reference 0, and the decay rate of w = [x; u] over
+// the second half of `steps` samples, (|w(K)| / |w(K/2)|)^(2/K).
+double rollout_rate(dmpc::Controller<double>& c, Index steps) {
+  const auto& m = c.model();
+  const Mat A = Mat(m.sparse_A()), B = Mat(m.sparse_B());
+  Vec x = Vec::LinSpaced(m.total_states(), 1.0, -1.0);
+  Vec u = Vec::Zero(m.total_inputs());
+  c.reset(x, u);
+  const Mat preview = Mat::Zero(m.total_outputs(), c.tuning().horizon.prediction);
+  double half = 0;
+  for (Index k = 0; k < steps; ++k) {
+    c.step(x, preview, u);
+    x = A * x + B * u;
+    if (k + 1 == steps / 2) half = std::hypot(x.norm(), u.norm());
+  }
+  const double end = std::hypot(x.norm(), u.norm());
+  if (half < 1e-250) return 0;  // decayed to nothing already
+  return std::pow(end / half, 2.0 / static_cast<double>(steps));
+}
+
+TEST(TuningSearch, ReturnsATuningWhoseControllersDecayInARollout) {
+  const auto model = coupled_pair();
+  // The start: a light move penalty and a short horizon.
+  const auto start = uniform_tuning(model, 3, 2, 0.001, 0.9);
+  dmpc::TuningSearchSpec<double> spec;
+  spec.margin = 0.15;  // spectral radius <= 0.85 for every scheme
+  spec.max_prediction = 40;
+  spec.performance_samples = 60;
+  const auto r = dmpc::search_tuning(model, start, spec);
+  ASSERT_TRUE(r.found) << r.limit;
+  ASSERT_TRUE(r.best);
+  EXPECT_EQ(r.best->verdicts.size(), 3u);
+  for (const auto& v : r.best->verdicts) {
+    EXPECT_TRUE(v.checked && v.certified);
+    EXPECT_LE(v.spectral_radius, 1 - spec.margin);
+  }
+  EXPECT_EQ(r.tuning.horizon.prediction, r.best->prediction);
+  EXPECT_EQ(r.evaluations > 0, true);
+  // Inside the stable region, established by simulation: every controller of the returned
+  // tuning, stepped on the plant, decays at least as fast as 1 - margin (plus a little for
+  // the transient over a finite window).
+  for (auto s : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+    auto c = dmpc::make_controller(model, r.tuning, s);
+    EXPECT_LE(rollout_rate(*c, 400), 1 - spec.margin + 0.02) << dmpc::to_string(s);
+  }
+  // The measure of the best is the least of every certified candidate's.
+  for (const auto& c : r.trace) {
+    if (c.certified) {
+      EXPECT_GE(*c.performance, *r.best->performance);
+    }
+  }
+}
+
+TEST(TuningSearch, StepResponseCostOfAScalarLoopIsTheHandSum) {
+  // One subsystem x+ = 0.5 x + u, y = x: the loop stepped by hand (not through simulate())
+  // and J = sum e'Qe + du'R du of the header's definition summed here.
+  std::vector<dmpc::Subsystem<double>> s(1);
+  s[0].A = mat(1, 1, {0.5});
+  s[0].B = {mat(1, 1, {1.0})};
+  s[0].C = mat(1, 1, {1.0});
+  const auto model = dmpc::make_model(std::move(s));
+  const auto tuning = uniform_tuning(model, 4, 2, 0.3, 1.0);
+  auto c = dmpc::make_controller(model, tuning, dmpc::Scheme::Centralized);
+  const Index K = 30;
+  double x = 0, u_prev = 0, sum = 0;
+  Vec xv(1), uv(1);
+  xv << 0;
+  uv << 0;
+  c->reset(xv, uv);
+  const Mat preview = Mat::Ones(1, 4);
+  for (Index k = 0; k < K; ++k) {
+    sum += (x - 1) * (x - 1);
+    xv << x;
+    c->step(xv, preview, uv);
+    sum += 0.3 * (uv(0) - u_prev) * (uv(0) - u_prev);
+    u_prev = uv(0);
+    x = 0.5 * x + uv(0);
+  }
+  sum += (x - 1) * (x - 1);
+  EXPECT_NEAR(dmpc::step_response_cost(*c, mat(1, 1, {1.0}), mat(1, 1, {0.3}), K), sum,
+              1e-12 * sum);
+}
+
+TEST(TuningSearch, ReportsFailureWithTheBestRadiusWhenNothingCertifies) {
+  const auto model = coupled_pair();
+  const auto start = uniform_tuning(model, 4, 2, 1.0, 0.5);
+  dmpc::TuningSearchSpec<double> spec;
+  spec.schemes = {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed};
+  spec.margin = 0.99;  // radius <= 0.01: far faster than a weight of 1 on the moves allows
+  spec.min_r_scale = spec.max_r_scale = 1;
+  spec.max_prediction = 8;
+  spec.terminal_costs = {dmpc::TerminalCost::None};
+  const auto r = dmpc::search_tuning(model, start, spec);
+  EXPECT_FALSE(r.found);
+  EXPECT_FALSE(r.best);
+  EXPECT_NE(r.limit.find("never certified"), std::string::npos) << r.limit;
+  EXPECT_GT(r.best_worst_radius, 0.01);
+  // The start tuning comes back, and the rollout of its CMPC decays slower than 0.01 per
+  // sample, so the failure is real.
+  EXPECT_EQ(r.tuning.horizon.prediction, 4);
+  auto c = dmpc::make_controller(model, start, dmpc::Scheme::Centralized);
+  EXPECT_GT(rollout_rate(*c, 60), 0.01);
+  ASSERT_EQ(r.best_radius.size(), 2u);
+  for (const auto& c2 : r.trace) EXPECT_FALSE(c2.certified);
+}
+
+TEST(TuningSearch, BadSpecFieldsAreNamed) {
+  const auto model = coupled_pair();
+  const auto start = uniform_tuning(model, 4, 2, 1.0, 0.5);
+  using Spec = dmpc::TuningSearchSpec<double>;
+  auto with = [&](auto change, const std::string& field) {
+    Spec spec;
+    change(spec);
+    expect_field([&] { dmpc::search_tuning(model, start, spec); }, field);
+  };
+  with([](Spec& s) { s.margin = 1.0; }, "margin");
+  with([](Spec& s) { s.margin = -0.1; }, "margin");
+  with([](Spec& s) { s.margin = std::nan(""); }, "margin");
+  with([](Spec& s) { s.min_prediction = 0; }, "min_prediction");
+  with([](Spec& s) { s.min_prediction = 10, s.max_prediction = 5; }, "max_prediction");
+  with([](Spec& s) { s.limits.max_horizon = 50; }, "max_prediction");
+  with([](Spec& s) { s.control_horizons = {2, 0}; }, "control_horizons[1]");
+  with([](Spec& s) { s.min_r_scale = 0; }, "min_r_scale");
+  with([](Spec& s) { s.max_r_scale = 0.5; }, "max_r_scale");
+  with([](Spec& s) { s.min_beta = 0.5, s.max_beta = 0.2; }, "max_beta");
+  with([](Spec& s) { s.schemes.clear(); }, "schemes");
+  with(
+      [](Spec& s) {
+        s.schemes = {dmpc::Scheme::Distributed, dmpc::Scheme::Distributed};
+      },
+      "schemes");
+  with([](Spec& s) { s.terminal_costs.clear(); }, "terminal_costs");
+  with([](Spec& s) { s.performance_samples = 0; }, "performance_samples");
+  with([](Spec& s) { s.max_evaluations = 0; }, "max_evaluations");
+  with([](Spec& s) { s.loss = 1.5; }, "loss");
 }
 
 #ifdef DMPC_TEST_HAVE_FOUR_TANK

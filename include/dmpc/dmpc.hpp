@@ -24,6 +24,7 @@
 #include <dmpc/analysis/loss.hpp>
 #include <dmpc/analysis/pairing.hpp>
 #include <dmpc/analysis/sensitivity.hpp>
+#include <dmpc/analysis/tuning_search.hpp>
 #include <dmpc/version.hpp>
 // clang-format on
 
