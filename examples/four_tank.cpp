@@ -62,6 +62,7 @@ struct Settings {
   double duration_s = 6000.0;
   std::string out = "four_tank_out";
   std::string write_config;  // --write-config FILE: the linear model and tuning as a config
+  std::string tuning_from;   // --tuning-from FILE: Np, Nu, Q, R, beta, terminal cost from a config
   // Output feedback (docs/estimation.md).
   std::string measure = "states";
   double noise_std = 0.0;
@@ -398,17 +399,7 @@ json scenario_json(const Settings& s, const pl::OperatingPoint& op, const pl::Fo
 bool write_config_file(const std::string& path, const Settings& s,
                        const dmpc::CoupledModel<double>& model,
                        const dmpc::Tuning<double>& tuning) {
-  json subsystems = json::array();
-  for (Eigen::Index i = 0; i < model.subsystems(); ++i) {
-    const auto& sub = model.subsystem(i);
-    json b = json::object();
-    for (const auto& c : sub.couplings) b[std::to_string(c.from)] = dmpc::io::matrix_to_json(c.B);
-    subsystems.push_back({{"A", dmpc::io::matrix_to_json(sub.A)},
-                          {"B", std::move(b)},
-                          {"C", dmpc::io::matrix_to_json(sub.C)}});
-  }
-  json config;
-  config["description"] =
+  const std::string description =
       "Four-tank (paper section 5.1), written by four_tank --write-config: the controllers' "
       "linear model, eqs. (30)-(34) linearised at the operating point, ZOH at Ts = 5 s (the "
       "sample_time label is in seconds), deviation variables x = h - h0 [m], u = q - q0 [m^3/h], "
@@ -419,8 +410,7 @@ bool write_config_file(const std::string& path, const Settings& s,
       "). Tuning Np " + std::to_string(s.np) + ", Nu " + std::to_string(s.nu) + ", Q " +
       json(s.q).dump() + ", R " + json(s.r).dump() + ", beta " + json(s.beta).dump() +
       ", terminal cost " + s.terminal_cost + "; the pump limits are not in this format.";
-  config["model"] = {{"time", "discrete"}, {"sample_time", kTs}, {"subsystems", subsystems}};
-  config["tuning"] = dmpc::io::tuning_to_json(tuning);
+  const nlohmann::json config = dmpc::io::config_to_json(model, tuning, kTs, description);
   {
     std::ofstream f(path, std::ios::binary);
     f << config.dump(2) << "\n";
@@ -504,6 +494,10 @@ int main(int argc, char** argv) {
                  "Write the linear model and the tuning as a configuration file "
                  "(docs/config_format.md), check that it reads back to the same certificates, "
                  "and exit (no simulation)");
+  app.add_option("--tuning-from", s.tuning_from,
+                 "Take Np, Nu, Q, R, beta per subsystem, the terminal cost and the CP-DMPC "
+                 "options from this configuration (e.g. dmpc-tune --out); its model must have "
+                 "the four-tank's sizes. Overrides --np, --nu, --q, --r, --beta, --terminal-cost");
   app.add_option("--measure", s.measure,
                  "states: the controllers get the four levels; levels: only h1, h2 are measured "
                  "and Kalman filters estimate the state (docs/estimation.md)")
@@ -569,7 +563,35 @@ int main(int argc, char** argv) {
     const pl::OperatingPoint op = pl::operating_point(params);
     // Every controller uses the same two-subsystem model (eqs. 33-34); CMPC merges it.
     const auto model = pl::subsystem_model_zoh(params, pairing, kTs);
-    const auto tuning = pl::make_tuning(model, tuning_options(s, limits), params);
+    auto tuning = pl::make_tuning(model, tuning_options(s, limits), params);
+    if (!s.tuning_from.empty()) {
+#ifdef DMPC_FOUR_TANK_HAVE_IO
+      const auto from = dmpc::io::load_config(s.tuning_from);
+      for (Eigen::Index i = 0; i < model.subsystems(); ++i)
+        if (from.model.subsystems() != model.subsystems() ||
+            from.model.states(i) != model.states(i) || from.model.inputs(i) != model.inputs(i) ||
+            from.model.outputs(i) != model.outputs(i))
+          throw std::runtime_error("--tuning-from " + s.tuning_from +
+                                   ": its model does not have the four-tank's sizes (2 "
+                                   "subsystems of 2 states, 1 input, 1 output)");
+      // The pump bounds and their handling stay the four-tank's (the format has no bounds).
+      tuning.horizon = from.tuning.horizon;
+      tuning.weights = from.tuning.weights;
+      tuning.beta = from.tuning.beta;
+      tuning.terminal_cost = from.tuning.terminal_cost;
+      tuning.interaction = from.tuning.interaction;
+      tuning.move_penalty = from.tuning.move_penalty;
+      std::cout << "tuning from " << s.tuning_from << ": Np " << tuning.horizon.prediction
+                << ", Nu " << tuning.horizon.control << ", R " << tuning.weights[0].R(0, 0) << " | "
+                << tuning.weights[1].R(0, 0) << ", beta " << tuning.beta[0] << " | "
+                << tuning.beta[1] << ", terminal cost "
+                << (tuning.terminal_cost == dmpc::TerminalCost::Riccati ? "riccati" : "none")
+                << "\n";
+#else
+      std::cerr << "four_tank: --tuning-from needs dmpc::io (DMPC_BUILD_IO)\n";
+      return kExitUsage;
+#endif
+    }
     if (!s.write_config.empty()) {
 #ifdef DMPC_FOUR_TANK_HAVE_IO
       return write_config_file(s.write_config, s, model, tuning) ? 0 : kExitFailure;

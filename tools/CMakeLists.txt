@@ -198,4 +198,60 @@ endif()
   add_test(NAME dmpc-tune.help
            COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0 -DEXPECT_STDOUT=--pairing-report -P ${_expect}
                    -- ${_tune} --help)
+  # dmpc-tune --scheme (the certified tuning search): the exit code, and that every certificate
+  # of the best tuning in the report agrees with dmpc-stability on the tool's own output file.
+  set(_agree ${CMAKE_CURRENT_BINARY_DIR}/tune_agrees.cmake)
+  file(WRITE ${_agree} [=[
+execute_process(COMMAND ${TUNE} ${CONFIG} --scheme ${SCHEME} --margin ${MARGIN} --out ${OUT}
+                RESULT_VARIABLE code OUTPUT_VARIABLE out ERROR_VARIABLE err)
+set(report "dmpc-tune exit code: ${code}\nstdout:\n${out}\nstderr:\n${err}")
+if(NOT "${code}" STREQUAL "${EXPECT_CODE}")
+  message(FATAL_ERROR "expected exit code ${EXPECT_CODE}\n${report}")
+endif()
+if(DEFINED EXPECT_STDOUT)
+  string(FIND "${out}" "${EXPECT_STDOUT}" at)
+  if(at EQUAL -1)
+    message(FATAL_ERROR "expected '${EXPECT_STDOUT}' in stdout\n${report}")
+  endif()
+endif()
+string(REGEX REPLACE "\\.json$" ".report.json" report_path "${OUT}")
+file(READ ${report_path} rj)
+if(NOT "${code}" STREQUAL "0")
+  return()
+endif()
+execute_process(COMMAND ${STABILITY} ${OUT} RESULT_VARIABLE scode OUTPUT_VARIABLE sout)
+if(NOT scode EQUAL 0)
+  message(FATAL_ERROR "dmpc-stability ${OUT} exited ${scode}\n${sout}")
+endif()
+string(JSON n LENGTH "${rj}" schemes)
+math(EXPR last "${n} - 1")
+foreach(k RANGE 0 ${last})
+  string(JSON name GET "${rj}" schemes ${k})
+  string(JSON a GET "${rj}" best certificates ${name} spectral_radius)
+  string(JSON b GET "${sout}" controllers ${name} spectral_radius)
+  if(NOT "${a}" STREQUAL "${b}")
+    message(FATAL_ERROR "${name}: the report says ${a}, dmpc-stability on ${OUT} says ${b}")
+  endif()
+endforeach()
+]=])
+  foreach(example two_tanks four_tank_qb_to_1)
+    add_test(NAME dmpc-tune.search_${example}
+             COMMAND ${CMAKE_COMMAND} -DTUNE=${_tune} -DSTABILITY=${_tool}
+                     -DCONFIG=${_configs}/${example}.json -DSCHEME=all -DMARGIN=0.01
+                     -DOUT=${CMAKE_CURRENT_BINARY_DIR}/${example}_tuned.json -DEXPECT_CODE=0
+                     -P ${_agree})
+  endforeach()
+  # The other four-tank pairing: no tuning certifies CP-DMPC, and the report says why.
+  add_test(NAME dmpc-tune.search_four_tank_qa_to_1
+           COMMAND ${CMAKE_COMMAND} -DTUNE=${_tune} -DSTABILITY=${_tool}
+                   -DCONFIG=${_configs}/four_tank_qa_to_1.json -DSCHEME=cpdmpc -DMARGIN=0
+                   -DOUT=${CMAKE_CURRENT_BINARY_DIR}/four_tank_qa_to_1_tuned.json -DEXPECT_CODE=4
+                   "-DEXPECT_STDOUT=the limit is the pairing" -P ${_agree})
+  add_test(NAME dmpc-tune.search_bad_margin
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=1 -DEXPECT_STDERR=--margin -P ${_expect}
+                   -- ${_tune} ${_configs}/two_tanks.json --scheme all --margin 1.5
+                      --out ${CMAKE_CURRENT_BINARY_DIR}/bad_margin.json)
+  add_test(NAME dmpc-tune.search_needs_out
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=1 -DEXPECT_STDERR=--out -P ${_expect}
+                   -- ${_tune} ${_configs}/two_tanks.json --scheme all)
 endif()

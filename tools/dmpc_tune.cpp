@@ -5,18 +5,25 @@
 // Niederlinski index, the paired relative gains and the verdict of the steady-state conditions
 // for decentralised integral control; next to them the certificate (Theorem 6) of each
 // controller with the configured tuning. --out writes the same as JSON (docs/tuning.md).
+// Mode two, --scheme cmpc|dmpc|cpdmpc|all --margin M [--loss P] --out TUNED.json: the certified
+// tuning search (dmpc/analysis/tuning_search.hpp); TUNED.json is a configuration of the same
+// model with the tuning found, TUNED.report.json beside it the trace, the best and its
+// certificates, re-checked on TUNED.json as read back.
 //
 // Exit status: 0 success, 1 bad command line, 2 bad configuration (the message on stderr
 // names the JSON path of the offending field; a model the analysis cannot take, e.g. an
-// integrating subsystem or a non-square plant, counts as one), 3 any other failure.
+// integrating subsystem or a non-square plant, counts as one), 3 any other failure, 4 the
+// search found no certified tuning.
 #include <dmpc/analysis/pairing.hpp>
 #include <dmpc/analysis/stability.hpp>
+#include <dmpc/analysis/tuning_search.hpp>
 #include <dmpc/io/config.hpp>
 
 #include <CLI/CLI.hpp>
 #include <Eigen/Eigenvalues>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <exception>
 #include <fstream>
@@ -36,6 +43,7 @@ using Mat = dmpc::Matrix<double>;
 
 using dmpc::tools::kExitBadConfig;
 using dmpc::tools::kExitFailure;
+using dmpc::tools::kExitNotCertified;
 using dmpc::tools::kExitUsage;
 using dmpc::tools::problem_of;
 constexpr double kPi = 3.14159265358979323846;
@@ -91,6 +99,228 @@ std::string config_path_of(const std::string& field) {
   return field;
 }
 
+// The search's settings from the command line.
+struct SearchArguments {
+  std::string scheme;  // cmpc, dmpc, cpdmpc or all
+  double margin = 0;
+  std::optional<double> loss;
+  std::string out;
+  dmpc::Index max_prediction = 200;
+  dmpc::Index max_evaluations = 2000;
+};
+
+std::string terminal_name(dmpc::TerminalCost t) {
+  return t == dmpc::TerminalCost::Riccati ? "riccati" : "none";
+}
+
+json candidate_json(const dmpc::TuningCandidate<double>& c) {
+  json j;
+  j["stage"] = c.stage;
+  j["prediction_horizon"] = c.prediction;
+  j["control_horizon"] = c.control;
+  j["r_scale"] = c.r_scale;
+  j["beta"] = c.beta;
+  j["terminal_cost"] = terminal_name(c.terminal_cost);
+  json v = json::object();
+  for (const auto& s : c.verdicts) {
+    if (!s.checked) {
+      v[dmpc::to_string(s.scheme)] = "not checked";
+      continue;
+    }
+    json sj{{"spectral_radius",
+             std::isfinite(s.spectral_radius) ? json(s.spectral_radius) : json("not built")},
+            {"converged", s.converged},
+            {"certified", s.certified}};
+    if (s.mean_square_radius) sj["mean_square_radius"] = *s.mean_square_radius;
+    v[dmpc::to_string(s.scheme)] = std::move(sj);
+  }
+  j["certificates"] = std::move(v);
+  j["certified"] = c.certified;
+  j["performance"] = c.performance ? json(*c.performance) : json(nullptr);
+  return j;
+}
+
+std::string verdict_cell(const dmpc::SchemeVerdict<double>& v) {
+  if (!v.checked) return "-";
+  if (!std::isfinite(v.spectral_radius)) return "not built";
+  return number(v.spectral_radius, 5) + (v.certified ? "" : "!");
+}
+
+// "TUNED.json" -> "TUNED.report.json".
+std::string report_path_of(const std::string& out) {
+  const std::string ext = ".json";
+  if (out.size() > ext.size() && out.compare(out.size() - ext.size(), ext.size(), ext) == 0)
+    return out.substr(0, out.size() - ext.size()) + ".report.json";
+  return out + ".report.json";
+}
+
+bool write_text(const std::string& path, const json& j) {
+  std::ostringstream text;
+  dmpc::io::write_json(text, j, 0);
+  std::ofstream file(path, std::ios::binary);
+  file << text.str() << "\n";
+  file.close();
+  return static_cast<bool>(file);
+}
+
+int run_search(const dmpc::io::Config<double>& config, const std::string& config_path,
+               const SearchArguments& a, const dmpc::io::ReadLimits& limits) {
+  dmpc::TuningSearchSpec<double> spec;
+  spec.schemes.clear();
+  if (a.scheme == "all")
+    spec.schemes = {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed,
+                    dmpc::Scheme::PlanningSet};
+  else
+    spec.schemes = {dmpc::parse_scheme(a.scheme, "--scheme")};
+  spec.margin = a.margin;
+  spec.loss = a.loss;
+  spec.max_prediction = a.max_prediction;
+  spec.max_evaluations = a.max_evaluations;
+  spec.limits = limits.work;
+  dmpc::TuningSearchResult<double> r;
+  const auto t0 = std::chrono::steady_clock::now();
+  try {
+    r = dmpc::search_tuning(config.model, config.tuning, spec);
+  } catch (const dmpc::InvalidArgument& e) {
+    std::cerr << "dmpc-tune: the search cannot take these settings: " << e.field() << ": "
+              << problem_of(e) << "\n";
+    return kExitUsage;
+  } catch (const std::exception& e) {
+    std::cerr << "dmpc-tune: " << e.what() << "\n";
+    return kExitFailure;
+  }
+  const double seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+
+  json report;
+  report["config"] = config_path;
+  report["schemes"] = json::array();
+  for (auto s : spec.schemes) report["schemes"].push_back(dmpc::to_string(s));
+  report["margin"] = spec.margin;
+  report["required_spectral_radius"] = 1 - spec.margin;
+  report["loss"] = spec.loss ? json(*spec.loss) : json(nullptr);
+  report["search_space"] = {{"prediction_horizon", {spec.min_prediction, spec.max_prediction}},
+                            {"control_horizon", config.tuning.horizon.control},
+                            {"r_scale", {spec.min_r_scale, spec.max_r_scale}},
+                            {"beta", {spec.min_beta, spec.max_beta}},
+                            {"terminal_cost", {"none", "riccati"}},
+                            {"max_evaluations", spec.max_evaluations}};
+  report["performance_measure"] =
+      "sum over the outputs j of the unconstrained linear closed loop's response to a unit "
+      "reference step on output j from rest, over K = " +
+      std::to_string(spec.performance_samples) +
+      " samples, of sum_k e'Qe + du'R du (e = y - r; Q, R the configuration's own weights), the "
+      "largest over the schemes (dmpc/analysis/tuning_search.hpp)";
+  report["start"] = dmpc::io::tuning_to_json(config.tuning);
+  report["found"] = r.found;
+  report["evaluations"] = r.evaluations;
+  report["search_seconds"] = seconds;
+  json best_radius = json::object();
+  for (size_t k = 0; k < spec.schemes.size(); ++k)
+    best_radius[dmpc::to_string(spec.schemes[k])] = r.scheme_checked[k] ? json(r.best_radius[k])
+                                                                        : json("not checked");
+  report["best_radius_per_scheme"] = best_radius;
+  report["best_worst_radius"] = r.best_worst_radius;
+  if (r.pairing_verdict) report["configured_pairing"] = dmpc::to_string(*r.pairing_verdict);
+  json trace = json::array();
+  for (const auto& c : r.trace) trace.push_back(candidate_json(c));
+  report["trace"] = std::move(trace);
+
+  std::ostream& os = std::cout;
+  os << "dmpc-tune search: " << config_path << ", schemes " << a.scheme
+     << ", spectral radius <= " << number(1 - spec.margin, 6);
+  if (spec.loss) os << ", mean-square stable at loss " << number(*spec.loss);
+  os << "\n";
+  os << std::setw(4) << "#" << std::setw(12) << "stage" << std::setw(6) << "Np" << std::setw(4)
+     << "Nu" << std::setw(11) << "R scale" << std::setw(20) << "beta" << std::setw(9) << "P_N";
+  for (auto s : spec.schemes) os << std::setw(11) << dmpc::to_string(s);
+  os << std::setw(13) << "performance\n";
+  for (size_t k = 0; k < r.trace.size(); ++k) {
+    const auto& c = r.trace[k];
+    std::string beta;
+    for (double b : c.beta) beta += (beta.empty() ? "" : ",") + number(b, 3);
+    os << std::setw(4) << k << std::setw(12) << c.stage << std::setw(6) << c.prediction
+       << std::setw(4) << c.control << std::setw(11) << number(c.r_scale, 4) << std::setw(20)
+       << beta << std::setw(9) << terminal_name(c.terminal_cost);
+    for (const auto& v : c.verdicts) os << std::setw(11) << verdict_cell(v);
+    os << std::setw(12) << (c.performance ? number(*c.performance, 6) : "-") << "\n";
+  }
+  os << "(radius! = not certified, - = not checked: an earlier scheme failed first)\n";
+  os << r.trace.size() << " candidates, " << r.evaluations << " certificates, "
+     << number(seconds, 3) << " s\n";
+
+  const std::string report_path = report_path_of(a.out);
+  if (!r.found) {
+    report["limit"] = r.limit;
+    os << "NO CERTIFIED TUNING: best spectral radius";
+    for (size_t k = 0; k < spec.schemes.size(); ++k)
+      os << " " << dmpc::to_string(spec.schemes[k]) << " "
+         << (r.scheme_checked[k] ? number(r.best_radius[k], 6) : "not checked");
+    os << "\n" << r.limit << "\n";
+    if (!write_text(report_path, report)) {
+      std::cerr << "dmpc-tune: cannot write '" << report_path << "'\n";
+      return kExitFailure;
+    }
+    os << "wrote " << report_path << " (no " << a.out << ")\n";
+    return kExitNotCertified;
+  }
+
+  // TUNED.json: the same model with the tuning found; read back and certified again.
+  const std::string description = "Written by dmpc-tune --scheme " + a.scheme + " --margin " +
+                                  number(spec.margin) + " from " + config_path +
+                                  (config.description.empty() ? "" : ": " + config.description);
+  const nlohmann::json tuned = dmpc::io::config_to_json(config.model, r.tuning, config.sample_time,
+                                                        description);
+  {
+    std::ofstream file(a.out, std::ios::binary);
+    file << tuned.dump(2) << "\n";
+    file.close();
+    if (!file) {
+      std::cerr << "dmpc-tune: cannot write '" << a.out << "'\n";
+      return kExitFailure;
+    }
+  }
+  json best = candidate_json(*r.best);
+  best["tuning"] = dmpc::io::tuning_to_json(r.tuning);
+  json reread = json::object();
+  bool agree = true;
+  try {
+    const auto back = dmpc::io::load_config(a.out, limits);
+    for (const auto& v : r.best->verdicts) {
+      dmpc::ControllerOptions<double> options;
+      options.limits = limits.work;
+      const auto rep =
+          dmpc::check_stability(*dmpc::make_controller(back.model, back.tuning, v.scheme, options));
+      reread[dmpc::to_string(v.scheme)] = rep.spectral_radius;
+      agree = agree && rep.spectral_radius == v.spectral_radius;
+    }
+  } catch (const std::exception& e) {
+    std::cerr << "dmpc-tune: reading back '" << a.out << "': " << e.what() << "\n";
+    return kExitFailure;
+  }
+  best["spectral_radius_from_output_file"] = reread;
+  report["best"] = std::move(best);
+  report["output"] = a.out;
+  if (!write_text(report_path, report)) {
+    std::cerr << "dmpc-tune: cannot write '" << report_path << "'\n";
+    return kExitFailure;
+  }
+  os << "best: Np " << r.best->prediction << ", Nu " << r.best->control << ", R scale "
+     << number(r.best->r_scale, 6) << ", beta";
+  for (double b : r.best->beta) os << " " << number(b, 4);
+  os << ", terminal cost " << terminal_name(r.best->terminal_cost) << "; certificates";
+  for (const auto& v : r.best->verdicts)
+    os << " " << dmpc::to_string(v.scheme) << " " << number(v.spectral_radius, 6);
+  os << "; performance " << number(*r.best->performance, 6) << "\n";
+  os << "wrote " << a.out << " and " << report_path << "\n";
+  if (!agree) {
+    std::cerr << "dmpc-tune: the certificate of '" << a.out
+              << "' as read back differs from the search's\n";
+    return kExitFailure;
+  }
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -108,7 +338,28 @@ int main(int argc, char** argv) {
   app.add_option("config,-c,--config", config_path, "The JSON configuration file")->required();
   app.add_flag("--pairing-report", pairing_report,
                "Print the pairing analysis as a table (and with --out write it as JSON)");
-  app.add_option("--out", output_path, "Write the report as JSON to this file");
+  app.add_option("--out", output_path,
+                 "--pairing-report: write the report as JSON to this file. --scheme: the tuned "
+                 "configuration (required), with the report beside it (NAME.report.json)");
+  SearchArguments search;
+  app.add_option("--scheme", search.scheme,
+                 "Search a tuning certified for this scheme (cmpc, dmpc, cpdmpc) or all three")
+      ->check(CLI::IsMember({"cmpc", "dmpc", "cpdmpc", "all"}));
+  app.add_option("--margin", search.margin,
+                 "--scheme: require spectral radius <= 1 - margin, margin in [0, 1)")
+      ->check(CLI::Range(0.0, 0.999999))
+      ->capture_default_str();
+  app.add_option("--loss", search.loss,
+                 "--scheme: also require DMPC and CP-DMPC mean-square stable at this message "
+                 "loss probability on every link (analysis/loss.hpp)")
+      ->check(CLI::Range(0.0, 1.0));
+  app.add_option("--max-np", search.max_prediction, "--scheme: the longest Np searched")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
+  app.add_option("--max-evaluations", search.max_evaluations,
+                 "--scheme: the most certificates computed")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
   app.add_option("--frequency", frequency,
                  "The frequency of the second RGA, in rad per time unit of the model's "
                  "sample_time (rad per sample when the file gives none); default: the closed-loop "
@@ -121,14 +372,29 @@ int main(int argc, char** argv) {
   app.add_option("--max-horizon", limits.work.max_horizon, "Largest prediction horizon")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
-  app.footer("Exit status: 0 success, 1 bad command line, 2 bad configuration, 3 other failure.");
+  app.footer(
+      "Exit status: 0 success, 1 bad command line, 2 bad configuration, 3 other failure, 4 the "
+      "search (--scheme) found no certified tuning.");
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     return app.exit(e) == 0 ? 0 : kExitUsage;  // --help exits 0
   }
-  if (!pairing_report) {
-    std::cerr << "dmpc-tune: nothing to do: give --pairing-report (see --help)\n";
+  const bool searching = !search.scheme.empty();
+  if (!pairing_report && !searching) {
+    std::cerr << "dmpc-tune: nothing to do: give --pairing-report or --scheme (see --help)\n";
+    return kExitUsage;
+  }
+  if (pairing_report && searching) {
+    std::cerr << "dmpc-tune: --pairing-report and --scheme are two modes: give one\n";
+    return kExitUsage;
+  }
+  if (searching && output_path.empty()) {
+    std::cerr << "dmpc-tune: --scheme needs --out TUNED.json\n";
+    return kExitUsage;
+  }
+  if (!searching && search.loss) {
+    std::cerr << "dmpc-tune: --loss belongs to --scheme\n";
     return kExitUsage;
   }
 
@@ -138,6 +404,10 @@ int main(int argc, char** argv) {
   } catch (const dmpc::InvalidArgument& e) {
     std::cerr << "dmpc-tune: invalid configuration: " << e.field() << ": " << problem_of(e) << "\n";
     return kExitBadConfig;
+  }
+  if (searching) {
+    search.out = output_path;
+    return run_search(config, config_path, search, limits);
   }
   const dmpc::CoupledModel<double>& model = config.model;
   const double ts = config.sample_time ? *config.sample_time : 1.0;

@@ -13,6 +13,9 @@ constexpr int kExitUsage = 1;
 constexpr int kExitBadConfig = 2;
 /// Any other failure (writing the output, a numerical failure).
 constexpr int kExitFailure = 3;
+/// dmpc-tune --scheme: the search ran but found no tuning it could certify (the report says
+/// the best spectral radius and what limits it).
+constexpr int kExitNotCertified = 4;
 
 /// what() without the library's "dmpc: <field>: " prefix, which the tools print separately.
 inline std::string problem_of(const InvalidArgument& e) {

@@ -668,4 +668,23 @@ json tuning_to_json(const Tuning<double>& tuning) {
   return j;
 }
 
+json config_to_json(const CoupledModel<double>& model, const Tuning<double>& tuning,
+                    std::optional<double> sample_time, const std::string& description) {
+  json subsystems = json::array();
+  for (Index i = 0; i < model.subsystems(); ++i) {
+    const auto& sub = model.subsystem(i);
+    json b = json::object();
+    for (const auto& c : sub.couplings) b[std::to_string(c.from)] = matrix_to_json(c.B);
+    subsystems.push_back(
+        {{"A", matrix_to_json(sub.A)}, {"B", std::move(b)}, {"C", matrix_to_json(sub.C)}});
+  }
+  json config;
+  if (!description.empty()) config["description"] = description;
+  config["model"] = {{"time", "discrete"}};
+  if (sample_time) config["model"]["sample_time"] = *sample_time;
+  config["model"]["subsystems"] = std::move(subsystems);
+  config["tuning"] = tuning_to_json(tuning);
+  return config;
+}
+
 }  // namespace dmpc::io

@@ -1,6 +1,7 @@
 // JSON configuration reader (dmpc::io, docs/config_format.md). Expected values are written
 // out here or computed with the core API on matrices built by hand, never by the reader.
 #include <dmpc/analysis/stability.hpp>
+#include <dmpc/analysis/tuning_search.hpp>
 #include <dmpc/io/config.hpp>
 #include <dmpc/model/discretize.hpp>
 
@@ -524,6 +525,41 @@ TEST(Io, BadEstimatorSectionNamesTheJsonPath) {
   json integ = two_with_estimator();
   integ["model"]["subsystems"][1]["A"] = J("[[1.0]]");
   EXPECT_EQ(field_of(integ), "estimator.disturbance");
+}
+
+// dmpc-tune --out: the tuning found by the search, written with config_to_json, reads back as
+// the same model and tuning, with the same certificate for every scheme.
+TEST(ConfigIo, TunedConfigurationRoundTrips) {
+  const auto c = dmpc::io::parse_config(J(kTwo));
+  dmpc::TuningSearchSpec<double> spec;
+  spec.margin = 0.05;
+  spec.max_prediction = 30;
+  spec.performance_samples = 40;
+  const auto r = dmpc::search_tuning(c.model, c.tuning, spec);
+  ASSERT_TRUE(r.found) << r.limit;
+  const json written = dmpc::io::config_to_json(c.model, r.tuning, 2.5, "tuned");
+  const auto back = dmpc::io::parse_config_text(written.dump(2));
+  EXPECT_EQ(back.description, "tuned");
+  ASSERT_TRUE(back.sample_time);
+  EXPECT_EQ(*back.sample_time, 2.5);
+  EXPECT_TRUE(Same(Mat(back.model.sparse_A()), Mat(c.model.sparse_A())));
+  EXPECT_TRUE(Same(Mat(back.model.sparse_B()), Mat(c.model.sparse_B())));
+  EXPECT_TRUE(Same(Mat(back.model.sparse_C()), Mat(c.model.sparse_C())));
+  EXPECT_EQ(back.tuning.horizon.prediction, r.tuning.horizon.prediction);
+  EXPECT_EQ(back.tuning.horizon.control, r.tuning.horizon.control);
+  EXPECT_EQ(back.tuning.beta, r.tuning.beta);
+  EXPECT_EQ(back.tuning.terminal_cost, r.tuning.terminal_cost);
+  EXPECT_EQ(back.tuning.interaction, r.tuning.interaction);
+  EXPECT_EQ(back.tuning.move_penalty, r.tuning.move_penalty);
+  for (size_t i = 0; i < r.tuning.weights.size(); ++i) {
+    EXPECT_TRUE(Same(back.tuning.weights[i].Q, r.tuning.weights[i].Q));
+    EXPECT_TRUE(Same(back.tuning.weights[i].R, r.tuning.weights[i].R));
+  }
+  for (const auto& v : r.best->verdicts) {
+    const auto rep =
+        dmpc::check_stability(*dmpc::make_controller(back.model, back.tuning, v.scheme));
+    EXPECT_EQ(rep.spectral_radius, v.spectral_radius) << dmpc::to_string(v.scheme);
+  }
 }
 
 }  // namespace

@@ -152,6 +152,8 @@ class TuningSearcher {
   // the measure when all pass. Records the candidate in the trace.
   TuningCandidate<Scalar> evaluate(TuningCandidate<Scalar> c) {
     const Tuning<Scalar> t = tuning_of(c);
+    c.certified = false;
+    c.performance.reset();
     std::vector<size_t> order(spec_.schemes.size());
     for (size_t k = 0; k < order.size(); ++k) order[k] = k;
     std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) {
@@ -342,16 +344,22 @@ class TuningSearcher {
     for (TerminalCost tc : spec_.terminal_costs)
       for (Index nu : nus) {
         if (exhausted()) return;
-        TuningCandidate<Scalar> c = s;
-        c.terminal_cost = tc;
-        c.control = nu;
-        c.prediction = spec_.max_prediction;
-        c.beta = beta0;
-        if (nu > c.prediction) continue;
-        const auto at_max = stabilise(c);
-        if (!at_max) continue;
-        const TuningCandidate<Scalar> best_np = horizons(*at_max);
-        towards_start_scale(best_np);
+        // Steered at Np_max first; if that fails, at the start's Np as well (the radius is not
+        // monotone in Np everywhere: a short horizon can be the better one).
+        for (Index np :
+             {spec_.max_prediction,
+              std::clamp(start_.horizon.prediction, spec_.min_prediction, spec_.max_prediction)}) {
+          TuningCandidate<Scalar> c = s;
+          c.terminal_cost = tc;
+          c.control = nu;
+          c.prediction = np;
+          c.beta = beta0;
+          if (nu > c.prediction || exhausted()) continue;
+          const auto steered = stabilise(c);
+          if (!steered) continue;
+          towards_start_scale(horizons(*steered));
+          break;
+        }
       }
   }
 

@@ -13,7 +13,8 @@
 // J over the requested schemes (the worst controller). Only certified tuning are simulated.
 //
 // The algorithm (no grid), for each terminal cost and control horizon in the spec:
-//  1. Stabilising the parameters at the longest horizon Np_max: starting from the start
+//  1. Stabilising the parameters at the longest horizon Np_max (and, when that fails, at the
+//     start's Np): starting from the start
 //     tuning's R scale s (= 1) and beta, a Newton step on the worst scheme's excess
 //     g = rho - (1 - margin) along the certificate's gradient (certificate_sensitivity:
 //     d rho / d log s and, for CP-DMPC, d rho / d beta_i): dtheta = -g grad / |grad|^2, each

@@ -96,4 +96,12 @@ nlohmann::json model_summary_to_json(const Config<double>& config);
 /// that parse_config accepts it back.
 nlohmann::json tuning_to_json(const Tuning<double>& tuning);
 
+/// A whole configuration in the input format, which parse_config reads back as the same model
+/// and tuning: "description" (when not empty), the model as discrete-time matrices (A, B by
+/// owner of the input, C per subsystem; "sample_time" when given) and the tuning by
+/// tuning_to_json. What four_tank --write-config and dmpc-tune --out write.
+nlohmann::json config_to_json(const CoupledModel<double>& model, const Tuning<double>& tuning,
+                              std::optional<double> sample_time = std::nullopt,
+                              const std::string& description = "");
+
 }  // namespace dmpc::io
