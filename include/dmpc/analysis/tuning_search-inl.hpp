@@ -151,6 +151,11 @@ class TuningSearcher {
   // Certificate of every scheme (most often failing first, stop at the first failure), then
   // the measure when all pass. Records the candidate in the trace.
   TuningCandidate<Scalar> evaluate(TuningCandidate<Scalar> c) {
+    // A point evaluated before (the pattern search returns to its centre) is not rebuilt.
+    for (const auto& e : result_.trace)
+      if (e.prediction == c.prediction && e.control == c.control && e.r_scale == c.r_scale &&
+          e.beta == c.beta && e.terminal_cost == c.terminal_cost)
+        return e;
     const Tuning<Scalar> t = tuning_of(c);
     c.certified = false;
     c.performance.reset();
@@ -328,6 +333,39 @@ class TuningSearcher {
     }
   }
 
+  // Stage 4: a pattern search on log s for the measure, the certificate a constraint: from
+  // the best certified candidate of this (terminal cost, Nu), steps of ln 10 both ways, the
+  // step halved when neither improves, down to ln 10 / 8.
+  void refine_r_scale(Index np, TerminalCost tc, Index nu) {
+    const TuningCandidate<Scalar>* from = nullptr;
+    for (const auto& e : result_.trace)
+      if (e.certified && e.terminal_cost == tc && e.control == nu && e.prediction == np &&
+          (!from || *e.performance < *from->performance))
+        from = &e;
+    if (!from) return;
+    TuningCandidate<Scalar> best = *from;
+    best.stage = "r_scale";
+    const Scalar log_min = std::log(spec_.min_r_scale), log_max = std::log(spec_.max_r_scale);
+    Scalar step = std::log(Scalar(10));
+    while (step >= std::log(Scalar(10)) / 8 && !exhausted()) {
+      bool moved = false;
+      for (Scalar direction : {Scalar(1), Scalar(-1)}) {
+        const Scalar log_s = std::log(best.r_scale) + direction * step;
+        if (log_s > log_max + Scalar(1e-9) || log_s < log_min - Scalar(1e-9) || exhausted())
+          continue;
+        TuningCandidate<Scalar> c = best;
+        c.r_scale = std::exp(std::clamp(log_s, log_min, log_max));
+        const TuningCandidate<Scalar> e = evaluate(c);
+        if (e.certified && *e.performance < *best.performance) {
+          best = e;
+          moved = true;
+          break;
+        }
+      }
+      if (!moved) step /= 2;
+    }
+  }
+
   void run() {
     TuningCandidate<Scalar> s;
     s.prediction = start_.horizon.prediction;
@@ -357,7 +395,9 @@ class TuningSearcher {
           if (nu > c.prediction || exhausted()) continue;
           const auto steered = stabilise(c);
           if (!steered) continue;
-          towards_start_scale(horizons(*steered));
+          const TuningCandidate<Scalar> best_np = horizons(*steered);
+          towards_start_scale(best_np);
+          refine_r_scale(best_np.prediction, tc, nu);
           break;
         }
       }

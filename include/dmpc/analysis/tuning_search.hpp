@@ -25,6 +25,9 @@
 //     assumed), then Np doubled from there to Np_max (longer horizons usually perform better).
 //  3. Bisection of log s towards the start scale (s = 1) while the certificate holds (the
 //     measure is weighted by the start R, so s near 1 is usually cheaper).
+//  4. A pattern search on log s for the measure at that Np (steps of ln 10 both ways, halved
+//     when neither improves, down to ln 10 / 8), every step certified or rejected: the worst
+//     scheme of a distributed set is often better damped at a heavier R.
 // Every evaluation checks the schemes in order of how often each has failed so far (the most
 // often failing first; ties: CP-DMPC, DMPC, CMPC) and stops at the first that fails (early
 // rejection: the others are "not checked").
