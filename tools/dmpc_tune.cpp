@@ -176,6 +176,13 @@ int run_search(const dmpc::io::Config<double>& config, const std::string& config
   spec.loss = a.loss;
   spec.max_prediction = a.max_prediction;
   spec.max_evaluations = a.max_evaluations;
+  // Nu: the configuration's, then 1, 2 and twice the configuration's (each once, <= Np_max).
+  const dmpc::Index nu0 = config.tuning.horizon.control;
+  for (dmpc::Index nu : {nu0, dmpc::Index(1), dmpc::Index(2), 2 * nu0})
+    if (nu <= spec.max_prediction &&
+        std::find(spec.control_horizons.begin(), spec.control_horizons.end(), nu) ==
+            spec.control_horizons.end())
+      spec.control_horizons.push_back(nu);
   spec.limits = limits.work;
   dmpc::TuningSearchResult<double> r;
   const auto t0 = std::chrono::steady_clock::now();
@@ -200,7 +207,7 @@ int run_search(const dmpc::io::Config<double>& config, const std::string& config
   report["required_spectral_radius"] = 1 - spec.margin;
   report["loss"] = spec.loss ? json(*spec.loss) : json(nullptr);
   report["search_space"] = {{"prediction_horizon", {spec.min_prediction, spec.max_prediction}},
-                            {"control_horizon", config.tuning.horizon.control},
+                            {"control_horizon", spec.control_horizons},
                             {"r_scale", {spec.min_r_scale, spec.max_r_scale}},
                             {"beta", {spec.min_beta, spec.max_beta}},
                             {"terminal_cost", {"none", "riccati"}},
