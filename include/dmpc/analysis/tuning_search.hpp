@@ -10,16 +10,16 @@
 //   J = sum_j [ sum_{k=0..K} e(k)' Q e(k) + sum_{k=0..K-1} du(k)' R du(k) ],  e = y - r,
 // with Q and R the START tuning's weights, block diagonal over the subsystems (fixed, so the
 // R scale the search varies does not change the yardstick). A tuning's measure is the largest
-// J over the requested schemes (the worst controller). Only certified tuning are simulated.
+// J over the requested schemes (the worst controller). Only certified tunings are simulated.
 //
 // The algorithm (no grid), for each terminal cost and control horizon in the spec:
 //  1. Stabilising the parameters at the longest horizon Np_max (and, when that fails, at the
-//     start's Np): starting from the start
-//     tuning's R scale s (= 1) and beta, a Newton step on the worst scheme's excess
-//     g = rho - (1 - margin) along the certificate's gradient (certificate_sensitivity:
-//     d rho / d log s and, for CP-DMPC, d rho / d beta_i): dtheta = -g grad / |grad|^2, each
-//     step clamped (log s by at most ln 10, beta_i by at most 0.5, both into their ranges); a
-//     non-differentiable radius falls back to s -> 10 s.
+//     start's Np): from the start tuning's R scale s (= 1) and beta, Newton steps on the
+//     failing scheme's excess g = rho - (1 - margin) along the certificate's gradient
+//     (certificate_sensitivity: d rho / d log s and, for CP-DMPC, d rho / d beta_i):
+//     dtheta = -(g + 0.02) grad / |grad|^2 (aimed 0.02 below the bound), each step clamped
+//     (log s by at most ln 10, beta_i by at most 0.5, both into their ranges); a radius that
+//     is not differentiable, or a failed mean-square check, falls back to s -> 10 s.
 //  2. Bisection on Np in [Np_min, Np_max] for the smallest Np that certifies at those
 //     parameters (the radius is monotone in Np in practice; every candidate is checked, none
 //     assumed), then Np doubled from there to Np_max (longer horizons usually perform better).
