@@ -443,6 +443,40 @@ TEST(Pairing, FourTankRgaIsJohanssonsValue) {
   EXPECT_LT((qb.steady_state_gain - swapped).cwiseAbs().maxCoeff(),
             1e-9 * dc.cwiseAbs().maxCoeff());
 }
+
+// The four-tank (Johansson 2000): with q_b on subsystem 1 the search certifies all three
+// controllers from the paper's tuning, and the rollout of each decays; with q_a on subsystem 1
+// (NI = -2.5 < 0, analytic) it finds no certified CP-DMPC and names the pairing as the limit.
+TEST(TuningSearch, FourTankPairings) {
+  const pl::FourTankParameters p;
+  dmpc::TuningSearchSpec<double> spec;
+  spec.margin = 0.01;
+  spec.max_prediction = 200;
+  spec.performance_samples = 100;
+  {
+    const auto model = pl::subsystem_model_zoh(p, pl::Pairing::QbToSubsystem1, 5.0);
+    const auto start = uniform_tuning(model, 15, 4, 0.01, 0.1);  // the paper's
+    const auto r = dmpc::search_tuning(model, start, spec);
+    ASSERT_TRUE(r.found) << r.limit;
+    for (auto s :
+         {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+      auto c = dmpc::make_controller(model, r.tuning, s);
+      EXPECT_LE(rollout_rate(*c, 600), 1 - spec.margin + 0.01) << dmpc::to_string(s);
+    }
+  }
+  {
+    const auto model = pl::subsystem_model_zoh(p, pl::Pairing::QaToSubsystem1, 5.0);
+    const auto start = uniform_tuning(model, 15, 4, 0.01, 0.1);
+    spec.schemes = {dmpc::Scheme::PlanningSet};
+    spec.margin = 0;
+    const auto r = dmpc::search_tuning(model, start, spec);
+    EXPECT_FALSE(r.found);
+    ASSERT_TRUE(r.pairing_verdict);
+    EXPECT_EQ(*r.pairing_verdict, dmpc::PairingVerdict::IntegralUnstable);
+    EXPECT_NE(r.limit.find("the limit is the pairing"), std::string::npos) << r.limit;
+    EXPECT_GT(r.best_radius[0], 1.0);
+  }
+}
 #endif
 
 }  // namespace
