@@ -107,7 +107,32 @@ struct SearchArguments {
   std::string out;
   dmpc::Index max_prediction = 200;
   dmpc::Index max_evaluations = 2000;
+  std::string trace_csv;  // --trace-csv: the trace as CSV (for a plot)
 };
+
+// One row per candidate: index, stage, Np, Nu, R scale, terminal cost (0 none, 1 riccati), the
+// radius of each scheme (empty when not checked), certified (0/1), the measure (empty if none).
+bool write_trace_csv(const std::string& path, const dmpc::TuningSearchResult<double>& r,
+                     const std::vector<dmpc::Scheme>& schemes) {
+  std::ofstream f(path, std::ios::binary);
+  f << "index,stage,np,nu,r_scale,terminal_cost";
+  for (auto s : schemes) f << "," << dmpc::to_string(s) << "_radius";
+  f << ",certified,performance\n" << std::setprecision(10);
+  for (size_t k = 0; k < r.trace.size(); ++k) {
+    const auto& c = r.trace[k];
+    f << k << "," << c.stage << "," << c.prediction << "," << c.control << "," << c.r_scale << ","
+      << (c.terminal_cost == dmpc::TerminalCost::Riccati ? 1 : 0);
+    for (const auto& v : c.verdicts) {
+      f << ",";
+      if (v.checked && std::isfinite(v.spectral_radius)) f << v.spectral_radius;
+    }
+    f << "," << (c.certified ? 1 : 0) << ",";
+    if (c.performance) f << *c.performance;
+    f << "\n";
+  }
+  f.close();
+  return static_cast<bool>(f);
+}
 
 std::string terminal_name(dmpc::TerminalCost t) {
   return t == dmpc::TerminalCost::Riccati ? "riccati" : "none";
@@ -257,6 +282,10 @@ int run_search(const dmpc::io::Config<double>& config, const std::string& config
      << number(seconds, 3) << " s\n";
 
   const std::string report_path = report_path_of(a.out);
+  if (!a.trace_csv.empty() && !write_trace_csv(a.trace_csv, r, spec.schemes)) {
+    std::cerr << "dmpc-tune: cannot write '" << a.trace_csv << "'\n";
+    return kExitFailure;
+  }
   if (!r.found) {
     report["limit"] = r.limit;
     os << "NO CERTIFIED TUNING: best spectral radius";
@@ -363,6 +392,8 @@ int main(int argc, char** argv) {
   app.add_option("--max-np", search.max_prediction, "--scheme: the longest Np searched")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
+  app.add_option("--trace-csv", search.trace_csv,
+                 "--scheme: also write the trace as CSV (examples/plots/tuning.gp plots it)");
   app.add_option("--max-evaluations", search.max_evaluations,
                  "--scheme: the most certificates computed")
       ->check(CLI::PositiveNumber)
