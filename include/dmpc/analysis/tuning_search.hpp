@@ -55,15 +55,15 @@ struct TuningSearchSpec {
   /// Np range (1 <= min_prediction <= max_prediction <= limits.max_horizon); Np >= Nu is
   /// enforced per candidate.
   Index min_prediction = 1;
-  Index max_prediction = 200;
+  Index max_prediction = 200;  ///< the longest Np tried (see min_prediction)
   /// The control horizons tried (each >= 1, <= max_prediction); empty: the start's Nu.
   std::vector<Index> control_horizons;
   /// The range of the common factor s of R_i -> s R_start,i (0 < min <= 1 <= max, finite).
   Scalar min_r_scale = Scalar(1e-3);
-  Scalar max_r_scale = Scalar(1e4);
+  Scalar max_r_scale = Scalar(1e4);  ///< the largest s tried (see min_r_scale)
   /// The range of every beta_i (CP-DMPC; min <= max, finite, min >= 0).
   Scalar min_beta = 0;
-  Scalar max_beta = 1;
+  Scalar max_beta = 1;  ///< the largest beta_i tried (see min_beta)
   /// The terminal costs tried, in order (non-empty, no repeats).
   std::vector<TerminalCost> terminal_costs = {TerminalCost::None, TerminalCost::Riccati};
   /// K of the measure (file comment), >= 1.
@@ -95,7 +95,7 @@ void validate(const TuningSearchSpec<Scalar>& spec);
 /// The certificate of one scheme at one candidate.
 template <typename Scalar>
 struct SchemeVerdict {
-  Scheme scheme = Scheme::Centralized;
+  Scheme scheme = Scheme::Centralized;  ///< the scheme this verdict is of
   /// False: not checked (an earlier scheme failed first).
   bool checked = false;
   Scalar spectral_radius = 0;  ///< check_stability's (when checked)
@@ -113,7 +113,7 @@ struct TuningCandidate {
   Index control = 0;         ///< Nu
   Scalar r_scale = 1;        ///< s in R_i = s R_start,i
   std::vector<Scalar> beta;  ///< beta_i
-  TerminalCost terminal_cost = TerminalCost::None;
+  TerminalCost terminal_cost = TerminalCost::None;  ///< the terminal cost
   std::string stage;                            ///< "start", "parameters", "horizon", "r_scale"
   std::vector<SchemeVerdict<Scalar>> verdicts;  ///< in spec.schemes order
   bool certified = false;                       ///< every scheme certified
