@@ -51,6 +51,9 @@ template <typename Scalar>
 Matrix<Scalar> select_rows(const Matrix<Scalar>& M, const std::vector<Index>& rows) {
   if (rows.empty()) return M;
   Matrix<Scalar> out(static_cast<Index>(rows.size()), M.cols());
+  // A matrix without columns has no storage: M.row(r) would offset a null pointer (UB that
+  // clang's -fsanitize=pointer-overflow reports; an input-free subsystem's B).
+  if (M.cols() == 0) return out;
   for (size_t k = 0; k < rows.size(); ++k) out.row(static_cast<Index>(k)) = M.row(rows[k]);
   return out;
 }
