@@ -407,6 +407,7 @@ TEST(Failure, BadInputIsNamed) {
   expect_field([&] { dmpc::check_failure_modes(*cmpc); }, "controller");
   const dmpc::DistributedMpc<double> d(m, t, Scheme::Distributed);
   expect_field([&] { dmpc::check_failure_modes(d, {0, 3}); }, "dead[1]");
+  expect_field([&] { dmpc::check_failure_modes(d, {1, 0, 1}); }, "dead[2]");
   expect_field([&] { d.closed_loop_sparse(std::vector<Index>{-1}); }, "silent[0]");
   expect_field([&] { d.closed_loop_sparse(std::vector<Index>{2, 2}); }, "silent[1]");
   EXPECT_EQ(Mat(d.closed_loop_sparse(std::vector<Index>{})), d.closed_loop_matrix());

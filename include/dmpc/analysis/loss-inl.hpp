@@ -468,6 +468,16 @@ FailureReport<Scalar> check_failure_modes(const Controller<Scalar>& controller,
       throw InvalidArgument(detail::indexed("dead", static_cast<Index>(k)),
                             "must be a subsystem index in 0.." + std::to_string(N - 1) + ", is " +
                                 std::to_string(which[k]));
+  // One mode per controller: a repeated index would report the same mode twice. O(N).
+  std::vector<Index> first(static_cast<size_t>(N), -1);
+  for (size_t k = 0; k < which.size(); ++k) {
+    Index& f = first[static_cast<size_t>(which[k])];
+    if (f >= 0)
+      throw InvalidArgument(detail::indexed("dead", static_cast<Index>(k)),
+                            "repeats dead[" + std::to_string(f) + "] = " +
+                                std::to_string(which[k]));
+    f = static_cast<Index>(k);
+  }
   FailureReport<Scalar> r;
   r.all_stable = true;
   for (const Index i : which) {

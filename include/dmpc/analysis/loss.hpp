@@ -160,7 +160,7 @@ struct FailureReport {
 /// plant's radius. A safe value or a ramp to it changes only the forcing the survivors see (a
 /// known input sequence), not these loops. Each mode is one spectral_radius on a matrix the
 /// size of the plant's loop: checking all N modes of a large plant costs N of those, so name
-/// the ones wanted. Bad indices throw InvalidArgument("dead[k]").
+/// the ones wanted. An index out of range or repeated throws InvalidArgument("dead[k]").
 template <typename Scalar>
 FailureReport<Scalar> check_failure_modes(const Controller<Scalar>& controller,
                                           const std::vector<Index>& dead = {},
