@@ -2,12 +2,13 @@
 #pragma once
 
 #include <dmpc/analysis/tuning_search.hpp>
+// detail::format_number, shared with the pairing report's messages.
+#include <dmpc/analysis/pairing-inl.hpp>
 
 #include <Eigen/Eigenvalues>
 
 #include <algorithm>
 #include <cmath>
-#include <iomanip>
 #include <limits>
 #include <memory>
 #include <sstream>
@@ -113,13 +114,6 @@ inline int scheme_priority(Scheme s) {
     case Scheme::Centralized: return 2;
   }
   return 3;
-}
-
-template <typename Scalar>
-std::string search_number(Scalar v) {
-  std::ostringstream os;
-  os << std::setprecision(4) << static_cast<double>(v);
-  return os.str();
 }
 
 template <typename Scalar>
@@ -407,7 +401,7 @@ class TuningSearcher {
     if (result_.found) return;
     std::ostringstream os;
     os << "no candidate certifies every scheme with spectral radius <= "
-       << search_number(1 - spec_.margin) << ":";
+       << format_number(1 - spec_.margin) << ":";
     bool distributed_fails = false;
     for (size_t k = 0; k < spec_.schemes.size(); ++k) {
       bool certified = false;
@@ -417,7 +411,7 @@ class TuningSearcher {
            << " never checked (an earlier scheme failed on every candidate);";
       } else if (!certified) {
         os << " " << to_string(spec_.schemes[k]) << " never certified (best spectral radius "
-           << search_number(result_.best_radius[k]) << ");";
+           << format_number(result_.best_radius[k]) << ");";
         distributed_fails = distributed_fails || spec_.schemes[k] != Scheme::Centralized;
       }
     }
