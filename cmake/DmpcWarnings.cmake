@@ -23,6 +23,10 @@ if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
     -Wzero-as-null-pointer-constant -Wsuggest-override -Wno-missing-field-initializers)
   if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
     target_compile_options(dmpc_warnings INTERFACE -Wduplicated-cond -Wduplicated-branches -Wlogical-op)
+  else()
+    # clang's -Wconversion also warns on every Index -> size_t (std::vector subscripts); g++'s,
+    # the one the warnings-as-errors build uses, does not: the same set in both.
+    target_compile_options(dmpc_warnings INTERFACE -Wno-sign-conversion)
   endif()
   if(DMPC_WARNINGS_AS_ERRORS)
     target_compile_options(dmpc_warnings INTERFACE -Werror)

@@ -3,10 +3,10 @@
 #   scripts/dev.sh example   install dependencies, build (release), run the four-tank example
 #                            and plot it with gnuplot (PNGs in out/four_tank-*/)
 #   scripts/dev.sh test      install dependencies, check the format (clang-format), build with
-#                            warnings as errors and run every test, then again under
-#                            AddressSanitizer + UndefinedBehaviorSanitizer; where clang++ is
-#                            installed, also each fuzz target for 60 s (dev.sh fuzz)
-#   scripts/dev.sh deps      only install the Debian packages
+#                            g++ and warnings as errors and run every test, then again with
+#                            clang++ under AddressSanitizer + UndefinedBehaviorSanitizer; with
+#                            DMPC_FUZZ_SECONDS=S set, also each fuzz target for S s (dev.sh fuzz)
+#   scripts/dev.sh deps      only install the Debian packages (those of example and test)
 #   scripts/dev.sh format-check   clang-format --dry-run --Werror over the tree's C++ sources
 #                            (.clang-format); fails when a file would change
 #   scripts/dev.sh format    reformat those files in place
@@ -27,6 +27,9 @@ cd "$(dirname "$0")/.."
 PACKAGES=(g++ cmake make libeigen3-dev libsundials-dev libcli11-dev nlohmann-json3-dev
           libgtest-dev libbenchmark-dev libzmq3-dev cppzmq-dev gnuplot-nox libspectra-dev
           doxygen clang-format)
+# The sanitizer preset compiles with clang++ (about 35 % less CPU than g++ at the same -O1 on
+# the library's instantiation units), which needs its sanitizer runtimes (libclang-rt-14-dev).
+TEST_PACKAGES=(clang libclang-rt-14-dev)
 
 apt_install() {
   local sudo=""
@@ -142,7 +145,7 @@ plot_four_tank() {
 
 case "${1:-}" in
   deps)
-    install_deps
+    apt_install "${PACKAGES[@]}" "${TEST_PACKAGES[@]}"
     ;;
   example)
     install_deps
@@ -161,7 +164,7 @@ case "${1:-}" in
     done
     ;;
   test)
-    install_deps
+    apt_install "${PACKAGES[@]}" "${TEST_PACKAGES[@]}"
     format_check
     cmake --preset release
     cmake --build --preset release
@@ -169,11 +172,12 @@ case "${1:-}" in
     cmake --preset sanitize
     cmake --build --preset sanitize
     ctest --preset sanitize
-    # libFuzzer needs clang, which is not among the packages installed above.
-    if command -v clang++ >/dev/null 2>&1; then
-      fuzz 60
+    # The fuzz runs rebuild the whole library instrumented for libFuzzer (about 10 minutes on
+    # 2 cores): only on request. The committed corpus is replayed by ctest in both builds above.
+    if [ -n "${DMPC_FUZZ_SECONDS:-}" ]; then
+      fuzz "$DMPC_FUZZ_SECONDS"
     else
-      echo "dev.sh test: no clang++, the fuzz targets' 60 s runs are skipped (dev.sh fuzz)"
+      echo "dev.sh test: the fuzz runs are skipped (DMPC_FUZZ_SECONDS=60 scripts/dev.sh test, or dev.sh fuzz)"
     fi
     ;;
   format-check)

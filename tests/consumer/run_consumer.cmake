@@ -46,7 +46,10 @@ if(MODE STREQUAL "installed")
     list(APPEND args -DCMAKE_DISABLE_FIND_PACKAGE_${package}=ON)
   endforeach()
   list(JOIN components "," components)  # one argument; the consumer splits it
-  list(APPEND args "-DDMPC_CONSUMER_COMPONENTS=${components}")
+  # No build type either: the consumers are compiled at -O0 (the header-only one, long double,
+  # is the heaviest unit of the test), and the imported Release libraries are found all the
+  # same (a configuration the package lacks maps to the one it has).
+  list(APPEND args "-DDMPC_CONSUMER_COMPONENTS=${components}" -DCMAKE_BUILD_TYPE=None)
 else()
   # No build type: this rebuilds the core from source, and -O0 without debug information
   # compiles it fastest; the consumer uses double only, so the float instantiations are left
