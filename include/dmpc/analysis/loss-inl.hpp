@@ -474,8 +474,8 @@ FailureReport<Scalar> check_failure_modes(const Controller<Scalar>& controller,
     Index& f = first[static_cast<size_t>(which[k])];
     if (f >= 0)
       throw InvalidArgument(detail::indexed("dead", static_cast<Index>(k)),
-                            "repeats dead[" + std::to_string(f) + "] = " +
-                                std::to_string(which[k]));
+                            "repeats dead[" + std::to_string(f) +
+                                "] = " + std::to_string(which[k]));
     f = static_cast<Index>(k);
   }
   FailureReport<Scalar> r;

@@ -109,14 +109,14 @@ struct SchemeVerdict {
 /// One candidate the search evaluated.
 template <typename Scalar>
 struct TuningCandidate {
-  Index prediction = 0;      ///< Np
-  Index control = 0;         ///< Nu
-  Scalar r_scale = 1;        ///< s in R_i = s R_start,i
-  std::vector<Scalar> beta;  ///< beta_i
+  Index prediction = 0;                             ///< Np
+  Index control = 0;                                ///< Nu
+  Scalar r_scale = 1;                               ///< s in R_i = s R_start,i
+  std::vector<Scalar> beta;                         ///< beta_i
   TerminalCost terminal_cost = TerminalCost::None;  ///< the terminal cost
-  std::string stage;                            ///< "start", "parameters", "horizon", "r_scale"
-  std::vector<SchemeVerdict<Scalar>> verdicts;  ///< in spec.schemes order
-  bool certified = false;                       ///< every scheme certified
+  std::string stage;                                ///< "start", "parameters", "horizon", "r_scale"
+  std::vector<SchemeVerdict<Scalar>> verdicts;      ///< in spec.schemes order
+  bool certified = false;                           ///< every scheme certified
   /// The measure (file comment) when certified, else nullopt.
   std::optional<Scalar> performance;
 };
