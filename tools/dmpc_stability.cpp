@@ -186,23 +186,16 @@ int main(int argc, char** argv) {
   }
   out["controllers"] = std::move(checks);
 
-  std::ostringstream text_stream;
-  dmpc::io::write_json(text_stream, out, 0);
-  const std::string text = text_stream.str() + "\n";
+  const std::string text = dmpc::tools::json_text(out);
   if (output_path.empty()) {
     std::cout << text << std::flush;
     if (!std::cout) {
       std::cerr << "dmpc-stability: cannot write to standard output\n";
       return kExitFailure;
     }
-  } else {
-    std::ofstream file(output_path, std::ios::binary);
-    file << text;
-    file.close();
-    if (!file) {
-      std::cerr << "dmpc-stability: cannot write '" << output_path << "'\n";
-      return kExitFailure;
-    }
+  } else if (!dmpc::tools::write_file(output_path, text)) {
+    std::cerr << "dmpc-stability: cannot write '" << output_path << "'\n";
+    return kExitFailure;
   }
   return 0;
 }

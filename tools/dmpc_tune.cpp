@@ -41,11 +41,13 @@ namespace {
 using json = nlohmann::ordered_json;
 using Mat = dmpc::Matrix<double>;
 
+using dmpc::tools::json_text;
 using dmpc::tools::kExitBadConfig;
 using dmpc::tools::kExitFailure;
 using dmpc::tools::kExitNotCertified;
 using dmpc::tools::kExitUsage;
 using dmpc::tools::problem_of;
+using dmpc::tools::write_file;
 constexpr double kPi = 3.14159265358979323846;
 
 // "y0 <- u1, y1 <- u0": subsystem i's outputs with the input block owned by subsystem p[i].
@@ -179,19 +181,9 @@ std::string report_path_of(const std::string& out) {
   return out + ".report.json";
 }
 
-bool write_text(const std::string& path, const json& j) {
-  std::ostringstream text;
-  dmpc::io::write_json(text, j, 0);
-  std::ofstream file(path, std::ios::binary);
-  file << text.str() << "\n";
-  file.close();
-  return static_cast<bool>(file);
-}
-
 int run_search(const dmpc::io::Config<double>& config, const std::string& config_path,
                const SearchArguments& a, const dmpc::io::ReadLimits& limits) {
   dmpc::TuningSearchSpec<double> spec;
-  spec.schemes.clear();
   if (a.scheme == "all")
     spec.schemes = {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed,
                     dmpc::Scheme::PlanningSet};
@@ -224,6 +216,8 @@ int run_search(const dmpc::io::Config<double>& config, const std::string& config
   const double seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
 
+  json terminal_names = json::array();
+  for (auto t : spec.terminal_costs) terminal_names.push_back(terminal_name(t));
   json report;
   report["config"] = config_path;
   report["schemes"] = json::array();
@@ -235,7 +229,7 @@ int run_search(const dmpc::io::Config<double>& config, const std::string& config
                             {"control_horizon", spec.control_horizons},
                             {"r_scale", {spec.min_r_scale, spec.max_r_scale}},
                             {"beta", {spec.min_beta, spec.max_beta}},
-                            {"terminal_cost", {"none", "riccati"}},
+                            {"terminal_cost", terminal_names},
                             {"max_evaluations", spec.max_evaluations}};
   report["performance_measure"] =
       "sum over the outputs j of the unconstrained linear closed loop's response to a unit "
@@ -293,7 +287,7 @@ int run_search(const dmpc::io::Config<double>& config, const std::string& config
       os << " " << dmpc::to_string(spec.schemes[k]) << " "
          << (r.scheme_checked[k] ? number(r.best_radius[k], 6) : "not checked");
     os << "\n" << r.limit << "\n";
-    if (!write_text(report_path, report)) {
+    if (!write_file(report_path, json_text(report))) {
       std::cerr << "dmpc-tune: cannot write '" << report_path << "'\n";
       return kExitFailure;
     }
@@ -307,14 +301,9 @@ int run_search(const dmpc::io::Config<double>& config, const std::string& config
                                   (config.description.empty() ? "" : ": " + config.description);
   const nlohmann::json tuned = dmpc::io::config_to_json(config.model, r.tuning, config.sample_time,
                                                         description);
-  {
-    std::ofstream file(a.out, std::ios::binary);
-    file << tuned.dump(2) << "\n";
-    file.close();
-    if (!file) {
-      std::cerr << "dmpc-tune: cannot write '" << a.out << "'\n";
-      return kExitFailure;
-    }
+  if (!write_file(a.out, tuned.dump(2) + "\n")) {
+    std::cerr << "dmpc-tune: cannot write '" << a.out << "'\n";
+    return kExitFailure;
   }
   json best = candidate_json(*r.best);
   best["tuning"] = dmpc::io::tuning_to_json(r.tuning);
@@ -337,7 +326,7 @@ int run_search(const dmpc::io::Config<double>& config, const std::string& config
   best["spectral_radius_from_output_file"] = reread;
   report["best"] = std::move(best);
   report["output"] = a.out;
-  if (!write_text(report_path, report)) {
+  if (!write_file(report_path, json_text(report))) {
     std::cerr << "dmpc-tune: cannot write '" << report_path << "'\n";
     return kExitFailure;
   }
@@ -609,16 +598,9 @@ int main(int argc, char** argv) {
     return kExitFailure;
   }
 
-  if (!output_path.empty()) {
-    std::ostringstream text;
-    dmpc::io::write_json(text, out, 0);
-    std::ofstream file(output_path, std::ios::binary);
-    file << text.str() << "\n";
-    file.close();
-    if (!file) {
-      std::cerr << "dmpc-tune: cannot write '" << output_path << "'\n";
-      return kExitFailure;
-    }
+  if (!output_path.empty() && !write_file(output_path, json_text(out))) {
+    std::cerr << "dmpc-tune: cannot write '" << output_path << "'\n";
+    return kExitFailure;
   }
   return 0;
 }
