@@ -72,7 +72,7 @@ void run_floor(benchmark::State& state) {
 // plant update (two 4x4/4x2 products, ~20 ns). Reports the solver iterations per step and the
 // share of steps with an input at a bound.
 void run_constrained(benchmark::State& state, dmpc::Scheme scheme, bool bounded,
-                     dmpc::BoxSolver box_solver = dmpc::BoxSolver::FastGradient) {
+                     dmpc::BoxSolver box_solver = dmpc::SolverOptions<double>().box_solver) {
   const auto model = four_tank_sized();
   auto tuning = dmpc::Tuning<double>::uniform(model, four_tank_spec());
   if (bounded) {
@@ -170,11 +170,12 @@ BENCHMARK_CAPTURE(run_constrained, cmpc_unconstrained, dmpc::Scheme::Centralized
 BENCHMARK_CAPTURE(run_constrained, cmpc_pump_limits, dmpc::Scheme::Centralized, true);
 BENCHMARK_CAPTURE(run_constrained, dmpc_unconstrained, dmpc::Scheme::Distributed, false);
 BENCHMARK_CAPTURE(run_constrained, dmpc_pump_limits, dmpc::Scheme::Distributed, true);
-// The same box steps with BoxSolver::ActiveSet (the warm-started primal active set, issue 12).
-BENCHMARK_CAPTURE(run_constrained, cmpc_pump_limits_active_set, dmpc::Scheme::Centralized, true,
-                  dmpc::BoxSolver::ActiveSet);
-BENCHMARK_CAPTURE(run_constrained, dmpc_pump_limits_active_set, dmpc::Scheme::Distributed, true,
-                  dmpc::BoxSolver::ActiveSet);
+// The same box steps with BoxSolver::FastGradient (the default before the warm-started primal
+// active set, which the ones above use, issue 12).
+BENCHMARK_CAPTURE(run_constrained, cmpc_pump_limits_fgm, dmpc::Scheme::Centralized, true,
+                  dmpc::BoxSolver::FastGradient);
+BENCHMARK_CAPTURE(run_constrained, dmpc_pump_limits_fgm, dmpc::Scheme::Distributed, true,
+                  dmpc::BoxSolver::FastGradient);
 BENCHMARK_CAPTURE(run_constrained, cpdmpc_unconstrained, dmpc::Scheme::PlanningSet, false);
 BENCHMARK_CAPTURE(run_constrained, cpdmpc_pump_limits, dmpc::Scheme::PlanningSet, true);
 

@@ -19,9 +19,13 @@
 // and complementarity, relative to max(1, ||f||_inf)); recording throws if one fails.
 //
 // Solvers (warm = started from the previous QP's answer, in the closed loop's order):
-//   default_box        what the controllers' box path runs by default (BoxSolver::FastGradient):
-//                      the FGM on the Jacobi-scaled QP, SolverOptions' tolerance 1e-9 and
-//                      2000 iterations, warm from the previous answer shifted by one sample
+//   default_box        what the controllers' box path runs by default (BoxSolver::ActiveSet):
+//                      ActiveSetBoxQpSolver on the Jacobi-scaled QP, 2000 changes at most,
+//                      from the previous working set as it is and the previous answer shifted
+//                      by one sample
+//   fgm_controller     what the controllers' box path ran by default before (and runs with
+//                      BoxSolver::FastGradient): the FGM on the Jacobi-scaled QP, SolverOptions'
+//                      tolerance 1e-9 and 2000 iterations, warm from the previous answer shifted
 //   fgm                BoxQpSolver at its own defaults (unscaled), warm shifted
 //   fgm_absolute_1e-8  BoxQpSolver with FgmStopping::Absolute, Jacobi-scaled, accuracy
 //                      1e-8 / max_i s_i in the scaled variable, so that ||z - z*||_2 <= 1e-8 is
@@ -368,36 +372,46 @@ Runner gi_runner(const Problem& p) {
           [st]() -> const Vec& { return st->z; }, fails};
 }
 
-enum class Start { Cold, Warm, Shifted };
+// Cold: empty working set, z = 0. Warm: the previous working set and answer as they are.
+// Shifted: both shifted by one sample. Controller: the working set as it is, the answer shifted
+// (what ConstrainedSolver does with BoxSolver::ActiveSet).
+enum class Start { Cold, Warm, Shifted, Controller };
 
-Runner active_set_runner(const Problem& p, Start start) {
+Runner active_set_runner(const Problem& p, Start start, bool scaled = false) {
   using Solver = dmpc::ActiveSetBoxQpSolver<double>;
   struct St {
     Solver solver;
     Solver::ActiveSet active;
-    Vec z;
+    Vec s, f, lo, hi, y, z;  // y = z / s, the scaled variable
     bool first = true;
   };
   auto st = std::make_shared<St>();
-  st->solver.setup(p.H);
+  st->s = scaled ? Vec(p.H.diagonal().cwiseSqrt().cwiseInverse()) : Vec::Ones(p.n);
+  dmpc::ActiveSetSettings<double> settings;
+  if (start == Start::Controller) settings.max_iterations = 2000;  // SolverOptions' default
+  st->solver.setup(st->s.asDiagonal() * p.H * st->s.asDiagonal(), settings);
+  st->lo = p.lower.cwiseQuotient(st->s);
+  st->hi = p.upper.cwiseQuotient(st->s);
+  st->f.resize(p.n);
   st->active.assign(size_t(p.n), dmpc::BoundState::Free);
+  st->y = Vec::Zero(p.n);
   st->z = Vec::Zero(p.n);
   const Index nu = p.nu;
   auto fails = std::make_shared<long>(0);
   return {[st] { st->first = true; },
           [st, &p, nu, start, fails](size_t k) {
             if (st->first || start == Start::Cold) {
-              st->z.setZero();
+              st->y.setZero();
               std::fill(st->active.begin(), st->active.end(), dmpc::BoundState::Free);
             } else {
               st->active = st->solver.active_set();  // same size: no allocation
-              if (start == Start::Shifted) {
-                shift_plan(st->active, nu);
-                shift_plan(st->z, nu);
-              }
+              if (start == Start::Shifted) shift_plan(st->active, nu);
+              if (start == Start::Shifted || start == Start::Controller) shift_plan(st->y, nu);
             }
             st->first = false;
-            const auto r = st->solver.solve(p.f[k], p.lower, p.upper, st->z, st->active);
+            st->f = p.f[k].cwiseProduct(st->s);
+            const auto r = st->solver.solve(st->f, st->lo, st->hi, st->y, st->active);
+            st->z = st->y.cwiseProduct(st->s);
             if (r.status != dmpc::QpStatus::Solved) ++*fails;
             return long(r.iterations);
           },
@@ -541,6 +555,8 @@ std::vector<SolverEntry> solvers() {
   controller_fgm.max_iterations = 2000;
   std::vector<SolverEntry> s = {
       {"default_box", true, false,
+       [](const Problem& p) { return active_set_runner(p, Start::Controller, true); }},
+      {"fgm_controller", true, false,
        [=](const Problem& p) { return fgm_runner(p, controller_fgm, true); }},
       {"default_general", false, true, gi_runner},
       {"fgm", true, false,

@@ -54,6 +54,7 @@ struct Settings {
   double r = 0.01;
   std::string terminal_cost = "none";
   std::string constraints = "qp";
+  std::string box_solver = "active_set";  // dmpc::to_string(dmpc::BoxSolver)
   std::vector<std::string> controllers{"cmpc", "dmpc", "cpdmpc"};
   bool stability_only = false;
   double message_loss = -1;  // < 0: no mean-square check under message loss
@@ -178,6 +179,14 @@ pl::TuningOptions tuning_options(const Settings& s, const pl::FourTankLimits& li
                                                       : dmpc::ConstraintHandling::Exact;
   t.limits = lim;
   return t;
+}
+
+dmpc::ControllerOptions<double> controller_options(const Settings& s) {
+  dmpc::ControllerOptions<double> o;
+  for (auto solver :
+       {dmpc::BoxSolver::ActiveSet, dmpc::BoxSolver::FastGradient, dmpc::BoxSolver::DualActiveSet})
+    if (s.box_solver == dmpc::to_string(solver)) o.solver.box_solver = solver;
+  return o;
 }
 
 const dmpc::StepStatus kStatuses[] = {
@@ -346,6 +355,7 @@ json scenario_json(const Settings& s, const pl::OperatingPoint& op, const pl::Fo
   j["beta"] = s.beta;
   j["terminal_cost"] = s.terminal_cost;
   j["constraints"] = s.constraints;
+  j["box_solver"] = s.box_solver;
   j["preview"] = s.preview;
   j["controllers"] = s.controllers;
   j["operating_point"] = {{"h_m", levels_json(op.h)}, {"q_m3_per_h", {op.q(0), op.q(1)}}};
@@ -468,6 +478,11 @@ int main(int argc, char** argv) {
                  "Pump limits: qp = exact constrained problem, saturate = clip the unconstrained "
                  "move (not a constrained MPC), none = unconstrained")
       ->check(CLI::IsMember({"qp", "saturate", "none"}))
+      ->capture_default_str();
+  app.add_option("--box-solver", s.box_solver,
+                 "Solver of the box-constrained steps (--constraints qp): the exact warm-started "
+                 "active set, the fast gradient method, or the dual active set (docs/solvers.md)")
+      ->check(CLI::IsMember({"active_set", "fast_gradient", "dual_active_set"}))
       ->capture_default_str();
   app.add_option("--controllers", s.controllers, "Comma-separated controllers to run")
       ->delimiter(',')
@@ -605,7 +620,7 @@ int main(int argc, char** argv) {
     json controllers = json::object();
     for (const auto& name : names) {
       const dmpc::Scheme scheme = dmpc::parse_scheme(name, "--controllers");
-      auto c = dmpc::make_controller(model, tuning, scheme);
+      auto c = dmpc::make_controller(model, tuning, scheme, controller_options(s));
       const auto report = dmpc::check_stability(*c);
       std::vector<dmpc::LocalEstimator<double>> est;
       if (s.measure == "levels") est = make_estimators(s, model, scheme);

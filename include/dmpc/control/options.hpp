@@ -43,7 +43,7 @@ struct SolverOptions {
   /// Stopping tolerance of the iterative solvers, finite and > 0 (the FGM's is relative to the
   /// size of the gradient map; the active-set method's is its feasibility tolerance).
   Scalar tolerance = Scalar(std::is_same<Scalar, float>::value ? 1e-5 : 1e-9);
-  BoxSolver box_solver = BoxSolver::FastGradient;  ///< how box-constrained steps are solved
+  BoxSolver box_solver = BoxSolver::ActiveSet;  ///< how box-constrained steps are solved
 };
 
 /// Throws InvalidArgument naming "solver.max_iterations" or "solver.tolerance".
