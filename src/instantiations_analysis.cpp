@@ -73,14 +73,19 @@ DMPC_INSTANTIATE_ESTIMATION(float)
 
 /* analysis/loss : mean-square stability under message loss, the single-failure modes. */
 // NOLINTBEGIN(bugprone-macro-parentheses)
-#define DMPC_INSTANTIATE_LOSS(S)                                                                 \
-  template std::vector<std::pair<Index, Index>> loss_links(const DistributedMpc<S>&);            \
-  template Matrix<S> loss_mode_matrix(const DistributedMpc<S>&, const std::vector<Index>&);      \
-  template MeanSquareReport<S> check_mean_square(const Controller<S>&, S, const LossOptions&);   \
-  template MeanSquareReport<S> check_mean_square(const Controller<S>&, const std::vector<S>&,    \
-                                                 const LossOptions&);                            \
-  template MaxLossReport<S> max_loss(const Controller<S>&, const LossOptions&);                  \
-  template FailureReport<S> check_failure_modes(const Controller<S>&, const std::vector<Index>&, \
+#define DMPC_INSTANTIATE_LOSS(S)                                                                  \
+  template std::vector<std::pair<Index, Index>> loss_links(const DistributedMpc<S>&);             \
+  template Matrix<S> loss_mode_matrix(const DistributedMpc<S>&, const std::vector<Index>&);       \
+  template MeanSquareReport<S> check_mean_square(const Controller<S>&, S, const LossOptions&);    \
+  template MeanSquareReport<S> check_mean_square(const Controller<S>&, const std::vector<S>&,     \
+                                                 const LossOptions&);                             \
+  template MaxLossReport<S> max_loss(const Controller<S>&, const LossOptions&);                   \
+  template MeanSquareReport<S> check_mean_square(const Controller<S>&,                            \
+                                                 const std::vector<LocalEstimator<S>>&, S,        \
+                                                 const LossOptions&);                             \
+  template MaxLossReport<S> max_loss(const Controller<S>&, const std::vector<LocalEstimator<S>>&, \
+                                     const LossOptions&);                                         \
+  template FailureReport<S> check_failure_modes(const Controller<S>&, const std::vector<Index>&,  \
                                                 const SpectralOptions&);
 // NOLINTEND(bugprone-macro-parentheses)
 DMPC_INSTANTIATE_LOSS(double)

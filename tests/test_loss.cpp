@@ -122,17 +122,7 @@ TEST(Loss, ModeMatricesReproduceTheControllersLoop) {
 
 // The moment operators formed densely: (T2)_{m' m} = P(m, m') (M_m kron M_m), (T1)_{m' m} =
 // P(m, m') M_m, P from the per-link loss model built here.
-// Two one-state subsystems, input-coupled both ways: small enough for the dense oracle.
-dmpc::CoupledModel<double> two_scalar(double c) {
-  std::vector<dmpc::Subsystem<double>> subs(2);
-  for (int i = 0; i < 2; ++i) {
-    subs[i].A = Mat::Constant(1, 1, i == 0 ? 0.9 : 0.8);
-    const Mat own = Mat::Constant(1, 1, 0.5), other = Mat::Constant(1, 1, c);
-    subs[i].B = i == 0 ? std::vector<Mat>{own, other} : std::vector<Mat>{other, own};
-    subs[i].C = Mat::Identity(1, 1);
-  }
-  return dmpc::make_model(std::move(subs));
-}
+// two_scalar (test_systems.hpp): small enough for the dense oracle.
 
 TEST(Loss, ExactRadiiEqualTheDenseOperators) {
   const auto m = two_scalar(0.4);

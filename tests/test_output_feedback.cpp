@@ -4,8 +4,10 @@
 // a centralized filter, against the separation principle: the spectrum is the controller
 // loop's, the filter's (I - L C) A and zeros. Every expectation is computed here from the
 // simulation or from Eigen's eigen-solver, never taken from the code under test.
+#include <dmpc/analysis/loss.hpp>
 #include <dmpc/analysis/stability.hpp>
 #include <dmpc/estimation/estimator.hpp>
+#include <dmpc/transport/exchange.hpp>
 
 #include <gtest/gtest.h>
 
@@ -14,6 +16,8 @@
 #include <algorithm>
 #include <cmath>
 #include <complex>
+#include <functional>
+#include <memory>
 #include <random>
 #include <string>
 #include <vector>
@@ -321,6 +325,138 @@ TEST(OutputFeedback, BadEstimatorsNameTheField) {
   auto changed = make_estimators(dmpc::make_model(subs), false, DisturbanceKind::None, 1e-2);
   expect_field({changed[0], local[1]}, "estimators[0].A");
   EXPECT_THROW(dmpc::estimation_error_radius<double>({}), dmpc::InvalidArgument);
+}
+
+// -- under message loss: the mean-square radius with the filters --------------------------------
+
+// The in-process mailbox, but each receiver's collect of each peer's newest message is refused
+// with probability `loss` (drawn from `gen`): that message is then lost for it.
+class LossyExchange final : public dmpc::Exchange<double> {
+ public:
+  LossyExchange(const std::vector<Index>& sizes, double loss, std::mt19937_64& gen)
+      : box_(sizes), loss_(loss), gen_(gen) {}
+  void publish(const dmpc::Message<double>& m) override { box_.publish(m); }
+  void collect(Index receiver, std::int64_t sample, dmpc::Inbox<double>& inbox) override {
+    dmpc::Inbox<double> all = inbox;
+    box_.collect(receiver, sample, all);
+    for (size_t k = 0; k < inbox.size(); ++k)
+      if (all[k].sample >= 0 && u01_(gen_) >= loss_) inbox[k] = all[k];
+  }
+
+ private:
+  dmpc::InProcessExchange<double> box_;
+  double loss_;
+  std::mt19937_64& gen_;
+  std::uniform_real_distribution<double> u01_{0.0, 1.0};
+};
+
+// The second-moment growth rate of the loop of plant, filters (copies of `est0`) and lossy
+// controllers, over many random loss sequences: (E|w(K2)|^2 / E|w(K1)|^2)^(1 / (2 (K2 - K1)))
+// with w = [x ; x - x^], every path from x(0) = 1 and the filters at 0.
+double simulated_mean_square_rate(const dmpc::CoupledModel<double>& m, const Tuning& t, Scheme s,
+                                  const std::vector<Estimator>& est0, double loss) {
+  const Mat A = m.stacked_A(), B = m.stacked_B(), C = m.stacked_C();
+  const Index nx = A.rows(), ny = C.rows(), paths = 2000, K1 = 40, K2 = 100;
+  const dmpc::DistributedMpc<double> plain(m, t, s);
+  std::mt19937_64 gen(23);
+  double s1 = 0, s2 = 0;
+  for (Index q = 0; q < paths; ++q) {
+    dmpc::ControllerOptions<double> o;
+    o.exchange = std::make_shared<LossyExchange>(plain.message_sizes(), loss, gen);
+    dmpc::DistributedMpc<double> ctl(m, t, s, o);
+    auto est = est0;
+    Vec x = Vec::Ones(nx), u = Vec::Zero(m.total_inputs()), u_next(u.size()), xhat(nx);
+    ctl.reset(Vec::Zero(nx), u);
+    Mat ref(ny, t.horizon.prediction);
+    for (Index k = 0; k <= K2; ++k) {
+      const Vec y = C * x;
+      Vec shift = Vec::Zero(ny);
+      for (auto& e : est) {
+        const Index i = e.id();
+        e.update_from_plant(y.segment(m.output_offset(i), m.outputs(i)), u);
+        xhat.segment(m.state_offset(i), m.states(i)) = e.state();
+        shift.segment(m.output_offset(i), m.outputs(i)) += e.disturbance_model().Cd *
+                                                           e.disturbance();
+      }
+      const double w2 = x.squaredNorm() + (x - xhat).squaredNorm();
+      if (k == K1) s1 += w2;
+      if (k == K2) s2 += w2;
+      ref.colwise() = -shift;
+      ctl.step(xhat, ref, u_next);
+      u = u_next;
+      x = A * x + B * u;
+    }
+  }
+  return std::pow(s2 / s1, 1.0 / (2.0 * static_cast<double>(K2 - K1)));
+}
+
+// The mean-square radius with estimators against random loss runs of the objects, in the two
+// regimes of its formula: a slow filter sets the rate (the controllers' mean-square radius,
+// without filters, is clearly below it), or the loss does (a fast filter). At loss 0 it is the
+// nominal certificate with estimators.
+TEST(OutputFeedback, MeanSquareRadiusWithFiltersIsTheSimulatedRateUnderLoss) {
+  struct Regime {
+    double coupling, loss, w;
+    Scheme scheme;
+    bool filter_sets_the_rate;
+  };
+  // two_scalar: the filters' radius is 0.990 at w = 1e-6 and 0.930 at w = 1; the controllers'
+  // mean-square radii without filters are 0.73-0.75 (coupling 0.3, loss 0.3), 0.99 (DMPC,
+  // coupling 0.4, loss 0.3) and 1.09 (CP-DMPC, coupling 0.5, loss 0.1: unstable).
+  for (const Regime& g : {Regime{0.3, 0.3, 1e-6, Scheme::Distributed, true},
+                          Regime{0.3, 0.3, 1e-6, Scheme::PlanningSet, true},
+                          Regime{0.4, 0.3, 1.0, Scheme::Distributed, false},
+                          Regime{0.5, 0.1, 1.0, Scheme::PlanningSet, false}}) {
+    SCOPED_TRACE(std::string(dmpc::to_string(g.scheme)) + " coupling " +
+                 std::to_string(g.coupling) + " loss " + std::to_string(g.loss));
+    const auto m = two_scalar(g.coupling);
+    const Tuning t =
+        Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
+    const dmpc::DistributedMpc<double> ctl(m, t, g.scheme);
+    const auto est = make_estimators(m, false, DisturbanceKind::Output, g.w, g.w);
+    double filter = 0;  // the filters' error matrices, by hand
+    for (const auto& e : est) {
+      const Index nz = e.A().rows();
+      const Mat E = (Mat::Identity(nz, nz) - e.gain().L * e.C()) * e.A();
+      filter = std::max(filter, E.eigenvalues().cwiseAbs().maxCoeff());
+    }
+    const auto without = dmpc::check_mean_square<double>(ctl, g.loss);
+    const auto with = dmpc::check_mean_square<double>(ctl, est, g.loss);
+    ASSERT_TRUE(with.converged);
+    EXPECT_NEAR(with.estimation_error_radius, filter, 1e-12);
+    if (g.filter_sets_the_rate) {
+      ASSERT_GT(filter, without.spectral_radius + 0.02) << "the regime needs a slow filter";
+      EXPECT_NEAR(with.spectral_radius, filter, 1e-9);
+    } else {
+      ASSERT_LT(filter, without.spectral_radius - 0.02) << "the regime needs a fast filter";
+      EXPECT_NEAR(with.spectral_radius, without.spectral_radius, 1e-12);
+    }
+    EXPECT_NEAR(with.mean_spectral_radius, std::max(without.mean_spectral_radius, filter), 1e-12);
+    const double rate = simulated_mean_square_rate(m, t, g.scheme, est, g.loss);
+    EXPECT_NEAR(rate, with.spectral_radius, 0.03 * with.spectral_radius);
+    // Without loss: the nominal certificate of plant, filters and controllers.
+    EXPECT_NEAR(dmpc::check_mean_square<double>(ctl, est, 0.0).spectral_radius,
+                dmpc::check_stability(ctl, est).spectral_radius, 1e-9);
+  }
+}
+
+TEST(OutputFeedback, MaxLossWithFiltersIsTheControllers) {
+  // A stable filter does not depend on the loss, so the boundary is the controllers' own.
+  const auto m = two_scalar(0.4);
+  const Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
+  const dmpc::DistributedMpc<double> ctl(m, t, Scheme::Distributed);
+  const auto est = make_estimators(m, false, DisturbanceKind::Output, 1.0, 1.0);
+  const auto without = dmpc::max_loss(ctl);
+  const auto with = dmpc::max_loss(ctl, est);
+  ASSERT_GT(without.max_loss, 0.05);
+  ASSERT_LT(without.max_loss, 1.0);
+  EXPECT_DOUBLE_EQ(with.max_loss, without.max_loss);
+  // The verdicts on both sides of it, from the check with estimators itself.
+  EXPECT_TRUE(dmpc::check_mean_square<double>(ctl, est, with.max_loss).stable);
+  EXPECT_FALSE(dmpc::check_mean_square<double>(ctl, est, with.max_loss + 2e-4).stable);
+  EXPECT_THROW(dmpc::check_mean_square<double>(ctl, std::vector<Estimator>{}, 0.1),
+               dmpc::InvalidArgument);
 }
 
 }  // namespace

@@ -67,4 +67,17 @@ inline dmpc::CoupledModel<double> two_tanks(double c = 0.4) {
   return dmpc::make_model(std::move(subs));
 }
 
+/// Two one-state subsystems, input-coupled both ways with gain `c`; their loop under message
+/// loss has a max_loss inside (0, 1) for DMPC (tests/test_loss.cpp).
+inline dmpc::CoupledModel<double> two_scalar(double c) {
+  std::vector<dmpc::Subsystem<double>> subs(2);
+  for (int i = 0; i < 2; ++i) {
+    subs[i].A = Mat::Constant(1, 1, i == 0 ? 0.9 : 0.8);
+    const Mat own = Mat::Constant(1, 1, 0.5), other = Mat::Constant(1, 1, c);
+    subs[i].B = i == 0 ? std::vector<Mat>{own, other} : std::vector<Mat>{other, own};
+    subs[i].C = Mat::Identity(1, 1);
+  }
+  return dmpc::make_model(std::move(subs));
+}
+
 }  // namespace dmpc_test

@@ -21,6 +21,7 @@
 #include <dmpc/analysis/loss.hpp>
 #include <dmpc/analysis/spectra-inl.hpp>
 #include <dmpc/analysis/spectral.hpp>
+#include <dmpc/analysis/stability.hpp>
 
 #include <Eigen/Eigenvalues>
 
@@ -493,9 +494,11 @@ FailureReport<Scalar> check_failure_modes(const Controller<Scalar>& controller,
   return r;
 }
 
-template <typename Scalar>
-MaxLossReport<Scalar> max_loss(const Controller<Scalar>& controller, const LossOptions& options) {
-  detail::validate_loss_options<Scalar>(options);
+namespace detail {
+// The scan and bisection of max_loss over the verdicts of `check(p, options)`.
+template <typename Scalar, typename Check>
+MaxLossReport<Scalar> max_loss_scan(const LossOptions& options, Check check) {
+  validate_loss_options<Scalar>(options);
   MaxLossReport<Scalar> r;
   // A verdict, not a radius to 1e-11: a looser Arnoldi tolerance is enough and much cheaper
   // (the second-moment spectrum, products of closed-loop eigenvalues, is clustered).
@@ -503,7 +506,7 @@ MaxLossReport<Scalar> max_loss(const Controller<Scalar>& controller, const LossO
   verdict.tolerance = std::max(options.tolerance, 1e-8);
   auto stable = [&](Scalar p) {
     ++r.evaluations;
-    const auto m = check_mean_square(controller, p, verdict);
+    const MeanSquareReport<Scalar> m = check(p, verdict);
     r.method = m.method;
     return m.stable;
   };
@@ -530,6 +533,48 @@ MaxLossReport<Scalar> max_loss(const Controller<Scalar>& controller, const LossO
   }
   r.max_loss = last_stable;
   return r;
+}
+}  // namespace detail
+
+template <typename Scalar>
+MaxLossReport<Scalar> max_loss(const Controller<Scalar>& controller, const LossOptions& options) {
+  return detail::max_loss_scan<Scalar>(options, [&](Scalar p, const LossOptions& o) {
+    return check_mean_square(controller, p, o);
+  });
+}
+
+template <typename Scalar>
+MeanSquareReport<Scalar> check_mean_square(const Controller<Scalar>& controller,
+                                           const std::vector<LocalEstimator<Scalar>>& estimators,
+                                           detail::NonDeduced<Scalar> loss,
+                                           const LossOptions& options) {
+  // Validates the estimators against the controller exactly as the nominal check does.
+  (void)closed_loop_with_estimators(controller, estimators);
+  MeanSquareReport<Scalar> r = check_mean_square(controller, loss, options);
+  using std::sqrt;
+  const Scalar f = estimation_error_radius(estimators);
+  r.estimation_error_radius = f;
+  // The diagonal blocks of the block-triangular moment operators (loss.hpp).
+  auto combine = [f](Scalar controllers, Scalar mean) {
+    return std::max({controllers, sqrt(mean * f), f});
+  };
+  const Scalar mean = r.mean_spectral_radius;
+  r.spectral_radius = combine(r.spectral_radius, mean);
+  r.confidence_low = combine(r.confidence_low, mean);
+  r.confidence_high = combine(r.confidence_high, mean);
+  r.mean_spectral_radius = std::max(mean, f);
+  r.stable = r.method == LossMethod::Exact ? r.converged && r.spectral_radius < Scalar(1)
+                                           : r.confidence_high < Scalar(1);
+  return r;
+}
+
+template <typename Scalar>
+MaxLossReport<Scalar> max_loss(const Controller<Scalar>& controller,
+                               const std::vector<LocalEstimator<Scalar>>& estimators,
+                               const LossOptions& options) {
+  return detail::max_loss_scan<Scalar>(options, [&](Scalar p, const LossOptions& o) {
+    return check_mean_square(controller, estimators, p, o);
+  });
 }
 
 }  // namespace dmpc

@@ -6,6 +6,7 @@
 
 #include <dmpc/analysis/spectral.hpp>
 #include <dmpc/control/controller.hpp>
+#include <dmpc/estimation/estimator.hpp>
 
 #include <cstdint>
 #include <string>
@@ -79,6 +80,9 @@ struct MeanSquareReport {
   /// The size n of the extended state [augmented states; the last Nu messages of every
   /// sender].
   Index dimension = 0;
+  /// The check with estimators: estimation_error_radius(estimators), the filters' part, which
+  /// the loss does not change. 0 for the check without estimators.
+  Scalar estimation_error_radius = 0;
   std::string note;  ///< why Auto chose Monte Carlo, non-convergence
 };
 
@@ -107,6 +111,29 @@ MeanSquareReport<Scalar> check_mean_square(const Controller<Scalar>& controller,
                                            const std::vector<Scalar>& link_loss,
                                            const LossOptions& options = {});
 
+/// Mean-square check of the loop with estimators (output feedback, issue 14), wired as
+/// closed_loop_with_estimators() describes, under the loss of check_mean_square: `estimators`
+/// one per subsystem or one centralized, validated as there (InvalidArgument naming
+/// "estimators", "estimators[q]", ...).
+///
+/// The filters read the applied inputs, not the messages, so their errors obey
+/// e(k+1) = F e(k), F = blockdiag((I - L_q C_q) A_q), whatever the loss: the jump system in
+/// [z ; e] is block triangular with a mode-independent lower block. Its moment operators are
+/// then block triangular too, with the diagonal blocks T2 (the controllers' loop, as without
+/// estimators), Y_m -> sum_m P(m, m') M_m Y_m F' on the cross moments E[z e' 1{m}] (the
+/// spectrum of T1 times that of F) and X -> F X F'. So
+///   spectral_radius = max(sqrt(rho(T2)), sqrt(rho(T1) rho(F)), rho(F)),
+///   mean_spectral_radius = max(rho(T1), rho(F)),
+/// with rho(F) = estimation_error_radius(estimators) (reported). At loss 0 this is
+/// check_stability(controller, estimators).spectral_radius. Monte Carlo: the interval of the
+/// controllers' part, each end combined the same way. Filters that read their neighbours'
+/// inputs from the messages would couple e to the loss; that wiring is not modelled.
+template <typename Scalar>
+MeanSquareReport<Scalar> check_mean_square(const Controller<Scalar>& controller,
+                                           const std::vector<LocalEstimator<Scalar>>& estimators,
+                                           detail::NonDeduced<Scalar> loss,
+                                           const LossOptions& options = {});
+
 /// The largest common loss probability at which the loop is still mean-square stable.
 template <typename Scalar>
 struct MaxLossReport {
@@ -127,6 +154,13 @@ struct MaxLossReport {
 /// crossing even where the radius is not monotone in p.
 template <typename Scalar>
 MaxLossReport<Scalar> max_loss(const Controller<Scalar>& controller,
+                               const LossOptions& options = {});
+/// max_loss of the loop with estimators (the check with estimators above at every p). The
+/// filters' part does not depend on p: it is max_loss(controller) when
+/// estimation_error_radius(estimators) < 1, and 0 otherwise.
+template <typename Scalar>
+MaxLossReport<Scalar> max_loss(const Controller<Scalar>& controller,
+                               const std::vector<LocalEstimator<Scalar>>& estimators,
                                const LossOptions& options = {});
 
 /// One single-failure mode of check_failure_modes: controller `dead` is silent and the plant
@@ -191,6 +225,18 @@ extern template MeanSquareReport<float> check_mean_square(const Controller<float
                                                           const LossOptions&);
 extern template MaxLossReport<double> max_loss(const Controller<double>&, const LossOptions&);
 extern template MaxLossReport<float> max_loss(const Controller<float>&, const LossOptions&);
+extern template MeanSquareReport<double> check_mean_square(
+    const Controller<double>&, const std::vector<LocalEstimator<double>>&, double,
+    const LossOptions&);
+extern template MeanSquareReport<float> check_mean_square(const Controller<float>&,
+                                                          const std::vector<LocalEstimator<float>>&,
+                                                          float, const LossOptions&);
+extern template MaxLossReport<double> max_loss(const Controller<double>&,
+                                               const std::vector<LocalEstimator<double>>&,
+                                               const LossOptions&);
+extern template MaxLossReport<float> max_loss(const Controller<float>&,
+                                              const std::vector<LocalEstimator<float>>&,
+                                              const LossOptions&);
 #endif
 
 }  // namespace dmpc
