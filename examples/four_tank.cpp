@@ -80,9 +80,13 @@ struct Settings {
 };
 
 // The mean-square check under loss p (analysis/loss.hpp) and the largest loss it survives.
-json mean_square_json(const dmpc::Controller<double>& c, double p) {
-  const auto ms = dmpc::check_mean_square<double>(c, p);
-  const auto ml = dmpc::max_loss(c);
+// The check under message loss, of the controllers' loop or (est not empty) of the loop with
+// the filters.
+json mean_square_json(const dmpc::Controller<double>& c, double p,
+                      const std::vector<dmpc::LocalEstimator<double>>& est) {
+  const auto ms = est.empty() ? dmpc::check_mean_square<double>(c, p)
+                              : dmpc::check_mean_square<double>(c, est, p);
+  const auto ml = est.empty() ? dmpc::max_loss(c) : dmpc::max_loss(c, est);
   json j{{"loss", p},
          {"spectral_radius", ms.spectral_radius},
          {"mean_spectral_radius", ms.mean_spectral_radius},
@@ -91,8 +95,10 @@ json mean_square_json(const dmpc::Controller<double>& c, double p) {
          {"method", dmpc::to_string(ms.method)}};
   if (ms.method == dmpc::LossMethod::MonteCarlo)
     j["confidence_interval"] = {ms.confidence_low, ms.confidence_high};
-  std::cout << "  mean-square at loss " << p << ": " << ms.spectral_radius
-            << (ms.stable ? " stable" : " UNSTABLE") << ", max_loss " << ml.max_loss;
+  if (!est.empty()) j["estimation_error_radius"] = ms.estimation_error_radius;
+  std::cout << (est.empty() ? "  mean-square" : ", with estimators") << " at loss " << p << ": "
+            << ms.spectral_radius << (ms.stable ? " stable" : " UNSTABLE") << ", max_loss "
+            << ml.max_loss;
   return j;
 }
 
@@ -636,7 +642,7 @@ int main(int argc, char** argv) {
                 << std::setprecision(6) << std::fixed << report.spectral_radius
                 << (report.stable ? "  stable  " : "  UNSTABLE") << std::defaultfloat;
       if (s.message_loss >= 0 && name != "cmpc")
-        j["mean_square"] = mean_square_json(*c, s.message_loss);
+        j["mean_square"] = mean_square_json(*c, s.message_loss, {});
 #ifdef DMPC_FOUR_TANK_HAVE_IO
       // Each controller dead in turn, its pump held (issue 13 part 4).
       if (name != "cmpc")
@@ -650,10 +656,12 @@ int main(int argc, char** argv) {
         cj["stable"] = with.stable;
         cj["estimation_error_radius"] = dmpc::estimation_error_radius(est);
         cj["dimension"] = with.dimension;
-        j["certificate_with_estimators"] = std::move(cj);
         std::cout << ", with estimators " << std::setprecision(6) << std::fixed
                   << with.spectral_radius << (with.stable ? "  stable" : "  UNSTABLE")
                   << std::defaultfloat;
+        if (s.message_loss >= 0 && name != "cmpc")
+          cj["mean_square"] = mean_square_json(*c, s.message_loss, est);
+        j["certificate_with_estimators"] = std::move(cj);
       }
       if (!s.stability_only) {
         std::cout << std::endl;

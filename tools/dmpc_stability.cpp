@@ -152,19 +152,9 @@ int main(int argc, char** argv) {
         j["failure_modes"] =
             dmpc::io::failure_modes_to_json(dmpc::check_failure_modes(*controller));
       if (loss && name != "cmpc") {
-        const auto ms = dmpc::check_mean_square<double>(*controller, *loss);
-        const auto ml = dmpc::max_loss(*controller);
-        nlohmann::json mj{{"loss", *loss},
-                          {"spectral_radius", ms.spectral_radius},
-                          {"mean_spectral_radius", ms.mean_spectral_radius},
-                          {"stable", ms.stable},
-                          {"max_loss", ml.max_loss},
-                          {"method", dmpc::to_string(ms.method)},
-                          {"modes", ms.modes},
-                          {"dimension", ms.dimension}};
-        if (ms.method == dmpc::LossMethod::MonteCarlo)
-          mj["confidence_interval"] = {ms.confidence_low, ms.confidence_high};
-        j["mean_square"] = std::move(mj);
+        j["mean_square"] =
+            dmpc::io::mean_square_to_json(dmpc::check_mean_square<double>(*controller, *loss),
+                                          dmpc::max_loss(*controller), false);
       }
       if (!config.estimators.empty()) {
         // The certificate of the loop with the configuration's filters (one per subsystem;
@@ -176,6 +166,12 @@ int main(int argc, char** argv) {
         nlohmann::json w = dmpc::io::stability_to_json(dmpc::check_stability(*controller, est),
                                                        eigenvalues);
         w["estimation_error_radius"] = dmpc::estimation_error_radius(est);
+        // Under loss: the loop with the filters (they read the applied inputs, so the loss
+        // leaves their errors alone; docs/faults.md).
+        if (loss && name != "cmpc")
+          w["mean_square"] = dmpc::io::mean_square_to_json(
+              dmpc::check_mean_square<double>(*controller, est, *loss),
+              dmpc::max_loss(*controller, est), true);
         j["with_estimators"] = std::move(w);
       }
       checks[name] = std::move(j);

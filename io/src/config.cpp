@@ -630,6 +630,22 @@ json failure_modes_to_json(const FailureReport<double>& report) {
   return modes;
 }
 
+json mean_square_to_json(const MeanSquareReport<double>& ms, const MaxLossReport<double>& ml,
+                         bool with_estimators) {
+  json j{{"loss", ms.loss},
+         {"spectral_radius", ms.spectral_radius},
+         {"mean_spectral_radius", ms.mean_spectral_radius},
+         {"stable", ms.stable},
+         {"max_loss", ml.max_loss},
+         {"method", to_string(ms.method)},
+         {"modes", ms.modes},
+         {"dimension", ms.dimension}};
+  if (ms.method == LossMethod::MonteCarlo)
+    j["confidence_interval"] = {ms.confidence_low, ms.confidence_high};
+  if (with_estimators) j["estimation_error_radius"] = ms.estimation_error_radius;
+  return j;
+}
+
 json model_summary_to_json(const Config<double>& config) {
   const auto& m = config.model;
   json j;

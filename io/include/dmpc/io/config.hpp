@@ -87,6 +87,13 @@ void write_json(std::ostream& os, const nlohmann::json& j, int indent = 0);
 /// mode.
 nlohmann::json failure_modes_to_json(const FailureReport<double>& report);
 
+/// The check under message loss (check_mean_square, max_loss): {"loss", "spectral_radius",
+/// "mean_spectral_radius", "stable", "max_loss", "method", "modes", "dimension"}, plus
+/// "confidence_interval" for a Monte Carlo estimate and "estimation_error_radius" for the
+/// check with estimators.
+nlohmann::json mean_square_to_json(const MeanSquareReport<double>& report,
+                                   const MaxLossReport<double>& max_loss, bool with_estimators);
+
 /// The sizes of the model: {"time", "sample_time" (if any), "subsystems", "states", "inputs",
 /// "outputs" (one entry per subsystem, physical model), "coupled_from" (for each i, the j != i
 /// whose input acts on i)}.
