@@ -376,6 +376,73 @@ TEST(ActiveSetBoxQp, ClosedLoopWarmStartNeedsFewerChanges) {
       << "warm " << warm_iterations << " cold " << cold_iterations;
 }
 
+// The solvers' one interface (issue 12 part 4): each is set up once with H (and its rows),
+// and solve(f, lower, upper, z, warm) takes a warm start of its own ActiveSet type and the
+// point z, returns a QpResult, and active_set() warms the next solve. One template drives the
+// same closed loop of condensed MPC QPs through every solver; each answer must meet the KKT
+// conditions checked here and agree with the others.
+template <typename QpSolver>
+std::vector<Vec> closed_loop_answers(QpSolver& solver, const std::vector<Problem>& qps) {
+  typename QpSolver::ActiveSet warm;  // empty: a cold first solve
+  Vec z = Vec::Zero(qps.front().f.size());
+  std::vector<Vec> answers;
+  for (const Problem& p : qps) {
+    const dmpc::QpResult<double> r = solver.solve(p.f, p.lower, p.upper, z, warm);
+    EXPECT_EQ(r.status, QpStatus::Solved) << answers.size();
+    EXPECT_TRUE(box_kkt_holds(p, z, 1e-7)) << answers.size();
+    answers.push_back(z);
+    warm = solver.active_set();
+  }
+  return answers;
+}
+
+TEST(QpSolvers, OneInterfaceWarmStartsEverySolverAlongAClosedLoop) {
+  const double Ts = 0.1;
+  const Mat A = (Mat(2, 2) << 1, Ts, 0, 1).finished();
+  const Mat B = (Mat(2, 1) << 0.5 * Ts * Ts, Ts).finished();
+  const Index N = 12;
+  const Condensed c = condense(A, B, N, 0.05);
+  const Vec lower = Vec::Constant(N, -1.0), upper = Vec::Constant(N, 1.0);
+  // The sequence: the exact solver's closed loop (its first move applied), recorded once.
+  std::vector<Problem> qps;
+  Solver exact(c.H);
+  Vec x = Vec::Zero(2), z = Vec::Zero(N);
+  int saturated = 0;
+  for (int k = 0; k < 120; ++k) {
+    const Vec ref = (Vec(2) << ((k / 40) % 2 == 0 ? 3.0 : -2.0), 0.0).finished();
+    qps.push_back({c.H, c.f(x, ref), lower, upper});
+    ASSERT_EQ(exact.solve(qps.back().f, lower, upper, z, {}).status, QpStatus::Solved);
+    saturated += std::abs(z[0]) == 1.0 ? 1 : 0;
+    x = A * x + B * z.head(1);
+  }
+  ASSERT_GT(saturated, 10);  // bounds become active and inactive along the loop
+
+  Solver active_set(c.H);
+  dmpc::BoxQpSettings<double> fs;
+  fs.stopping = dmpc::FgmStopping::Absolute;
+  fs.accuracy = 1e-10;
+  fs.max_iterations = 1000000;
+  dmpc::BoxQpSolver<double> fgm(c.H, fs);
+  const auto a = closed_loop_answers(active_set, qps);
+  const auto g = closed_loop_answers(fgm, qps);
+  for (size_t k = 0; k < qps.size(); ++k) {
+    EXPECT_LE((g[k] - a[k]).norm(), 1e-9) << k;  // within the FGM's guaranteed 1e-10, plus rounding
+  }
+  // The FGM's working set is where its answer sits on a bound; here that is the exact one's.
+  Vec zf = Vec::Zero(N);
+  fgm.solve(qps.back().f, lower, upper, zf);
+  Vec ze = Vec::Zero(N);
+  active_set.solve(qps.back().f, lower, upper, ze, {});
+  for (Index i = 0; i < N; ++i) {
+    if (active_set.active_set()[static_cast<size_t>(i)] == BoundState::Free) {
+      EXPECT_EQ(fgm.active_set()[static_cast<size_t>(i)], BoundState::Free) << i;
+    }
+  }
+  // A working set of the wrong size is refused by name.
+  expect_field([&] { fgm.solve(qps[0].f, lower, upper, zf, ActiveSet(3, BoundState::Free)); },
+               "warm");
+}
+
 // Ties in the ratio test and in the multipliers: every variable hits its bound at the same
 // step, every multiplier is equal.
 TEST(ActiveSetBoxQp, TiesTerminateWithTheOptimum) {

@@ -17,23 +17,6 @@
 
 namespace dmpc {
 
-/// Where a variable of ActiveSetBoxQpSolver stands in the working set.
-enum class BoundState : signed char {
-  Free = 0,   ///< not held at a bound: moves with the Newton step of the free variables
-  Lower = 1,  ///< held at its lower bound (also a fixed variable, lower == upper)
-  Upper = 2,  ///< held at its upper bound
-};
-
-/// "free", "lower" or "upper".
-inline const char* to_string(BoundState state) noexcept {
-  switch (state) {
-    case BoundState::Free: return "free";
-    case BoundState::Lower: return "lower";
-    case BoundState::Upper: return "upper";
-  }
-  return "unknown";
-}
-
 /// Settings of ActiveSetBoxQpSolver; validated by setup() (fields "settings.max_iterations",
 /// "settings.tolerance", "settings.max_condition").
 template <typename Scalar>

@@ -144,6 +144,7 @@ void BoxQpSolver<Scalar>::setup(const Matrix<Scalar>& H, const Settings& setting
   // Constant momentum for strongly convex f (Nesterov's constant step scheme III).
   beta_ = (std::sqrt(L) - std::sqrt(mu)) / (std::sqrt(L) + std::sqrt(mu));
   for (Vector<Scalar>* v : {&z_, &z_prev_, &y_, &w_, &Hy_, &g_, &Hv_, &gv_, &wv_}) v->setZero(n_);
+  state_.assign(static_cast<std::size_t>(n_), BoundState::Free);
 }
 
 template <typename Scalar>
@@ -286,6 +287,10 @@ QpResult<Scalar> BoxQpSolver<Scalar>::solve(const detail::ConstRef<Scalar>& f,
   }
 
   z = z_;
+  for (Index i = 0; i < n_; ++i)
+    state_[static_cast<std::size_t>(i)] = z_[i] == lower[i]   ? BoundState::Lower
+                                          : z_[i] == upper[i] ? BoundState::Upper
+                                                              : BoundState::Free;
   const Eval e = evaluate(z_, f, lower, upper);
   QpResult<Scalar> res;
   res.status = status;
@@ -301,6 +306,24 @@ QpResult<Scalar> BoxQpSolver<Scalar>::solve(const detail::ConstRef<Scalar>& f,
   if (!std::isfinite(e.gradient_map) || !std::isfinite(e.objective))
     res.status = QpStatus::NumericalFailure;
   return res;
+}
+
+template <typename Scalar>
+QpResult<Scalar> BoxQpSolver<Scalar>::solve(const detail::ConstRef<Scalar>& f,
+                                            const detail::ConstRef<Scalar>& lower,
+                                            const detail::ConstRef<Scalar>& upper,
+                                            Eigen::Ref<Vector<Scalar>> z,
+                                            const std::vector<BoundState>& warm) {
+  if (!warm.empty() && static_cast<Index>(warm.size()) != n_)
+    throw InvalidArgument("warm", "has " + std::to_string(warm.size()) + " entries, expected " +
+                                      std::to_string(n_) + " (or none)");
+  if (z.size() == n_ && lower.size() == n_ && upper.size() == n_)
+    for (std::size_t i = 0; i < warm.size(); ++i) {
+      const auto k = static_cast<Index>(i);
+      if (warm[i] == BoundState::Lower && std::isfinite(lower[k])) z[k] = lower[k];
+      if (warm[i] == BoundState::Upper && std::isfinite(upper[k])) z[k] = upper[k];
+    }
+  return solve(f, lower, upper, z);  // validates everything (sizes, NaN) before any step
 }
 
 // ---------------------------------------------------------------------------------------------

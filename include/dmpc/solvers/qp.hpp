@@ -36,6 +36,24 @@ inline const char* to_string(QpStatus status) noexcept {
   return "Unknown";
 }
 
+/// Where a constraint stands in a working set, the common currency of the box solvers' warm
+/// starts (BoxQpSolver, ActiveSetBoxQpSolver: one per variable).
+enum class BoundState : signed char {
+  Free = 0,   ///< not held at a bound: moves with the Newton step of the free variables
+  Lower = 1,  ///< held at its lower bound (also a fixed variable, lower == upper)
+  Upper = 2,  ///< held at its upper bound
+};
+
+/// "free", "lower" or "upper".
+inline const char* to_string(BoundState state) noexcept {
+  switch (state) {
+    case BoundState::Free: return "free";
+    case BoundState::Lower: return "lower";
+    case BoundState::Upper: return "upper";
+  }
+  return "unknown";
+}
+
 /// Outcome of one solve. The residuals and the objective belong to the returned z and are
 /// never NaN: a value that would not be finite is reported as +infinity (status then says
 /// NumericalFailure).
@@ -118,6 +136,8 @@ class BoxQpSolver {
  public:
   /// The settings type (BoxQpSettings).
   using Settings = BoxQpSettings<Scalar>;
+  /// A working set: one BoundState per variable (as ActiveSetBoxQpSolver's).
+  using ActiveSet = std::vector<BoundState>;
 
   BoxQpSolver() = default;
   /// setup(H, settings).
@@ -166,6 +186,21 @@ class BoxQpSolver {
                          const Eigen::Ref<const Vector<Scalar>>& upper,
                          Eigen::Ref<Vector<Scalar>> z);
 
+  /// The same, warm started from a working set as ActiveSetBoxQpSolver is (the box solvers'
+  /// common interface): a variable marked Lower (Upper) in `warm` (size n, or empty) starts at
+  /// that bound when it is finite, the others at z; then as solve(). The method itself keeps no
+  /// working set. Throws InvalidArgument("warm") for a wrong size. Allocation-free.
+  QpResult<Scalar> solve(const Eigen::Ref<const Vector<Scalar>>& f,
+                         const Eigen::Ref<const Vector<Scalar>>& lower,
+                         const Eigen::Ref<const Vector<Scalar>>& upper,
+                         Eigen::Ref<Vector<Scalar>> z, const ActiveSet& warm);
+
+  /// The bounds the answer of the last solve sits on (size n; every variable Free after
+  /// setup()): Lower where z_i == lower_i, Upper where z_i == upper_i (the projection puts an
+  /// iterate exactly on a bound), Free elsewhere. A warm start for the next solve, of this or
+  /// of another box solver.
+  const ActiveSet& active_set() const { return state_; }
+
   /// setup() has run.
   bool is_setup() const { return n_ > 0; }
   /// n, the number of variables (0 before setup()).
@@ -210,6 +245,7 @@ class BoxQpSolver {
   Matrix<Scalar> H_;
   Scalar L_ = 0, mu_ = 0, beta_ = 0;
   Vector<Scalar> z_, z_prev_, y_, w_, Hy_, g_, Hv_, gv_, wv_;
+  ActiveSet state_;  // active_set()
 };
 
 /// Goldfarb-Idnani dual active-set method for
