@@ -29,8 +29,10 @@
 //   fgm_certified_1e-6 BoxQpSolver with FgmStopping::Certified (the fixed worst-case count, printed
 //                      per problem), Jacobi-scaled, ||z - z*||_2 <= 1e-6 guaranteed; warm shifted
 //   goldfarb_idnani    DenseQpSolver with G = I (box) or G = [I; D] (moves), always cold
-//   default_general    what the controllers' general path runs (DenseQpSolver, Goldfarb-Idnani;
-//                      the same solver as goldfarb_idnani on moves)
+//   dense_warm         DenseQpSolver::solve_warm: Goldfarb-Idnani from the previous QP's active
+//                      set and factors (cold at the first QP of a replay)
+//   default_general    what the controllers' general path runs (DenseQpSolver::solve_warm; the
+//                      same solver as dense_warm on moves)
 //   active_set_cold    ActiveSetBoxQpSolver from the empty working set and 0
 //   active_set_warm    ActiveSetBoxQpSolver from the previous working set and answer as they are
 //   active_set_warm_shifted   ... both shifted by one sample (what a controller does with a plan)
@@ -341,7 +343,7 @@ Runner fgm_runner(const Problem& p, dmpc::BoxQpSettings<double> settings, bool s
           [st]() -> const Vec& { return st->z; }, fails};
 }
 
-Runner gi_runner(const Problem& p) {
+Runner gi_runner(const Problem& p, bool warm) {
   struct St {
     dmpc::DenseQpSolver<double> solver;
     Vec lo, hi, z;
@@ -355,13 +357,14 @@ Runner gi_runner(const Problem& p) {
   st->hi.head(n) = p.upper;
   st->z = Vec::Zero(n);
   auto fails = std::make_shared<long>(0);
-  return {[] {},
-          [st, &p, n, fails](size_t k) {
+  return {[st] { st->solver.reset_warm_start(); },
+          [st, &p, n, fails, warm](size_t k) {
             if (p.moves) {
               st->lo.tail(n) = p.row_lower[k];
               st->hi.tail(n) = p.row_upper[k];
             }
-            const auto r = st->solver.solve(p.f[k], st->lo, st->hi, st->z);
+            const auto r = warm ? st->solver.solve_warm(p.f[k], st->lo, st->hi, st->z)
+                                : st->solver.solve(p.f[k], st->lo, st->hi, st->z);
             if (r.status != dmpc::QpStatus::Solved) ++*fails;
             return long(r.iterations);
           },
@@ -542,7 +545,7 @@ std::vector<SolverEntry> solvers() {
   std::vector<SolverEntry> s = {
       {"default_box", true, false,
        [=](const Problem& p) { return fgm_runner(p, controller_fgm, true); }},
-      {"default_general", false, true, gi_runner},
+      {"default_general", false, true, [](const Problem& p) { return gi_runner(p, true); }},
       {"fgm", true, false,
        [](const Problem& p) { return fgm_runner(p, dmpc::BoxQpSettings<double>(), false); }},
       {"fgm_absolute_1e-8", true, false,
@@ -561,7 +564,8 @@ std::vector<SolverEntry> solvers() {
          st.max_iterations = 100000000;
          return fgm_runner(p, st, true);
        }},
-      {"goldfarb_idnani", true, true, gi_runner},
+      {"goldfarb_idnani", true, true, [](const Problem& p) { return gi_runner(p, false); }},
+      {"dense_warm", true, true, [](const Problem& p) { return gi_runner(p, true); }},
       {"active_set_cold", true, false,
        [](const Problem& p) { return active_set_runner(p, Start::Cold); }},
       {"active_set_warm", true, false,

@@ -8,12 +8,15 @@
 #include <Eigen/QR>
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <atomic>
 #include <cstdlib>
 #include <functional>
 #include <limits>
 #include <random>
 #include <string>
+#include <utility>
+#include <vector>
 
 #include "support/alloc_counter.hpp"
 #include "support/box_qp_inputs.hpp"
@@ -598,6 +601,286 @@ TEST(QpSolvers, SolveDoesNotAllocateAfterSetup) {
   volatile double sink = tmp.sum();
   (void)sink;
   EXPECT_GT(counted, 0);
+#endif
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+// Warm-started Goldfarb-Idnani (issue 12 part 2): solve_warm keeps the factors of the previous
+// active set, solve(..., warm) starts from the caller's rows. Every answer is checked by the KKT
+// conditions and by enumeration or the cold solve, never by a recorded output.
+
+namespace {
+
+using dmpc::ActiveRow;
+
+// Random rows and sides (rows distinct), some of them possibly wrong or infeasible.
+std::vector<ActiveRow> random_rows(Index m, Index count, std::mt19937& gen) {
+  std::vector<Index> rows(static_cast<size_t>(m));
+  for (Index i = 0; i < m; ++i) rows[static_cast<size_t>(i)] = i;
+  std::shuffle(rows.begin(), rows.end(), gen);
+  std::vector<ActiveRow> w;
+  for (Index k = 0; k < std::min(count, m); ++k)
+    w.push_back({rows[static_cast<size_t>(k)], std::bernoulli_distribution(0.5)(gen)});
+  return w;
+}
+
+// Every row, at the side of a finite bound (the "full" warm set: many more rows than n).
+std::vector<ActiveRow> all_rows(const Problem& p) {
+  std::vector<ActiveRow> w;
+  for (Index i = 0; i < p.G.rows(); ++i) w.push_back({i, p.lower[i] == -kInf});
+  return w;
+}
+
+// An MPC-like sequence: the linear term drifts and jumps (a set-point step every 15 samples),
+// the bounds stay; solve_warm must equal the cold solver at each sample and meet KKT.
+TEST(DenseQpWarm, SequencesMeetKktAndMatchTheColdSolve) {
+  std::mt19937 gen(40);
+  Index warm_total = 0, cold_total = 0;
+  for (int seq = 0; seq < 8; ++seq) {
+    const Index n = 4 + 3 * seq, m = 2 * n + seq;
+    Problem p = random_general(n, m, gen, seq % 2 == 0);
+    dmpc::DenseQpSolver<double> warm(p.H, p.G), cold(p.H, p.G);
+    Vec zw(n), zc(n), target = 5.0 * random_matrix(n, 1, gen);
+    for (int k = 0; k < 120; ++k) {
+      if (k % 15 == 0) target = 5.0 * random_matrix(n, 1, gen);
+      p.f = 0.8 * p.f + 0.2 * target + 0.05 * random_matrix(n, 1, gen);
+      const auto rw = warm.solve_warm(p.f, p.lower, p.upper, zw);
+      const auto rc = cold.solve(p.f, p.lower, p.upper, zc);
+      ASSERT_EQ(rc.status, QpStatus::Solved);
+      ASSERT_EQ(rw.status, QpStatus::Solved) << "sequence " << seq << " sample " << k;
+      EXPECT_TRUE(kkt_holds(p, zw, warm.multipliers(), 1e-9)) << "sequence " << seq << " " << k;
+      EXPECT_LE((zw - zc).lpNorm<Eigen::Infinity>(), 1e-9 * (1 + zc.norm()))
+          << "sequence " << seq << " sample " << k;
+      warm_total += rw.iterations;
+      cold_total += rc.iterations;
+    }
+  }
+  // The point of the warm start: fewer active-set changes over a sequence than cold starts.
+  EXPECT_LT(warm_total, cold_total);
+}
+
+// Any warm set (right, wrong, empty, full, the previous problem's) gives the optimum of
+// enumeration, or Infeasible exactly when enumeration finds no feasible point.
+TEST(DenseQpWarm, AnyWarmSetMatchesBruteForce) {
+  std::mt19937 gen(41);
+  int infeasible = 0, solved = 0;
+  for (int trial = 0; trial < 200; ++trial) {
+    const Index n = 1 + trial % 4, m = 1 + (trial / 4) % 6;
+    Problem p;
+    p.H = random_spd(n, gen);
+    p.G = random_matrix(m, n, gen);
+    p.f = 3.0 * random_matrix(n, 1, gen);
+    random_bounds(random_matrix(m, 1, gen), m <= n, gen, p.lower, p.upper);
+    Vec expected;
+    const bool feasible = brute_force(p, expected);
+    dmpc::DenseQpSolver<double> solver(p.H, p.G);
+    Vec z(n);
+    // The previous problem's active set (another f): what solve_warm keeps.
+    const Vec f_other = 3.0 * random_matrix(n, 1, gen);
+    solver.solve(f_other, p.lower, p.upper, z);
+    std::vector<std::pair<std::string, int>> starts = {{"kept", 0}, {"empty", 1}, {"full", 2},
+                                                       {"wrong", 3}, {"right", 4}};
+    for (const auto& [name, kind] : starts) {
+      dmpc::QpResult<double> r;
+      if (kind == 0) {
+        r = solver.solve_warm(p.f, p.lower, p.upper, z);
+      } else if (kind == 4) {
+        dmpc::DenseQpSolver<double> reference(p.H, p.G);
+        reference.solve(p.f, p.lower, p.upper, z);
+        r = solver.solve(p.f, p.lower, p.upper, z, reference.active_set());
+      } else {
+        const std::vector<ActiveRow> w = kind == 1   ? std::vector<ActiveRow>{}
+                                         : kind == 2 ? all_rows(p)
+                                                     : random_rows(m, 1 + trial % 3, gen);
+        r = solver.solve(p.f, p.lower, p.upper, z, w);
+      }
+      ASSERT_TRUE(z.allFinite()) << name << " trial " << trial;
+      if (!feasible) {
+        EXPECT_EQ(r.status, QpStatus::Infeasible) << name << " trial " << trial;
+        ++infeasible;
+        continue;
+      }
+      ASSERT_EQ(r.status, QpStatus::Solved) << name << " trial " << trial;
+      EXPECT_LE((z - expected).lpNorm<Eigen::Infinity>(), 1e-8 * (1 + expected.norm()))
+          << name << " trial " << trial;
+      EXPECT_TRUE(kkt_holds(p, z, solver.multipliers(), 1e-9)) << name << " trial " << trial;
+      ++solved;
+    }
+  }
+  EXPECT_GT(infeasible, 20);  // the set exercises both outcomes
+  EXPECT_GT(solved, 500);
+}
+
+// Larger random problems from warm sets that mostly are wrong: KKT and the cold optimum.
+TEST(DenseQpWarm, RandomWarmSetsOnLargerProblemsMeetKkt) {
+  std::mt19937 gen(42);
+  for (int trial = 0; trial < 30; ++trial) {
+    const Index n = 5 + trial % 11, m = 2 * n + trial % 7;
+    const Problem p = random_general(n, m, gen);
+    dmpc::DenseQpSolver<double> solver(p.H, p.G), cold(p.H, p.G);
+    Vec z(n), zc(n);
+    ASSERT_EQ(cold.solve(p.f, p.lower, p.upper, zc).status, QpStatus::Solved);
+    for (const Index count : {Index(0), n / 2, n, m}) {
+      const auto r = solver.solve(p.f, p.lower, p.upper, z, random_rows(m, count, gen));
+      ASSERT_EQ(r.status, QpStatus::Solved) << "trial " << trial << " count " << count;
+      EXPECT_TRUE(kkt_holds(p, z, solver.multipliers(), 1e-9)) << "trial " << trial;
+      EXPECT_LE((z - zc).lpNorm<Eigen::Infinity>(), 1e-9 * (1 + zc.norm())) << "trial " << trial;
+      // The final active set is a right warm start: no change needed.
+      const auto again = solver.solve_warm(p.f, p.lower, p.upper, z);
+      EXPECT_EQ(again.status, QpStatus::Solved);
+      EXPECT_EQ(again.iterations, 0) << "trial " << trial;
+    }
+  }
+}
+
+// Duplicated rows, duplicated equalities and equal bounds from full and random warm sets: the
+// method terminates, keeps the active set independent, and matches enumeration.
+TEST(DenseQpWarm, DegenerateAndDuplicatedRowsTerminate) {
+  std::mt19937 gen(43);
+  for (int trial = 0; trial < 100; ++trial) {
+    const Index n = 2 + trial % 3, m0 = 1 + trial % 3;
+    Problem p;
+    p.H = random_spd(n, gen);
+    p.f = 3.0 * random_matrix(n, 1, gen);
+    const Mat G0 = random_matrix(m0, n, gen);
+    p.G.resize(2 * m0, n);
+    p.G << G0, G0;
+    const Vec z0 = random_matrix(n, 1, gen);
+    const Vec c = G0 * z0;
+    Vec l1, u1, l2, u2;
+    random_bounds(c, false, gen, l1, u1);
+    random_bounds(c, false, gen, l2, u2);
+    if (trial % 4 == 0) l1[0] = u1[0] = l2[0] = u2[0] = c[0];  // duplicated equality
+    if (trial % 4 == 1) l2 = u2 = c;                            // every copy an equality
+    p.lower.resize(2 * m0);
+    p.upper.resize(2 * m0);
+    p.lower << l1, l2;
+    p.upper << u1, u2;
+    Vec expected;
+    ASSERT_TRUE(brute_force(p, expected));
+    dmpc::DenseQpSolver<double> solver(p.H, p.G);
+    Vec z(n);
+    for (int start = 0; start < 3; ++start) {
+      const auto r = start == 0   ? solver.solve(p.f, p.lower, p.upper, z, all_rows(p))
+                     : start == 1 ? solver.solve(p.f, p.lower, p.upper, z,
+                                                 random_rows(2 * m0, n, gen))
+                                  : solver.solve_warm(-p.f, p.lower, p.upper, z);
+      if (start == 2) continue;  // a different QP: only that it terminates
+      ASSERT_EQ(r.status, QpStatus::Solved) << "trial " << trial << " start " << start;
+      EXPECT_LE(solver.active_set_size(), n);
+      EXPECT_LE((z - expected).lpNorm<Eigen::Infinity>(), 1e-8 * (1 + expected.norm()))
+          << "trial " << trial << " start " << start;
+      EXPECT_TRUE(kkt_holds(p, z, solver.multipliers(), 1e-9)) << "trial " << trial;
+    }
+    const auto r = solver.solve_warm(p.f, p.lower, p.upper, z);  // after the -f solve
+    ASSERT_EQ(r.status, QpStatus::Solved) << "trial " << trial;
+    EXPECT_LE((z - expected).lpNorm<Eigen::Infinity>(), 1e-8 * (1 + expected.norm()));
+  }
+}
+
+// Infeasible problems are reported from a kept active set of a feasible problem (same rows,
+// other bounds) and from a full warm set; the next feasible solve recovers.
+TEST(DenseQpWarm, InfeasibilityIsDetectedFromWarmStarts) {
+  const Mat H = Mat::Identity(2, 2);
+  Mat G(3, 2);
+  G << 1, 0, 0, 1, 1, 1;
+  const Vec f = (Vec(2) << -2, -2).finished();
+  const Vec lo_ok = (Vec(3) << 0, 0, -kInf).finished(), up_ok = (Vec(3) << 1, 1, 1.5).finished();
+  const Vec lo_bad = (Vec(3) << 1, 1, -kInf).finished(), up_bad = (Vec(3) << kInf, kInf, 1).finished();
+  dmpc::DenseQpSolver<double> s(H, G);
+  Vec z(2);
+  ASSERT_EQ(s.solve(f, lo_ok, up_ok, z).status, QpStatus::Solved);
+  EXPECT_GT(s.active_set_size(), 0);
+  const auto r = s.solve_warm(f, lo_bad, up_bad, z);
+  EXPECT_EQ(r.status, QpStatus::Infeasible);
+  EXPECT_TRUE(z.allFinite());
+  EXPECT_EQ(s.solve(f, lo_bad, up_bad, z, {{0, false}, {1, false}, {2, true}}).status,
+            QpStatus::Infeasible);
+  // Back to the feasible bounds from the state the infeasible solve left: z = (0.75, 0.75).
+  ASSERT_EQ(s.solve_warm(f, lo_ok, up_ok, z).status, QpStatus::Solved);
+  EXPECT_NEAR(z[0], 0.75, 1e-12);
+  EXPECT_NEAR(z[1], 0.75, 1e-12);
+  // Inconsistent equalities z1 = 1 and z1 = 2 listed as the warm set.
+  Mat G2(2, 2);
+  G2 << 1, 0, 1, 0;
+  dmpc::DenseQpSolver<double> s2(H, G2);
+  const Vec b = (Vec(2) << 1, 2).finished();
+  EXPECT_EQ(s2.solve(f, b, b, z, {{1, true}, {0, false}}).status, QpStatus::Infeasible);
+}
+
+TEST(DenseQpWarm, BadWarmSetNamesTheField) {
+  std::mt19937 gen(44);
+  const Problem p = random_general(4, 6, gen);
+  dmpc::DenseQpSolver<double> s(p.H, p.G);
+  Vec z(4);
+  expect_field([&] { s.solve(p.f, p.lower, p.upper, z, {{6, false}}); }, "warm");
+  expect_field([&] { s.solve(p.f, p.lower, p.upper, z, {{-1, false}}); }, "warm");
+  expect_field([&] { s.solve(p.f, p.lower, p.upper, z, {{2, false}, {2, true}}); }, "warm");
+  expect_field([&] { s.solve_warm(Vec(3), p.lower, p.upper, z); }, "f");
+  expect_field([&] { s.solve_warm(p.f, Vec(5), p.upper, z); }, "lower");
+  // After the rejected calls the solver still gives the optimum (checked by KKT).
+  ASSERT_EQ(s.solve_warm(p.f, p.lower, p.upper, z).status, QpStatus::Solved);
+  EXPECT_TRUE(kkt_holds(p, z, s.multipliers(), 1e-9));
+  dmpc::DenseQpSolver<double> unset;
+  EXPECT_THROW(unset.solve_warm(p.f, p.lower, p.upper, z), std::logic_error);
+}
+
+// reset_warm_start() makes the next solve_warm a cold one: the same iteration count as solve().
+TEST(DenseQpWarm, ResetGivesTheColdPath) {
+  std::mt19937 gen(45);
+  const Problem p = random_general(8, 20, gen);
+  dmpc::DenseQpSolver<double> s(p.H, p.G), cold(p.H, p.G);
+  Vec z(8), zc(8);
+  s.solve_warm(-p.f, p.lower, p.upper, z);
+  s.reset_warm_start();
+  const auto r = s.solve_warm(p.f, p.lower, p.upper, z);
+  const auto rc = cold.solve(p.f, p.lower, p.upper, zc);
+  EXPECT_EQ(r.iterations, rc.iterations);
+  EXPECT_EQ((z - zc).lpNorm<Eigen::Infinity>(), 0.0);  // the same arithmetic
+}
+
+TEST(DenseQpWarm, FloatWarmSolvesMeetKkt) {
+  std::mt19937 gen(46);
+  const Problem p = random_general(6, 14, gen);
+  dmpc::DenseQpSolver<float> s(p.H.cast<float>(), p.G.cast<float>());
+  dmpc::Vector<float> z(6);
+  Problem q = p;
+  for (int k = 0; k < 20; ++k) {
+    q.f = p.f * (1.0 + 0.05 * k);
+    const auto r = s.solve_warm(q.f.cast<float>(), q.lower.cast<float>(), q.upper.cast<float>(), z);
+    ASSERT_EQ(r.status, QpStatus::Solved) << k;
+    EXPECT_TRUE(kkt_holds(q, z.cast<double>(), s.multipliers().cast<double>(), 2e-3)) << k;
+  }
+}
+
+TEST(DenseQpWarm, WarmSolvesDoNotAllocate) {
+#if !DMPC_COUNT_ALLOCATIONS
+  GTEST_SKIP() << "malloc cannot be interposed in this build (sanitizer or non-glibc)";
+#else
+  std::mt19937 gen(47);
+  const Problem p = random_general(10, 25, gen);
+  dmpc::DenseQpSolver<double> s(p.H, p.G);
+  dmpc::DenseQpSolver<float> sf(p.H.cast<float>(), p.G.cast<float>());
+  const dmpc::Vector<float> ff = p.f.cast<float>(), lf = p.lower.cast<float>(),
+                            uf = p.upper.cast<float>();
+  const std::vector<ActiveRow> wrong = random_rows(25, 10, gen);
+  Vec z(10);
+  const Vec f2 = -p.f;
+  dmpc::Vector<float> zf(10);
+  dmpc_test::AllocationWindow window;
+  const auto r1 = s.solve_warm(p.f, p.lower, p.upper, z);  // cold (first)
+  const auto r2 = s.solve_warm(f2, p.lower, p.upper, z);   // from the kept factors
+  const auto r3 = s.solve(p.f, p.lower, p.upper, z, wrong);
+  const auto r4 = s.solve(p.f, p.lower, p.upper, z, s.active_set());
+  const auto r5 = sf.solve_warm(ff, lf, uf, zf);
+  const auto r6 = sf.solve_warm(ff, lf, uf, zf);
+  EXPECT_EQ(window.stop(), 0);
+  for (const auto& r : {r1, r2, r3, r4}) EXPECT_EQ(r.status, QpStatus::Solved);
+  EXPECT_EQ(r4.iterations, 0);
+  EXPECT_EQ(r5.status, QpStatus::Solved);
+  EXPECT_EQ(r6.status, QpStatus::Solved);
 #endif
 }
 

@@ -323,6 +323,7 @@ template <typename Scalar>
 void ConstrainedSolver<Scalar>::reset() {
   warm_.setZero();
   std::fill(working_.begin(), working_.end(), BoundState::Free);
+  dense_.reset_warm_start();
 }
 
 template <typename Scalar>
@@ -493,7 +494,9 @@ StepReport<Scalar> ConstrainedSolver<Scalar>::solve(
         lo_.segment(row_s_, nsoft_).setZero();
         hi_.segment(row_s_, nsoft_).setConstant(inf);
       }
-      const auto r = dense_.solve(f_, lo_, hi_, z_);
+      // Warm from the previous sample's active rows and factors (H and G are fixed): the
+      // same optimum as a cold solve, fewer active-set changes (DenseQpSolver::solve_warm).
+      const auto r = dense_.solve_warm(f_, lo_, hi_, z_);
       if (!from_qp(r)) return fallback(StepStatus::Infeasible);
       theta = z_.head(nd_);
       if (nsoft_ > 0) {

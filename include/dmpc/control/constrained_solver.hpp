@@ -62,8 +62,9 @@ class ConstrainedSolver {
                            const Eigen::Ref<const Vector<Scalar>>& u_prev,
                            const Eigen::Ref<const Vector<Scalar>>& y_free);
 
-  /// Forgets the warm start carried from sample to sample (the previous box solution and, with
-  /// BoxSolver::ActiveSet, the working set): the next solve starts as the first one did.
+  /// Forgets the warm start carried from sample to sample (the previous box solution, with
+  /// BoxSolver::ActiveSet the working set, on the Dense path the active rows and factors of
+  /// DenseQpSolver::solve_warm): the next solve starts as the first one did.
   void reset();
 
  private:

@@ -345,6 +345,10 @@ void DenseQpSolver<Scalar>::setup(const Matrix<Scalar>& H, const Matrix<Scalar>&
   active_sign_.assign(static_cast<size_t>(n), Scalar(1));
   active_eq_.assign(static_cast<size_t>(n), 0);
   is_active_.assign(static_cast<size_t>(m_), 0);
+  active_out_.clear();
+  active_out_.reserve(static_cast<size_t>(n));
+  warm_valid_ = false;
+  changes_since_rebuild_ = 0;
 }
 
 // Adds constraint (row, sign) after a full step: rotate d = J'n+ so that d_{q+1..n-1} = 0,
@@ -366,6 +370,7 @@ void DenseQpSolver<Scalar>::add_constraint(Index row, Scalar sign, bool equality
   active_eq_[j] = equality ? 1 : 0;
   is_active_[static_cast<size_t>(row)] = 1;
   ++q_;
+  ++changes_since_rebuild_;
 }
 
 // Drops active constraint l (GI step 2(c), "drop k from A"): delete column l of R and
@@ -394,6 +399,100 @@ void DenseQpSolver<Scalar>::drop_constraint(Index l) {
   }
   --q_;
   R_.col(q_).setZero();
+  ++changes_since_rebuild_;
+}
+
+template <typename Scalar>
+Scalar DenseQpSolver<Scalar>::active_bound(Index j, const detail::ConstRef<Scalar>& lower,
+                                           const detail::ConstRef<Scalar>& upper) const {
+  const size_t a = static_cast<size_t>(j);
+  const Index row = active_row_[a];
+  return active_sign_[a] > 0 ? lower[row] : -upper[row];
+}
+
+template <typename Scalar>
+void DenseQpSolver<Scalar>::start_cold(const detail::ConstRef<Scalar>& f) {
+  // Step 0: unconstrained minimiser, empty active set.
+  x_ = -f;
+  chol_.template triangularView<Eigen::Lower>().solveInPlace(x_);
+  chol_.transpose().template triangularView<Eigen::Upper>().solveInPlace(x_);
+  J_ = J0_;
+  R_.setZero();
+  q_ = 0;
+  changes_since_rebuild_ = 0;
+  std::fill(is_active_.begin(), is_active_.end(), 0);
+}
+
+// The rows listed in active_row_[0..q_) are added to J0 one by one as in GI step 2(c) (no
+// primal or dual step): d = J'n+, rotations, R gains a column. Dependent rows are skipped.
+template <typename Scalar>
+void DenseQpSolver<Scalar>::rebuild_factors(const detail::ConstRef<Scalar>& lower,
+                                            const detail::ConstRef<Scalar>& upper) {
+  const Scalar dep_tol = std::sqrt(std::numeric_limits<Scalar>::epsilon());
+  const Index listed = q_;
+  J_ = J0_;
+  R_.setZero();
+  q_ = 0;
+  changes_since_rebuild_ = 0;
+  std::fill(is_active_.begin(), is_active_.end(), 0);
+  for (Index k = 0; k < listed; ++k) {
+    const size_t a = static_cast<size_t>(k);
+    const Index row = active_row_[a];
+    const Scalar sign = active_sign_[a];
+    if (!std::isfinite(sign > 0 ? lower[row] : upper[row])) continue;
+    np_ = sign * Gt_.col(row);
+    d_.noalias() = J_.transpose() * np_;
+    if (q_ >= n_ || d_.tail(n_ - q_).norm() <= dep_tol * d_.norm()) continue;
+    // add_constraint writes entry q_ <= k: the entries still to be read are not touched.
+    add_constraint(row, sign, lower[row] == upper[row], Scalar(0));
+  }
+}
+
+// Hot start from the kept factors (see solve_warm in qp.hpp): with H x + f = N u and
+// N' x = b on the active set, H^{-1} = J J' and J1' N = R give x = x0 + J1 w, u = R^{-1} w,
+// R' w = b - N' x0. A row with a negative multiplier is dropped (the most negative first) and
+// the rest recomputed, until the point is dual feasible (Goldfarb & Idnani 1983, the S-pair).
+template <typename Scalar>
+Index DenseQpSolver<Scalar>::start_warm(const detail::ConstRef<Scalar>& f,
+                                        const detail::ConstRef<Scalar>& lower,
+                                        const detail::ConstRef<Scalar>& upper) {
+  // A row whose bound became infinite cannot be held; the type (equality or not) follows the
+  // new bounds. Then, every 10 n changes, fresh factors.
+  bool lost_row = false;
+  for (Index j = 0; j < q_; ++j) {
+    const size_t a = static_cast<size_t>(j);
+    const Index row = active_row_[a];
+    active_eq_[a] = lower[row] == upper[row] ? 1 : 0;
+    if (!std::isfinite(active_bound(j, lower, upper))) lost_row = true;
+  }
+  if (lost_row || changes_since_rebuild_ > 10 * n_) rebuild_factors(lower, upper);
+
+  x_ = -f;
+  chol_.template triangularView<Eigen::Lower>().solveInPlace(x_);
+  chol_.transpose().template triangularView<Eigen::Upper>().solveInPlace(x_);
+  Index drops = 0;
+  while (q_ > 0) {
+    for (Index j = 0; j < q_; ++j) {
+      const size_t a = static_cast<size_t>(j);
+      r_[j] = active_bound(j, lower, upper) - active_sign_[a] * Gt_.col(active_row_[a]).dot(x_);
+    }
+    auto Rq = R_.topLeftCorner(q_, q_);
+    Rq.transpose().template triangularView<Eigen::Lower>().solveInPlace(r_.head(q_));  // w
+    u_.head(q_) = r_.head(q_);
+    Rq.template triangularView<Eigen::Upper>().solveInPlace(u_.head(q_));
+    Index worst = -1;
+    Scalar most_negative = 0;
+    for (Index j = 0; j < q_; ++j) {
+      if (active_eq_[static_cast<size_t>(j)] || !(u_[j] < most_negative)) continue;
+      most_negative = u_[j];
+      worst = j;
+    }
+    if (worst < 0) break;
+    drop_constraint(worst);
+    ++drops;
+  }
+  if (q_ > 0) x_.noalias() += J_.leftCols(q_) * r_.head(q_);
+  return drops;
 }
 
 template <typename Scalar>
@@ -405,22 +504,78 @@ QpResult<Scalar> DenseQpSolver<Scalar>::solve(const detail::ConstRef<Scalar>& f,
   detail::validate_vector<Scalar>(f, n_, "f");
   detail::validate_bounds<Scalar>(lower, upper, m_);
   detail::require_size(z, n_, 1, "z");
+  start_cold(f);
+  return iterate(f, lower, upper, z, QpStatus::Solved, 0);
+}
 
+template <typename Scalar>
+QpResult<Scalar> DenseQpSolver<Scalar>::solve_warm(const detail::ConstRef<Scalar>& f,
+                                                   const detail::ConstRef<Scalar>& lower,
+                                                   const detail::ConstRef<Scalar>& upper,
+                                                   Eigen::Ref<Vector<Scalar>> z) {
+  if (!is_setup())
+    throw std::logic_error("dmpc: DenseQpSolver::solve_warm called before setup()");
+  detail::validate_vector<Scalar>(f, n_, "f");
+  detail::validate_bounds<Scalar>(lower, upper, m_);
+  detail::require_size(z, n_, 1, "z");
+  if (!warm_valid_) {
+    start_cold(f);
+    return iterate(f, lower, upper, z, QpStatus::Solved, 0);
+  }
+  const Index drops = start_warm(f, lower, upper);
+  return iterate(f, lower, upper, z, QpStatus::Solved, drops);
+}
+
+template <typename Scalar>
+QpResult<Scalar> DenseQpSolver<Scalar>::solve(const detail::ConstRef<Scalar>& f,
+                                              const detail::ConstRef<Scalar>& lower,
+                                              const detail::ConstRef<Scalar>& upper,
+                                              Eigen::Ref<Vector<Scalar>> z,
+                                              const std::vector<ActiveRow>& warm) {
+  if (!is_setup()) throw std::logic_error("dmpc: DenseQpSolver::solve called before setup()");
+  detail::validate_vector<Scalar>(f, n_, "f");
+  detail::validate_bounds<Scalar>(lower, upper, m_);
+  detail::require_size(z, n_, 1, "z");
+  // Validate before touching the factors: is_active_ is scratch here.
+  std::fill(is_active_.begin(), is_active_.end(), 0);
+  for (const ActiveRow& w : warm) {
+    if (w.row < 0 || w.row >= m_) {
+      warm_valid_ = false;
+      throw InvalidArgument("warm", "holds row " + std::to_string(w.row) + ", expected 0 <= row < " +
+                                        std::to_string(m_));
+    }
+    if (is_active_[static_cast<size_t>(w.row)]) {
+      std::fill(is_active_.begin(), is_active_.end(), 0);
+      warm_valid_ = false;
+      throw InvalidArgument("warm", "lists row " + std::to_string(w.row) + " twice");
+    }
+    is_active_[static_cast<size_t>(w.row)] = 1;
+  }
+  // At most n independent rows fit; rebuild_factors skips the dependent ones, so only the
+  // first n candidates with a finite bound are listed (the rest would be dependent anyway).
+  q_ = 0;
+  for (const ActiveRow& w : warm) {
+    if (q_ >= n_) break;
+    if (!std::isfinite(w.upper ? upper[w.row] : lower[w.row])) continue;
+    const size_t a = static_cast<size_t>(q_++);
+    active_row_[a] = w.row;
+    active_sign_[a] = w.upper ? Scalar(-1) : Scalar(1);
+  }
+  rebuild_factors(lower, upper);
+  const Index drops = start_warm(f, lower, upper);
+  return iterate(f, lower, upper, z, QpStatus::Solved, drops);
+}
+
+template <typename Scalar>
+QpResult<Scalar> DenseQpSolver<Scalar>::iterate(const detail::ConstRef<Scalar>& f,
+                                                const detail::ConstRef<Scalar>& lower,
+                                                const detail::ConstRef<Scalar>& upper,
+                                                Eigen::Ref<Vector<Scalar>> z, QpStatus status,
+                                                Index iterations) {
   const Scalar tol = settings_.tolerance;
   const Scalar dep_tol = std::sqrt(std::numeric_limits<Scalar>::epsilon());
   const Index n = n_, m = m_;
   auto threshold = [tol](Scalar bound) { return tol * std::max(Scalar(1), std::abs(bound)); };
-
-  // Step 0: unconstrained minimiser, empty active set.
-  x_ = -f;
-  chol_.template triangularView<Eigen::Lower>().solveInPlace(x_);
-  chol_.transpose().template triangularView<Eigen::Upper>().solveInPlace(x_);
-  J_ = J0_;
-  R_.setZero();
-  q_ = 0;
-  std::fill(is_active_.begin(), is_active_.end(), 0);
-  QpStatus status = QpStatus::Solved;
-  Index iterations = 0;
   if (!x_.allFinite()) {
     x_.setZero();
     status = QpStatus::NumericalFailure;
@@ -432,7 +587,9 @@ QpResult<Scalar> DenseQpSolver<Scalar>::solve(const detail::ConstRef<Scalar>& f,
     Index row = -1;
     Scalar sign = 1;
     bool equality = false;
-    while (next_eq < m && lower[next_eq] != upper[next_eq]) ++next_eq;
+    while (next_eq < m &&
+           (lower[next_eq] != upper[next_eq] || is_active_[static_cast<size_t>(next_eq)]))
+      ++next_eq;
     if (next_eq < m) {
       row = next_eq++;
       equality = true;
@@ -547,6 +704,14 @@ QpResult<Scalar> DenseQpSolver<Scalar>::solve(const detail::ConstRef<Scalar>& f,
   if (status == QpStatus::Solved &&
       !(std::isfinite(res.objective) && std::isfinite(res.dual_residual) && lambda_.allFinite()))
     res.status = QpStatus::NumericalFailure;
+  // The factors are consistent after every exit, but only a finished solve is a good start.
+  warm_valid_ = res.status == QpStatus::Solved || res.status == QpStatus::Infeasible;
+  active_out_.resize(static_cast<size_t>(q_));  // within the capacity n: no allocation
+  for (Index j = 0; j < q_; ++j) {
+    const size_t a = static_cast<size_t>(j);
+    active_out_[a].row = active_row_[a];
+    active_out_[a].upper = active_sign_[a] < 0;
+  }
   return res;
 }
 

@@ -212,6 +212,12 @@ class BoxQpSolver {
   Vector<Scalar> z_, z_prev_, y_, w_, Hy_, g_, Hv_, gv_, wv_;
 };
 
+/// One row of a DenseQpSolver active set: the row of G and the bound it is held at.
+struct ActiveRow {
+  Index row = 0;       ///< row of G, 0 <= row < m
+  bool upper = false;  ///< held at upper[row] (G_row z = upper[row]), else at lower[row]
+};
+
 /// Goldfarb-Idnani dual active-set method for
 ///   min 0.5 z'Hz + f'z   s.t.   lower <= G z <= upper   (row-wise, G is m x n, m >= 0),
 /// H symmetric positive definite. A row may be one-sided (-inf / +inf) or an equality
@@ -257,6 +263,47 @@ class DenseQpSolver {
                          const Eigen::Ref<const Vector<Scalar>>& upper,
                          Eigen::Ref<Vector<Scalar>> z);
 
+  /// Warm-started solve (Goldfarb & Idnani 1983 allow any start that is dual feasible; the
+  /// hot start of Ferreau, Bock, Diehl 2008): H and G are fixed, so the factors J, R of the
+  /// final active set of the previous solve stay valid and are kept. From them the minimiser
+  /// of the QP with those rows held as equalities follows for the new f in O(n^2):
+  ///   x = x0 + J1 w,  u = R^{-1} w,  R' w = b - N' x0,  x0 = -H^{-1} f
+  /// (J1: the first q columns of J, N the active normals, b their bounds). Inequality rows
+  /// whose multiplier u is negative (or whose bound is now infinite) are dropped one at a time,
+  /// the most negative first, until every multiplier has the right sign: x is then the optimum
+  /// of the QP restricted to the remaining rows, the invariant of the dual method, and the
+  /// ordinary iteration adds violated rows from there. The answer is the one of solve() (the
+  /// same optimum, up to rounding); only the path differs. Cold (as solve()) after setup(),
+  /// reset_warm_start() and a solve that ended IterationLimit or NumericalFailure. The factors
+  /// are rebuilt from the active rows every 10 n active-set changes so rounding in the
+  /// rotations cannot accumulate. result.iterations counts the drops of the warm start too.
+  /// Same validation, criterion and results as solve(). Allocation-free.
+  QpResult<Scalar> solve_warm(const Eigen::Ref<const Vector<Scalar>>& f,
+                              const Eigen::Ref<const Vector<Scalar>>& lower,
+                              const Eigen::Ref<const Vector<Scalar>>& upper,
+                              Eigen::Ref<Vector<Scalar>> z);
+
+  /// Solve warm started from the caller's active set `warm`: rows of G held at the given
+  /// bound (any order, each row at most once, 0 <= row < m). The factors are built for them
+  /// (O(n^2) per row); a row whose bound on the given side is infinite, or whose normal is
+  /// linearly dependent on the rows before it (sine in the H^{-1} metric <= sqrt(eps)), is left
+  /// out, so the active set the method starts from is always linearly independent. Equality
+  /// rows (lower == upper) are held whether listed or not. Then as solve_warm(): any warm set
+  /// (right, wrong, empty, full) leads to the same optimum. Throws InvalidArgument ("warm")
+  /// for a row out of range or listed twice, besides the validation of solve(). `warm` may be
+  /// active_set() itself. Allocation-free.
+  QpResult<Scalar> solve(const Eigen::Ref<const Vector<Scalar>>& f,
+                         const Eigen::Ref<const Vector<Scalar>>& lower,
+                         const Eigen::Ref<const Vector<Scalar>>& upper,
+                         Eigen::Ref<Vector<Scalar>> z, const std::vector<ActiveRow>& warm);
+
+  /// Makes the next solve_warm() start cold (from the unconstrained minimiser).
+  void reset_warm_start() { warm_valid_ = false; }
+
+  /// The active rows at the end of the last solve (at most n), in the order they were added:
+  /// at a Solved return, exactly the rows with a nonzero-or-held multiplier.
+  const std::vector<ActiveRow>& active_set() const { return active_out_; }
+
   /// Multipliers lambda (size m) of the last solve, convention H z + f + G' lambda = 0 with
   /// lambda_i <= 0 when row i sits at its lower bound, lambda_i >= 0 at its upper bound, any
   /// sign for an equality row, and 0 for an inactive row. Meaningful when status is Solved.
@@ -276,6 +323,24 @@ class DenseQpSolver {
  private:
   void add_constraint(Index row, Scalar sign, bool equality, Scalar multiplier);
   void drop_constraint(Index l);
+  // Bound of active row j on its side, times its sign (the b of s G_row z >= b).
+  Scalar active_bound(Index j, const Eigen::Ref<const Vector<Scalar>>& lower,
+                      const Eigen::Ref<const Vector<Scalar>>& upper) const;
+  // Rebuilds J, R from J0 for the q_ rows in active_row_/active_sign_, leaving out rows with
+  // an infinite bound or a dependent normal.
+  void rebuild_factors(const Eigen::Ref<const Vector<Scalar>>& lower,
+                       const Eigen::Ref<const Vector<Scalar>>& upper);
+  // Cold start: x = -H^{-1} f, empty active set.
+  void start_cold(const Eigen::Ref<const Vector<Scalar>>& f);
+  // Warm start from the kept factors (see solve_warm); returns the drops made.
+  Index start_warm(const Eigen::Ref<const Vector<Scalar>>& f,
+                   const Eigen::Ref<const Vector<Scalar>>& lower,
+                   const Eigen::Ref<const Vector<Scalar>>& upper);
+  // The dual active-set iteration from the current x_, factors and multipliers, and results.
+  QpResult<Scalar> iterate(const Eigen::Ref<const Vector<Scalar>>& f,
+                           const Eigen::Ref<const Vector<Scalar>>& lower,
+                           const Eigen::Ref<const Vector<Scalar>>& upper,
+                           Eigen::Ref<Vector<Scalar>> z, QpStatus status, Index iterations);
 
   Settings settings_;
   Index n_ = 0, m_ = 0, q_ = 0;
@@ -286,6 +351,9 @@ class DenseQpSolver {
   std::vector<Scalar> active_sign_;  // +1: lower bound (normal G_i), -1: upper (normal -G_i)
   std::vector<char> active_eq_;      // equality constraints are never dropped
   std::vector<char> is_active_;      // size m
+  std::vector<ActiveRow> active_out_;  // capacity n, see active_set()
+  bool warm_valid_ = false;  // the kept factors belong to a finished solve of this H, G
+  Index changes_since_rebuild_ = 0;  // active-set changes applied to J, R since J0
 };
 
 #ifndef DMPC_HEADER_ONLY
