@@ -10,6 +10,8 @@
 
 #include <gtest/gtest.h>
 
+#include <iostream>
+
 #include "test_systems.hpp"
 
 namespace {
@@ -352,6 +354,43 @@ TEST(Constraints, BoxSolverChoiceGivesTheSameClosedLoop) {
     EXPECT_EQ(path(dmpc::BoxSolver::ActiveSet), path(dmpc::BoxSolver::FastGradient)) << c.name;
   }
   EXPECT_STREQ(dmpc::to_string(dmpc::BoxSolver::ActiveSet), "active_set");
+}
+
+// The Dense path keeps DenseQpSolver's warm start from sample to sample; reset() drops it. The
+// CMPC closed loop (general rows: input and move bounds, soft outputs) replayed on the same
+// states by a controller reset before every step, i.e. solving every QP cold: the same inputs
+// to rounding (the warm start changes the path of the solver, not its optimum).
+TEST(Constraints, DenseWarmStartGivesTheColdClosedLoop) {
+  const auto m = two_tanks(0.4);
+  const Vec r = vec({1.0, -0.8});
+  for (const auto& c : std::vector<BoundCase>{{"u+du", box(-0.3, 0.35, -0.02, 0.03)},
+                                              {"u+du+y", box(-0.3, 0.35, -0.02, 0.03, -0.6, 0.7)}}) {
+    Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05});
+    t.bounds = {c.b, c.b};
+    const Index steps = 150;
+    auto warm = dmpc::make_controller(m, t, Scheme::Centralized);
+    const auto log = dmpc::simulate<double>(m, *warm, Vec::Zero(4), Vec::Zero(2), steps,
+                                            dmpc::constant_reference<double>(r));
+    auto cold = dmpc::make_controller(m, t, Scheme::Centralized);
+    const Mat preview = r.replicate(1, 12);
+    Vec u(2);
+    double worst = 0;
+    for (Index k = 0; k < steps; ++k) {
+      if (k == 0)
+        cold->reset(Vec::Zero(4), Vec::Zero(2));
+      else
+        cold->reset(log.x.col(k - 1), log.u.col(k - 1));  // the same state, no warm start
+      cold->step(log.x.col(k), preview, u);
+      worst = std::max(worst, (u - log.u.col(k)).cwiseAbs().maxCoeff());
+    }
+    std::cout << "[ measured ] " << c.name << ": max |u_warm - u_cold| = " << worst << "\n";
+    EXPECT_LT(worst, 1e-10) << c.name;
+    const auto unconstrained = run(
+        m, Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05}),
+        Scheme::Centralized, steps, r);
+    EXPECT_GT((log.u - unconstrained.u).cwiseAbs().maxCoeff(), 1e-3)
+        << "the bounds must bind for the comparison to mean something";
+  }
 }
 
 // CP-DMPC with two inputs in a subsystem solves a box QP in d_i (BoxDecision): the active set
