@@ -363,8 +363,9 @@ TEST(Constraints, BoxSolverChoiceGivesTheSameClosedLoop) {
 TEST(Constraints, DenseWarmStartGivesTheColdClosedLoop) {
   const auto m = two_tanks(0.4);
   const Vec r = vec({1.0, -0.8});
-  for (const auto& c : std::vector<BoundCase>{{"u+du", box(-0.3, 0.35, -0.02, 0.03)},
-                                              {"u+du+y", box(-0.3, 0.35, -0.02, 0.03, -0.6, 0.7)}}) {
+  for (const auto& c :
+       std::vector<BoundCase>{{"u+du", box(-0.3, 0.35, -0.02, 0.03)},
+                              {"u+du+y", box(-0.3, 0.35, -0.02, 0.03, -0.6, 0.7)}}) {
     Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05});
     t.bounds = {c.b, c.b};
     const Index steps = 150;
@@ -385,9 +386,9 @@ TEST(Constraints, DenseWarmStartGivesTheColdClosedLoop) {
     }
     std::cout << "[ measured ] " << c.name << ": max |u_warm - u_cold| = " << worst << "\n";
     EXPECT_LT(worst, 1e-10) << c.name;
-    const auto unconstrained = run(
-        m, Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05}),
-        Scheme::Centralized, steps, r);
+    const auto unconstrained =
+        run(m, Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05}),
+            Scheme::Centralized, steps, r);
     EXPECT_GT((log.u - unconstrained.u).cwiseAbs().maxCoeff(), 1e-3)
         << "the bounds must bind for the comparison to mean something";
   }

@@ -680,8 +680,8 @@ TEST(DenseQpWarm, AnyWarmSetMatchesBruteForce) {
     // The previous problem's active set (another f): what solve_warm keeps.
     const Vec f_other = 3.0 * random_matrix(n, 1, gen);
     solver.solve(f_other, p.lower, p.upper, z);
-    std::vector<std::pair<std::string, int>> starts = {{"kept", 0}, {"empty", 1}, {"full", 2},
-                                                       {"wrong", 3}, {"right", 4}};
+    std::vector<std::pair<std::string, int>> starts = {
+        {"kept", 0}, {"empty", 1}, {"full", 2}, {"wrong", 3}, {"right", 4}};
     for (const auto& [name, kind] : starts) {
       dmpc::QpResult<double> r;
       if (kind == 0) {
@@ -753,7 +753,7 @@ TEST(DenseQpWarm, DegenerateAndDuplicatedRowsTerminate) {
     random_bounds(c, false, gen, l1, u1);
     random_bounds(c, false, gen, l2, u2);
     if (trial % 4 == 0) l1[0] = u1[0] = l2[0] = u2[0] = c[0];  // duplicated equality
-    if (trial % 4 == 1) l2 = u2 = c;                            // every copy an equality
+    if (trial % 4 == 1) l2 = u2 = c;                           // every copy an equality
     p.lower.resize(2 * m0);
     p.upper.resize(2 * m0);
     p.lower << l1, l2;
@@ -763,10 +763,10 @@ TEST(DenseQpWarm, DegenerateAndDuplicatedRowsTerminate) {
     dmpc::DenseQpSolver<double> solver(p.H, p.G);
     Vec z(n);
     for (int start = 0; start < 3; ++start) {
-      const auto r = start == 0   ? solver.solve(p.f, p.lower, p.upper, z, all_rows(p))
-                     : start == 1 ? solver.solve(p.f, p.lower, p.upper, z,
-                                                 random_rows(2 * m0, n, gen))
-                                  : solver.solve_warm(-p.f, p.lower, p.upper, z);
+      const auto r = start == 0 ? solver.solve(p.f, p.lower, p.upper, z, all_rows(p))
+                     : start == 1
+                         ? solver.solve(p.f, p.lower, p.upper, z, random_rows(2 * m0, n, gen))
+                         : solver.solve_warm(-p.f, p.lower, p.upper, z);
       if (start == 2) continue;  // a different QP: only that it terminates
       ASSERT_EQ(r.status, QpStatus::Solved) << "trial " << trial << " start " << start;
       EXPECT_LE(solver.active_set_size(), n);
@@ -788,7 +788,8 @@ TEST(DenseQpWarm, InfeasibilityIsDetectedFromWarmStarts) {
   G << 1, 0, 0, 1, 1, 1;
   const Vec f = (Vec(2) << -2, -2).finished();
   const Vec lo_ok = (Vec(3) << 0, 0, -kInf).finished(), up_ok = (Vec(3) << 1, 1, 1.5).finished();
-  const Vec lo_bad = (Vec(3) << 1, 1, -kInf).finished(), up_bad = (Vec(3) << kInf, kInf, 1).finished();
+  const Vec lo_bad = (Vec(3) << 1, 1, -kInf).finished(),
+            up_bad = (Vec(3) << kInf, kInf, 1).finished();
   dmpc::DenseQpSolver<double> s(H, G);
   Vec z(2);
   ASSERT_EQ(s.solve(f, lo_ok, up_ok, z).status, QpStatus::Solved);

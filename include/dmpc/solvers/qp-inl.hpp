@@ -513,8 +513,7 @@ QpResult<Scalar> DenseQpSolver<Scalar>::solve_warm(const detail::ConstRef<Scalar
                                                    const detail::ConstRef<Scalar>& lower,
                                                    const detail::ConstRef<Scalar>& upper,
                                                    Eigen::Ref<Vector<Scalar>> z) {
-  if (!is_setup())
-    throw std::logic_error("dmpc: DenseQpSolver::solve_warm called before setup()");
+  if (!is_setup()) throw std::logic_error("dmpc: DenseQpSolver::solve_warm called before setup()");
   detail::validate_vector<Scalar>(f, n_, "f");
   detail::validate_bounds<Scalar>(lower, upper, m_);
   detail::require_size(z, n_, 1, "z");
@@ -541,8 +540,8 @@ QpResult<Scalar> DenseQpSolver<Scalar>::solve(const detail::ConstRef<Scalar>& f,
   for (const ActiveRow& w : warm) {
     if (w.row < 0 || w.row >= m_) {
       warm_valid_ = false;
-      throw InvalidArgument("warm", "holds row " + std::to_string(w.row) + ", expected 0 <= row < " +
-                                        std::to_string(m_));
+      throw InvalidArgument("warm", "holds row " + std::to_string(w.row) +
+                                        ", expected 0 <= row < " + std::to_string(m_));
     }
     if (is_active_[static_cast<size_t>(w.row)]) {
       std::fill(is_active_.begin(), is_active_.end(), 0);

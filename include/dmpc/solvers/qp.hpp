@@ -347,13 +347,13 @@ class DenseQpSolver {
   Matrix<Scalar> H_, Gt_, J0_, J_, R_;  // Gt_ = G' so that rows of G are contiguous
   Matrix<Scalar> chol_;                 // lower Cholesky factor L of H = L L'
   Vector<Scalar> row_norm_, x_, x_backup_, d_, step_, r_, u_, np_, Gx_, lambda_, work_;
-  std::vector<Index> active_row_;    // size n: row of G of active constraint j < q_
-  std::vector<Scalar> active_sign_;  // +1: lower bound (normal G_i), -1: upper (normal -G_i)
-  std::vector<char> active_eq_;      // equality constraints are never dropped
-  std::vector<char> is_active_;      // size m
+  std::vector<Index> active_row_;      // size n: row of G of active constraint j < q_
+  std::vector<Scalar> active_sign_;    // +1: lower bound (normal G_i), -1: upper (normal -G_i)
+  std::vector<char> active_eq_;        // equality constraints are never dropped
+  std::vector<char> is_active_;        // size m
   std::vector<ActiveRow> active_out_;  // capacity n, see active_set()
-  bool warm_valid_ = false;  // the kept factors belong to a finished solve of this H, G
-  Index changes_since_rebuild_ = 0;  // active-set changes applied to J, R since J0
+  bool warm_valid_ = false;            // the kept factors belong to a finished solve of this H, G
+  Index changes_since_rebuild_ = 0;    // active-set changes applied to J, R since J0
 };
 
 #ifndef DMPC_HEADER_ONLY
