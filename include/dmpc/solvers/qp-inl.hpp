@@ -423,29 +423,36 @@ void DenseQpSolver<Scalar>::start_cold(const detail::ConstRef<Scalar>& f) {
   std::fill(is_active_.begin(), is_active_.end(), 0);
 }
 
-// The rows listed in active_row_[0..q_) are added to J0 one by one as in GI step 2(c) (no
-// primal or dual step): d = J'n+, rotations, R gains a column. Dependent rows are skipped.
+// Adds (row, sign) to the factors as GI step 2(c) does, without a primal or dual step: d = J'n+,
+// rotations, R gains a column. A row with an infinite bound on that side, or dependent on the
+// active ones, is not added (returns false).
+template <typename Scalar>
+bool DenseQpSolver<Scalar>::hold_row(Index row, Scalar sign, const detail::ConstRef<Scalar>& lower,
+                                     const detail::ConstRef<Scalar>& upper) {
+  const Scalar dep_tol = std::sqrt(std::numeric_limits<Scalar>::epsilon());
+  if (q_ >= n_ || !std::isfinite(sign > 0 ? lower[row] : upper[row])) return false;
+  np_ = sign * Gt_.col(row);
+  d_.noalias() = J_.transpose() * np_;
+  if (d_.tail(n_ - q_).norm() <= dep_tol * d_.norm()) return false;
+  add_constraint(row, sign, lower[row] == upper[row], Scalar(0));
+  return true;
+}
+
+// The factors from J0 for the rows listed in active_row_[0..q_), in order.
 template <typename Scalar>
 void DenseQpSolver<Scalar>::rebuild_factors(const detail::ConstRef<Scalar>& lower,
                                             const detail::ConstRef<Scalar>& upper) {
-  const Scalar dep_tol = std::sqrt(std::numeric_limits<Scalar>::epsilon());
   const Index listed = q_;
   J_ = J0_;
   R_.setZero();
   q_ = 0;
-  changes_since_rebuild_ = 0;
   std::fill(is_active_.begin(), is_active_.end(), 0);
+  // hold_row writes entry q_ <= k: the entries still to be read are not touched.
   for (Index k = 0; k < listed; ++k) {
     const size_t a = static_cast<size_t>(k);
-    const Index row = active_row_[a];
-    const Scalar sign = active_sign_[a];
-    if (!std::isfinite(sign > 0 ? lower[row] : upper[row])) continue;
-    np_ = sign * Gt_.col(row);
-    d_.noalias() = J_.transpose() * np_;
-    if (q_ >= n_ || d_.tail(n_ - q_).norm() <= dep_tol * d_.norm()) continue;
-    // add_constraint writes entry q_ <= k: the entries still to be read are not touched.
-    add_constraint(row, sign, lower[row] == upper[row], Scalar(0));
+    hold_row(active_row_[a], active_sign_[a], lower, upper);
   }
+  changes_since_rebuild_ = 0;
 }
 
 // Hot start from the kept factors (see solve_warm in qp.hpp): with H x + f = N u and
@@ -550,17 +557,12 @@ QpResult<Scalar> DenseQpSolver<Scalar>::solve(const detail::ConstRef<Scalar>& f,
     }
     is_active_[static_cast<size_t>(w.row)] = 1;
   }
-  // At most n independent rows fit; rebuild_factors skips the dependent ones, so only the
-  // first n candidates with a finite bound are listed (the rest would be dependent anyway).
+  J_ = J0_;
+  R_.setZero();
   q_ = 0;
-  for (const ActiveRow& w : warm) {
-    if (q_ >= n_) break;
-    if (!std::isfinite(w.upper ? upper[w.row] : lower[w.row])) continue;
-    const size_t a = static_cast<size_t>(q_++);
-    active_row_[a] = w.row;
-    active_sign_[a] = w.upper ? Scalar(-1) : Scalar(1);
-  }
-  rebuild_factors(lower, upper);
+  changes_since_rebuild_ = 0;
+  std::fill(is_active_.begin(), is_active_.end(), 0);
+  for (const ActiveRow& w : warm) hold_row(w.row, w.upper ? Scalar(-1) : Scalar(1), lower, upper);
   const Index drops = start_warm(f, lower, upper);
   return iterate(f, lower, upper, z, QpStatus::Solved, drops);
 }

@@ -326,6 +326,10 @@ class DenseQpSolver {
   // Bound of active row j on its side, times its sign (the b of s G_row z >= b).
   Scalar active_bound(Index j, const Eigen::Ref<const Vector<Scalar>>& lower,
                       const Eigen::Ref<const Vector<Scalar>>& upper) const;
+  // Holds (row, sign) in the factors without a step; false (not held) for an infinite bound,
+  // a dependent normal or a full active set.
+  bool hold_row(Index row, Scalar sign, const Eigen::Ref<const Vector<Scalar>>& lower,
+                const Eigen::Ref<const Vector<Scalar>>& upper);
   // Rebuilds J, R from J0 for the q_ rows in active_row_/active_sign_, leaving out rows with
   // an infinite bound or a dependent normal.
   void rebuild_factors(const Eigen::Ref<const Vector<Scalar>>& lower,
