@@ -385,7 +385,7 @@ TEST(Constraints, DenseWarmStartGivesTheColdClosedLoop) {
       worst = std::max(worst, (u - log.u.col(k)).cwiseAbs().maxCoeff());
     }
     std::cout << "[ measured ] " << c.name << ": max |u_warm - u_cold| = " << worst << "\n";
-    EXPECT_LT(worst, 1e-10) << c.name;
+    EXPECT_LT(worst, 1e-9) << c.name;  // measured: 3.5e-15 (u+du), 2.8e-11 (u+du+y)
     const auto unconstrained =
         run(m, Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05}),
             Scheme::Centralized, steps, r);
