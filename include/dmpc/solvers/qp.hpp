@@ -300,8 +300,9 @@ class DenseQpSolver {
   /// Makes the next solve_warm() start cold (from the unconstrained minimiser).
   void reset_warm_start() { warm_valid_ = false; }
 
-  /// The active rows at the end of the last solve (at most n), in the order they were added:
-  /// at a Solved return, exactly the rows with a nonzero-or-held multiplier.
+  /// The active rows at the end of the last solve (at most n, linearly independent), in the
+  /// order they were added; a warm start for solve(..., warm). At a Solved return they hold
+  /// with equality; a multiplier may be zero there at a degenerate optimum.
   const std::vector<ActiveRow>& active_set() const { return active_out_; }
 
   /// Multipliers lambda (size m) of the last solve, convention H z + f + G' lambda = 0 with
