@@ -376,7 +376,7 @@ TEST(ActiveSetBoxQp, ClosedLoopWarmStartNeedsFewerChanges) {
       << "warm " << warm_iterations << " cold " << cold_iterations;
 }
 
-// The solvers' one interface (issue 12 part 4): each is set up once with H (and its rows),
+// The solvers' one interface (issue 12 part 4): each is set up once with H (and G),
 // and solve(f, lower, upper, z, warm) takes a warm start of its own ActiveSet type and the
 // point z, returns a QpResult, and active_set() warms the next solve. One template drives the
 // same closed loop of condensed MPC QPs through every solver; each answer must meet the KKT
@@ -423,10 +423,13 @@ TEST(QpSolvers, OneInterfaceWarmStartsEverySolverAlongAClosedLoop) {
   fs.accuracy = 1e-10;
   fs.max_iterations = 1000000;
   dmpc::BoxQpSolver<double> fgm(c.H, fs);
+  dmpc::DenseQpSolver<double> dense(c.H, Mat::Identity(N, N));  // the box as general rows
   const auto a = closed_loop_answers(active_set, qps);
   const auto g = closed_loop_answers(fgm, qps);
+  const auto d = closed_loop_answers(dense, qps);
   for (size_t k = 0; k < qps.size(); ++k) {
     EXPECT_LE((g[k] - a[k]).norm(), 1e-9) << k;  // within the FGM's guaranteed 1e-10, plus rounding
+    EXPECT_LE((d[k] - a[k]).norm(), 1e-9) << k;
   }
   // The FGM's working set is where its answer sits on a bound; here that is the exact one's.
   Vec zf = Vec::Zero(N);
