@@ -1,1 +1,1 @@
-names = "default_box fgm fgm_absolute_1e-8 fgm_certified_1e-6 goldfarb_idnani active_set_cold active_set_warm active_set_warm_shifted qpoases_qproblemb osqp default_general qpoases_qproblem"
+names = "default_box fgm_controller fgm fgm_absolute_1e-8 fgm_certified_1e-6 goldfarb_idnani dense_warm active_set_cold active_set_warm active_set_warm_shifted qpoases_qproblemb osqp default_general qpoases_qproblem"
