@@ -66,5 +66,15 @@ elseif(DMPC_BUILD_EXAMPLES OR DMPC_BUILD_TESTS)
     # Real processes with deadlines: alone, not beside the other tests.
     gtest_discover_tests(test_zmq_processes DISCOVERY_TIMEOUT 60
                          PROPERTIES TIMEOUT 120 RUN_SERIAL TRUE)
+    # scripts/soak.sh itself, tiny (the shortened soak's checks are the Processes.Soak* test):
+    # it runs, every process ends as intended, both kills and restarts are in its summary.
+    set(_soak_out "${CMAKE_CURRENT_BINARY_DIR}/soak_script_test")
+    add_test(NAME soak_script
+             COMMAND bash -c "\"$0\" --bin \"$1\" --out \"$2\" --samples 600 --kill-every 200 \
+                      --period-ms 5 --restart-after-ms 100 --monitor-every 50 --deadline-ms 30 \
+                      --move-deadline-ms 60 && grep -q 'kills 2, restarts 2' \"$2/summary.txt\""
+                     "${PROJECT_SOURCE_DIR}/scripts/soak.sh" "$<TARGET_FILE:four_tank_distributed>"
+                     "${_soak_out}")
+    set_tests_properties(soak_script PROPERTIES TIMEOUT 120 RUN_SERIAL TRUE)
   endif()
 endif()

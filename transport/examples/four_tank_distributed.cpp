@@ -34,33 +34,50 @@ using ms = std::chrono::milliseconds;
 
 constexpr int kExitUsage = 2, kExitHandshake = 3, kExitPlantLost = 4, kExitError = 5, kExitBind = 6;
 
-json levels_of(const Eigen::Vector4d& h) { return {h(0), h(1), h(2), h(3)}; }
+// A flat history as rows of `width`.
+template <typename T>
+json rows(const std::vector<T>& flat, size_t width) {
+  json r = json::array();
+  for (size_t i = 0; i + width <= flat.size(); i += width)
+    r.push_back(std::vector<T>(flat.begin() + static_cast<std::ptrdiff_t>(i),
+                               flat.begin() + static_cast<std::ptrdiff_t>(i + width)));
+  return r;
+}
 
-// --role plant: measures [h1..h4, q_a, q_b] (plant_options), applies the moves.
+// --role plant: measures [h1..h4, q_a, q_b] (plant_options), applies the moves. The history is
+// kept in flat arrays reserved up front and turned into JSON at the end, so that the plant's
+// resident memory stays flat over a long run (the soak's leak check reads it).
 dmpc::NodeStatus run_plant(const Options& o, const Problem& pb, std::shared_ptr<dmpc::ZmqNode> node,
                            json& out) {
   auto plant = dmpc::PlantNode::make(node, plant_options(o, pb));
   pl::FourTankSimulator sim(pb.p);
   Eigen::Vector2d q = pb.op.q;
-  json levels = json::array(), inputs = json::array(), arrived = json::array();
+  const auto K = static_cast<size_t>(o.samples), n = static_cast<size_t>(pb.N);
+  std::vector<double> levels, inputs;
+  std::vector<int> arrived;
+  levels.reserve(4 * (K + 1));
+  inputs.reserve(2 * K);
+  arrived.reserve(n * K);
+  const ProgressFile progress(o.progress, true);
   dmpc::PlantNodeIo io;
-  io.measure = [&](std::int64_t, double* m) {
+  io.measure = [&](std::int64_t k, double* m) {
+    progress.write(k);
     for (int i = 0; i < 6; ++i) m[i] = i < 4 ? sim.levels()(i) : q(i - 4);
   };
   io.advance = [&](std::int64_t, const dmpc::Vector<double>& u, const std::vector<bool>& fresh) {
-    levels.push_back(levels_of(sim.levels()));
-    inputs.push_back({u(0), u(1)});
-    arrived.push_back(std::vector<int>(fresh.begin(), fresh.end()));
+    for (int i = 0; i < 4; ++i) levels.push_back(sim.levels()(i));
+    inputs.insert(inputs.end(), {u(0), u(1)});
+    arrived.insert(arrived.end(), fresh.begin(), fresh.end());
     q = pb.flows(u);  // a missing move: the controller's last input is held
     sim.step(q, pb.Ts);
   };
   const auto r = plant.run(io);
   if (r.status != dmpc::NodeStatus::Done) return r.status;
-  levels.push_back(levels_of(sim.levels()));
+  for (int i = 0; i < 4; ++i) levels.push_back(sim.levels()(i));
   const auto& t = r.round_us;
-  out.update({{"levels", levels},
-              {"u", inputs},
-              {"arrived", arrived},
+  out.update({{"levels", rows(levels, 4)},
+              {"u", rows(inputs, 2)},
+              {"arrived", rows(arrived, n)},
               {"wall_s", r.wall_seconds},
               {"round_us",
                {{"mean", t.mean}, {"p50", t.p50}, {"p90", t.p90}, {"p99", t.p99}, {"max", t.max}}},
@@ -75,7 +92,10 @@ dmpc::NodeStatus run_controller(const Options& o, const Problem& pb,
   auto controller = dmpc::ControllerNode<double>::make(
       node, dmpc::LocalController<double>::make(pb.model, me, pb.tuning, pb.scheme),
       pb.message_sizes(), controller_options(o));
-  json us = json::array(), dus = json::array();
+  const auto width = static_cast<size_t>(pb.model.inputs(me));
+  std::vector<double> us, dus;  // flat, reserved: flat resident memory (see run_plant)
+  us.reserve(width * static_cast<size_t>(o.samples));
+  dus.reserve(width * static_cast<size_t>(o.samples));
   dmpc::ControllerNodeIo<double> io;
   io.state = [&](std::int64_t, const std::vector<double>& m, Eigen::Ref<dmpc::Vector<double>> x) {
     x = pb.local_state(m, me);
@@ -93,16 +113,16 @@ dmpc::NodeStatus run_controller(const Options& o, const Problem& pb,
     }
   };
   io.on_step = [&](std::int64_t, const dmpc::LocalStep<double>& s) {
-    us.push_back(std::vector<double>(s.u.data(), s.u.data() + s.u.size()));
-    dus.push_back(std::vector<double>(s.du.data(), s.du.data() + s.du.size()));
+    us.insert(us.end(), s.u.data(), s.u.data() + s.u.size());
+    dus.insert(dus.end(), s.du.data(), s.du.data() + s.du.size());
   };
   const auto r = controller.run(io);
   out.update({{"id", me}, {"rejoin", o.rejoin}});
   if (r.started)
     out.update({{"first_sample", r.first_sample},
                 {"samples_done", r.samples_done},
-                {"u", us},
-                {"du", dus},
+                {"u", rows(us, width)},
+                {"du", rows(dus, width)},
                 {"node", json::parse(dmpc::stats_json(*node, r.tcp_at_start))}});
   return r.status;
 }
@@ -134,7 +154,9 @@ int run_node(const Options& o) {
                                                        : kExitPlantLost;
 }
 
-// One scheme: the plant and the controllers as processes, then what they wrote.
+// One scheme: the plant and the controllers as processes, then what they wrote. With
+// --kill-every the launcher SIGKILLs a controller every that many samples (by the plant's
+// progress file) and samples every process's resident memory every --monitor-every samples.
 json run_distributed(const Options& o, const std::string& scheme, int& next_port,
                      const Problem& pb) {
   dmpc::LocalDeploymentOptions d;
@@ -144,21 +166,32 @@ json run_distributed(const Options& o, const std::string& scheme, int& next_port
   d.results = o.workdir + "/" + scheme + "-";
   d.timeout = std::chrono::seconds(o.timeout_s + 5);
   d.restart_after = ms(o.restart_after_ms);
+  if (o.kill_every > 0) d.max_restarts = o.samples / o.kill_every + 1;
   d.controller_args = controller_args(o, pb.N);
   d.args = node_args(o, scheme);
   d.curve_keys = o.curve_keys;
-  const dmpc::LocalDeployment plan = dmpc::plan_local_deployment(d);
+  const std::string progress_path = d.results + "progress";
+  if (o.monitor_every > 0) d.args.insert(d.args.end(), {"--progress", progress_path});
+  dmpc::LocalDeployment plan = dmpc::plan_local_deployment(d);
   next_port = plan.ports.back() + 1;
   write_json(d.results + "endpoints.json",
              {{"endpoints", plan.endpoints}});  // for tests that talk to the nodes
-  return run_record(scheme, o.samples, plan,
-                    dmpc::launch_local_processes(plan.processes, plan.launch));
+  Monitor monitor(o, pb.N, progress_path);
+  if (o.monitor_every > 0)
+    plan.launch.on_poll = [&monitor](const std::vector<dmpc::ProcessOutcome>& running) {
+      return monitor.poll(running);
+    };
+  json run = run_record(scheme, o.samples, plan,
+                        dmpc::launch_local_processes(plan.processes, plan.launch));
+  if (o.monitor_every > 0) run["monitor"] = monitor.record();
+  return run;
 }
 
 int run_launcher(Options o) {
   const std::vector<std::string> schemes = o.scheme == "both"
                                                ? std::vector<std::string>{"cpdmpc", "dmpc"}
                                                : std::vector<std::string>{o.scheme};
+  validate_soak_options(o, Problem(o.problem, "cpdmpc").N);
   alarm(static_cast<unsigned>((o.timeout_s + 15) * static_cast<int>(schemes.size()) + 15));
   if (o.workdir.empty()) {
     char tmpl[] = "/tmp/four_tank_distributed.XXXXXX";
@@ -172,8 +205,11 @@ int run_launcher(Options o) {
     const Problem pb(o.problem, scheme);
     json run = run_distributed(o, scheme, next_port, pb);
     run = analyse(pb, o.samples, o.subscribe_all, run, run_in_process(pb, o.samples));
+    if (run.contains("monitor")) run["soak"] = soak_analysis(pb, o, run);
     if (!o.quiet) print_summary(run, o.samples);
-    ok = ok && ended_as_intended(run, !o.die_at.empty());
+    if (!o.quiet && run.contains("soak")) print_soak(run["soak"]);
+    if (run.contains("soak")) write_rss_table(run["soak"], o.workdir + "/" + scheme + "-rss.tsv");
+    ok = ok && ended_as_intended(run, !o.die_at.empty() || o.kill_every > 0);
     report["runs"].push_back(run);
   }
   report["ok"] = ok;

@@ -10,7 +10,9 @@
 #include <limits>
 #include <stdexcept>
 
+#include <fcntl.h>
 #include <signal.h>
+#include <unistd.h>
 
 namespace four_tank_example {
 
@@ -88,6 +90,20 @@ void add_options(CLI::App& app, Options& o) {
                  "(role controller) SIGKILL itself at this sample");
   app.add_option("--restart-after-ms", o.restart_after_ms,
                  "restart a SIGKILLed controller after this delay (-1: never)");
+  app.add_option("--kill-every", o.kill_every,
+                 "(launcher, soak) SIGKILL a controller from the launcher every this many samples "
+                 "and restart it after --restart-after-ms (0: never)")
+      ->check(CLI::Range(0, 100000));
+  app.add_option("--kill-first", o.kill_first,
+                 "(launcher, soak) the sample of the first --kill-every kill (-1: --kill-every)");
+  app.add_option("--kill-controller", o.kill_controller,
+                 "(launcher, soak) the controller --kill-every kills (-1: 0, 1, 0, ... in turn)");
+  app.add_option("--monitor-every", o.monitor_every,
+                 "(launcher, soak) record every process's resident memory every this many "
+                 "samples and add the soak report (0: no monitor)")
+      ->check(CLI::Range(0, 100000));
+  app.add_option("--progress", o.progress,
+                 "(role plant) write the current sample here for the launcher's monitor");
   app.add_option("--inject", o.inject, "extra publisher endpoints every node subscribes to (tests)")
       ->delimiter(',');
   app.add_option("--inject-keys", o.inject_keys,
@@ -197,6 +213,303 @@ json run_record(const std::string& scheme, int samples, const dmpc::LocalDeploym
     r["nodes"][p.name] = j;
   }
   return r;
+}
+
+void validate_soak_options(const Options& o, int N) {
+  if (o.kill_controller < -1 || o.kill_controller >= N)
+    throw dmpc::InvalidArgument("kill-controller",
+                                "must be -1 (in turn) or a controller 0 .. " + std::to_string(N - 1));
+  if (o.kill_every == 0) {
+    if (o.kill_first != -1) throw dmpc::InvalidArgument("kill-first", "needs --kill-every");
+    return;
+  }
+  if (o.kill_first != -1 && (o.kill_first < 1 || o.kill_first >= o.samples))
+    throw dmpc::InvalidArgument("kill-first", "must be -1 or in 1 .. --samples - 1");
+  if (o.kill_every >= o.samples)
+    throw dmpc::InvalidArgument("kill-every", "must be below --samples (" +
+                                                  std::to_string(o.samples) + ") to kill at all");
+  if (o.restart_after_ms < 0)
+    throw dmpc::InvalidArgument("kill-every", "needs --restart-after-ms >= 0 (the restart)");
+  if (o.monitor_every < 1)
+    throw dmpc::InvalidArgument("kill-every",
+                                "needs --monitor-every >= 1 (the kills are placed by the plant's "
+                                "progress, which the monitor reads)");
+  if (!o.die_at.empty()) throw dmpc::InvalidArgument("kill-every", "is not for use with --die-at");
+}
+
+ProgressFile::ProgressFile(const std::string& path, bool plant) {
+  if (path.empty()) return;
+  fd_ = plant ? ::open(path.c_str(), O_WRONLY | O_CLOEXEC)
+              : ::open(path.c_str(), O_RDWR | O_CREAT | O_TRUNC | O_CLOEXEC, 0600);
+  if (fd_ < 0) throw std::runtime_error("cannot open the progress file " + path);
+  if (!plant) write(-1);
+}
+
+ProgressFile::~ProgressFile() {
+  if (fd_ >= 0) ::close(fd_);
+}
+
+void ProgressFile::write(std::int64_t k) const {
+  // 8 bytes at offset 0 of a regular file: the reader sees the old or the new value.
+  if (fd_ >= 0 && ::pwrite(fd_, &k, sizeof k, 0) != static_cast<ssize_t>(sizeof k))
+    throw std::runtime_error("cannot write the progress file");
+}
+
+std::int64_t ProgressFile::read() const {
+  std::int64_t k = -1;
+  if (fd_ < 0 || ::pread(fd_, &k, sizeof k, 0) != static_cast<ssize_t>(sizeof k)) return -1;
+  return k;
+}
+
+Monitor::Monitor(const Options& o, int N, const std::string& progress_path)
+    : N_(N),
+      kill_every_(o.kill_every),
+      kill_controller_(o.kill_controller),
+      every_(o.monitor_every),
+      progress_(o.monitor_every > 0 ? progress_path : std::string(), false),
+      next_rss_(o.monitor_every),
+      next_kill_(o.kill_every <= 0 ? -1 : o.kill_first > 0 ? o.kill_first : o.kill_every) {}
+
+std::vector<std::string> Monitor::poll(const std::vector<dmpc::ProcessOutcome>& running) {
+  const std::int64_t k = progress_.read();
+  const double t = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0_).count();
+  if (every_ > 0 && k >= next_rss_) {
+    json kib = {{"launcher", dmpc::resident_kib(static_cast<int>(::getpid()))}};
+    for (const auto& p : running) {
+      const long r = dmpc::resident_kib(p.pid);
+      if (r >= 0) kib[p.name] = r;
+    }
+    rss_.push_back({{"sample", k}, {"t_s", t}, {"kib", kib}});
+    next_rss_ = (k / every_ + 1) * every_;
+  }
+  std::vector<std::string> kill;
+  if (next_kill_ > 0 && k >= next_kill_) {
+    const int i = kill_controller_ >= 0 ? kill_controller_ : kills_done_ % N_;
+    const std::string base = "controller" + std::to_string(i);
+    for (const auto& p : running)  // its current incarnation: the first start or a joiner
+      if (p.name == base || p.name.rfind(base + "-rejoin", 0) == 0) kill.push_back(p.name);
+    if (!kill.empty()) {  // else it is still being restarted: kill it at the next poll
+      kills_.push_back({{"sample", k}, {"t_s", t}, {"process", kill.front()}});
+      ++kills_done_;
+      next_kill_ += kill_every_;
+    }
+  }
+  return kill;
+}
+
+namespace {
+
+// The set-point of h1, h2 at sample k (levels[k] is the level at t = k Ts).
+Eigen::Vector2d setpoint_at(const Problem& pb, std::int64_t k) {
+  return pl::setpoint(static_cast<double>(k) * pb.Ts);
+}
+
+// Tracking over samples [from, to) of the plant's levels: mean and largest |h_i - r_i|
+// (i = 1, 2), and the mean over the last tenth (where a block between kills has recovered).
+json tracking(const Problem& pb, const json& levels, std::int64_t from, std::int64_t to) {
+  double mae[2] = {0, 0}, worst[2] = {0, 0}, tail[2] = {0, 0};
+  const std::int64_t tail_from = to - std::max<std::int64_t>((to - from) / 10, 1);
+  for (std::int64_t k = from; k < to; ++k) {
+    const Eigen::Vector2d r = setpoint_at(pb, k);
+    for (int i = 0; i < 2; ++i) {
+      const double e =
+          std::abs(levels[static_cast<size_t>(k)][static_cast<size_t>(i)].get<double>() - r(i));
+      mae[i] += e / static_cast<double>(to - from);
+      worst[i] = std::max(worst[i], e);
+      if (k >= tail_from) tail[i] += e / static_cast<double>(to - tail_from);
+    }
+  }
+  return {{"from", from},
+          {"to", to},
+          {"mae_m", {mae[0], mae[1]}},
+          {"max_abs_m", {worst[0], worst[1]}},
+          {"mae_last_tenth_m", {tail[0], tail[1]}}};
+}
+
+}  // namespace
+
+json soak_analysis(const Problem& pb, const Options& o, const json& run) {
+  json s = {{"samples", o.samples},
+            {"period_ms", o.period_ms},
+            {"drop", o.drop},
+            {"kill_every", o.kill_every},
+            {"kill_first", o.kill_first > 0 ? o.kill_first : o.kill_every},
+            {"restart_after_ms", o.restart_after_ms},
+            {"deadline_ms", o.deadline_ms},
+            {"move_deadline_ms", o.move_deadline_ms >= 0 ? o.move_deadline_ms : o.deadline_ms + 100},
+            {"wall_s", run["wall_s"]}};
+  const json& mon = run["monitor"];
+  s["rss"] = mon["rss"];
+  // Memory per process: the first sample after warm-up (its first record) and the last.
+  json mem = json::object();
+  for (const auto& r : mon["rss"])
+    for (auto it = r["kib"].begin(); it != r["kib"].end(); ++it) {
+      json& m = mem[it.key()];
+      if (!m.contains("first_kib")) m = {{"first_sample", r["sample"]}, {"first_kib", it.value()}};
+      m["last_sample"] = r["sample"];
+      m["last_kib"] = it.value();
+      m["max_kib"] = std::max(m.value("max_kib", 0L), it.value().get<long>());
+    }
+  s["memory"] = mem;
+
+  const json& nodes = run["nodes"];
+  // Restarts: every joiner, when it started and how it ended.
+  json restarts = json::array();
+  for (const auto& p : run["processes"]) {
+    const std::string name = p["name"].get<std::string>();
+    if (name.find("-rejoin") == std::string::npos) continue;
+    const json& n = nodes.contains(name) ? nodes[name] : json(nullptr);
+    const std::int64_t k0 =
+        n.is_object() && n.contains("first_sample") ? n["first_sample"].get<std::int64_t>() : -1;
+    restarts.push_back({{"process", name},
+                        {"first_sample", k0},
+                        {"exit_code", p["exit_code"]},
+                        {"signal", p["signal"]},
+                        {"status", p["status"]}});
+  }
+  s["restarts"] = restarts;
+
+  // Rounds that missed their deadline. The plant: rounds where a controller's move was not in
+  // by the move deadline (moves are not dropped unless --drop-kinds says so), split into those
+  // of an outage and the others, which are timing misses of the loop. The outage of a kill of
+  // controller i: the longest run of i's missing moves that starts within 2 samples before
+  // and 10 after the kill's sample (the monitor reads the plant's progress a poll late; a
+  // timing miss may come just before), up to the joiner's first move. The kill record gets
+  // both ends.
+  std::vector<char> outage(static_cast<size_t>(K), 0);
+  json kills = mon["kills"];
+  for (auto& kill : kills) {
+    if (!have_arrived) break;
+    const std::string name = kill["process"].get<std::string>();
+    const int i = std::stoi(name.substr(std::string("controller").size()));
+    const auto k_kill = kill["sample"].get<std::int64_t>();
+    std::int64_t from = -1, to = -1;
+    for (std::int64_t k = std::max<std::int64_t>(k_kill - 2, 0); k < std::min(k_kill + 11, K); ++k) {
+      if (arrived(k, i)) continue;
+      std::int64_t e = k;  // the run of misses from k (the earliest start of a run is longest)
+      while (e < K && !arrived(e, i)) ++e;
+      if (e - k > to - from) from = k, to = e;
+    }
+    if (from < 0) continue;  // no move lost: the kill came after the last round
+    for (std::int64_t k = from; k < to; ++k) outage[static_cast<size_t>(k)] = 1;
+    kill["moves_lost_from"] = from;
+    kill["moves_back_at"] = to < K ? json(to) : json(nullptr);
+  }
+  s["kills"] = kills;
+  std::int64_t missed = 0, missed_outage = 0, outage_rounds = 0;
+  for (std::int64_t k = 0; have_arrived && k < K; ++k) {
+    bool all = true;
+    for (int i = 0; i < pb.N; ++i) all = all && arrived(k, i);
+    const bool out = outage[static_cast<size_t>(k)] != 0;
+    outage_rounds += out ? 1 : 0;
+    if (!all) ++(out ? missed_outage : missed);
+  }
+  json per_process = json::object();
+  for (auto it = nodes.begin(); it != nodes.end(); ++it) {
+    if (!it.value().is_object() || !it.value().contains("node")) continue;
+    std::int64_t m = 0, stale = 0;
+    const json& peers = it.value()["node"]["peers"];
+    for (int j = 0; j < pb.N && j < static_cast<int>(peers.size()); ++j)
+      if (!peers[static_cast<size_t>(j)].is_null()) {
+        m += peers[static_cast<size_t>(j)]["misses"].get<std::int64_t>();
+        stale += peers[static_cast<size_t>(j)]["stale"].get<std::int64_t>();
+      }
+    // A controller's misses are its peers' plans (5 % of them dropped on purpose); the
+    // plant's are the controllers' moves.
+    per_process[it.key()] = {{"misses", m}, {"stale", stale}};
+  }
+  s["missed_rounds"] = {{"plant_rounds", K},
+                        {"plant_outside_outages", missed},
+                        {"plant_in_outages", missed_outage},
+                        {"outage_rounds", outage_rounds},
+                        {"per_process", per_process},
+                        {"plan_drops", run["analysis"]["faults"]["drops_plan"]},
+                        {"plan_misses", run["analysis"]["faults"]["misses_plan"]}};
+  if (plant.is_object() && plant.contains("round_us")) s["plant_round_us"] = plant["round_us"];
+
+  // Tracking per set-point phase and per block between kills, and the pumps' bounds.
+  if (plant.is_object() && plant.contains("levels") &&
+      static_cast<std::int64_t>(plant["levels"].size()) == K + 1) {
+    const json& levels = plant["levels"];
+    json phases = json::array();
+    std::int64_t from = 1;
+    for (std::int64_t k = 2; k <= K + 1; ++k)
+      if (k == K + 1 || setpoint_at(pb, k) != setpoint_at(pb, from)) {
+        json t = tracking(pb, levels, from, k);
+        const Eigen::Vector2d r = setpoint_at(pb, from);
+        t["setpoint_m"] = {r(0), r(1)};
+        phases.push_back(t);
+        from = k;
+      }
+    s["phases"] = phases;
+    // Blocks: from each kill to the next (the first from sample 1, the last to the end).
+    std::vector<std::int64_t> edges = {1};
+    for (const auto& kill : mon["kills"]) edges.push_back(kill["sample"].get<std::int64_t>());
+    edges.push_back(K + 1);
+    json blocks = json::array();
+    for (size_t e = 0; e + 1 < edges.size(); ++e)
+      if (edges[e + 1] > edges[e]) blocks.push_back(tracking(pb, levels, edges[e], edges[e + 1]));
+    s["blocks"] = blocks;
+    const pl::FourTankLimits lim;
+    const pl::Flows qmax = lim.q_max();
+    double violation = -std::numeric_limits<double>::infinity();
+    for (const auto& u : plant["u"]) {
+      const Eigen::Vector2d q = pb.flows(Eigen::Vector2d(u[0].get<double>(), u[1].get<double>()));
+      for (int j = 0; j < 2; ++j) violation = std::max({violation, lim.q_min - q(j), q(j) - qmax(j)});
+    }
+    s["max_pump_bound_violation_m3_per_h"] = violation;  // <= 0: within [q_min, q_max]
+  }
+  return s;
+}
+
+void print_soak(const json& s) {
+  std::printf("   soak: %lld samples at %.3g ms, drop %.3g, a kill every %d samples (restart after %d ms), %.1f s wall\n",
+              static_cast<long long>(s["samples"].get<std::int64_t>()), s["period_ms"].get<double>(),
+              s["drop"].get<double>(), s["kill_every"].get<int>(), s["restart_after_ms"].get<int>(),
+              s["wall_s"].get<double>());
+  for (auto it = s["memory"].begin(); it != s["memory"].end(); ++it)
+    std::printf("   rss %-22s %6ld KiB at sample %6lld -> %6ld KiB at %6lld (max %ld)\n",
+                it.key().c_str(), it.value()["first_kib"].get<long>(),
+                static_cast<long long>(it.value()["first_sample"].get<std::int64_t>()),
+                it.value()["last_kib"].get<long>(),
+                static_cast<long long>(it.value()["last_sample"].get<std::int64_t>()),
+                it.value()["max_kib"].get<long>());
+  const json& m = s["missed_rounds"];
+  std::printf("   kills %zu, restarts %zu | plant rounds missing a move: %lld outside outages, %lld in %lld outage rounds | plan drops %lld, plan misses %lld\n",
+              s["kills"].size(), s["restarts"].size(),
+              static_cast<long long>(m["plant_outside_outages"].get<std::int64_t>()),
+              static_cast<long long>(m["plant_in_outages"].get<std::int64_t>()),
+              static_cast<long long>(m["outage_rounds"].get<std::int64_t>()),
+              static_cast<long long>(m["plan_drops"].get<std::int64_t>()),
+              static_cast<long long>(m["plan_misses"].get<std::int64_t>()));
+  for (const char* part : {"phases", "blocks"}) {
+    if (!s.contains(part)) continue;
+    for (const auto& t : s[part])
+      std::printf("   %-6s %6lld..%6lld: MAE h1 %.4f h2 %.4f m, max %.4f %.4f, last tenth %.4f %.4f\n",
+                  part, static_cast<long long>(t["from"].get<std::int64_t>()),
+                  static_cast<long long>(t["to"].get<std::int64_t>()), t["mae_m"][0].get<double>(),
+                  t["mae_m"][1].get<double>(), t["max_abs_m"][0].get<double>(),
+                  t["max_abs_m"][1].get<double>(), t["mae_last_tenth_m"][0].get<double>(),
+                  t["mae_last_tenth_m"][1].get<double>());
+  }
+  if (s.contains("max_pump_bound_violation_m3_per_h"))
+    std::printf("   pumps: largest excess over [q_min, q_max] %.4f m^3/h (<= 0: within)\n",
+                s["max_pump_bound_violation_m3_per_h"].get<double>());
+}
+
+void write_rss_table(const json& s, const std::string& path) {
+  std::vector<std::string> names;
+  for (auto it = s["memory"].begin(); it != s["memory"].end(); ++it) names.push_back(it.key());
+  std::ofstream f(path);
+  f << "sample";  // a header gnuplot reads (columnheader), not a comment
+  for (const auto& n : names) f << "\t" << n;
+  f << "\n";
+  for (const auto& r : s["rss"]) {
+    f << r["sample"].get<std::int64_t>();
+    for (const auto& n : names)
+      f << "\t" << (r["kib"].contains(n) ? std::to_string(r["kib"][n].get<long>()) : "-");
+    f << "\n";
+  }
 }
 
 bool ended_as_intended(const json& run, bool kills_intended) {
@@ -447,16 +760,15 @@ json analyse(const Problem& pb, int samples, bool subscribe_all, json run, const
   // A controller also gathers measurements from the plant, which are never dropped: count the
   // misses of plans only (controller peers) there.
   misses_ctrl = 0;
-  for (int i = 0; i < pb.N; ++i)
-    for (const std::string suffix : {"", "-rejoin"}) {
-      const std::string name = "controller" + std::to_string(i) + suffix;
-      if (!nodes.contains(name) || !nodes[name].is_object() || !nodes[name].contains("node"))
-        continue;
-      const auto& peers = nodes[name]["node"]["peers"];
-      for (int j = 0; j < pb.N; ++j)
-        if (!peers[static_cast<size_t>(j)].is_null())
-          misses_ctrl += peers[static_cast<size_t>(j)]["misses"].get<std::int64_t>();
-    }
+  for (auto it = nodes.begin(); it != nodes.end(); ++it) {  // every start and joiner
+    if (it.key().rfind("controller", 0) != 0 || !it.value().is_object() ||
+        !it.value().contains("node"))
+      continue;
+    const auto& peers = it.value()["node"]["peers"];
+    for (int j = 0; j < pb.N; ++j)
+      if (!peers[static_cast<size_t>(j)].is_null())
+        misses_ctrl += peers[static_cast<size_t>(j)]["misses"].get<std::int64_t>();
+  }
   a["faults"] = {{"drops_plan", drops_plan},    {"drops_plan_needed", drops_plan_needed},
                  {"drops_move", drops_move},    {"misses_plan", misses_ctrl},
                  {"misses_move", misses_plant}, {"stale", stale},

@@ -12,6 +12,8 @@
 
 #include <nlohmann/json.hpp>
 
+#include <chrono>
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -44,6 +46,12 @@ struct Options {
   double drop = 0.0, delay_ms = 0.0, period_ms = 0.0;
   std::uint64_t seed = 1;
   std::int64_t die_at_sample = -1;
+  // Soak (launcher): SIGKILL a controller at kill_first (-1: kill_every) and every kill_every
+  // samples after (0: never), which one (-1: 0, 1, 0, ... in turn); resident memory of every
+  // process every monitor_every samples (0: no monitor); the plant's progress file (node role
+  // plant, set by the launcher).
+  int kill_every = 0, kill_first = -1, kill_controller = -1, monitor_every = 0;
+  std::string progress;
   bool subscribe_all = false, rejoin = false, quiet = false;
 };
 void add_options(CLI::App& app, Options& o);
@@ -55,6 +63,57 @@ std::vector<std::vector<std::string>> controller_args(const Options& o, int N);
 /// ("nodes"), before the analysis.
 json run_record(const std::string& scheme, int samples, const dmpc::LocalDeployment& plan,
                 const dmpc::LaunchResult& launched);
+struct Problem;
+
+/// Throws InvalidArgument naming the option when the soak options (--kill-every,
+/// --kill-first, --kill-controller, --monitor-every) do not fit together or with the others.
+void validate_soak_options(const Options& o, int N);
+
+/// The plant's current sample, shared with the launcher through a file holding one int64 at
+/// offset 0 (pwrite, pread): the launcher places its kills and memory samples by sample, not by
+/// wall time. The launcher creates it (-1), the plant opens it to write. Empty path: inert.
+class ProgressFile {
+ public:
+  ProgressFile(const std::string& path, bool plant);
+  ~ProgressFile();
+  ProgressFile(const ProgressFile&) = delete;
+  ProgressFile& operator=(const ProgressFile&) = delete;
+  void write(std::int64_t k) const;
+  std::int64_t read() const;  ///< -1 before the plant's first sample
+
+ private:
+  int fd_ = -1;
+};
+
+/// The launcher's soak monitor, called from launch_local_processes's on_poll: every
+/// monitor_every samples of the plant it records each running process's VmRSS (and the
+/// launcher's own), and at kill_first and every kill_every samples after it returns the
+/// controller to SIGKILL.
+class Monitor {
+ public:
+  Monitor(const Options& o, int N, const std::string& progress_path);
+  std::vector<std::string> poll(const std::vector<dmpc::ProcessOutcome>& running);
+  /// {"rss": [{"sample", "t_s", "kib": {name: KiB}}], "kills": [{"sample", "t_s", "process"}]}
+  json record() const { return {{"rss", rss_}, {"kills", kills_}}; }
+
+ private:
+  int N_, kill_every_, kill_controller_, every_;
+  ProgressFile progress_;
+  std::int64_t next_rss_, next_kill_;
+  int kills_done_ = 0;
+  std::chrono::steady_clock::time_point t0_ = std::chrono::steady_clock::now();
+  json rss_ = json::array(), kills_ = json::array();
+};
+
+/// The soak report of a monitored run (after analyse): memory per process, kills and
+/// restarts, rounds that missed their deadline, tracking error per set-point phase and per
+/// block between kills, the pumps against their bounds. docs/faults.md, "Soak".
+json soak_analysis(const Problem& pb, const Options& o, const json& run);
+void print_soak(const json& soak);
+/// The RSS series as a table (sample, then one column per process, KiB; "-" when not
+/// running) for gnuplot.
+void write_rss_table(const json& soak, const std::string& path);
+
 /// Every process of the run exited 0, except the controllers --die-at killed (kills_intended).
 bool ended_as_intended(const json& run, bool kills_intended);
 

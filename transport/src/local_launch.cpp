@@ -7,6 +7,8 @@
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
+#include <fstream>
+#include <memory>
 #include <set>
 #include <thread>
 
@@ -196,6 +198,21 @@ LaunchResult launch_local_processes(const std::vector<ProcessSpec>& processes,
       }
     }
     if (!busy) break;
+    if (options.on_poll) {
+      std::vector<ProcessOutcome> running;
+      for (const auto& p : procs)
+        if (p.running) running.push_back(p.outcome);
+      for (const auto& name : options.on_poll(running)) {
+        const auto it = std::find_if(procs.begin(), procs.end(), [&](const Running& p) {
+          return p.running && p.outcome.name == name;
+        });
+        if (it == procs.end()) {
+          kill_all(procs, false);
+          throw InvalidArgument("on_poll", "returned '" + name + "', which is not running");
+        }
+        ::kill(it->outcome.pid, SIGKILL);  // reaped (and maybe restarted) by the next sweep
+      }
+    }
     if (Clock::now() > give_up) {
       result.timed_out = true;
       kill_all(procs, true);
@@ -218,6 +235,7 @@ void LocalDeploymentOptions::validate() const {
                           "must be empty or hold one list per controller");
   if (results.empty()) throw InvalidArgument("options.results", "is empty");
   if (timeout.count() < 0) throw InvalidArgument("options.timeout", "is negative");
+  if (max_restarts < 0) throw InvalidArgument("options.max_restarts", "is negative");
   struct stat st {};
   if (!curve_keys.empty() && (::stat(curve_keys.c_str(), &st) != 0 || !S_ISDIR(st.st_mode)))
     throw InvalidArgument("options.curve_keys", "'" + curve_keys + "' is not a directory");
@@ -252,22 +270,38 @@ LocalDeployment plan_local_deployment(const LocalDeploymentOptions& o) {
   }
   d.launch.program = o.program;
   d.launch.timeout = o.timeout;
-  if (o.restart_after.count() >= 0) {
+  if (o.restart_after.count() >= 0 && o.max_restarts > 0) {
     d.launch.restart_delay = o.restart_after;
-    const int n = o.controllers;
-    d.launch.restart = [spec, n](const ProcessOutcome& ended) -> std::optional<ProcessSpec> {
+    const int n = o.controllers, most = o.max_restarts;
+    // Restarts so far per controller, shared by the copies of the rule.
+    auto done = std::make_shared<std::vector<int>>(static_cast<size_t>(n), 0);
+    d.launch.restart = [spec, n, most,
+                        done](const ProcessOutcome& ended) -> std::optional<ProcessSpec> {
       if (ended.signal != SIGKILL) return std::nullopt;
-      for (int i = 0; i < n; ++i)  // first starts only: a joiner is not restarted again
-        if (ended.name == "controller" + std::to_string(i)) {
-          ProcessSpec s = spec(ended.name + "-rejoin",
-                               {"--role", "controller", "--id", std::to_string(i)});
-          s.args.emplace_back("--rejoin");
-          return s;
-        }
+      for (int i = 0; i < n; ++i) {
+        const std::string base = "controller" + std::to_string(i);
+        // The first start or one of its restarts: "controller<i>" or "controller<i>-rejoin*".
+        if (ended.name != base && ended.name.rfind(base + "-rejoin", 0) != 0) continue;
+        int& count = (*done)[static_cast<size_t>(i)];
+        if (count >= most) return std::nullopt;
+        ++count;
+        ProcessSpec s = spec(base + "-rejoin" + (count == 1 ? "" : std::to_string(count)),
+                             {"--role", "controller", "--id", std::to_string(i)});
+        s.args.emplace_back("--rejoin");
+        return s;
+      }
       return std::nullopt;
     };
   }
   return d;
+}
+
+long resident_kib(int pid) {
+  std::ifstream f("/proc/" + std::to_string(pid) + "/status");
+  std::string line;
+  while (std::getline(f, line))
+    if (line.rfind("VmRSS:", 0) == 0) return std::strtol(line.c_str() + 6, nullptr, 10);
+  return -1;  // gone, or a zombie (no VmRSS line)
 }
 
 bool end_with_launcher(std::chrono::seconds lifetime) {

@@ -13,12 +13,15 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
+#include <map>
 #include <set>
 #include <string>
 #include <thread>
 #include <type_traits>
 #include <vector>
 
+#include <fcntl.h>
 #include <signal.h>
 #include <spawn.h>
 #include <sys/wait.h>
@@ -570,6 +573,145 @@ TEST(Processes, CurveLinksShutOutProcessesWithoutAListedKey) {
   std::error_code ec;
   if (!::testing::Test::HasFailure())
     std::filesystem::remove_all(std::filesystem::path(keys).parent_path(), ec);
+}
+
+// The soak (scripts/soak.sh, docs/faults.md "Soak") shortened: 3000 samples paced at 10 ms, 5 %
+// of the plans lost, the launcher SIGKILLs controller 0 at sample 1000 and controller 1 at 2000
+// (kill -9 from outside) and restarts each 300 ms later; it samples every process's VmRSS every
+// 250 samples. Generous deadlines (plans 30 ms, moves 60 ms) for a loaded 2-core machine.
+TEST(Processes, SoakShortRepeatedKillsRejoinMemoryFlatTracking) {
+  const int K = 3000;
+  const LauncherRun r = run_launcher(
+      {"--scheme", "cpdmpc", "--samples", std::to_string(K), "--period-ms", "10", "--drop", "0.05",
+       "--deadline-ms", "30", "--move-deadline-ms", "60", "--dead-after", "3", "--kill-every",
+       "1000", "--restart-after-ms", "300", "--monitor-every", "250"},
+      std::chrono::seconds(90));
+  ASSERT_FALSE(r.timed_out);
+  ASSERT_EQ(r.exit_code, 0) << r.report.dump(1).substr(0, 4000);
+  const json& run = run_of(r, "cpdmpc");
+  ASSERT_TRUE(run.is_object());
+  const json& soak = run["soak"];
+  ASSERT_TRUE(soak.is_object()) << run.dump(1).substr(0, 2000);
+
+  // The kills: two, from the launcher, at the samples asked for (the monitor polls every 5 ms,
+  // a sample is 10 ms: a few samples late at most on a loaded machine).
+  ASSERT_EQ(soak["kills"].size(), 2u) << soak["kills"].dump();
+  const std::vector<std::string> killed = {"controller0", "controller1"};
+  for (size_t n = 0; n < 2; ++n) {
+    const auto k = soak["kills"][n]["sample"].get<int>();
+    EXPECT_GE(k, 1000 * static_cast<int>(n + 1));
+    EXPECT_LE(k, 1000 * static_cast<int>(n + 1) + 20);
+    EXPECT_EQ(soak["kills"][n]["process"], killed[n]);
+    EXPECT_EQ(process(run, killed[n])["signal"], SIGKILL);
+  }
+  // The restarts: each joiner rejoined soon after its kill and ran to the end.
+  ASSERT_EQ(soak["restarts"].size(), 2u) << soak["restarts"].dump();
+  for (size_t n = 0; n < 2; ++n) {
+    const json& j = soak["restarts"][n];
+    EXPECT_EQ(j["process"], killed[n] + "-rejoin");
+    EXPECT_EQ(j["exit_code"], 0) << j.dump();
+    EXPECT_EQ(j["status"], "done") << j.dump();
+    const int k0 = j["first_sample"].get<int>(), k_kill = soak["kills"][n]["sample"].get<int>();
+    EXPECT_GT(k0, k_kill);
+    EXPECT_LT(k0, k_kill + 300) << "rejoin took more than 3 s of samples";
+    EXPECT_EQ(run["nodes"][killed[n] + "-rejoin"]["samples_done"].get<int>(), K - k0);
+  }
+  EXPECT_EQ(process(run, "plant")["exit_code"], 0);
+
+  // Memory: no process that lived through >= 1000 samples grows by more than its history
+  // (the plant keeps 56 bytes a sample, a controller 16) plus BOUND_KIB between its first
+  // record after warm-up (>= 500 samples in) and its last. A leak of 1 KiB a round fails it.
+  const long bound_kib = 1024;
+  int checked = 0;
+  std::map<std::string, std::pair<int, long>> first;
+  for (const auto& rec : soak["rss"]) {
+    const int k = rec["sample"].get<int>();
+    for (auto it = rec["kib"].begin(); it != rec["kib"].end(); ++it) {
+      if (!first.count(it.key())) first[it.key()] = {-1, 0};
+      if (first[it.key()].first < 0 && k >= 500) first[it.key()] = {k, it.value().get<long>()};
+    }
+  }
+  for (auto it = soak["memory"].begin(); it != soak["memory"].end(); ++it) {
+    const auto [k_first, kib_first] = first[it.key()];
+    const int k_last = it.value()["last_sample"].get<int>();
+    if (k_first < 0 || k_last - k_first < 1000) continue;
+    const long history_kib = (it.key() == "plant" ? 56 : 16) * (k_last - k_first) / 1024 + 1;
+    EXPECT_LE(it.value()["last_kib"].get<long>() - kib_first, history_kib + bound_kib)
+        << it.key() << ": " << it.value().dump();
+    ++checked;
+  }
+  EXPECT_GE(checked, 4) << soak["memory"].dump();  // the launcher, the plant and 2 controllers
+
+  // Missed rounds: counted; outside the outages a move misses its 60 ms deadline in at most
+  // 1 % of the rounds; every outage round of the killed controller is counted as missed.
+  const json& m = soak["missed_rounds"];
+  EXPECT_EQ(m["plant_rounds"], K);
+  EXPECT_LE(m["plant_outside_outages"].get<int>(), K / 100) << m.dump();
+  EXPECT_GT(m["plant_in_outages"].get<int>(), 0) << m.dump();
+  EXPECT_LE(m["plant_in_outages"].get<int>(), m["outage_rounds"].get<int>());
+  // The 5 % plan loss is there and counted: 2 controllers x 3000 plans, about 300 dropped.
+  EXPECT_GT(m["plan_drops"].get<int>(), 150) << m.dump();
+  EXPECT_LT(m["plan_drops"].get<int>(), 450) << m.dump();
+  EXPECT_GE(m["plan_misses"].get<int>(), m["plan_drops"].get<int>() / 2) << m.dump();
+
+  // Tracking: after the last set-point switch (sample 600) and its settling (to 800), h1 and h2
+  // stay within BAND of their set-points through both kills, and each block between kills ends
+  // recovered (mean error over its last tenth below RECOVERED).
+  const double band = 0.15, recovered = 0.02;
+  const json& levels = run["nodes"]["plant"]["levels"];
+  ASSERT_EQ(levels.size(), static_cast<size_t>(K + 1));
+  double worst = 0;
+  for (int k = 800; k <= K; ++k)
+    for (int i = 0; i < 2; ++i) {
+      const double ref = i == 0 ? 0.50 : 0.75;  // four_tank::setpoint after 3000 s
+      worst = std::max(worst, std::abs(levels[static_cast<size_t>(k)][i].get<double>() - ref));
+    }
+  EXPECT_LE(worst, band);
+  ASSERT_EQ(soak["blocks"].size(), 3u);
+  for (const auto& b : soak["blocks"])
+    for (int i = 0; i < 2; ++i) EXPECT_LE(b["mae_last_tenth_m"][i].get<double>(), recovered) << b.dump();
+  ASSERT_EQ(soak["phases"].size(), 3u);  // 0.65 | 0.30 | (0.50, 0.75)
+  // The pumps stay within [q_min, q_max].
+  EXPECT_LE(soak["max_pump_bound_violation_m3_per_h"].get<double>(), 0.0);
+}
+
+// The soak options are checked before anything starts, each error naming its option.
+TEST(Processes, SoakOptionsAreValidatedByName) {
+  const std::vector<std::pair<std::vector<std::string>, std::string>> cases = {
+      {{"--kill-every", "500", "--samples", "400", "--restart-after-ms", "10", "--monitor-every",
+        "100"},
+       "kill-every"},
+      {{"--kill-every", "100", "--samples", "400", "--monitor-every", "100"}, "kill-every"},
+      {{"--kill-every", "100", "--samples", "400", "--restart-after-ms", "10"}, "kill-every"},
+      {{"--kill-every", "100", "--samples", "400", "--restart-after-ms", "10", "--monitor-every",
+        "100", "--die-at", "1:50"},
+       "kill-every"},
+      {{"--kill-controller", "2"}, "kill-controller"},
+      {{"--monitor-every", "-1"}, "monitor-every"}};
+  for (const auto& [args, option] : cases) {
+    const std::string dir = temp_dir(), err = dir + "/stderr";
+    std::vector<std::string> a = args;
+    a.insert(a.end(), {"--scheme", "cpdmpc", "--quiet", "--workdir", dir});
+    std::vector<char*> argv;
+    static const std::string exe = DMPC_FOUR_TANK_DISTRIBUTED;
+    argv.push_back(const_cast<char*>(exe.c_str()));
+    for (const auto& x : a) argv.push_back(const_cast<char*>(x.c_str()));
+    argv.push_back(nullptr);
+    posix_spawn_file_actions_t fa;
+    posix_spawn_file_actions_init(&fa);
+    posix_spawn_file_actions_addopen(&fa, 2, err.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0600);
+    pid_t pid = -1;
+    ASSERT_EQ(posix_spawn(&pid, exe.c_str(), &fa, nullptr, argv.data(), environ), 0);
+    posix_spawn_file_actions_destroy(&fa);
+    int status = 0;
+    waitpid(pid, &status, 0);
+    std::ifstream f(err);
+    const std::string text((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+    EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) != 0) << option;
+    EXPECT_NE(text.find(option), std::string::npos) << option << ": " << text;
+    std::error_code ec;
+    std::filesystem::remove_all(dir, ec);
+  }
 }
 
 }  // namespace

@@ -414,6 +414,7 @@ TEST(Options, EveryBadFieldIsNamed) {
   bad_d("options.controller_args", [](auto& o) { o.controller_args = {{"--x"}}; });
   bad_d("options.results", [](auto& o) { o.results.clear(); });
   bad_d("options.timeout", [](auto& o) { o.timeout = ms(-1); });
+  bad_d("options.max_restarts", [](auto& o) { o.max_restarts = -1; });
   bad_d("options.curve_keys", [](auto& o) { o.curve_keys = "/nonexistent/dmpc-keys"; });
   bad_d("options.curve_keys", [](auto& o) { o.curve_keys = "/bin/sh"; });  // not a directory
 
@@ -543,6 +544,49 @@ TEST(Launcher, TimeoutKillsWhatIsLeft) {
   EXPECT_GE(r.wall_seconds, 0.3);
 }
 
+// on_poll kills from outside: the sleeper is SIGKILLed by the launcher (not by itself), reaped,
+// and the restart rule sees that kill; resident_kib reads a live process's VmRSS and -1 after.
+TEST(Launcher, OnPollKillsFromOutsideAndTheRuleRestarts) {
+  auto o = shell();
+  o.timeout = ms(20000);
+  std::vector<long> rss;
+  int polls = 0;
+  o.on_poll = [&](const std::vector<dmpc::ProcessOutcome>& running) {
+    std::vector<std::string> kill;
+    for (const auto& p : running)
+      if (p.name == "sleeper" && ++polls == 20) {
+        rss.push_back(dmpc::resident_kib(p.pid));
+        kill.push_back(p.name);
+      }
+    return kill;
+  };
+  o.restart = [](const dmpc::ProcessOutcome& p) -> std::optional<dmpc::ProcessSpec> {
+    if (p.name == "sleeper" && p.signal == SIGKILL)
+      return dmpc::ProcessSpec{"after", {"-c", "exit 0"}, ""};
+    return std::nullopt;
+  };
+  const auto t0 = Clock::now();
+  const auto r = dmpc::launch_local_processes({{"sleeper", {"-c", "exec sleep 30"}, ""}}, o);
+  EXPECT_LT(Clock::now() - t0, std::chrono::seconds(10));
+  EXPECT_FALSE(r.timed_out);
+  ASSERT_EQ(r.processes.size(), 2u);
+  EXPECT_EQ(r.processes[0].signal, SIGKILL);
+  EXPECT_FALSE(r.processes[0].killed_at_timeout);
+  EXPECT_EQ(r.processes[1].name, "after");
+  EXPECT_EQ(r.processes[1].exit_code, 0);
+  ASSERT_EQ(rss.size(), 1u);
+  EXPECT_GT(rss[0], 0);  // sleep(1) is resident in some hundred KiB
+  EXPECT_EQ(dmpc::resident_kib(r.processes[0].pid), -1);
+  // A name that is not running is a bug of the callback, named.
+  auto wrong = shell();
+  wrong.on_poll = [](const std::vector<dmpc::ProcessOutcome>&) {
+    return std::vector<std::string>{"nobody"};
+  };
+  expect_field(
+      [&] { dmpc::launch_local_processes({{"sleeper", {"-c", "exec sleep 30"}, ""}}, wrong); },
+      "on_poll");
+}
+
 TEST(Launcher, RestartsWhatTheRuleReturnsAfterTheDelay) {
   auto o = shell();
   o.restart_delay = ms(200);
@@ -654,8 +698,25 @@ TEST(Launcher, DeploymentPlanWritesTheNodeCommandLines) {
             (Args{"--role", "controller", "--id", "0", "--scheme", "cpdmpc", "--endpoints", list,
                   "--out", "/tmp/run-controller0-rejoin.json", "--rejoin"}));
   EXPECT_EQ(joiner->result_file, "/tmp/run-controller0-rejoin.json");
-  ended.name = "controller0-rejoin";  // a joiner is not restarted again
+  ended.name = "controller0-rejoin";  // max_restarts = 1: a joiner is not restarted again
   EXPECT_FALSE(plan.launch.restart(ended).has_value());
+  // max_restarts = 3: three joiners per controller, numbered from the second.
+  d.max_restarts = 3;
+  const auto repeated = dmpc::plan_local_deployment(d);
+  std::vector<std::string> names;
+  dmpc::ProcessOutcome last;
+  last.name = "controller1";
+  last.signal = SIGKILL;
+  for (int n = 0; n < 4; ++n) {
+    const auto next = repeated.launch.restart(last);
+    if (!next) break;
+    EXPECT_EQ(next->args.back(), "--rejoin");
+    names.push_back(next->name);
+    last.name = next->name;
+  }
+  EXPECT_EQ(names, (std::vector<std::string>{"controller1-rejoin", "controller1-rejoin2",
+                                             "controller1-rejoin3"}));
+  d.max_restarts = 1;
   ended.name = "plant";
   EXPECT_FALSE(plan.launch.restart(ended).has_value());
   ended.name = "controller1";

@@ -69,6 +69,12 @@ struct LaunchOptions {
   std::function<std::optional<ProcessSpec>(const ProcessOutcome& ended)> restart;
   /// The wait between a process's end and the start of its restart.
   std::chrono::milliseconds restart_delay{0};
+  /// Called after every waitpid sweep with the processes running then (name, pid); each name
+  /// it returns is killed with SIGKILL by the launcher (then reaped, and restarted if the
+  /// restart rule says so, like any other end). For fault injection from outside the process
+  /// and for monitoring (resident_kib). May be empty. A returned name that is not running
+  /// throws InvalidArgument naming "on_poll".
+  std::function<std::vector<std::string>(const std::vector<ProcessOutcome>& running)> on_poll;
   /// Throws InvalidArgument naming "options.<field>".
   void validate() const;
 };
@@ -104,9 +110,12 @@ struct LocalDeploymentOptions {
   std::vector<std::vector<std::string>> controller_args;
   std::string results;  ///< process `name` writes `<results><name>.json`; not empty
   std::chrono::milliseconds timeout{60000};  ///< LaunchOptions::timeout
-  /// A controller that SIGKILL ended is started again this long after, once, as
-  /// "<name>-rejoin" with --rejoin (and without its controller_args). Negative: never.
+  /// A controller that SIGKILL ended is started again this long after, as "<name>-rejoin"
+  /// with --rejoin (and without its controller_args). Negative: never.
   std::chrono::milliseconds restart_after{-1};
+  /// How often each controller is restarted (restart_after >= 0), >= 0: the n-th restart of
+  /// controller i is "controller<i>-rejoin" for n = 1, "controller<i>-rejoin<n>" after.
+  int max_restarts = 1;
   /// The directory of the CURVE key files (curve.hpp: node i's `node<i>.key`,
   /// `node<i>.key_secret`; the plant is node N) every process gets as `--curve-keys DIR`, so
   /// that the links are authenticated and encrypted. Empty: no CURVE.
@@ -126,6 +135,10 @@ struct LocalDeployment {
 /// Picks the ports (pick_free_ports: TransportError when too few are free) and writes every
 /// command line. Start it with launch_local_processes(d.processes, d.launch).
 LocalDeployment plan_local_deployment(const LocalDeploymentOptions& options);
+
+/// The resident set size (VmRSS of /proc/<pid>/status) of a running process in KiB; -1 when
+/// it cannot be read (the process is gone, or not Linux).
+long resident_kib(int pid);
 
 /// For a process that launch_local_processes started: it ends after `lifetime` (SIGALRM, whose
 /// default action terminates it) and when its parent dies (Linux parent-death signal,
