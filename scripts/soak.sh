@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # The soak test of issue 13 (docs/faults.md, "Soak"): the multi-process four-tank loop
 # (four_tank_distributed, CP-DMPC) for many samples with 5 % of the plans lost and a controller
-# SIGKILLed by the launcher every --kill-every samples (controllers 0, 1, 0, ... in turn) and
-# restarted --restart-after-ms later; the launcher samples every process's resident memory
+# SIGKILLed by the launcher at --kill-first and every --kill-every samples after (controllers
+# 0, 1, 0, ... in turn) and restarted --restart-after-ms later; the launcher samples every process's resident memory
 # (VmRSS) every --monitor-every samples and reports it with the rounds that missed their
 # deadline, the restarts and the tracking error per set-point phase and per block between kills.
 #
-#   scripts/soak.sh                       the full soak: 100000 samples, a kill every 10000
+#   scripts/soak.sh                       the full soak: 100000 samples at 10 ms, kills at
+#                                         sample 600 and every 10000 after
 #   scripts/soak.sh --samples 3000 --kill-every 1000 --out /tmp/soak
 #   scripts/soak.sh --plot                also rss.png (needs gnuplot)
 #
@@ -20,6 +21,7 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bin="$here/build/release/transport/four_tank_distributed"
 samples=100000
 kill_every=10000
+kill_first=600  # the first kill at the last set-point switch, in the transient
 period_ms=10
 drop=0.05
 restart_after_ms=500
@@ -37,6 +39,7 @@ while [[ $# -gt 0 ]]; do
     --bin) need "$@"; bin="$2"; shift 2 ;;
     --samples) need "$@"; samples="$2"; shift 2 ;;
     --kill-every) need "$@"; kill_every="$2"; shift 2 ;;
+    --kill-first) need "$@"; kill_first="$2"; shift 2 ;;
     --period-ms) need "$@"; period_ms="$2"; shift 2 ;;
     --drop) need "$@"; drop="$2"; shift 2 ;;
     --restart-after-ms) need "$@"; restart_after_ms="$2"; shift 2 ;;
@@ -50,7 +53,7 @@ while [[ $# -gt 0 ]]; do
     *) echo "soak.sh: unknown option '$1' (--help)" >&2; exit 2 ;;
   esac
 done
-for v in samples kill_every restart_after_ms monitor_every deadline_ms move_deadline_ms; do
+for v in samples kill_every kill_first restart_after_ms monitor_every deadline_ms move_deadline_ms; do
   [[ "${!v}" =~ ^[0-9]+$ ]] || { echo "soak.sh: --${v//_/-} must be a whole number, is '${!v}'" >&2; exit 2; }
 done
 [[ "$period_ms" =~ ^[0-9]+([.][0-9]+)?$ ]] || { echo "soak.sh: --period-ms must be a number, is '$period_ms'" >&2; exit 2; }
@@ -62,9 +65,12 @@ mkdir -p "$out"
 timeout_s=$(( (samples * ${period_ms%.*} / 1000) * 2 + 120 ))
 (( timeout_s <= 3600 )) || timeout_s=3600
 
-cmd=("$bin" --scheme cpdmpc --samples "$samples" --period-ms "$period_ms" --drop "$drop"
+# The certified four-tank tuning of docs/four_tank.md (the paper's is unstable and winds the
+# unconstrained pumps far beyond their limits): a kill must be judged on a loop that converges.
+cmd=("$bin" --scheme cpdmpc --pairing qb --np 120 --r 1 --terminal-cost riccati
+     --samples "$samples" --period-ms "$period_ms" --drop "$drop"
      --deadline-ms "$deadline_ms" --move-deadline-ms "$move_deadline_ms"
-     --kill-every "$kill_every" --restart-after-ms "$restart_after_ms"
+     --kill-every "$kill_every" --kill-first "$kill_first" --restart-after-ms "$restart_after_ms"
      --monitor-every "$monitor_every" --timeout-s "$timeout_s"
      --workdir "$out" --report "$out/report.json" "${extra[@]}")
 echo "soak: ${cmd[*]}" | tee "$out/summary.txt"

@@ -70,7 +70,7 @@ elseif(DMPC_BUILD_EXAMPLES OR DMPC_BUILD_TESTS)
     # it runs, every process ends as intended, both kills and restarts are in its summary.
     set(_soak_out "${CMAKE_CURRENT_BINARY_DIR}/soak_script_test")
     add_test(NAME soak_script
-             COMMAND bash -c "\"$0\" --bin \"$1\" --out \"$2\" --samples 600 --kill-every 200 \
+             COMMAND bash -c "\"$0\" --bin \"$1\" --out \"$2\" --samples 600 --kill-every 200 --kill-first 200 \
                       --period-ms 5 --restart-after-ms 100 --monitor-every 50 --deadline-ms 30 \
                       --move-deadline-ms 60 && grep -q 'kills 2, restarts 2' \"$2/summary.txt\""
                      "${PROJECT_SOURCE_DIR}/scripts/soak.sh" "$<TARGET_FILE:four_tank_distributed>"

@@ -376,6 +376,13 @@ json soak_analysis(const Problem& pb, const Options& o, const json& run) {
   // and 10 after the kill's sample (the monitor reads the plant's progress a poll late; a
   // timing miss may come just before), up to the joiner's first move. The kill record gets
   // both ends.
+  const json& plant = nodes.contains("plant") ? nodes["plant"] : json(nullptr);
+  const auto K = static_cast<std::int64_t>(o.samples);
+  const bool have_arrived = plant.is_object() && plant.contains("arrived") &&
+                            static_cast<std::int64_t>(plant["arrived"].size()) == K;
+  auto arrived = [&](std::int64_t k, int i) {
+    return plant["arrived"][static_cast<size_t>(k)][static_cast<size_t>(i)].get<int>() == 1;
+  };
   std::vector<char> outage(static_cast<size_t>(K), 0);
   json kills = mon["kills"];
   for (auto& kill : kills) {

@@ -575,16 +575,19 @@ TEST(Processes, CurveLinksShutOutProcessesWithoutAListedKey) {
     std::filesystem::remove_all(std::filesystem::path(keys).parent_path(), ec);
 }
 
-// The soak (scripts/soak.sh, docs/faults.md "Soak") shortened: 3000 samples paced at 10 ms, 5 %
-// of the plans lost, the launcher SIGKILLs controller 0 at sample 1000 and controller 1 at 2000
-// (kill -9 from outside) and restarts each 300 ms later; it samples every process's VmRSS every
-// 250 samples. Generous deadlines (plans 30 ms, moves 60 ms) for a loaded 2-core machine.
+// The soak (scripts/soak.sh, docs/faults.md "Soak") shortened: 3000 samples paced at 10 ms, the
+// certified tuning of docs/four_tank.md, 5 % of the plans lost; the launcher SIGKILLs (kill -9
+// from outside) controller 0 at sample 600 (the set-point switch, in the transient), controller
+// 1 at 1600 and controller 0's joiner at 2600, and restarts each 300 ms later; it samples every
+// process's VmRSS every 250 samples. Generous deadlines (plans 30 ms, moves 60 ms) for a loaded
+// 2-core machine.
 TEST(Processes, SoakShortRepeatedKillsRejoinMemoryFlatTracking) {
   const int K = 3000;
   const LauncherRun r = run_launcher(
-      {"--scheme", "cpdmpc", "--samples", std::to_string(K), "--period-ms", "10", "--drop", "0.05",
+      {"--scheme", "cpdmpc", "--pairing", "qb", "--np", "120", "--r", "1", "--terminal-cost",
+       "riccati", "--samples", std::to_string(K), "--period-ms", "10", "--drop", "0.05",
        "--deadline-ms", "30", "--move-deadline-ms", "60", "--dead-after", "3", "--kill-every",
-       "1000", "--restart-after-ms", "300", "--monitor-every", "250"},
+       "1000", "--kill-first", "600", "--restart-after-ms", "300", "--monitor-every", "250"},
       std::chrono::seconds(90));
   ASSERT_FALSE(r.timed_out);
   ASSERT_EQ(r.exit_code, 0) << r.report.dump(1).substr(0, 4000);
@@ -593,83 +596,101 @@ TEST(Processes, SoakShortRepeatedKillsRejoinMemoryFlatTracking) {
   const json& soak = run["soak"];
   ASSERT_TRUE(soak.is_object()) << run.dump(1).substr(0, 2000);
 
-  // The kills: two, from the launcher, at the samples asked for (the monitor polls every 5 ms,
-  // a sample is 10 ms: a few samples late at most on a loaded machine).
-  ASSERT_EQ(soak["kills"].size(), 2u) << soak["kills"].dump();
-  const std::vector<std::string> killed = {"controller0", "controller1"};
-  for (size_t n = 0; n < 2; ++n) {
-    const auto k = soak["kills"][n]["sample"].get<int>();
-    EXPECT_GE(k, 1000 * static_cast<int>(n + 1));
-    EXPECT_LE(k, 1000 * static_cast<int>(n + 1) + 20);
-    EXPECT_EQ(soak["kills"][n]["process"], killed[n]);
+  // The kills: three, by the launcher, at the samples asked for (it polls every 5 ms, a sample
+  // is 10 ms: a few samples late at most on a loaded machine), each followed by a joiner whose
+  // moves reach the plant again within 300 samples (3 s: the 300 ms restart and the rejoin).
+  const std::vector<std::string> killed = {"controller0", "controller1", "controller0-rejoin"};
+  ASSERT_EQ(soak["kills"].size(), 3u) << soak["kills"].dump();
+  for (size_t n = 0; n < 3; ++n) {
+    const json& kill = soak["kills"][n];
+    const int k = kill["sample"].get<int>(), at = 600 + 1000 * static_cast<int>(n);
+    EXPECT_GE(k, at);
+    EXPECT_LE(k, at + 20);
+    EXPECT_EQ(kill["process"], killed[n]);
     EXPECT_EQ(process(run, killed[n])["signal"], SIGKILL);
+    ASSERT_TRUE(kill["moves_back_at"].is_number()) << kill.dump();
+    const int lost = kill["moves_lost_from"].get<int>(), back = kill["moves_back_at"].get<int>();
+    EXPECT_GE(lost, k - 2) << kill.dump();
+    EXPECT_GT(back, lost + 3) << kill.dump();  // the 300 ms restart alone is 30 samples
+    EXPECT_LT(back, k + 300) << kill.dump();
   }
-  // The restarts: each joiner rejoined soon after its kill and ran to the end.
-  ASSERT_EQ(soak["restarts"].size(), 2u) << soak["restarts"].dump();
-  for (size_t n = 0; n < 2; ++n) {
+  // The restarts: three joiners; the two not killed ran to the end from their first sample.
+  ASSERT_EQ(soak["restarts"].size(), 3u) << soak["restarts"].dump();
+  const std::vector<std::string> joiners = {"controller0-rejoin", "controller1-rejoin",
+                                            "controller0-rejoin2"};
+  for (size_t n = 0; n < 3; ++n) EXPECT_EQ(soak["restarts"][n]["process"], joiners[n]);
+  for (size_t n = 1; n < 3; ++n) {
     const json& j = soak["restarts"][n];
-    EXPECT_EQ(j["process"], killed[n] + "-rejoin");
     EXPECT_EQ(j["exit_code"], 0) << j.dump();
     EXPECT_EQ(j["status"], "done") << j.dump();
-    const int k0 = j["first_sample"].get<int>(), k_kill = soak["kills"][n]["sample"].get<int>();
-    EXPECT_GT(k0, k_kill);
-    EXPECT_LT(k0, k_kill + 300) << "rejoin took more than 3 s of samples";
-    EXPECT_EQ(run["nodes"][killed[n] + "-rejoin"]["samples_done"].get<int>(), K - k0);
+    const int k0 = j["first_sample"].get<int>();
+    EXPECT_GT(k0, soak["kills"][n]["sample"].get<int>());
+    EXPECT_EQ(run["nodes"][joiners[n]]["samples_done"].get<int>(), K - k0);
   }
   EXPECT_EQ(process(run, "plant")["exit_code"], 0);
 
-  // Memory: no process that lived through >= 1000 samples grows by more than its history
-  // (the plant keeps 56 bytes a sample, a controller 16) plus BOUND_KIB between its first
-  // record after warm-up (>= 500 samples in) and its last. A leak of 1 KiB a round fails it.
-  const long bound_kib = 1024;
+  // Memory: no process that lived through >= 750 monitored samples grows by more than its
+  // history (the plant keeps 64 bytes a sample, a controller 16) plus 1 MiB between its first
+  // record after warm-up (>= 500 samples in) and its last. Seen: the plant +216 KiB over 2000
+  // samples, a controller at most +112 KiB. A leak of 1 KiB a round fails it.
+  const long margin_kib = 1024;
   int checked = 0;
-  std::map<std::string, std::pair<int, long>> first;
-  for (const auto& rec : soak["rss"]) {
-    const int k = rec["sample"].get<int>();
-    for (auto it = rec["kib"].begin(); it != rec["kib"].end(); ++it) {
-      if (!first.count(it.key())) first[it.key()] = {-1, 0};
-      if (first[it.key()].first < 0 && k >= 500) first[it.key()] = {k, it.value().get<long>()};
-    }
-  }
+  std::map<std::string, std::pair<int, long>> first;  // after warm-up: sample, KiB
+  for (const auto& rec : soak["rss"])
+    for (auto it = rec["kib"].begin(); it != rec["kib"].end(); ++it)
+      if (!first.count(it.key()) && rec["sample"].get<int>() >= 500)
+        first[it.key()] = {rec["sample"].get<int>(), it.value().get<long>()};
   for (auto it = soak["memory"].begin(); it != soak["memory"].end(); ++it) {
+    if (!first.count(it.key())) continue;
     const auto [k_first, kib_first] = first[it.key()];
     const int k_last = it.value()["last_sample"].get<int>();
-    if (k_first < 0 || k_last - k_first < 1000) continue;
-    const long history_kib = (it.key() == "plant" ? 56 : 16) * (k_last - k_first) / 1024 + 1;
-    EXPECT_LE(it.value()["last_kib"].get<long>() - kib_first, history_kib + bound_kib)
+    if (k_last - k_first < 750) continue;
+    const long history_kib = (it.key() == "plant" ? 64 : 16) * (k_last - k_first) / 1024 + 1;
+    EXPECT_LE(it.value()["last_kib"].get<long>() - kib_first, history_kib + margin_kib)
         << it.key() << ": " << it.value().dump();
     ++checked;
   }
-  EXPECT_GE(checked, 4) << soak["memory"].dump();  // the launcher, the plant and 2 controllers
+  EXPECT_GE(checked, 4) << soak["memory"].dump();  // the launcher, the plant, 2+ controllers
 
   // Missed rounds: counted; outside the outages a move misses its 60 ms deadline in at most
-  // 1 % of the rounds; every outage round of the killed controller is counted as missed.
+  // 1 % of the rounds; the outages (rounds without the dead controller's move) are counted
+  // apart, a few rounds each at least (a round waits 60 ms for the dead one's move until the
+  // plant declares it dead).
   const json& m = soak["missed_rounds"];
   EXPECT_EQ(m["plant_rounds"], K);
   EXPECT_LE(m["plant_outside_outages"].get<int>(), K / 100) << m.dump();
-  EXPECT_GT(m["plant_in_outages"].get<int>(), 0) << m.dump();
-  EXPECT_LE(m["plant_in_outages"].get<int>(), m["outage_rounds"].get<int>());
-  // The 5 % plan loss is there and counted: 2 controllers x 3000 plans, about 300 dropped.
-  EXPECT_GT(m["plan_drops"].get<int>(), 150) << m.dump();
-  EXPECT_LT(m["plan_drops"].get<int>(), 450) << m.dump();
-  EXPECT_GE(m["plan_misses"].get<int>(), m["plan_drops"].get<int>() / 2) << m.dump();
+  EXPECT_GE(m["outage_rounds"].get<int>(), 3 * 3) << m.dump();
+  EXPECT_LE(m["outage_rounds"].get<int>(), 3 * 300) << m.dump();
+  // The 5 % plan loss is there and counted. Only processes that ended write their drop log
+  // (not the killed ones): 2.5 % to 7.5 % of the plans the two last joiners sent (about 1600,
+  // so 80 +- 9 expected).
+  int sent = 0;
+  for (size_t n = 1; n < 3; ++n) sent += run["nodes"][joiners[n]]["samples_done"].get<int>();
+  EXPECT_GE(sent, 1000);
+  EXPECT_GE(m["plan_drops"].get<int>(), sent / 40) << m.dump();
+  EXPECT_LE(m["plan_drops"].get<int>(), sent * 3 / 40) << m.dump();
+  EXPECT_GE(m["plan_misses"].get<int>(), m["plan_drops"].get<int>()) << m.dump();
 
-  // Tracking: after the last set-point switch (sample 600) and its settling (to 800), h1 and h2
-  // stay within BAND of their set-points through both kills, and each block between kills ends
-  // recovered (mean error over its last tenth below RECOVERED).
-  const double band = 0.15, recovered = 0.02;
+  // Tracking. Through the kill in the transient the loop tracks as well as the in-process one
+  // without loss or kills (RMS of h1, h2 within 25 %; seen: 0.97 to 1.00 of it). From sample
+  // 1000 (the switch at 600 settled) through the kills at steady state, h1 and h2 stay within
+  // 0.01 m of (0.50, 0.75) (seen: 8e-5 m), and every block between kills ends recovered: mean
+  // error over its last tenth below 5 mm (seen: 1.3e-4 m).
+  const auto& t = run["analysis"]["tracking_rms_m"];
+  EXPECT_LE(t["multi_process"].get<double>(), 1.25 * t["in_process"].get<double>());
   const json& levels = run["nodes"]["plant"]["levels"];
   ASSERT_EQ(levels.size(), static_cast<size_t>(K + 1));
   double worst = 0;
-  for (int k = 800; k <= K; ++k)
+  for (int k = 1000; k <= K; ++k)
     for (int i = 0; i < 2; ++i) {
       const double ref = i == 0 ? 0.50 : 0.75;  // four_tank::setpoint after 3000 s
       worst = std::max(worst, std::abs(levels[static_cast<size_t>(k)][i].get<double>() - ref));
     }
-  EXPECT_LE(worst, band);
-  ASSERT_EQ(soak["blocks"].size(), 3u);
+  EXPECT_LE(worst, 0.01);
+  ASSERT_EQ(soak["blocks"].size(), 4u);  // 1 | 600 | 1600 | 2600 .. 3000
   for (const auto& b : soak["blocks"])
-    for (int i = 0; i < 2; ++i) EXPECT_LE(b["mae_last_tenth_m"][i].get<double>(), recovered) << b.dump();
+    for (int i = 0; i < 2; ++i)
+      EXPECT_LE(b["mae_last_tenth_m"][i].get<double>(), 0.005) << b.dump();
   ASSERT_EQ(soak["phases"].size(), 3u);  // 0.65 | 0.30 | (0.50, 0.75)
   // The pumps stay within [q_min, q_max].
   EXPECT_LE(soak["max_pump_bound_violation_m3_per_h"].get<double>(), 0.0);
@@ -687,6 +708,10 @@ TEST(Processes, SoakOptionsAreValidatedByName) {
         "100", "--die-at", "1:50"},
        "kill-every"},
       {{"--kill-controller", "2"}, "kill-controller"},
+      {{"--kill-first", "100"}, "kill-first"},
+      {{"--kill-every", "100", "--kill-first", "500", "--samples", "400", "--restart-after-ms",
+        "10", "--monitor-every", "100"},
+       "kill-first"},
       {{"--monitor-every", "-1"}, "monitor-every"}};
   for (const auto& [args, option] : cases) {
     const std::string dir = temp_dir(), err = dir + "/stderr";
