@@ -10,6 +10,7 @@
 #                                         sample 600 and every 10000 after
 #   scripts/soak.sh --samples 3000 --kill-every 1000 --out /tmp/soak
 #   scripts/soak.sh --plot                also rss.png (needs gnuplot)
+#   scripts/soak.sh --replot --out DIR    only the plot, of the run in DIR
 #
 # Writes OUT/report.json (the launcher's report; its runs[0].soak is the soak report),
 # OUT/summary.txt (what is printed), OUT/cpdmpc-rss.tsv (the memory table) and, with --plot,
@@ -30,6 +31,7 @@ deadline_ms=4
 move_deadline_ms=8
 out=""
 plot=0
+replot=0
 extra=()
 
 usage() { sed -n '2,18p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
@@ -48,6 +50,7 @@ while [[ $# -gt 0 ]]; do
     --move-deadline-ms) need "$@"; move_deadline_ms="$2"; shift 2 ;;
     --out) need "$@"; out="$2"; shift 2 ;;
     --plot) plot=1; shift ;;
+    --replot) plot=1; replot=1; shift ;;
     --) shift; extra=("$@"); break ;;
     -h|--help) usage; exit 0 ;;
     *) echo "soak.sh: unknown option '$1' (--help)" >&2; exit 2 ;;
@@ -57,7 +60,8 @@ for v in samples kill_every kill_first restart_after_ms monitor_every deadline_m
   [[ "${!v}" =~ ^[0-9]+$ ]] || { echo "soak.sh: --${v//_/-} must be a whole number, is '${!v}'" >&2; exit 2; }
 done
 [[ "$period_ms" =~ ^[0-9]+([.][0-9]+)?$ ]] || { echo "soak.sh: --period-ms must be a number, is '$period_ms'" >&2; exit 2; }
-[[ -x "$bin" ]] || { echo "soak.sh: no four_tank_distributed at '$bin' (build it, or --bin PATH)" >&2; exit 2; }
+[[ $replot -eq 0 || -n "$out" ]] || { echo "soak.sh: --replot needs --out DIR" >&2; exit 2; }
+[[ $replot -eq 1 || -x "$bin" ]] || { echo "soak.sh: no four_tank_distributed at '$bin' (build it, or --bin PATH)" >&2; exit 2; }
 [[ -n "$out" ]] || out="$(mktemp -d /tmp/dmpc_soak.XXXXXX)"
 mkdir -p "$out"
 
@@ -73,18 +77,21 @@ cmd=("$bin" --scheme cpdmpc --pairing qb --np 120 --r 1 --terminal-cost riccati
      --kill-every "$kill_every" --kill-first "$kill_first" --restart-after-ms "$restart_after_ms"
      --monitor-every "$monitor_every" --timeout-s "$timeout_s"
      --workdir "$out" --report "$out/report.json" "${extra[@]}")
-echo "soak: ${cmd[*]}" | tee "$out/summary.txt"
 rc=0
-# The launcher prints its summary at the end; the nodes' peer events (stderr) go to a file.
-"${cmd[@]}" > "$out/launcher.txt" 2> "$out/nodes.log" || rc=$?
-tee -a "$out/summary.txt" < "$out/launcher.txt"
-echo "soak: report $out/report.json, memory table $out/cpdmpc-rss.tsv, exit $rc" | tee -a "$out/summary.txt"
+if [[ $replot -eq 0 ]]; then
+  echo "soak: ${cmd[*]}" | tee "$out/summary.txt"
+  # The launcher prints its summary at the end; the nodes' peer events (stderr) go to a file.
+  "${cmd[@]}" > "$out/launcher.txt" 2> "$out/nodes.log" || rc=$?
+  tee -a "$out/summary.txt" < "$out/launcher.txt"
+  echo "soak: report $out/report.json, memory table $out/cpdmpc-rss.tsv, exit $rc" |
+    tee -a "$out/summary.txt"
+fi
 
 if [[ $plot -eq 1 ]]; then
   if command -v gnuplot > /dev/null && [[ -s "$out/cpdmpc-rss.tsv" ]]; then
     cols=$(head -1 "$out/cpdmpc-rss.tsv" | awk -F'\t' '{print NF}')
     gnuplot <<EOF
-set terminal pngcairo size 900,500
+set terminal pngcairo size 900,500 noenhanced
 set output "$out/rss.png"
 set datafile separator "\t"
 set datafile missing "-"

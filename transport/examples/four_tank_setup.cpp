@@ -217,8 +217,8 @@ json run_record(const std::string& scheme, int samples, const dmpc::LocalDeploym
 
 void validate_soak_options(const Options& o, int N) {
   if (o.kill_controller < -1 || o.kill_controller >= N)
-    throw dmpc::InvalidArgument("kill-controller",
-                                "must be -1 (in turn) or a controller 0 .. " + std::to_string(N - 1));
+    throw dmpc::InvalidArgument("kill-controller", "must be -1 (in turn) or a controller 0 .. " +
+                                                       std::to_string(N - 1));
   if (o.kill_every == 0) {
     if (o.kill_first != -1) throw dmpc::InvalidArgument("kill-first", "needs --kill-every");
     return;
@@ -268,7 +268,9 @@ Monitor::Monitor(const Options& o, int N, const std::string& progress_path)
       every_(o.monitor_every),
       progress_(o.monitor_every > 0 ? progress_path : std::string(), false),
       next_rss_(o.monitor_every),
-      next_kill_(o.kill_every <= 0 ? -1 : o.kill_first > 0 ? o.kill_first : o.kill_every) {}
+      next_kill_(o.kill_every <= 0  ? -1
+                 : o.kill_first > 0 ? o.kill_first
+                                    : o.kill_every) {}
 
 std::vector<std::string> Monitor::poll(const std::vector<dmpc::ProcessOutcome>& running) {
   const std::int64_t k = progress_.read();
@@ -336,7 +338,8 @@ json soak_analysis(const Problem& pb, const Options& o, const json& run) {
             {"kill_first", o.kill_first > 0 ? o.kill_first : o.kill_every},
             {"restart_after_ms", o.restart_after_ms},
             {"deadline_ms", o.deadline_ms},
-            {"move_deadline_ms", o.move_deadline_ms >= 0 ? o.move_deadline_ms : o.deadline_ms + 100},
+            {"move_deadline_ms",
+             o.move_deadline_ms >= 0 ? o.move_deadline_ms : o.deadline_ms + 100},
             {"wall_s", run["wall_s"]}};
   const json& mon = run["monitor"];
   s["rss"] = mon["rss"];
@@ -391,7 +394,8 @@ json soak_analysis(const Problem& pb, const Options& o, const json& run) {
     const int i = std::stoi(name.substr(std::string("controller").size()));
     const auto k_kill = kill["sample"].get<std::int64_t>();
     std::int64_t from = -1, to = -1;
-    for (std::int64_t k = std::max<std::int64_t>(k_kill - 2, 0); k < std::min(k_kill + 11, K); ++k) {
+    for (std::int64_t k = std::max<std::int64_t>(k_kill - 2, 0); k < std::min(k_kill + 11, K);
+         ++k) {
       if (arrived(k, i)) continue;
       std::int64_t e = k;  // the run of misses from k (the earliest start of a run is longest)
       while (e < K && !arrived(e, i)) ++e;
@@ -462,7 +466,8 @@ json soak_analysis(const Problem& pb, const Options& o, const json& run) {
     double violation = -std::numeric_limits<double>::infinity();
     for (const auto& u : plant["u"]) {
       const Eigen::Vector2d q = pb.flows(Eigen::Vector2d(u[0].get<double>(), u[1].get<double>()));
-      for (int j = 0; j < 2; ++j) violation = std::max({violation, lim.q_min - q(j), q(j) - qmax(j)});
+      for (int j = 0; j < 2; ++j)
+        violation = std::max({violation, lim.q_min - q(j), q(j) - qmax(j)});
     }
     s["max_pump_bound_violation_m3_per_h"] = violation;  // <= 0: within [q_min, q_max]
   }
@@ -470,10 +475,12 @@ json soak_analysis(const Problem& pb, const Options& o, const json& run) {
 }
 
 void print_soak(const json& s) {
-  std::printf("   soak: %lld samples at %.3g ms, drop %.3g, a kill every %d samples (restart after %d ms), %.1f s wall\n",
-              static_cast<long long>(s["samples"].get<std::int64_t>()), s["period_ms"].get<double>(),
-              s["drop"].get<double>(), s["kill_every"].get<int>(), s["restart_after_ms"].get<int>(),
-              s["wall_s"].get<double>());
+  std::printf(
+      "   soak: %lld samples at %.3g ms, drop %.3g, a kill every %d samples (restart after %d ms), "
+      "%.1f s wall\n",
+      static_cast<long long>(s["samples"].get<std::int64_t>()), s["period_ms"].get<double>(),
+      s["drop"].get<double>(), s["kill_every"].get<int>(), s["restart_after_ms"].get<int>(),
+      s["wall_s"].get<double>());
   for (auto it = s["memory"].begin(); it != s["memory"].end(); ++it)
     std::printf("   rss %-22s %6ld KiB at sample %6lld -> %6ld KiB at %6lld (max %ld)\n",
                 it.key().c_str(), it.value()["first_kib"].get<long>(),
@@ -482,22 +489,25 @@ void print_soak(const json& s) {
                 static_cast<long long>(it.value()["last_sample"].get<std::int64_t>()),
                 it.value()["max_kib"].get<long>());
   const json& m = s["missed_rounds"];
-  std::printf("   kills %zu, restarts %zu | plant rounds missing a move: %lld outside outages, %lld in %lld outage rounds | plan drops %lld, plan misses %lld\n",
-              s["kills"].size(), s["restarts"].size(),
-              static_cast<long long>(m["plant_outside_outages"].get<std::int64_t>()),
-              static_cast<long long>(m["plant_in_outages"].get<std::int64_t>()),
-              static_cast<long long>(m["outage_rounds"].get<std::int64_t>()),
-              static_cast<long long>(m["plan_drops"].get<std::int64_t>()),
-              static_cast<long long>(m["plan_misses"].get<std::int64_t>()));
+  std::printf(
+      "   kills %zu, restarts %zu | plant rounds missing a move: %lld outside outages, %lld in "
+      "%lld outage rounds | plan drops %lld, plan misses %lld\n",
+      s["kills"].size(), s["restarts"].size(),
+      static_cast<long long>(m["plant_outside_outages"].get<std::int64_t>()),
+      static_cast<long long>(m["plant_in_outages"].get<std::int64_t>()),
+      static_cast<long long>(m["outage_rounds"].get<std::int64_t>()),
+      static_cast<long long>(m["plan_drops"].get<std::int64_t>()),
+      static_cast<long long>(m["plan_misses"].get<std::int64_t>()));
   for (const char* part : {"phases", "blocks"}) {
     if (!s.contains(part)) continue;
     for (const auto& t : s[part])
-      std::printf("   %-6s %6lld..%6lld: MAE h1 %.4f h2 %.4f m, max %.4f %.4f, last tenth %.4f %.4f\n",
-                  part, static_cast<long long>(t["from"].get<std::int64_t>()),
-                  static_cast<long long>(t["to"].get<std::int64_t>()), t["mae_m"][0].get<double>(),
-                  t["mae_m"][1].get<double>(), t["max_abs_m"][0].get<double>(),
-                  t["max_abs_m"][1].get<double>(), t["mae_last_tenth_m"][0].get<double>(),
-                  t["mae_last_tenth_m"][1].get<double>());
+      std::printf(
+          "   %-6s %6lld..%6lld: MAE h1 %.4f h2 %.4f m, max %.4f %.4f, last tenth %.4f %.4f\n",
+          part, static_cast<long long>(t["from"].get<std::int64_t>()),
+          static_cast<long long>(t["to"].get<std::int64_t>()), t["mae_m"][0].get<double>(),
+          t["mae_m"][1].get<double>(), t["max_abs_m"][0].get<double>(),
+          t["max_abs_m"][1].get<double>(), t["mae_last_tenth_m"][0].get<double>(),
+          t["mae_last_tenth_m"][1].get<double>());
   }
   if (s.contains("max_pump_bound_violation_m3_per_h"))
     std::printf("   pumps: largest excess over [q_min, q_max] %.4f m^3/h (<= 0: within)\n",

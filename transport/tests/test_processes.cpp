@@ -583,12 +583,37 @@ TEST(Processes, CurveLinksShutOutProcessesWithoutAListedKey) {
 // 2-core machine.
 TEST(Processes, SoakShortRepeatedKillsRejoinMemoryFlatTracking) {
   const int K = 3000;
-  const LauncherRun r = run_launcher(
-      {"--scheme", "cpdmpc", "--pairing", "qb", "--np", "120", "--r", "1", "--terminal-cost",
-       "riccati", "--samples", std::to_string(K), "--period-ms", "10", "--drop", "0.05",
-       "--deadline-ms", "30", "--move-deadline-ms", "60", "--dead-after", "3", "--kill-every",
-       "1000", "--kill-first", "600", "--restart-after-ms", "300", "--monitor-every", "250"},
-      std::chrono::seconds(90));
+  const LauncherRun r = run_launcher({"--scheme",
+                                      "cpdmpc",
+                                      "--pairing",
+                                      "qb",
+                                      "--np",
+                                      "120",
+                                      "--r",
+                                      "1",
+                                      "--terminal-cost",
+                                      "riccati",
+                                      "--samples",
+                                      std::to_string(K),
+                                      "--period-ms",
+                                      "10",
+                                      "--drop",
+                                      "0.05",
+                                      "--deadline-ms",
+                                      "30",
+                                      "--move-deadline-ms",
+                                      "60",
+                                      "--dead-after",
+                                      "3",
+                                      "--kill-every",
+                                      "1000",
+                                      "--kill-first",
+                                      "600",
+                                      "--restart-after-ms",
+                                      "300",
+                                      "--monitor-every",
+                                      "250"},
+                                     std::chrono::seconds(90));
   ASSERT_FALSE(r.timed_out);
   ASSERT_EQ(r.exit_code, 0) << r.report.dump(1).substr(0, 4000);
   const json& run = run_of(r, "cpdmpc");

@@ -583,7 +583,9 @@ TEST(Launcher, OnPollKillsFromOutsideAndTheRuleRestarts) {
     return std::vector<std::string>{"nobody"};
   };
   expect_field(
-      [&] { dmpc::launch_local_processes({{"sleeper", {"-c", "exec sleep 30"}, ""}}, wrong); },
+      [&] {
+        dmpc::launch_local_processes({{"sleeper", {"-c", "exec sleep 30"}, ""}}, wrong);
+      },
       "on_poll");
 }
 
