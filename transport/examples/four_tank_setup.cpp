@@ -216,6 +216,10 @@ json run_record(const std::string& scheme, int samples, const dmpc::LocalDeploym
 }
 
 void validate_soak_options(const Options& o, int N) {
+  // A paced run longer than the processes' lifetime would end in SIGALRM, not in a report.
+  if (o.period_ms * o.samples >= 1000.0 * o.timeout_s)
+    throw dmpc::InvalidArgument("timeout-s", std::to_string(o.timeout_s) +
+                                                 " s is shorter than --samples x --period-ms");
   if (o.kill_controller < -1 || o.kill_controller >= N)
     throw dmpc::InvalidArgument("kill-controller", "must be -1 (in turn) or a controller 0 .. " +
                                                        std::to_string(N - 1));
@@ -429,10 +433,11 @@ json soak_analysis(const Problem& pb, const Options& o, const json& run) {
     // plant's are the controllers' moves.
     per_process[it.key()] = {{"misses", m}, {"stale", stale}};
   }
-  s["missed_rounds"] = {{"plant_rounds", K},
-                        {"plant_outside_outages", missed},
-                        {"plant_in_outages", missed_outage},
-                        {"outage_rounds", outage_rounds},
+  const auto plant_count = [&](std::int64_t n) { return have_arrived ? json(n) : json(nullptr); };
+  s["missed_rounds"] = {{"plant_rounds", plant_count(K)},  // null: the plant wrote no result
+                        {"plant_outside_outages", plant_count(missed)},
+                        {"plant_in_outages", plant_count(missed_outage)},
+                        {"outage_rounds", plant_count(outage_rounds)},
                         {"per_process", per_process},
                         {"plan_drops", run["analysis"]["faults"]["drops_plan"]},
                         {"plan_misses", run["analysis"]["faults"]["misses_plan"]}};
@@ -489,15 +494,14 @@ void print_soak(const json& s) {
                 static_cast<long long>(it.value()["last_sample"].get<std::int64_t>()),
                 it.value()["max_kib"].get<long>());
   const json& m = s["missed_rounds"];
+  const auto n = [&](const char* k) {  // -1: not known (the plant wrote no result)
+    return m[k].is_number() ? static_cast<long long>(m[k].get<std::int64_t>()) : -1LL;
+  };
   std::printf(
       "   kills %zu, restarts %zu | plant rounds missing a move: %lld outside outages, %lld in "
       "%lld outage rounds | plan drops %lld, plan misses %lld\n",
-      s["kills"].size(), s["restarts"].size(),
-      static_cast<long long>(m["plant_outside_outages"].get<std::int64_t>()),
-      static_cast<long long>(m["plant_in_outages"].get<std::int64_t>()),
-      static_cast<long long>(m["outage_rounds"].get<std::int64_t>()),
-      static_cast<long long>(m["plan_drops"].get<std::int64_t>()),
-      static_cast<long long>(m["plan_misses"].get<std::int64_t>()));
+      s["kills"].size(), s["restarts"].size(), n("plant_outside_outages"), n("plant_in_outages"),
+      n("outage_rounds"), n("plan_drops"), n("plan_misses"));
   for (const char* part : {"phases", "blocks"}) {
     if (!s.contains(part)) continue;
     for (const auto& t : s[part])

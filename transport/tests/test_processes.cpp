@@ -737,7 +737,8 @@ TEST(Processes, SoakOptionsAreValidatedByName) {
       {{"--kill-every", "100", "--kill-first", "500", "--samples", "400", "--restart-after-ms",
         "10", "--monitor-every", "100"},
        "kill-first"},
-      {{"--monitor-every", "-1"}, "monitor-every"}};
+      {{"--monitor-every", "-1"}, "monitor-every"},
+      {{"--samples", "3000", "--period-ms", "20", "--timeout-s", "60"}, "timeout-s"}};
   for (const auto& [args, option] : cases) {
     const std::string dir = temp_dir(), err = dir + "/stderr";
     std::vector<std::string> a = args;
