@@ -202,7 +202,14 @@ LaunchResult launch_local_processes(const std::vector<ProcessSpec>& processes,
       std::vector<ProcessOutcome> running;
       for (const auto& p : procs)
         if (p.running) running.push_back(p.outcome);
-      for (const auto& name : options.on_poll(running)) {
+      std::vector<std::string> kill;
+      try {
+        kill = options.on_poll(running);
+      } catch (...) {
+        kill_all(procs, false);  // a throwing callback must not leave orphans either
+        throw;
+      }
+      for (const auto& name : kill) {
         const auto it = std::find_if(procs.begin(), procs.end(), [&](const Running& p) {
           return p.running && p.outcome.name == name;
         });

@@ -13,6 +13,7 @@
 #include "chain_plant.hpp"
 #include "support/expect_field.hpp"
 
+#include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -587,6 +588,20 @@ TEST(Launcher, OnPollKillsFromOutsideAndTheRuleRestarts) {
         dmpc::launch_local_processes({{"sleeper", {"-c", "exec sleep 30"}, ""}}, wrong);
       },
       "on_poll");
+  // A callback that throws: the exception comes through, and the sleeper was killed and
+  // reaped first (its pid is gone), not left running.
+  auto throwing = shell();
+  int sleeper = -1;
+  throwing.on_poll =
+      [&sleeper](const std::vector<dmpc::ProcessOutcome>& running) -> std::vector<std::string> {
+    sleeper = running.at(0).pid;
+    throw std::runtime_error("monitor failed");
+  };
+  EXPECT_THROW(dmpc::launch_local_processes({{"sleeper", {"-c", "exec sleep 30"}, ""}}, throwing),
+               std::runtime_error);
+  ASSERT_GT(sleeper, 0);
+  EXPECT_EQ(::kill(sleeper, 0), -1);
+  EXPECT_EQ(errno, ESRCH);
 }
 
 TEST(Launcher, RestartsWhatTheRuleReturnsAfterTheDelay) {

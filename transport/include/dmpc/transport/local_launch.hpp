@@ -88,9 +88,9 @@ struct LaunchResult {
 
 /// Starts every process of `processes` (in order), waits until all have ended and no restart
 /// is due, or until the timeout (then kills the rest). Throws InvalidArgument naming
-/// "processes", "processes[i].name", "options.<field>" or "restart" (a returned name already
-/// used), and LaunchError when a process cannot be started; on a throw after the first start,
-/// every process started is killed and reaped first.
+/// "processes", "processes[i].name", "options.<field>", "restart" (a returned name already
+/// used) or "on_poll" (a returned name not running), and LaunchError when a process cannot be
+/// started; on a throw after the first start, every process started is killed and reaped first.
 LaunchResult launch_local_processes(const std::vector<ProcessSpec>& processes,
                                     const LaunchOptions& options);
 
