@@ -284,26 +284,37 @@ TEST(DenseQp, TinyProblemsMatchBruteForce) {
 
 // Repeated rows (the same direction twice with other bounds, duplicated equalities): the
 // active set must stay linearly independent and the optimum still matches enumeration.
+// Trial `trial` of the repeated-rows problems: G = [G0; G0] (m0 rows twice, n variables)
+// with independent bounds for the two copies; every fourth trial the first row is a
+// duplicated equality, and with `equal_copies` the trials 1 mod 4 make every second copy an
+// equality.
+Problem repeated_rows_problem(std::mt19937& gen, int trial, bool equal_copies) {
+  const Index n = 2 + trial % 3, m0 = 1 + trial % 3;
+  Problem p;
+  p.H = random_spd(n, gen);
+  p.f = 3.0 * random_matrix(n, 1, gen);
+  const Mat G0 = random_matrix(m0, n, gen);
+  p.G.resize(2 * m0, n);
+  p.G << G0, G0;
+  const Vec z0 = random_matrix(n, 1, gen);
+  const Vec c = G0 * z0;
+  Vec l1, u1, l2, u2;
+  random_bounds(c, false, gen, l1, u1);
+  random_bounds(c, false, gen, l2, u2);
+  if (trial % 4 == 0) l1[0] = u1[0] = l2[0] = u2[0] = c[0];  // duplicated equality
+  if (equal_copies && trial % 4 == 1) l2 = u2 = c;           // every copy an equality
+  p.lower.resize(2 * m0);
+  p.upper.resize(2 * m0);
+  p.lower << l1, l2;
+  p.upper << u1, u2;
+  return p;
+}
+
 TEST(DenseQp, RepeatedRowsMatchBruteForce) {
   std::mt19937 gen(14);
   for (int trial = 0; trial < 100; ++trial) {
-    const Index n = 2 + trial % 3, m0 = 1 + trial % 3;
-    Problem p;
-    p.H = random_spd(n, gen);
-    p.f = 3.0 * random_matrix(n, 1, gen);
-    const Mat G0 = random_matrix(m0, n, gen);
-    p.G.resize(2 * m0, n);
-    p.G << G0, G0;
-    const Vec z0 = random_matrix(n, 1, gen);
-    const Vec c = G0 * z0;
-    Vec l1, u1, l2, u2;
-    random_bounds(c, false, gen, l1, u1);
-    random_bounds(c, false, gen, l2, u2);
-    if (trial % 4 == 0) l1[0] = u1[0] = l2[0] = u2[0] = c[0];  // duplicated equality
-    p.lower.resize(2 * m0);
-    p.upper.resize(2 * m0);
-    p.lower << l1, l2;
-    p.upper << u1, u2;
+    const Problem p = repeated_rows_problem(gen, trial, false);
+    const Index n = p.H.rows();
     Vec expected;
     ASSERT_TRUE(brute_force(p, expected));
     dmpc::DenseQpSolver<double> solver(p.H, p.G);
@@ -740,24 +751,8 @@ TEST(DenseQpWarm, RandomWarmSetsOnLargerProblemsMeetKkt) {
 TEST(DenseQpWarm, DegenerateAndDuplicatedRowsTerminate) {
   std::mt19937 gen(43);
   for (int trial = 0; trial < 100; ++trial) {
-    const Index n = 2 + trial % 3, m0 = 1 + trial % 3;
-    Problem p;
-    p.H = random_spd(n, gen);
-    p.f = 3.0 * random_matrix(n, 1, gen);
-    const Mat G0 = random_matrix(m0, n, gen);
-    p.G.resize(2 * m0, n);
-    p.G << G0, G0;
-    const Vec z0 = random_matrix(n, 1, gen);
-    const Vec c = G0 * z0;
-    Vec l1, u1, l2, u2;
-    random_bounds(c, false, gen, l1, u1);
-    random_bounds(c, false, gen, l2, u2);
-    if (trial % 4 == 0) l1[0] = u1[0] = l2[0] = u2[0] = c[0];  // duplicated equality
-    if (trial % 4 == 1) l2 = u2 = c;                           // every copy an equality
-    p.lower.resize(2 * m0);
-    p.upper.resize(2 * m0);
-    p.lower << l1, l2;
-    p.upper << u1, u2;
+    const Problem p = repeated_rows_problem(gen, trial, true);
+    const Index n = p.H.rows(), m0 = p.G.rows() / 2;
     Vec expected;
     ASSERT_TRUE(brute_force(p, expected));
     dmpc::DenseQpSolver<double> solver(p.H, p.G);

@@ -136,7 +136,7 @@ struct LocalDeployment {
 /// command line. Start it with launch_local_processes(d.processes, d.launch).
 LocalDeployment plan_local_deployment(const LocalDeploymentOptions& options);
 
-/// The resident set size (VmRSS of /proc/<pid>/status) of a running process in KiB; -1 when
+/// The resident set size (VmRSS of `/proc/PID/status`) of a running process in KiB; -1 when
 /// it cannot be read (the process is gone, or not Linux).
 long resident_kib(int pid);
 
