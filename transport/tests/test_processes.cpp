@@ -13,6 +13,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <iostream>
 #include <iterator>
 #include <map>
 #include <set>
@@ -20,6 +21,8 @@
 #include <thread>
 #include <type_traits>
 #include <vector>
+
+#include "../../tests/support/sanitized.hpp"
 
 #include <fcntl.h>
 #include <signal.h>
@@ -575,6 +578,30 @@ TEST(Processes, CurveLinksShutOutProcessesWithoutAListedKey) {
     std::filesystem::remove_all(std::filesystem::path(keys).parent_path(), ec);
 }
 
+// The soak's memory bound (below): no process that lived through >= 750 monitored samples
+// grows by more than its history plus 1 MiB between its first record after warm-up and its
+// last.
+void check_memory_is_flat(const nlohmann::json& soak) {
+  const long margin_kib = 1024;
+  int checked = 0;
+  std::map<std::string, std::pair<int, long>> first;  // after warm-up: sample, KiB
+  for (const auto& rec : soak["rss"])
+    for (auto it = rec["kib"].begin(); it != rec["kib"].end(); ++it)
+      if (!first.count(it.key()) && rec["sample"].get<int>() >= 500)
+        first[it.key()] = {rec["sample"].get<int>(), it.value().get<long>()};
+  for (auto it = soak["memory"].begin(); it != soak["memory"].end(); ++it) {
+    if (!first.count(it.key())) continue;
+    const auto [k_first, kib_first] = first[it.key()];
+    const int k_last = it.value()["last_sample"].get<int>();
+    if (k_last - k_first < 750) continue;
+    const long history_kib = (it.key() == "plant" ? 64 : 16) * (k_last - k_first) / 1024 + 1;
+    EXPECT_LE(it.value()["last_kib"].get<long>() - kib_first, history_kib + margin_kib)
+        << it.key() << ": " << it.value().dump();
+    ++checked;
+  }
+  EXPECT_GE(checked, 4) << soak["memory"].dump();  // the launcher, the plant, 2+ controllers
+}
+
 // The soak (scripts/soak.sh, docs/faults.md "Soak") shortened: 3000 samples paced at 10 ms, the
 // certified tuning of docs/four_tank.md, 5 % of the plans lost; the launcher SIGKILLs (kill -9
 // from outside) controller 0 at sample 600 (the set-point switch, in the transient), controller
@@ -658,24 +685,14 @@ TEST(Processes, SoakShortRepeatedKillsRejoinMemoryFlatTracking) {
   // history (the plant keeps 64 bytes a sample, a controller 16) plus 1 MiB between its first
   // record after warm-up (>= 500 samples in) and its last. Seen: the plant +216 KiB over 2000
   // samples, a controller at most +112 KiB. A leak of 1 KiB a round fails it.
-  const long margin_kib = 1024;
-  int checked = 0;
-  std::map<std::string, std::pair<int, long>> first;  // after warm-up: sample, KiB
-  for (const auto& rec : soak["rss"])
-    for (auto it = rec["kib"].begin(); it != rec["kib"].end(); ++it)
-      if (!first.count(it.key()) && rec["sample"].get<int>() >= 500)
-        first[it.key()] = {rec["sample"].get<int>(), it.value().get<long>()};
-  for (auto it = soak["memory"].begin(); it != soak["memory"].end(); ++it) {
-    if (!first.count(it.key())) continue;
-    const auto [k_first, kib_first] = first[it.key()];
-    const int k_last = it.value()["last_sample"].get<int>();
-    if (k_last - k_first < 750) continue;
-    const long history_kib = (it.key() == "plant" ? 64 : 16) * (k_last - k_first) / 1024 + 1;
-    EXPECT_LE(it.value()["last_kib"].get<long>() - kib_first, history_kib + margin_kib)
-        << it.key() << ": " << it.value().dump();
-    ++checked;
+  // Under AddressSanitizer resident memory says nothing about leaks (freed blocks wait in its
+  // quarantine, up to 256 MB, and its shadow pages grow with use: the launcher gained 5.9 MB in
+  // one such run); there LeakSanitizer checks every process that exits normally instead.
+  if (dmpc_test::kSanitized) {
+    std::cout << "[ SKIPPED  ] memory bound: AddressSanitizer build\n";
+  } else {
+    check_memory_is_flat(soak);
   }
-  EXPECT_GE(checked, 4) << soak["memory"].dump();  // the launcher, the plant, 2+ controllers
 
   // Missed rounds: counted; outside the outages a move misses its 60 ms deadline in at most
   // 1 % of the rounds; the outages (rounds without the dead controller's move) are counted
