@@ -250,17 +250,24 @@ TEST(DenseQp, RandomProblemsMeetKkt) {
   }
 }
 
+// A small general QP for enumeration: random H, G (m x n) and f, bounds around a random
+// point (equalities allowed when m <= n), so some are infeasible by chance.
+Problem tiny_general(Index n, Index m, std::mt19937& gen) {
+  Problem p;
+  p.H = random_spd(n, gen);
+  p.G = random_matrix(m, n, gen);
+  p.f = 3.0 * random_matrix(n, 1, gen);
+  random_bounds(random_matrix(m, 1, gen), m <= n, gen, p.lower, p.upper);
+  return p;
+}
+
 // n <= 4, up to 5 rows (some infeasible by chance): optimum and feasibility match enumeration.
 TEST(DenseQp, TinyProblemsMatchBruteForce) {
   std::mt19937 gen(13);
   int infeasible = 0, solved = 0;
   for (int trial = 0; trial < 300; ++trial) {
     const Index n = 1 + trial % 4, m = 1 + (trial / 4) % 5;
-    Problem p;
-    p.H = random_spd(n, gen);
-    p.G = random_matrix(m, n, gen);
-    p.f = 3.0 * random_matrix(n, 1, gen);
-    random_bounds(random_matrix(m, 1, gen), m <= n, gen, p.lower, p.upper);
+    const Problem p = tiny_general(n, m, gen);
     Vec expected;
     const bool feasible = brute_force(p, expected);
     dmpc::DenseQpSolver<double> solver(p.H, p.G);
@@ -679,11 +686,7 @@ TEST(DenseQpWarm, AnyWarmSetMatchesBruteForce) {
   int infeasible = 0, solved = 0;
   for (int trial = 0; trial < 200; ++trial) {
     const Index n = 1 + trial % 4, m = 1 + (trial / 4) % 6;
-    Problem p;
-    p.H = random_spd(n, gen);
-    p.G = random_matrix(m, n, gen);
-    p.f = 3.0 * random_matrix(n, 1, gen);
-    random_bounds(random_matrix(m, 1, gen), m <= n, gen, p.lower, p.upper);
+    const Problem p = tiny_general(n, m, gen);
     Vec expected;
     const bool feasible = brute_force(p, expected);
     dmpc::DenseQpSolver<double> solver(p.H, p.G);

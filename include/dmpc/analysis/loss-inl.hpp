@@ -543,37 +543,52 @@ MaxLossReport<Scalar> max_loss(const Controller<Scalar>& controller, const LossO
   });
 }
 
+namespace detail {
+// The check with filters of error radius f from the controllers' check: the diagonal blocks of
+// the block-triangular moment operators (loss.hpp).
 template <typename Scalar>
-MeanSquareReport<Scalar> check_mean_square(const Controller<Scalar>& controller,
-                                           const std::vector<LocalEstimator<Scalar>>& estimators,
-                                           detail::NonDeduced<Scalar> loss,
-                                           const LossOptions& options) {
-  // Validates the estimators against the controller exactly as the nominal check does.
-  (void)closed_loop_with_estimators(controller, estimators);
-  MeanSquareReport<Scalar> r = check_mean_square(controller, loss, options);
+MeanSquareReport<Scalar> with_filters(MeanSquareReport<Scalar> r, Scalar f) {
   using std::sqrt;
-  const Scalar f = estimation_error_radius(estimators);
   r.estimation_error_radius = f;
-  // The diagonal blocks of the block-triangular moment operators (loss.hpp).
-  auto combine = [f](Scalar controllers, Scalar mean) {
+  const Scalar mean = r.mean_spectral_radius;
+  auto combine = [f, mean](Scalar controllers) {
     return std::max({controllers, sqrt(mean * f), f});
   };
-  const Scalar mean = r.mean_spectral_radius;
-  r.spectral_radius = combine(r.spectral_radius, mean);
-  r.confidence_low = combine(r.confidence_low, mean);
-  r.confidence_high = combine(r.confidence_high, mean);
+  r.spectral_radius = combine(r.spectral_radius);
+  r.confidence_low = combine(r.confidence_low);
+  r.confidence_high = combine(r.confidence_high);
   r.mean_spectral_radius = std::max(mean, f);
   r.stable = r.method == LossMethod::Exact ? r.converged && r.spectral_radius < Scalar(1)
                                            : r.confidence_high < Scalar(1);
   return r;
 }
 
+// Validates the estimators against the controller exactly as the nominal check does, and
+// returns their error radius, which the loss does not change.
+template <typename Scalar>
+Scalar filters_radius(const Controller<Scalar>& controller,
+                      const std::vector<LocalEstimator<Scalar>>& estimators) {
+  (void)closed_loop_with_estimators(controller, estimators);
+  return estimation_error_radius(estimators);
+}
+}  // namespace detail
+
+template <typename Scalar>
+MeanSquareReport<Scalar> check_mean_square(const Controller<Scalar>& controller,
+                                           const std::vector<LocalEstimator<Scalar>>& estimators,
+                                           detail::NonDeduced<Scalar> loss,
+                                           const LossOptions& options) {
+  const Scalar f = detail::filters_radius(controller, estimators);
+  return detail::with_filters(check_mean_square(controller, loss, options), f);
+}
+
 template <typename Scalar>
 MaxLossReport<Scalar> max_loss(const Controller<Scalar>& controller,
                                const std::vector<LocalEstimator<Scalar>>& estimators,
                                const LossOptions& options) {
+  const Scalar f = detail::filters_radius(controller, estimators);  // once, not per verdict
   return detail::max_loss_scan<Scalar>(options, [&](Scalar p, const LossOptions& o) {
-    return check_mean_square(controller, estimators, p, o);
+    return detail::with_filters(check_mean_square(controller, p, o), f);
   });
 }
 
