@@ -158,6 +158,142 @@ INSTANTIATE_TEST_SUITE_P(
                       Case{Scheme::PlanningSet, dmpc::InteractionPrediction::Shifted,
                            dmpc::MovePenalty::PaperPrinted}));
 
+// A dead peer's moves by hand (issue 13, part 4): hold, a safe value (one jump), or a ramp of
+// `rate` per sample toward `value`, from u(k-1) = `last`, as an (nu x Np) matrix of moves.
+Mat fallback_moves_by_hand(const dmpc::InputFallback<double>& f, const Vec& last, Index Np) {
+  Mat M = Mat::Zero(last.size(), Np);
+  using Kind = dmpc::InputFallback<double>::Kind;
+  if (f.kind == Kind::Hold) return M;
+  for (Index r = 0; r < last.size(); ++r) {
+    const double gap = f.value(r) - last(r);
+    if (f.kind == Kind::SafeValue) {
+      M(r, 0) = gap;
+      continue;
+    }
+    // Whole steps of `rate`, then the remainder, then nothing.
+    const auto whole = static_cast<Index>(std::floor(std::abs(gap) / f.rate(r)));
+    for (Index l = 0; l < std::min(whole, Np); ++l) M(r, l) = std::copysign(f.rate(r), gap);
+    if (whole < Np) M(r, whole) = gap - std::copysign(f.rate(r) * double(whole), gap);
+  }
+  return M;
+}
+
+// A survivor's decision with a dead neighbour minimises its cost (11a) with the neighbour's
+// moves over the control horizon those of its fallback, by rollout; its messages from before
+// the death are not used; once alive again its fresh messages are. Both schemes, every kind.
+TEST(DeadPeer, DecisionMinimisesRolloutCostWithTheFallbackAsAKnownInput) {
+  using Fallback = dmpc::InputFallback<double>;
+  const auto m = three_subsystems();
+  const Index Np = 9, Nu = 3;
+  for (const Scheme scheme : {Scheme::Distributed, Scheme::PlanningSet}) {
+    for (int kind = 0; kind < 3; ++kind) {
+      Tuning t = Tuning::uniform(
+          m, {.horizon = dmpc::Horizon::make(Np, Nu), .move_weight = 0.05, .beta = 0.6});
+      std::mt19937 gen(31 + kind);
+      for (Index j = 0; j < 3; ++j) {
+        const Vec value = random_vector(gen, m.inputs(j));
+        // Rates that leave a ramp unfinished within Nu on some entries and finish it on others.
+        const Vec rate = Vec::Constant(m.inputs(j), 0.15) + 0.3 * random_vector(gen, m.inputs(j)).cwiseAbs();
+        t.fallbacks.push_back(kind == 0   ? Fallback::hold()
+                              : kind == 1 ? Fallback::safe_value(value)
+                                          : Fallback::ramp(value, rate));
+      }
+      for (Index i = 0; i < 3; ++i) {
+        auto ctl = dmpc::LocalController<double>::make(m, i, t, scheme);
+        if (ctl.neighbours().empty()) continue;
+        const Index dead = ctl.neighbours().front();
+        const Index nx = m.states(i), nu = m.inputs(i), ny = m.outputs(i);
+        const Vec x0 = random_vector(gen, nx), x1 = random_vector(gen, nx),
+                  x2 = random_vector(gen, nx);
+        ctl.reset(x0, random_vector(gen, nu));
+        auto inbox = ctl.make_inbox();
+        ctl.step(x0, Mat::Zero(ny, Np), inbox);  // sample 0
+        auto send_all = [&](std::int64_t sample) {
+          for (Index k = 0; k < static_cast<Index>(inbox.size()); ++k) {
+            inbox[k].sample = sample;
+            inbox[k].payload = random_vector(gen, inbox[k].payload.size());
+          }
+        };
+        send_all(0);                  // every neighbour's plan of sample 0, the dead one's too
+        const Vec applied = random_vector(gen, m.inputs(dead));  // u_dead(k-1) at the plant
+        if (kind == 0)
+          ctl.declare_dead(dead);
+        else
+          ctl.declare_dead(dead, applied);
+        EXPECT_TRUE(ctl.is_dead(dead));
+        const Mat ref = random_matrix(gen, ny, Np, 1.0);
+        auto check_optimal = [&](const Vec& xa, const Vec& xb, bool dead_now) {
+          const Vec theta = ctl.decision();
+          auto cost = [&](const Vec& th) {
+            std::vector<Mat> moves(3);
+            for (Index j = 0; j < 3; ++j) {
+              if (j == i)
+                moves[j] = plan_columns(own_plan(th, scheme, 0.6, nu, Nu), nu, Np);
+              else if (!m.coupled(i, j))
+                moves[j] = Mat::Zero(m.inputs(j), Np);
+              else if (j == dead && dead_now)  // the fallback's moves over Nu, 0 after
+                moves[j] = plan_columns(
+                    fallback_moves_by_hand(t.fallbacks[j], applied, Nu).reshaped(), m.inputs(j),
+                    Np);
+              else
+                moves[j] = plan_columns(peer_prediction(inbox[ctl.slot_of(j)].payload, scheme, 0.6,
+                                                        false, m.inputs(j), Nu),
+                                        m.inputs(j), Np);
+            }
+            return rollout_cost(m, i, t, xb - xa, m.subsystem(i).C * xb, moves, ref,
+                                moves[i].leftCols(Nu));
+          };
+          const double J0 = cost(theta);
+          for (Index k = 0; k < theta.size(); ++k) {
+            Vec e = Vec::Zero(theta.size());
+            e(k) = 1e-5;
+            EXPECT_NEAR((cost(theta + e) - cost(theta - e)) / 2e-5, 0.0, 1e-6 * (1 + J0))
+                << dmpc::to_string(scheme) << " kind " << kind << " subsystem " << i;
+          }
+        };
+        ctl.step(x1, ref, inbox);  // sample 1: the dead peer's plan of sample 0 is ignored
+        check_optimal(x0, x1, true);
+        ctl.declare_alive(dead);
+        EXPECT_FALSE(ctl.is_dead(dead));
+        send_all(1);
+        ctl.step(x2, ref, inbox);  // sample 2: its fresh plan of sample 1 is used again
+        check_optimal(x1, x2, false);
+      }
+    }
+  }
+}
+
+TEST(DeadPeer, FallbacksAreValidatedByName) {
+  using Fallback = dmpc::InputFallback<double>;
+  const auto m = three_subsystems();
+  Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(6, 2), .move_weight = 0.1});
+  expect_field([] { Fallback::ramp(Vec::Ones(1), Vec::Zero(1)); }, "fallback.rate[0]");
+  expect_field([] { Fallback::ramp(Vec::Ones(2), Vec::Ones(1)); }, "fallback.rate");
+  expect_field([] { Fallback::safe_value(Vec::Constant(1, NAN)); }, "fallback.value");
+  expect_field([] { Fallback::ramp_over(Vec::Ones(1), Vec::Zero(1), 0); }, "fallback.samples");
+  t.fallbacks = {Fallback::hold(), Fallback::hold()};
+  expect_field([&] { dmpc::validate(t, m, Scheme::Distributed); }, "fallbacks");
+  t.fallbacks = {Fallback::hold(), Fallback::safe_value(Vec::Ones(m.inputs(1) + 1)),
+                 Fallback::hold()};
+  expect_field([&] { dmpc::validate(t, m, Scheme::Distributed); }, "fallbacks[1].value");
+  t.fallbacks[1] = Fallback::safe_value(Vec::Constant(m.inputs(1), 2.0));
+  t.bounds.assign(3, dmpc::Bounds<double>{});
+  t.bounds[1].u_max = Vec::Ones(m.inputs(1));
+  expect_field([&] { dmpc::validate(t, m, Scheme::Distributed); }, "fallbacks[1].value[0]");
+  // A controller checks its neighbours' fallbacks as it is built.
+  const Index listener = m.graph().out(1).front();
+  expect_field([&] { dmpc::LocalController<double>::make(m, listener, t, Scheme::Distributed); },
+               "fallbacks[1].value[0]");
+  t.bounds.clear();
+  t.fallbacks[1] = Fallback::ramp(Vec::Ones(m.inputs(1)), Vec::Ones(m.inputs(1)));
+  auto ctl = dmpc::LocalController<double>::make(m, listener, t, Scheme::Distributed);
+  expect_field([&] { ctl.declare_dead(1); }, "applied");
+  expect_field([&] { ctl.declare_dead(1, Vec::Ones(m.inputs(1) + 1)); }, "applied");
+  expect_field([&] { ctl.declare_dead(1, Vec::Constant(m.inputs(1), NAN)); }, "applied");
+  expect_field([&] { ctl.declare_dead(listener, Vec::Ones(m.inputs(listener))); }, "j");
+  EXPECT_FALSE(ctl.is_dead(1));
+}
+
 // CMPC: the joint plan minimises sum_i J_i (eq. 10a) by rollout of every subsystem.
 TEST(Centralized, PlanMinimisesTheSumOfLocalCosts) {
   const auto m = three_subsystems();

@@ -58,7 +58,7 @@ elseif(DMPC_BUILD_EXAMPLES OR DMPC_BUILD_TESTS)
     include(GoogleTest)
     add_executable(test_zmq_processes tests/test_processes.cpp)
     # cppzmq directly too: the malformed-frame test sends from a raw ZeroMQ socket.
-    target_link_libraries(test_zmq_processes PRIVATE dmpc::zmq cppzmq nlohmann_json::nlohmann_json
+    target_link_libraries(test_zmq_processes PRIVATE dmpc::zmq dmpc::plants cppzmq nlohmann_json::nlohmann_json
                                                      GTest::gtest GTest::gtest_main)
     target_compile_definitions(test_zmq_processes PRIVATE
       DMPC_FOUR_TANK_DISTRIBUTED="$<TARGET_FILE:four_tank_distributed>")

@@ -78,6 +78,7 @@ dmpc::NodeStatus run_plant(const Options& o, const Problem& pb, std::shared_ptr<
   out.update({{"levels", rows(levels, 4)},
               {"u", rows(inputs, 2)},
               {"arrived", rows(arrived, n)},
+              {"fallback_samples", r.fallback_samples},
               {"wall_s", r.wall_seconds},
               {"round_us",
                {{"mean", t.mean}, {"p50", t.p50}, {"p90", t.p90}, {"p99", t.p99}, {"max", t.max}}},
@@ -106,6 +107,10 @@ dmpc::NodeStatus run_controller(const Options& o, const Problem& pb,
   io.held_input = [&](const std::vector<double>& m, Eigen::Ref<dmpc::Vector<double>> u) {
     u = pb.held_input(m, me);
   };
+  io.peer_input = [&](dmpc::Index j, const std::vector<double>& m,
+                      Eigen::Ref<dmpc::Vector<double>> u) {
+    u = pb.held_input(m, static_cast<int>(j));
+  };
   io.before_round = [&](std::int64_t k) {  // fault injection: kill -9 of this controller
     if (k == o.die_at_sample) {
       std::fflush(nullptr);
@@ -121,6 +126,7 @@ dmpc::NodeStatus run_controller(const Options& o, const Problem& pb,
   if (r.started)
     out.update({{"first_sample", r.first_sample},
                 {"samples_done", r.samples_done},
+                {"steps_with_dead_peer", r.steps_with_dead_peer},
                 {"u", rows(us, width)},
                 {"du", rows(dus, width)},
                 {"node", json::parse(dmpc::stats_json(*node, r.tcp_at_start))}});

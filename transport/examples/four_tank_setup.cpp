@@ -29,6 +29,18 @@ Problem::Problem(const ProblemSettings& o, const std::string& scheme_name) {
   tuning = pl::make_tuning(model, t, p);
   op = pl::operating_point(p);
   N = static_cast<int>(model.subsystems());
+  // The fallback value is the operating point's flow: u = q - q0 = 0 (subsystem order).
+  const Eigen::Vector2d range = pl::inputs_to_subsystem_order(pl::FourTankLimits{}.q_max(), pairing);
+  for (int i = 0; i < N && o.fallback != "hold"; ++i) {
+    const dmpc::Index ni = model.inputs(i), at = model.input_offset(i);
+    const std::string field = dmpc::detail::indexed("fallbacks", i);
+    if (o.fallback == "safe")
+      tuning.fallbacks.push_back(
+          dmpc::InputFallback<double>::safe_value(dmpc::Vector<double>::Zero(ni), field));
+    else
+      tuning.fallbacks.push_back(dmpc::InputFallback<double>::ramp(
+          dmpc::Vector<double>::Zero(ni), range.segment(at, ni) / o.fallback_ramp_samples, field));
+  }
 }
 
 std::vector<dmpc::Index> Problem::message_sizes() const {
@@ -54,6 +66,14 @@ void add_options(CLI::App& app, Options& o) {
       ->check(CLI::PositiveNumber);
   app.add_option("--terminal-cost", o.problem.terminal_cost, "none (the paper) or riccati")
       ->check(CLI::IsMember({"none", "riccati"}));
+  app.add_option("--fallback", o.problem.fallback,
+                 "what the plant applies to a dead controller's pump, and the survivors "
+                 "predict: hold its last flow, safe (the operating point's flow q0 at once) or "
+                 "ramp (to q0 at a full pump range per --fallback-ramp-samples)")
+      ->check(CLI::IsMember({"hold", "safe", "ramp"}));
+  app.add_option("--fallback-ramp-samples", o.problem.fallback_ramp_samples,
+                 "with --fallback ramp: samples a move across the whole pump range takes")
+      ->check(CLI::Range(1, 100000));
   app.add_option("--samples", o.samples, "samples of Ts = 5 s (1200 = the 6000 s schedule)")
       ->check(CLI::Range(1, 100000));
   app.add_option("--base-port", o.base_port,
@@ -151,6 +171,10 @@ std::vector<std::string> node_args(const Options& o, const std::string& scheme) 
                                 exact(o.problem.r),
                                 "--terminal-cost",
                                 o.problem.terminal_cost,
+                                "--fallback",
+                                o.problem.fallback,
+                                "--fallback-ramp-samples",
+                                std::to_string(o.problem.fallback_ramp_samples),
                                 "--samples",
                                 std::to_string(o.samples),
                                 "--deadline-ms",
@@ -555,6 +579,7 @@ dmpc::PlantNodeOptions plant_options(const Options& o, const Problem& pb) {
   p.period = std::chrono::duration_cast<std::chrono::nanoseconds>(
       std::chrono::duration<double, std::milli>(o.period_ms));
   p.drain = std::min(p.move_deadline, ms(250));
+  p.fallbacks = pb.tuning.fallbacks;  // in the controllers' units: u = q - q0
   return p;
 }
 

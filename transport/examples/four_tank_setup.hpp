@@ -32,6 +32,11 @@ struct ProblemSettings {
   int np = 15;
   double r = 0.01;
   std::string terminal_cost = "none";
+  // What the plant applies to a dead controller's pump, which the survivors then take as a
+  // known input (issue 13, part 4): hold, safe (q0 at once) or ramp (to q0, a full pump range
+  // in fallback_ramp_samples samples).
+  std::string fallback = "hold";
+  int fallback_ramp_samples = 40;
 };
 
 /// The command line (add_options has the help text of each).

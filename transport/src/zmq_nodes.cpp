@@ -77,9 +77,12 @@ ControllerNode<Scalar>::ControllerNode(std::shared_ptr<ZmqNode> node, LocalContr
       inbox_(local_.make_inbox()),
       x_(Vector<Scalar>::Zero(local_.states())),
       u_prev_(Vector<Scalar>::Zero(local_.inputs())),
+      peer_u_(local_.neighbours().size()),
       reference_(Matrix<Scalar>::Zero(local_.outputs(), local_.horizon().prediction)),
       move_(static_cast<size_t>(local_.inputs()), 0.0) {
   node_->expect(Kind::Measurement, options_.plant, options_.measurement_size);
+  for (size_t n = 0; n < peer_u_.size(); ++n)
+    peer_u_[n].setZero(local_.neighbour_inputs(static_cast<Index>(n)));
 }
 
 template <typename Scalar>
@@ -88,6 +91,10 @@ ControllerNodeResult ControllerNode<Scalar>::run(const ControllerNodeIo<Scalar>&
   if (!io.reference) throw InvalidArgument("io.reference", "is empty");
   if (options_.rejoin && !io.held_input)
     throw InvalidArgument("io.held_input", "is empty (required with options.rejoin)");
+  for (Index j : local_.neighbours())
+    if (local_.fallback_moves(j) && !io.peer_input)
+      throw InvalidArgument("io.peer_input", "is empty (required: neighbour " + std::to_string(j) +
+                                                 "'s fallback moves)");
   if (ran_) throw InvalidArgument("run", "was called before: a controller node runs once");
   ran_ = true;
   const int plant = options_.plant;
@@ -146,6 +153,22 @@ ControllerNodeResult ControllerNode<Scalar>::run(const ControllerNodeIo<Scalar>&
     // A joiner's first round does not wait: waiting would leave it behind the running loop.
     exchange_.set_deadline(first_of_joiner ? ms(0) : options_.plan_deadline);
     exchange_.collect(local_.id(), local_.sample(), inbox_);
+    bool dead_peer = false;
+    for (size_t n = 0; n < peer_u_.size(); ++n) {  // issue 13, part 4: dead peers' fallbacks
+      const Index j = local_.neighbours()[n];
+      if (node_->alive(static_cast<int>(j))) {
+        local_.declare_alive(j);
+        continue;
+      }
+      dead_peer = true;
+      if (local_.fallback_moves(j)) {
+        io.peer_input(j, node_->latest(Kind::Measurement, plant).payload, peer_u_[n]);
+        local_.declare_dead(j, peer_u_[n]);
+      } else {
+        local_.declare_dead(j);
+      }
+    }
+    r.steps_with_dead_peer += dead_peer ? 1 : 0;
     const auto& step = local_.step(x_, reference_, inbox_);
     exchange_.publish(step.message);
     for (size_t i = 0; i < move_.size(); ++i)
@@ -180,6 +203,12 @@ void PlantNodeOptions::validate() const {
     throw InvalidArgument("options.initial_inputs", "has " + std::to_string(initial_inputs.size()) +
                                                         " numbers, the moves " +
                                                         std::to_string(total));
+  if (!fallbacks.empty() && fallbacks.size() != input_sizes.size())
+    throw InvalidArgument("options.fallbacks", "must be empty or have one entry per controller (" +
+                                                   std::to_string(input_sizes.size()) + ")");
+  for (size_t j = 0; j < fallbacks.size(); ++j)
+    fallbacks[j].validate(input_sizes[j], {}, {},
+                          detail::indexed("options.fallbacks", static_cast<Index>(j)));
   if (measurement_size < 1) throw InvalidArgument("options.measurement_size", "must be >= 1");
   if (samples < 1) throw InvalidArgument("options.samples", "must be >= 1");
   require_non_negative(move_deadline, "options.move_deadline");
@@ -236,6 +265,7 @@ PlantNodeResult PlantNode::run(const PlantNodeIo& io) {
 
   std::vector<double> round_us;
   round_us.reserve(static_cast<size_t>(options_.samples));
+  r.fallback_samples.assign(controllers_.size(), 0);
   const auto start = Clock::now();
   for (std::int64_t k = 0; k < options_.samples; ++k) {
     if (options_.period.count() > 0)
@@ -249,9 +279,16 @@ PlantNodeResult PlantNode::run(const PlantNodeIo& io) {
     for (size_t j = 0; j < controllers_.size(); ++j) {
       const auto& mv = node_->latest(Kind::Move, controllers_[j]);
       fresh_[j] = mv.sample == k;
-      if (fresh_[j])  // else the input is held (ZOH)
+      if (fresh_[j]) {
         for (size_t i = 0; i < mv.payload.size(); ++i)
           u_(offsets_[j] + static_cast<Index>(i)) = mv.payload[i];
+      } else if (!node_->alive(controllers_[j])) {  // dead or gone: its fallback
+        if (!options_.fallbacks.empty()) {
+          auto uj = u_.segment(offsets_[j], options_.input_sizes[j]);
+          options_.fallbacks[j].next_input(uj, uj);
+        }
+        ++r.fallback_samples[j];
+      }  // else a late move: the input is held (ZOH)
     }
     io.advance(k, u_, fresh_);
     ++r.samples_done;

@@ -1,6 +1,7 @@
 // The distributed runtime as real processes on 127.0.0.1: every test runs four_tank_distributed
 // (which forks/execs the plant and one process per controller), with a timeout, and reads its
 // JSON report. Each test states what it proves.
+#include <dmpc/plants/four_tank/plant.hpp>
 #include <dmpc/transport/curve.hpp>
 #include <dmpc/transport/zmq_exchange.hpp>
 
@@ -8,6 +9,7 @@
 #include <nlohmann/json.hpp>
 #include <zmq.hpp>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
@@ -289,6 +291,126 @@ TEST(Processes, RestartedControllerRejoins) {
   int from_joiner = 0;
   for (int k = k0 + 5; k < 600; ++k) from_joiner += arrived[static_cast<size_t>(k)][1].get<int>();
   EXPECT_EQ(from_joiner, 600 - (k0 + 5));
+}
+
+// The dead-controller policy (issue 13, part 4) on the nonlinear plant: controller 1 is
+// SIGKILLed at sample 700 (set-points 0.50 / 0.75 m) and restarted 1.5 s later (about 300
+// samples at 5 ms). The plant ramps its pump to the operating point's flow q0 at a full pump
+// range per 40 samples once it holds it dead; the survivor declares it dead too and takes that
+// ramp as a known input; the joiner starts from the input actually applied. Both schemes, the
+// certified tuning of docs/four_tank.md.
+TEST(Processes, KilledControllerFallsBackToARampAndTheLoopRecovers) {
+  namespace pl = dmpc::plants::four_tank;
+  const int K = 1400, die = 700, ramp_samples = 40;
+  const LauncherRun r = run_launcher({"--scheme",
+                                      "both",
+                                      "--pairing",
+                                      "qb",
+                                      "--np",
+                                      "120",
+                                      "--r",
+                                      "1",
+                                      "--terminal-cost",
+                                      "riccati",
+                                      "--samples",
+                                      std::to_string(K),
+                                      "--period-ms",
+                                      "5",
+                                      "--deadline-ms",
+                                      "30",
+                                      "--move-deadline-ms",
+                                      "60",
+                                      "--dead-after",
+                                      "3",
+                                      "--die-at",
+                                      "1:" + std::to_string(die),
+                                      "--restart-after-ms",
+                                      "1500",
+                                      "--fallback",
+                                      "ramp",
+                                      "--fallback-ramp-samples",
+                                      std::to_string(ramp_samples)},
+                                     std::chrono::seconds(90));
+  ASSERT_FALSE(r.timed_out);
+  ASSERT_EQ(r.exit_code, 0) << r.report.dump(1).substr(0, 4000);
+  const auto pairing = pl::Pairing::QbToSubsystem1;
+  const pl::FourTankLimits limits;
+  const pl::OperatingPoint op = pl::operating_point(pl::FourTankParameters{});
+  // The ramp's rate, by hand: subsystem 1's pump range over 40 samples.
+  const double rate = pl::inputs_to_subsystem_order(limits.q_max(), pairing)(1) / ramp_samples;
+  for (const std::string scheme : {"cpdmpc", "dmpc"}) {
+    SCOPED_TRACE(scheme);
+    const json& run = run_of(r, scheme);
+    ASSERT_TRUE(run.is_object());
+    EXPECT_EQ(process(run, "controller1")["signal"], SIGKILL);
+    const json& joiner = run["nodes"]["controller1-rejoin"];
+    ASSERT_TRUE(joiner.is_object()) << run["processes"].dump();
+    EXPECT_EQ(joiner["status"], "done");
+    const int k0 = joiner["first_sample"].get<int>();
+    EXPECT_GT(k0, die + 100);
+    const json& plant = run["nodes"]["plant"];
+    const json &u = plant["u"], &arrived = plant["arrived"], &levels = plant["levels"];
+    ASSERT_EQ(u.size(), static_cast<size_t>(K));
+    ASSERT_EQ(levels.size(), static_cast<size_t>(K + 1));
+
+    // The plant: while controller 1 is silent its input is first held (until the node holds
+    // it dead, 3 missed rounds), then follows the ramp rule exactly, and reaches q0 (u = 0).
+    int ramped = 0, held = 0;
+    for (int k = die - 2; k < k0; ++k) {
+      const auto ku = static_cast<size_t>(k);
+      if (arrived[ku][1].get<int>() != 0) continue;
+      const double before = u[ku - 1][1].get<double>(), now = u[ku][1].get<double>();
+      if (now == before && ramped == 0) {
+        ++held;
+        continue;
+      }
+      EXPECT_NEAR(now, before + std::clamp(-before, -rate, rate), 1e-12) << k;
+      ++ramped;
+    }
+    EXPECT_LE(held, 4);
+    // Every fallback sample of the plant is on the ramp (and the few held ones at the revival,
+    // before the joiner's first move, are too: the ramp has ended at 0 by then).
+    EXPECT_NEAR(ramped, plant["fallback_samples"][1].get<int>(), 6);
+    EXPECT_GE(ramped, 250);
+    EXPECT_EQ(u[static_cast<size_t>(k0 - 1)][1].get<double>(), 0.0);  // at q0 before the joiner
+    // The survivor held it dead for as many steps as the plant (one round later at most).
+    const int survivor = run["nodes"]["controller0"]["steps_with_dead_peer"].get<int>();
+    EXPECT_NEAR(survivor, plant["fallback_samples"][1].get<int>(), 4);
+    EXPECT_EQ(joiner["steps_with_dead_peer"].get<int>(), 0);
+
+    // The pumps stay within [q_min, q_max] all through.
+    for (int k = 0; k < K; ++k) {
+      const auto ku = static_cast<size_t>(k);
+      const Eigen::Vector2d q =
+          op.q +
+          pl::inputs_to_plant_order({u[ku][0].get<double>(), u[ku][1].get<double>()}, pairing);
+      for (int p = 0; p < 2; ++p) {
+        EXPECT_GE(q(p), limits.q_min) << k;
+        EXPECT_LE(q(p), limits.q_max()(p)) << k;
+      }
+    }
+    // The band during the outage: every tank within the rig's limits, and the survivor's level
+    // h1 within 0.08 m of its set-point (seen 0.041 to 0.050 m; the dead side's h2 is not
+    // regulated and drifts by 0.19 m). After the joiner: back on both set-points, within 5 mm
+    // over the last 100 samples (seen 1.3e-4 m).
+    const Eigen::Vector4d level_max = limits.level_max();
+    double survivor_band = 0, settled = 0;
+    for (int k = die; k <= K; ++k) {
+      const auto ku = static_cast<size_t>(k);
+      const Eigen::Vector2d ref = pl::setpoint(5.0 * k);
+      for (int t = 0; t < 4; ++t) {
+        EXPECT_GE(levels[ku][t].get<double>(), limits.level_min) << k << " tank " << t;
+        EXPECT_LE(levels[ku][t].get<double>(), level_max(t)) << k << " tank " << t;
+      }
+      if (k < k0)
+        survivor_band = std::max(survivor_band, std::abs(levels[ku][0].get<double>() - ref(0)));
+      if (k >= K - 100)
+        for (int i = 0; i < 2; ++i)
+          settled = std::max(settled, std::abs(levels[ku][i].get<double>() - ref(i)));
+    }
+    EXPECT_LE(survivor_band, 0.08);
+    EXPECT_LE(settled, 0.005);
+  }
 }
 
 // Malformed and truncated frames sent from a raw ZeroMQ PUB socket of this test, which every

@@ -31,6 +31,8 @@ void validate_local(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& mo
     validate_beta(tuning, id);
     for (Index j : model.graph().in(id)) validate_beta(tuning, j);
   }
+  validate_fallback(tuning, model, id);
+  for (Index j : model.graph().in(id)) validate_fallback(tuning, model, j);
 }
 
 }  // namespace detail
@@ -134,6 +136,7 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   // for the shifted reading and s = 0 for the paper-literal CP-DMPC variant.
   const Index s = (planning && tuning.interaction == InteractionPrediction::PaperLiteral) ? 0 : 1;
   c.links_.resize(c.neighbours_.size());
+  std::vector<Matrix<Scalar>> known_gain, known_free;
   for (size_t k = 0; k < c.neighbours_.size(); ++k) {
     const Index j = c.neighbours_[k];
     auto& link = c.links_[k];
@@ -149,8 +152,27 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
       link.gain_by_age.push_back(KZ * P);
       if (free_output) link.free_by_age.push_back(Zj.topRows(Np * ny) * P);
     }
+    // A dead peer whose fallback moves is a known input du_j(k..k+Nu-1): the gain of its raw
+    // moves, offline (issue 13, part 4).
+    if (!tuning.fallbacks.empty() && !tuning.fallbacks[static_cast<size_t>(j)].holds()) {
+      if (known_gain.empty()) known_gain.resize(c.neighbours_.size());
+      known_gain[k] = KZ;
+      if (free_output) {
+        known_free.resize(c.neighbours_.size());
+        known_free[k] = Zj.topRows(Np * ny);
+      }
+    }
     link.held.sender = j;
     link.held.payload.setZero(link.message_size);
+  }
+  if (!known_gain.empty()) {
+    auto& d = c.dead_peers();
+    for (size_t k = 0; k < c.neighbours_.size(); ++k) {
+      if (known_gain[k].size() == 0) continue;
+      d.fallback[k] = tuning.fallbacks[static_cast<size_t>(c.neighbours_[k])];
+      d.gain[k] = std::move(known_gain[k]);
+      if (!known_free.empty()) d.free[k] = std::move(known_free[k]);
+    }
   }
 
   // Fuse the law into one matrix over [Y^d; x_aug; fresh messages] (one product online), and
@@ -276,9 +298,81 @@ void LocalController<Scalar>::absorb(const Inbox<Scalar>& inbox) {
 }
 
 template <typename Scalar>
+typename LocalController<Scalar>::DeadPeers& LocalController<Scalar>::dead_peers() {
+  if (dead_) return *dead_;
+  auto& d = dead_.emplace();
+  const size_t n = links_.size();
+  d.dead.assign(n, 0);
+  d.fallback.resize(n);
+  d.gain.resize(n);
+  d.free.resize(n);
+  d.moves.resize(n);
+  d.inputs.resize(n);
+  for (size_t k = 0; k < n; ++k) {
+    d.inputs[k] = neighbour_inputs(static_cast<Index>(k));
+    d.moves[k].setZero(horizon_.control * d.inputs[k]);
+  }
+  return d;
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::declare_dead(Index j,
+                                           const Eigen::Ref<const Vector<Scalar>>& applied) {
+  const Index k = slot_of(j);
+  if (k < 0)
+    throw InvalidArgument("j", "controller " + std::to_string(id_) + " does not listen to " +
+                                   std::to_string(j));
+  auto& d = dead_peers();
+  const auto uk = static_cast<size_t>(k);
+  detail::require_length(applied.size(), d.inputs[uk], "applied");
+  detail::require_finite(applied, "applied");
+  if (!d.fallback[uk].holds()) d.fallback[uk].known_moves(applied, horizon_.control, d.moves[uk]);
+  if (d.dead[uk]) return;
+  d.dead[uk] = 1;
+  ++d.count;
+  auto& link = links_[uk];  // what it sent before its death is not used again
+  link.held.sample = -1;
+  link.held.payload.setZero();
+  input().segment(link.offset, link.message_size).setZero();
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::declare_dead(Index j) {
+  const Index k = slot_of(j);
+  if (fallback_moves(j))
+    throw InvalidArgument("applied", "peer " + std::to_string(j) +
+                                         "'s fallback moves: give the input applied to it");
+  declare_dead(j, Vector<Scalar>::Zero(k >= 0 ? dead_peers().inputs[static_cast<size_t>(k)] : 0));
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::declare_alive(Index j) {
+  const Index k = slot_of(j);
+  if (k < 0)
+    throw InvalidArgument("j", "controller " + std::to_string(id_) + " does not listen to " +
+                                   std::to_string(j));
+  if (!link_dead(static_cast<size_t>(k))) return;
+  dead_->dead[static_cast<size_t>(k)] = 0;
+  --dead_->count;
+}
+
+template <typename Scalar>
+bool LocalController<Scalar>::is_dead(Index j) const {
+  const Index k = slot_of(j);
+  return k >= 0 && link_dead(static_cast<size_t>(k));
+}
+
+template <typename Scalar>
+bool LocalController<Scalar>::fallback_moves(Index j) const {
+  const Index k = slot_of(j);
+  return k >= 0 && dead_ && !dead_->fallback[static_cast<size_t>(k)].holds();
+}
+
+template <typename Scalar>
 void LocalController<Scalar>::load_held_messages() {
-  for (auto& link : links_) {
-    const bool fresh = link.held.sample >= 0 && sample_ - link.held.sample == 1;
+  for (size_t k = 0; k < links_.size(); ++k) {
+    auto& link = links_[k];
+    const bool fresh = link.held.sample >= 0 && sample_ - link.held.sample == 1 && !link_dead(k);
     if (fresh)
       input().segment(link.offset, link.message_size) = link.held.payload;
     else
@@ -350,13 +444,19 @@ DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_from_input(bool exchang
   auto theta_rows = theta().head(rows_);
   if (exchange_path) {
     // Messages older than one sample (lost or late): the peer's plan shifted by their age.
-    for (auto& link : links_) {
-      if (link.held.sample < 0) continue;
+    for (size_t k = 0; k < links_.size(); ++k) {
+      const auto& link = links_[k];
+      if (link.held.sample < 0 || link_dead(k)) continue;
       const std::int64_t age = sample_ - link.held.sample;
       if (age <= 1 || age > horizon_.control) continue;  // fresh (done) or expired
       theta_rows.noalias() -= link.gain_by_age[static_cast<size_t>(age - 1)].topRows(rows_) *
                               link.held.payload;
     }
+    // Dead peers whose fallback moves: their known moves (issue 13, part 4).
+    if (dead_ && dead_->count > 0)
+      for (size_t k = 0; k < links_.size(); ++k)
+        if (dead_->dead[k] && dead_->gain[k].size() > 0)
+          theta_rows.noalias() -= dead_->gain[k].topRows(rows_) * dead_->moves[k];
   }
   // Every input entry meets every decision entry in a product (even a zero gain: 0 * NaN and
   // 0 * inf are NaN), so a finite decision proves finite inputs.
@@ -368,7 +468,12 @@ DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_from_input(bool exchang
     if (constraints_->needs_free_output()) {  // outputs over Np with no own moves (eqs. 18-19)
       y_free_.noalias() = free_fused_ * input_vector.tail(cols_ - state_offset_);
       if (exchange_path)
-        for (auto& link : links_) {
+        for (size_t k = 0; k < links_.size(); ++k) {
+          const auto& link = links_[k];
+          if (link_dead(k)) {
+            if (dead_->free[k].size() > 0) y_free_.noalias() += dead_->free[k] * dead_->moves[k];
+            continue;
+          }
           if (link.held.sample < 0) continue;
           const std::int64_t age = sample_ - link.held.sample;
           if (age <= 1 || age > horizon_.control) continue;

@@ -91,6 +91,33 @@ class Boxed {
  private:
   std::unique_ptr<T> p_;
 };
+/// Like Boxed, but empty until emplace(): a member that most objects never need costs one
+/// pointer.
+template <typename T>
+class OptionalBox {
+ public:
+  OptionalBox() = default;
+  OptionalBox(const OptionalBox& o) : p_(o.p_ ? std::make_unique<T>(*o.p_) : nullptr) {}
+  OptionalBox(OptionalBox&&) noexcept = default;
+  ~OptionalBox() = default;
+  OptionalBox& operator=(const OptionalBox& o) {
+    if (this != &o) p_ = o.p_ ? std::make_unique<T>(*o.p_) : nullptr;
+    return *this;
+  }
+  OptionalBox& operator=(OptionalBox&&) noexcept = default;
+  explicit operator bool() const { return p_ != nullptr; }
+  T& emplace() {
+    p_ = std::make_unique<T>();
+    return *p_;
+  }
+  T& operator*() { return *p_; }
+  const T& operator*() const { return *p_; }
+  T* operator->() { return p_.get(); }
+  const T* operator->() const { return p_.get(); }
+
+ private:
+  std::unique_ptr<T> p_;
+};
 }  // namespace detail
 
 /// What one local step produces.
@@ -141,6 +168,10 @@ class LocalController {
   const std::vector<Index>& neighbours() const { return neighbours_; }
   /// The peers that use this controller's messages (its out-neighbours), sorted.
   const std::vector<Index>& listeners() const { return listeners_; }
+  /// n_uj of neighbours()[slot], the peer's input count.
+  Index neighbour_inputs(Index slot) const {
+    return aug_.couplings[static_cast<size_t>(slot)].B.cols();
+  }
   /// True when this controller needs the messages of peer j (u_j acts on this subsystem).
   bool listens_to(Index j) const { return slot_of(j) >= 0; }
   /// Slot of peer j in this controller's inbox, or -1 when it does not listen to j.
@@ -215,6 +246,30 @@ class LocalController {
     return out_;
   }
 
+  // -- a dead peer (issue 13, part 4) ---------------------------------------------------------
+  // For controllers stepped with step() / step_augmented() (an exchange between processes or
+  // threads); DistributedMpc's in-process loop has no dead peers.
+  /// Declares neighbour j dead: from the next step on its messages are not used, and its moves
+  /// over the control horizon, du_j(k), ..., du_j(k+Nu-1), are those of its fallback
+  /// (Tuning::fallbacks[j]) from `applied`, the input the plant applied to it last (u_j(k-1)):
+  /// a known input, whose gain K Z_j was computed at construction (zero moves for a holding
+  /// peer: the survivors' loop of check_failure_modes). Call it again before every step while
+  /// j is dead, with the newest applied input (a ramp moves). The first call on a controller
+  /// without declared fallbacks allocates; no later one does. Throws InvalidArgument naming
+  /// "j" (not a neighbour) or "applied" (size n_uj, finite).
+  void declare_dead(Index j, const Eigen::Ref<const Vector<Scalar>>& applied);
+  /// The same for a peer whose fallback holds (no applied input is needed); throws
+  /// InvalidArgument naming "applied" when j's fallback is not Hold.
+  void declare_dead(Index j);
+  /// Neighbour j is alive again: its messages are used again from the next fresh one on (a
+  /// revived peer starts from the input applied to it, so nothing jumps). No-op if not dead.
+  void declare_alive(Index j);
+  /// True while neighbour j is declared dead.
+  bool is_dead(Index j) const;
+  /// True when neighbour j's fallback moves (SafeValue, Ramp): declaring it dead needs the
+  /// input applied to it.
+  bool fallback_moves(Index j) const;
+
   // -- offline data, for analysis and constrained solvers --------------------------------
   /// The augmented model of subsystem i (eq. 7) the law was built on.
   const AugmentedSubsystem<Scalar>& augmented() const { return aug_; }
@@ -273,6 +328,19 @@ class LocalController {
     Index size = 0;
   };
 
+  // The dead peers' state (issue 13, part 4), per link; allocated only when the tuning
+  // declares a fallback that moves or a peer is declared dead.
+  struct DeadPeers {
+    std::vector<char> dead;                       // declared dead
+    Index count = 0;                              // how many are
+    std::vector<Index> inputs;                    // n_uj
+    std::vector<InputFallback<Scalar>> fallback;  // Tuning::fallbacks[j] (Hold without)
+    std::vector<Matrix<Scalar>> gain;             // K Z_j per unit du_j(k..k+Nu-1); empty: holds
+    std::vector<Matrix<Scalar>> free;             // Z_j's output rows (output bounds only)
+    std::vector<Vector<Scalar>> moves;            // the known moves, Nu n_uj
+  };
+  DeadPeers& dead_peers();  // allocates on first use
+  bool link_dead(size_t k) const { return dead_ && dead_->dead[k] != 0; }
   void absorb(const Inbox<Scalar>& inbox);
   void load_held_messages();
   // The step's pieces, inlined into the in-process loop of DistributedMpc (controller-inl.hpp).
@@ -324,6 +392,7 @@ class LocalController {
   Matrix<Scalar> free_fused_;
   // About 1.3 KB, used only with bounds: boxed, so that a plant's controllers stay dense.
   detail::Boxed<detail::ConstrainedSolver<Scalar>> constraints_;
+  detail::OptionalBox<DeadPeers> dead_;
 };
 
 #ifndef DMPC_HEADER_ONLY

@@ -107,6 +107,7 @@ void validate_shape(const Tuning<Scalar>& tuning, Index N, Scheme scheme) {
                                         std::to_string(N) + "), has " +
                                         std::to_string(tuning.bounds.size()));
   if (scheme == Scheme::PlanningSet) per_subsystem(tuning.beta.size(), "beta");
+  if (!tuning.fallbacks.empty()) per_subsystem(tuning.fallbacks.size(), "fallbacks");
 }
 
 /// The weights of subsystem i: sizes, symmetry, definiteness.
@@ -117,6 +118,17 @@ void validate_weights(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& 
   detail::require_size(w.Q, model.outputs(i), model.outputs(i), f + ".Q");
   detail::require_size(w.R, model.inputs(i), model.inputs(i), f + ".R");
   Weights<Scalar>::make(w.Q, w.R, f);
+}
+
+/// The fallback of subsystem i (if any): its size, and its value within the input bounds.
+template <typename Scalar>
+void validate_fallback(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& model, Index i) {
+  if (tuning.fallbacks.empty()) return;
+  const auto ui = static_cast<size_t>(i);
+  static const Vector<Scalar> none;
+  const Bounds<Scalar>* b = tuning.bounds.empty() ? nullptr : &tuning.bounds[ui];
+  tuning.fallbacks[ui].validate(model.inputs(i), b ? b->u_min : none, b ? b->u_max : none,
+                                detail::indexed("fallbacks", i));
 }
 
 template <typename Scalar>
@@ -136,6 +148,8 @@ void validate(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& model, S
                          detail::indexed("bounds", static_cast<Index>(i)));
   if (scheme == Scheme::PlanningSet)
     for (Index i = 0; i < N; ++i) detail::validate_beta(tuning, i);
+  for (Index i = 0; i < static_cast<Index>(tuning.fallbacks.size()); ++i)
+    detail::validate_fallback(tuning, model, i);
 }
 
 namespace detail {

@@ -2,6 +2,7 @@
 #pragma once
 
 #include <dmpc/control/constraints.hpp>
+#include <dmpc/control/fallback.hpp>
 #include <dmpc/control/options.hpp>
 #include <dmpc/model/subsystem.hpp>
 
@@ -97,6 +98,11 @@ struct Tuning {
   std::vector<Bounds<Scalar>> bounds;  ///< empty: unconstrained; else one per subsystem
   /// Solve the constrained problem (default) or only saturate the unconstrained move.
   ConstraintHandling constraint_handling = ConstraintHandling::Exact;
+  /// What the plant applies to each subsystem's inputs while its controller is dead (issue 13,
+  /// part 4): empty, every input holds; else one per subsystem. The survivors take a dead
+  /// peer's fallback as a known input (LocalController::declare_dead); a fallback value lies
+  /// within the subsystem's input bounds.
+  std::vector<InputFallback<Scalar>> fallbacks;
 
   /// The same weights and beta for every subsystem (sizes taken from the model); validates
   /// the horizon.

@@ -9,6 +9,7 @@
 // through callbacks (ControllerNodeIo, PlantNodeIo).
 #pragma once
 
+#include <dmpc/control/fallback.hpp>
 #include <dmpc/control/local_controller.hpp>
 #include <dmpc/transport/zmq_exchange.hpp>
 
@@ -74,6 +75,11 @@ struct ControllerNodeIo {
   /// joiner starts with. Required with options.rejoin.
   std::function<void(const std::vector<double>& measurement, Eigen::Ref<Vector<Scalar>> u)>
       held_input;
+  /// Writes u_j(k-1), the input the plant applied to neighbour j, from the measurement of
+  /// sample k: a survivor takes a dead peer's fallback from it (LocalController::declare_dead).
+  /// Required when a neighbour's fallback moves (Tuning::fallbacks: SafeValue, Ramp).
+  std::function<void(Index j, const std::vector<double>& measurement, Eigen::Ref<Vector<Scalar>> u)>
+      peer_input;
   /// Called at the start of the round of sample k (fault injection, pacing). May be empty.
   std::function<void(std::int64_t k)> before_round;
   /// Called after the step of sample k, once its plan and move are sent. May be empty.
@@ -89,7 +95,9 @@ struct ControllerNodeResult {
   bool started = false;
   std::int64_t first_sample = 0;  ///< 0, or a joiner's k0
   std::int64_t samples_done = 0;  ///< steps taken
-  TcpCounters tcp_at_start;       ///< the node's TCP counters after the handshake
+  /// Steps taken with at least one neighbour declared dead (its fallback a known input).
+  std::int64_t steps_with_dead_peer = 0;
+  TcpCounters tcp_at_start;  ///< the node's TCP counters after the handshake
 };
 
 /// One local controller on its node. The node must be linked to the plant and to the
@@ -111,7 +119,10 @@ class ControllerNode {
 
   /// Handshake, then per global sample k: before_round(k); the measurement of k (waits up to
   /// measurement_timeout); state(k); the round for the plans of k-1 (ZmqExchange::collect,
-  /// plan_deadline; a missing plan leaves the older one, shifted); reference(k); step; publish
+  /// plan_deadline; a missing plan leaves the older one, shifted); a neighbour the node holds
+  /// dead (NodeSettings::dead_after missed rounds, or gone) is declared dead to the controller
+  /// with its applied input (peer_input), and alive again once the node hears from it (issue 13,
+  /// part 4); reference(k); step; publish
   /// the plan; send the move u_i(k) to the plant; on_step. Then drains (options.drain) and
   /// refreshes the TCP counters. Throws InvalidArgument naming "io.<callback>" when a required
   /// callback is empty; exceptions of the callbacks and of the step propagate. Run once.
@@ -139,6 +150,7 @@ class ControllerNode {
   ZmqExchange<Scalar> exchange_;
   Inbox<Scalar> inbox_;
   Vector<Scalar> x_, u_prev_;
+  std::vector<Vector<Scalar>> peer_u_;  // u_j(k-1) of each neighbour, for its fallback
   Matrix<Scalar> reference_;
   std::vector<double> move_;  // u_i(k) as the wire's doubles
   bool ran_ = false;
@@ -157,6 +169,10 @@ struct PlantNodeOptions {
   /// The held inputs before a controller's first move, stacked in controller order; empty:
   /// zeros.
   std::vector<double> initial_inputs;
+  /// What the plant applies to controller j's inputs while the node holds j dead (dead_after
+  /// missed rounds) or gone, in its move's units (issue 13, part 4): empty, hold every input;
+  /// else one per controller (the Tuning::fallbacks the controllers were built with).
+  std::vector<InputFallback<double>> fallbacks;
   std::uint32_t measurement_size = 0;            ///< numbers in each Measurement frame, >= 1
   std::int64_t samples = 0;                      ///< samples 0..samples-1, >= 1
   std::chrono::milliseconds move_deadline{300};  ///< a round's wait for the moves
@@ -175,8 +191,9 @@ struct PlantNodeIo {
   /// Writes the measurement of sample k (measurement_size numbers). Required.
   std::function<void(std::int64_t k, double* measurement)> measure;
   /// Advances the plant over sample k with u, every controller's input stacked in controller
-  /// order (a controller whose move of k did not arrive keeps its last one: zero-order hold);
-  /// fresh[j]: controller j's move of k arrived. Required.
+  /// order (a controller whose move of k did not arrive keeps its last one, zero-order hold,
+  /// or once it is dead follows its fallback); fresh[j]: controller j's move of k arrived.
+  /// Required.
   std::function<void(std::int64_t k, const Vector<double>& u, const std::vector<bool>& fresh)>
       advance;
 };
@@ -197,6 +214,8 @@ struct PlantNodeResult {
   NodeStatus status = NodeStatus::Done;
   /// Samples the plant advanced over.
   std::int64_t samples_done = 0;
+  /// Per controller: the samples its input followed the fallback (it was dead or gone).
+  std::vector<std::int64_t> fallback_samples;
   /// The rounds' wall times [us].
   RoundTimes round_us;
   double wall_seconds = 0;   ///< from the first sample to the end of the drain
