@@ -279,6 +279,67 @@ TEST(Constraints, ScalarSoftPathMinimisesThePenalisedCost) {
   EXPECT_LE(J(d), bestJ + 1e-9);
 }
 
+// A survivor with soft output bounds and a dead peer whose fallback ramps (issue 13, part 4):
+// its bounds see the peer's known moves (the free output response), so the decision is the
+// best of a fine grid of the penalised cost by rollout, the peer's ramp written out by hand.
+TEST(Constraints, DeadPeersRampEntersTheSoftOutputBounds) {
+  const auto m = two_tanks(0.4);
+  Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 3), .move_weight = 0.05, .beta = 0.5});
+  Bounds b = box(-1.0, 1.0, -0.5, 0.5, -0.05, 0.2);
+  b.output_penalty = 5.0;
+  b.output_penalty_quadratic = 2.0;
+  t.bounds = {b, b};
+  const double value = 0.8, rate = 0.3;  // from u_1(k-1) = -0.1: 0.3, 0.3, 0.3 over Nu = 3
+  t.fallbacks = {dmpc::InputFallback<double>::hold(),
+                 dmpc::InputFallback<double>::ramp(vec({value}), vec({rate}))};
+  std::vector<double> decisions;
+  for (const bool dead : {false, true}) {
+    auto ctl = dmpc::LocalController<double>::make(m, 0, t, Scheme::PlanningSet);
+    ASSERT_EQ(ctl.constraint_path(), ConstraintPath::Scalar1D);
+    const Vec x0 = vec({0.0, 0.0}), x1 = vec({0.05, 0.02});
+    ctl.reset(x0, Vec::Zero(1));
+    auto inbox = ctl.make_inbox();
+    if (dead) ctl.declare_dead(1, vec({-0.1}));
+    const Mat ref = Mat::Constant(1, 8, 0.6);  // far above y_max: the soft bound binds
+    ctl.step(x1, ref, inbox);
+    const double d = ctl.decision()(0);
+    const auto& s = m.subsystem(0);
+    const Mat B0 = m.input_matrix(0, 0), B1 = m.input_matrix(0, 1);
+    auto J = [&](double dd) {
+      Vec dx = x1 - x0, y = s.C * x1;
+      double cost = 0, pw = 1;
+      for (Index l = 0; l < 8; ++l) {
+        const double du = l < 3 ? pw * dd : 0.0;
+        const double du_peer = dead && l < 3 ? rate : 0.0;  // -0.1 + 3 * 0.3 = 0.8: all three
+        if (l < 3) {
+          cost += 0.05 * du * du;
+          pw *= 0.5;
+        }
+        dx = s.A * dx + B0 * du + B1 * du_peer;
+        y += s.C * dx;
+        const double e = y(0) - 0.6;
+        const double v = std::max({0.0, y(0) - 0.2, -0.05 - y(0)});
+        cost += e * e + 5.0 * v + 2.0 * v * v;
+      }
+      return cost;
+    };
+    double best = -0.5, bestJ = J(-0.5);
+    for (int k = 0; k <= 200000; ++k) {
+      const double dd = -0.5 + k * 1e-5;
+      const double v = J(dd);
+      if (v < bestJ) {
+        bestJ = v;
+        best = dd;
+      }
+    }
+    EXPECT_NEAR(d, best, 2e-5) << "dead " << dead;
+    EXPECT_LE(J(d), bestJ + 1e-9) << "dead " << dead;
+    decisions.push_back(d);
+  }
+  EXPECT_GT(std::abs(decisions[1] - decisions[0]), 1e-2);  // the ramp does matter
+}
+
 TEST(Constraints, BoundsHoldInClosedLoopForEverySchemeAndPath) {
   const auto m = two_tanks(0.4);
   const Vec r = vec({1.0, -0.8});  // large steps: the bounds bind
