@@ -66,6 +66,7 @@ struct Settings {
   std::string tuning_from;   // --tuning-from FILE: Np, Nu, Q, R, beta, terminal cost from a config
   // Output feedback (docs/estimation.md).
   std::string measure = "states";
+  std::string neighbour_inputs = "applied";  // the filters' neighbour inputs: applied, messages
   double noise_std = 0.0;
   std::uint64_t noise_seed = 1;
   std::string pump_loss;  // "qa:0.1@2000": q_a delivers 10 % less from t = 2000 s
@@ -208,6 +209,7 @@ pl::ClosedLoopResult run_closed_loop(dmpc::Controller<double>& c, const pl::Four
                                      const std::vector<dmpc::LocalEstimator<double>>& est) {
   pl::ClosedLoopOptions o;
   o.estimators = est;
+  o.neighbour_inputs_from_messages = settings.neighbour_inputs == "messages";
   o.noise_std_m = settings.noise_std;
   o.noise_seed = settings.noise_seed;
   o.pump_loss = settings.loss;
@@ -386,6 +388,7 @@ json scenario_json(const Settings& s, const pl::OperatingPoint& op, const pl::Fo
   if (s.output_feedback()) {
     json m;
     m["measure"] = s.measure;
+    if (s.neighbour_inputs != "applied") m["neighbour_inputs"] = s.neighbour_inputs;
     m["measured"] = s.measure == "levels" ? json::array({"h1", "h2"})
                                           : json::array({"h1", "h2", "h3", "h4"});
     m["noise_std_m"] = s.noise_std;
@@ -523,6 +526,12 @@ int main(int argc, char** argv) {
                  "states: the controllers get the four levels; levels: only h1, h2 are measured "
                  "and Kalman filters estimate the state (docs/estimation.md)")
       ->check(CLI::IsMember({"states", "levels"}))
+      ->capture_default_str();
+  app.add_option("--neighbour-inputs", s.neighbour_inputs,
+                 "With --measure levels, DMPC and CP-DMPC: the local filters take the "
+                 "neighbours' inputs from the plant (applied) or rebuild them from the messages "
+                 "received (messages: the first moves of the plans; CMPC's filter is central)")
+      ->check(CLI::IsMember({"applied", "messages"}))
       ->capture_default_str();
   app.add_option("--noise-std", s.noise_std,
                  "Measurement noise std on every measured level [m] (white, Gaussian)")

@@ -16,6 +16,7 @@
 #include <dmpc/estimation/disturbance-inl.hpp>
 #include <dmpc/estimation/estimator-inl.hpp>
 #include <dmpc/estimation/kalman-inl.hpp>
+#include <dmpc/estimation/neighbour_inputs-inl.hpp>
 
 #include <string>
 #include <utility>
@@ -57,6 +58,7 @@ DMPC_INSTANTIATE(float)
                                                         const std::vector<DisturbanceModel<S>>&);  \
   template class TargetCalculator<S>;                                                              \
   template class LocalEstimator<S>;                                                                \
+  template class NeighbourInputs<S>;                                                               \
   /* analysis/ with estimators (stability.hpp) */                                                  \
   template SparseMatrix<S> closed_loop_with_estimators(const Controller<S>&,                       \
                                                        const std::vector<LocalEstimator<S>>&);     \

@@ -3,9 +3,11 @@
 // simulated plant under a constant disturbance, and the named errors. Every expectation is
 // computed here from the plant's matrices (simulation, Eigen's eigen-solver, a Riccati
 // recursion), never taken from the code under test.
+#include <dmpc/control/controller.hpp>
 #include <dmpc/estimation/disturbance.hpp>
 #include <dmpc/estimation/estimator.hpp>
 #include <dmpc/estimation/kalman.hpp>
+#include <dmpc/estimation/neighbour_inputs.hpp>
 #include <dmpc/solvers/riccati.hpp>
 
 #include <gtest/gtest.h>
@@ -312,9 +314,20 @@ TEST(Estimator, UpdateAllocatesNothing) {
   const Vec nbr = Vec::Ones(est.neighbour_inputs()), u_plant = Vec::Ones(m.total_inputs());
   const Vec r = Vec::Ones(m.total_outputs());
   est.update(y, u, nbr);
+  auto tracker = dmpc::NeighbourInputs<double>::make(
+      m, 1, dmpc::Tuning<double>::uniform(m, {.horizon = dmpc::Horizon::make(6, 2)}),
+      dmpc::Scheme::Distributed);
+  dmpc::Inbox<double> inbox(tracker.neighbours().size());
+  for (size_t n = 0; n < inbox.size(); ++n) {
+    inbox[n].sender = tracker.neighbours()[n];
+    inbox[n].payload = Vec::Ones(2 * m.inputs(inbox[n].sender));
+  }
+  tracker.update(inbox);  // sample 0
   AllocationWindow w;
   double sum = 0;
   for (int k = 0; k < 200; ++k) {
+    for (auto& msg : inbox) msg.sample = k;  // every plan of k arrives for k + 1
+    sum += tracker.update(inbox)(0);
     est.update(y, u, nbr);
     est.update_from_plant(y, u_plant);
     sum += calc.compute(r, est.disturbance()).u(0);
@@ -587,6 +600,152 @@ TEST(Estimator, BadInputNamesTheField) {
   expect_field([&] { calc.compute(Vec::Constant(2, kNaN), Vec()); }, "r");
   expect_field([&] { calc.compute(Vec::Ones(2), Vec::Ones(1)); }, "d");
   expect_field([&] { dmpc::stack_disturbance_models<double>(tanks, {none}); }, "disturbances");
+}
+
+// -- the neighbours' inputs from the messages (issue 14, part 1) -----------------------------
+
+// A closed loop of DMPC or CP-DMPC on the linear plant: per sample the applied u(k) and every
+// controller's message (its plan) of sample k.
+struct MessageRun {
+  std::vector<Vec> u;                                    // u(k), stacked
+  std::vector<std::vector<dmpc::Message<double>>> sent;  // messages of sample k
+};
+MessageRun message_run(const dmpc::CoupledModel<double>& m, const dmpc::Tuning<double>& t,
+                       dmpc::Scheme scheme, int K) {
+  auto ctl = dmpc::make_controller(m, t, scheme);
+  std::mt19937 gen(5);
+  Vec x = random_vector(gen, m.total_states());
+  const Mat A = m.stacked_A(), B = m.stacked_B();
+  const Mat ref = Mat::Constant(m.total_outputs(), t.horizon.prediction, 0.4);
+  Vec u(m.total_inputs());
+  MessageRun r;
+  for (int k = 0; k < K; ++k) {
+    ctl->step(x, ref, u);
+    r.u.push_back(u);
+    r.sent.push_back(ctl->last_messages());
+    x = A * x + B * u;
+  }
+  return r;
+}
+
+// Without loss the rebuilt inputs are the applied ones: u_j(k-1) from the first moves of the
+// plans, for every subsystem, both schemes (to rounding: the same sums in the same order).
+// With a fixed loss pattern each lost message leaves its prediction error for good: the test
+// predicts the moves by hand (DMPC: the held plan's entry; CP-DMPC: beta^l d) and adds them up.
+TEST(NeighbourInputs, AreTheAppliedInputsWithoutLossAndDriftByThePredictionErrorsUnderLoss) {
+  const auto m = three_subsystems();
+  auto t = dmpc::Tuning<double>::uniform(
+      m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.7});
+  t.beta = {0.7, 0.4, -0.5};
+  const int K = 40;
+  for (const auto scheme : {dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+    const MessageRun run = message_run(m, t, scheme, K);
+    for (Index i = 0; i < 3; ++i) {
+      for (const bool lossy : {false, true}) {
+        auto tracker = dmpc::NeighbourInputs<double>::make(m, i, t, scheme);
+        const auto& nb = tracker.neighbours();
+        if (nb.empty()) continue;
+        dmpc::Inbox<double> inbox(nb.size());
+        for (size_t n = 0; n < nb.size(); ++n) inbox[n].sender = nb[n];
+        auto lost = [&](int k, size_t n) { return lossy && (k * 7 + 3 * int(n)) % 5 < 2; };
+        std::vector<Vec> by_hand(nb.size());
+        std::vector<int> newest(nb.size(), -1);
+        for (size_t n = 0; n < nb.size(); ++n) by_hand[n] = Vec::Zero(m.inputs(nb[n]));
+        for (int k = 0; k < K; ++k) {
+          for (size_t n = 0; n < nb.size(); ++n)  // what arrived of sample k-1
+            if (k > 0 && !lost(k - 1, n)) inbox[n] = run.sent[k - 1][nb[n]];
+          const Vec got = tracker.update(inbox);
+          Index at = 0;
+          for (size_t n = 0; n < nb.size(); ++n) {
+            const Index j = nb[n], nu = m.inputs(j);
+            if (k > 0 && !lost(k - 1, n)) newest[n] = k - 1;
+            if (k > 0 && newest[n] >= 0) {  // the move of k-1 from the plan of sample newest
+              const int l = k - 1 - newest[n];
+              const Vec& plan = run.sent[newest[n]][j].payload;
+              if (l < t.horizon.control)
+                by_hand[n] += scheme == dmpc::Scheme::Distributed
+                                  ? Vec(plan.segment(l * nu, nu))
+                                  : Vec(std::pow(t.beta[j], double(l)) * plan);
+            }
+            const Vec applied = k > 0 ? Vec(run.u[k - 1].segment(m.input_offset(j), nu))
+                                      : Vec::Zero(nu);
+            EXPECT_LE((got.segment(at, nu) - by_hand[n]).cwiseAbs().maxCoeff(), 1e-13)
+                << dmpc::to_string(scheme) << " i " << i << " k " << k;
+            if (!lossy) {
+              EXPECT_LE((got.segment(at, nu) - applied).cwiseAbs().maxCoeff(), 1e-12)
+                  << dmpc::to_string(scheme) << " i " << i << " k " << k;
+            }
+            at += nu;
+          }
+        }
+        if (lossy) {  // the drift is there: a lost move was mispredicted
+          const Index j = nb[0];
+          EXPECT_GT((tracker.inputs().head(m.inputs(j)) -
+                     run.u[K - 1].segment(m.input_offset(j), m.inputs(j)))
+                        .cwiseAbs()
+                        .maxCoeff(),
+                    1e-6)
+              << dmpc::to_string(scheme) << " i " << i;
+        }
+      }
+    }
+  }
+}
+
+// A local filter fed the rebuilt inputs is, without loss, the filter fed the applied ones.
+TEST(NeighbourInputs, FeedALocalFilterAsTheAppliedInputsDo) {
+  const auto m = three_subsystems();
+  const auto t = dmpc::Tuning<double>::uniform(
+      m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.7});
+  const int K = 30;
+  const MessageRun run = message_run(m, t, dmpc::Scheme::PlanningSet, K);
+  const Index i = 1;
+  Settings s;
+  s.W = 0.1 * Mat::Identity(m.states(i), m.states(i));
+  s.V = Mat::Identity(m.outputs(i), m.outputs(i));
+  auto a = Estimator::make(m, i, s), b = Estimator::make(m, i, s);
+  auto tracker = dmpc::NeighbourInputs<double>::make(m, i, t, dmpc::Scheme::PlanningSet);
+  ASSERT_EQ(tracker.neighbours(), a.neighbours());
+  dmpc::Inbox<double> inbox(tracker.neighbours().size());
+  std::mt19937 gen(8);
+  for (int k = 0; k < K; ++k) {
+    for (size_t n = 0; n < inbox.size(); ++n)
+      inbox[n] = k > 0 ? run.sent[k - 1][tracker.neighbours()[n]] : dmpc::Message<double>{};
+    const Vec u_prev = k > 0 ? run.u[k - 1] : Vec::Zero(m.total_inputs());
+    const Vec y = random_vector(gen, m.outputs(i));
+    a.update_from_plant(y, u_prev);
+    b.update(y, u_prev.segment(m.input_offset(i), m.inputs(i)), tracker.update(inbox));
+    EXPECT_LE((a.estimate() - b.estimate()).cwiseAbs().maxCoeff(), 1e-12) << k;
+  }
+}
+
+TEST(NeighbourInputs, BadInputNamesTheField) {
+  const auto m = three_subsystems();
+  auto t = dmpc::Tuning<double>::uniform(m, {.horizon = dmpc::Horizon::make(6, 2)});
+  expect_field([&] { dmpc::NeighbourInputs<double>::make(m, 3, t, dmpc::Scheme::Distributed); },
+               "id");
+  expect_field([&] { dmpc::NeighbourInputs<double>::make(m, 0, t, dmpc::Scheme::Centralized); },
+               "scheme");
+  t.beta[1] = kNaN;
+  const Index i = m.graph().out(1).front();
+  expect_field([&] { dmpc::NeighbourInputs<double>::make(m, i, t, dmpc::Scheme::PlanningSet); },
+               "beta[1]");
+  auto tracker = dmpc::NeighbourInputs<double>::make(m, i, t, dmpc::Scheme::Distributed);
+  expect_field([&] { tracker.reset(Vec::Zero(tracker.size() + 1), 0); }, "inputs");
+  expect_field([&] { tracker.reset(Vec::Zero(tracker.size()), -1); }, "k");
+  dmpc::Inbox<double> inbox(tracker.neighbours().size());
+  for (size_t n = 0; n < inbox.size(); ++n) inbox[n].sender = tracker.neighbours()[n];
+  expect_field([&] { tracker.update(dmpc::Inbox<double>(inbox.size() + 1)); }, "inbox");
+  tracker.update(inbox);  // sample 0: nothing yet
+  inbox[0].sample = 0;
+  inbox[0].payload = Vec::Ones(3);  // the plan has Nu * n_uj numbers
+  expect_field([&] { tracker.update(inbox); }, "inbox[0].payload");
+  inbox[0].payload = Vec::Constant(2 * m.inputs(tracker.neighbours()[0]), kNaN);
+  expect_field([&] { tracker.update(inbox); }, "inbox[0].payload");
+  inbox[0].payload.setZero();
+  inbox[0].sender = 99;
+  expect_field([&] { tracker.update(inbox); }, "inbox[0].sender");
+  EXPECT_EQ(tracker.sample(), 1);  // the failed updates changed nothing
 }
 
 }  // namespace

@@ -18,6 +18,7 @@
 #include <dmpc/estimation/kalman.hpp>
 #include <dmpc/estimation/disturbance.hpp>
 #include <dmpc/estimation/estimator.hpp>
+#include <dmpc/estimation/neighbour_inputs.hpp>
 #include <dmpc/transport/exchange.hpp>
 #include <dmpc/analysis/stability.hpp>
 #include <dmpc/analysis/simulation.hpp>

@@ -278,15 +278,7 @@ void LocalController<Scalar>::absorb(const Inbox<Scalar>& inbox) {
     const auto& m = inbox[k];
     // Only messages of earlier samples, newer than the one held, are used (noniterative).
     if (m.sample < reset_sample_ || m.sample >= sample_ || m.sample <= link.held.sample) continue;
-    const std::string f = detail::indexed("inbox", static_cast<Index>(k));
-    if (m.sender != link.peer)
-      throw InvalidArgument(f + ".sender", "is " + std::to_string(m.sender) + ", expected " +
-                                               std::to_string(link.peer));
-    if (m.payload.size() != link.message_size)
-      throw InvalidArgument(f + ".payload", "has " + std::to_string(m.payload.size()) +
-                                                " numbers, expected " +
-                                                std::to_string(link.message_size));
-    if (!m.payload.allFinite()) throw InvalidArgument(f + ".payload", "is not finite");
+    detail::check_inbox_message(m, static_cast<Index>(k), link.peer, link.message_size);
   }
   for (size_t k = 0; k < inbox.size(); ++k) {
     auto& link = links_[k];

@@ -4,6 +4,7 @@
 #include <dmpc/core/types.hpp>
 
 #include <cstdint>
+#include <string>
 #include <vector>
 
 namespace dmpc {
@@ -31,5 +32,21 @@ struct Message {
 /// (LocalController::make_inbox). A slot with sample < 0 holds nothing yet.
 template <typename Scalar>
 using Inbox = std::vector<Message<Scalar>>;
+
+namespace detail {
+/// Checks the message in slot k of an inbox before it is used: sent by `peer`, `size` numbers,
+/// all finite. Throws InvalidArgument naming "inbox[k].sender" or "inbox[k].payload".
+template <typename Scalar>
+void check_inbox_message(const Message<Scalar>& m, Index k, Index peer, Index size) {
+  const std::string f = indexed("inbox", k);
+  if (m.sender != peer)
+    throw InvalidArgument(f + ".sender",
+                          "is " + std::to_string(m.sender) + ", expected " + std::to_string(peer));
+  if (m.payload.size() != size)
+    throw InvalidArgument(f + ".payload", "has " + std::to_string(m.payload.size()) +
+                                              " numbers, expected " + std::to_string(size));
+  if (!m.payload.allFinite()) throw InvalidArgument(f + ".payload", "is not finite");
+}
+}  // namespace detail
 
 }  // namespace dmpc

@@ -104,6 +104,19 @@ ClosedLoopResult run_closed_loop(Controller<double>& c, const ClosedLoopOptions&
                               "must measure every output of the controller's model (h1, h2)");
     }
   }
+  // The neighbours' inputs from the messages: one tracker and inbox per local estimator.
+  std::vector<NeighbourInputs<double>> trackers;
+  std::vector<Inbox<double>> inboxes;
+  if (o.neighbour_inputs_from_messages && !est.empty() && !centralized) {
+    if (c.scheme() == Scheme::Centralized)
+      throw InvalidArgument("neighbour_inputs_from_messages", "CMPC sends no messages");
+    for (const auto& e : est) {
+      trackers.push_back(NeighbourInputs<double>::make(model, e.id(), c.tuning(), c.scheme()));
+      Inbox<double> inbox(trackers.back().neighbours().size());
+      for (size_t n = 0; n < inbox.size(); ++n) inbox[n].sender = trackers.back().neighbours()[n];
+      inboxes.push_back(std::move(inbox));
+    }
+  }
   std::mt19937_64 noise_gen(o.noise_seed);
   std::normal_distribution<double> noise(0.0, o.noise_std_m > 0 ? o.noise_std_m : 1.0);
   Vector<double> ym(2), shift(2);
@@ -130,7 +143,17 @@ ClosedLoopResult run_closed_loop(Controller<double>& c, const ClosedLoopOptions&
           auto& e = est[q];
           const Index xo = centralized ? 0 : model.state_offset(e.id());
           const Index ny = e.measurements();
-          e.update_from_plant(ym.segment(yo, ny), u_prev);
+          if (trackers.empty()) {
+            e.update_from_plant(ym.segment(yo, ny), u_prev);
+          } else {  // the messages of k-1 (every one arrives in this driver)
+            auto& inbox = inboxes[q];
+            if (k > 0)
+              for (size_t n = 0; n < inbox.size(); ++n)
+                inbox[n] = c.last_messages()[static_cast<size_t>(inbox[n].sender)];
+            e.update(ym.segment(yo, ny),
+                     u_prev.segment(model.input_offset(e.id()), model.inputs(e.id())),
+                     trackers[q].update(inbox));
+          }
           x.segment(xo, e.states()) = e.state();
           shift.segment(yo, ny) += e.disturbance_model().Cd * e.disturbance();
           yo += ny;

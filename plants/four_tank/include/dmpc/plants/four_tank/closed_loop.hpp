@@ -11,6 +11,7 @@
 
 #include <dmpc/control/controller.hpp>
 #include <dmpc/estimation/estimator.hpp>
+#include <dmpc/estimation/neighbour_inputs.hpp>
 #include <dmpc/plants/four_tank/plant.hpp>
 
 #include <cstdint>
@@ -128,6 +129,12 @@ struct ClosedLoopOptions {
   /// the controller's input of k-1, gives the controller the estimate and the reference
   /// shifted by the estimated disturbance, r - C_d d^.
   std::vector<LocalEstimator<double>> estimators;
+  /// With local estimators: each takes its neighbours' inputs u_j(k-1) from the messages its
+  /// controller received (NeighbourInputs: the first moves of the plans) instead of from the
+  /// plant's applied inputs (issue 14, part 1). Every message arrives here, so both give the
+  /// same inputs; the option shows the wiring a deployment without access to the neighbours'
+  /// actuators uses.
+  bool neighbour_inputs_from_messages = false;
   /// Standard deviation of white Gaussian noise on every measured level [m] (0: none), drawn
   /// from std::mt19937_64 seeded with noise_seed (reproducible with the same standard library).
   double noise_std_m = 0;
