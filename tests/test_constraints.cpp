@@ -229,6 +229,21 @@ TEST(Constraints, CpDmpcClampEqualsAGeneralQpOfTheScalarProblem) {
   }
 }
 
+// The best of 200,001 evenly spaced points of [lo, hi] for a scalar cost J: (argmin, min).
+template <typename Cost>
+std::pair<double, double> grid_minimum(const Cost& J, double lo, double hi) {
+  double best = lo, best_J = J(lo);
+  for (int k = 1; k <= 200000; ++k) {
+    const double d = lo + (hi - lo) * k / 200000.0;
+    const double v = J(d);
+    if (v < best_J) {
+      best_J = v;
+      best = d;
+    }
+  }
+  return {best, best_J};
+}
+
 TEST(Constraints, ScalarSoftPathMinimisesThePenalisedCost) {
   // CP-DMPC with n_ui = 1 and soft output bounds: compare with a fine grid of the penalised
   // cost evaluated by rollout (prediction + penalty written in the test).
@@ -266,15 +281,7 @@ TEST(Constraints, ScalarSoftPathMinimisesThePenalisedCost) {
     }
     return cost;
   };
-  double best = -0.5, bestJ = J(-0.5);
-  for (int k = 0; k <= 200000; ++k) {
-    const double dd = -0.5 + k * 1e-5;  // the hard interval is [-0.5, 0.5] here
-    const double v = J(dd);
-    if (v < bestJ) {
-      bestJ = v;
-      best = dd;
-    }
-  }
+  const auto [best, bestJ] = grid_minimum(J, -0.5, 0.5);  // the hard interval here
   EXPECT_NEAR(d, best, 2e-5);
   EXPECT_LE(J(d), bestJ + 1e-9);
 }
@@ -324,15 +331,7 @@ TEST(Constraints, DeadPeersRampEntersTheSoftOutputBounds) {
       }
       return cost;
     };
-    double best = -0.5, bestJ = J(-0.5);
-    for (int k = 0; k <= 200000; ++k) {
-      const double dd = -0.5 + k * 1e-5;
-      const double v = J(dd);
-      if (v < bestJ) {
-        bestJ = v;
-        best = dd;
-      }
-    }
+    const auto [best, bestJ] = grid_minimum(J, -0.5, 0.5);
     EXPECT_NEAR(d, best, 2e-5) << "dead " << dead;
     EXPECT_LE(J(d), bestJ + 1e-9) << "dead " << dead;
     decisions.push_back(d);

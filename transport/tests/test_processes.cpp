@@ -128,6 +128,14 @@ LauncherRun run_launcher(std::vector<std::string> args, std::chrono::seconds tim
                       [] { std::this_thread::sleep_for(std::chrono::milliseconds(10)); });
 }
 
+// The certified four-tank tuning of docs/four_tank.md (q_b to subsystem 1, Np 120, R 1, Riccati
+// terminal cost) in front of `args`.
+std::vector<std::string> certified_tuning(std::vector<std::string> args) {
+  args.insert(args.begin(),
+              {"--pairing", "qb", "--np", "120", "--r", "1", "--terminal-cost", "riccati"});
+  return args;
+}
+
 const json& run_of(const LauncherRun& r, const std::string& scheme) {
   static const json none;
   if (!r.report.is_object()) return none;
@@ -302,34 +310,26 @@ TEST(Processes, RestartedControllerRejoins) {
 TEST(Processes, KilledControllerFallsBackToARampAndTheLoopRecovers) {
   namespace pl = dmpc::plants::four_tank;
   const int K = 1400, die = 700, ramp_samples = 40;
-  const LauncherRun r = run_launcher({"--scheme",
-                                      "both",
-                                      "--pairing",
-                                      "qb",
-                                      "--np",
-                                      "120",
-                                      "--r",
-                                      "1",
-                                      "--terminal-cost",
-                                      "riccati",
-                                      "--samples",
-                                      std::to_string(K),
-                                      "--period-ms",
-                                      "5",
-                                      "--deadline-ms",
-                                      "30",
-                                      "--move-deadline-ms",
-                                      "60",
-                                      "--dead-after",
-                                      "3",
-                                      "--die-at",
-                                      "1:" + std::to_string(die),
-                                      "--restart-after-ms",
-                                      "1500",
-                                      "--fallback",
-                                      "ramp",
-                                      "--fallback-ramp-samples",
-                                      std::to_string(ramp_samples)},
+  const LauncherRun r = run_launcher(certified_tuning({"--scheme",
+                                                       "both",
+                                                       "--samples",
+                                                       std::to_string(K),
+                                                       "--period-ms",
+                                                       "5",
+                                                       "--deadline-ms",
+                                                       "30",
+                                                       "--move-deadline-ms",
+                                                       "60",
+                                                       "--dead-after",
+                                                       "3",
+                                                       "--die-at",
+                                                       "1:" + std::to_string(die),
+                                                       "--restart-after-ms",
+                                                       "1500",
+                                                       "--fallback",
+                                                       "ramp",
+                                                       "--fallback-ramp-samples",
+                                                       std::to_string(ramp_samples)}),
                                      std::chrono::seconds(90));
   ASSERT_FALSE(r.timed_out);
   ASSERT_EQ(r.exit_code, 0) << r.report.dump(1).substr(0, 4000);
@@ -732,36 +732,28 @@ void check_memory_is_flat(const nlohmann::json& soak) {
 // 2-core machine.
 TEST(Processes, SoakShortRepeatedKillsRejoinMemoryFlatTracking) {
   const int K = 3000;
-  const LauncherRun r = run_launcher({"--scheme",
-                                      "cpdmpc",
-                                      "--pairing",
-                                      "qb",
-                                      "--np",
-                                      "120",
-                                      "--r",
-                                      "1",
-                                      "--terminal-cost",
-                                      "riccati",
-                                      "--samples",
-                                      std::to_string(K),
-                                      "--period-ms",
-                                      "10",
-                                      "--drop",
-                                      "0.05",
-                                      "--deadline-ms",
-                                      "30",
-                                      "--move-deadline-ms",
-                                      "60",
-                                      "--dead-after",
-                                      "3",
-                                      "--kill-every",
-                                      "1000",
-                                      "--kill-first",
-                                      "600",
-                                      "--restart-after-ms",
-                                      "300",
-                                      "--monitor-every",
-                                      "250"},
+  const LauncherRun r = run_launcher(certified_tuning({"--scheme",
+                                                       "cpdmpc",
+                                                       "--samples",
+                                                       std::to_string(K),
+                                                       "--period-ms",
+                                                       "10",
+                                                       "--drop",
+                                                       "0.05",
+                                                       "--deadline-ms",
+                                                       "30",
+                                                       "--move-deadline-ms",
+                                                       "60",
+                                                       "--dead-after",
+                                                       "3",
+                                                       "--kill-every",
+                                                       "1000",
+                                                       "--kill-first",
+                                                       "600",
+                                                       "--restart-after-ms",
+                                                       "300",
+                                                       "--monitor-every",
+                                                       "250"}),
                                      std::chrono::seconds(90));
   ASSERT_FALSE(r.timed_out);
   ASSERT_EQ(r.exit_code, 0) << r.report.dump(1).substr(0, 4000);

@@ -69,30 +69,8 @@ class OnlineStorage {
   Index size_ = 0;
 };
 
-/// A value on the heap with value semantics (copying copies the value): keeps large, rarely
-/// used members out of an object that many of its kind are stepped through in a row.
-template <typename T>
-class Boxed {
- public:
-  Boxed() : p_(std::make_unique<T>()) {}
-  Boxed(const Boxed& o) : p_(std::make_unique<T>(*o.p_)) {}
-  Boxed(Boxed&&) noexcept = default;
-  ~Boxed() = default;
-  Boxed& operator=(const Boxed& o) {
-    if (this != &o) p_ = std::make_unique<T>(*o.p_);
-    return *this;
-  }
-  Boxed& operator=(Boxed&&) noexcept = default;
-  T& operator*() { return *p_; }
-  const T& operator*() const { return *p_; }
-  T* operator->() { return p_.get(); }
-  const T* operator->() const { return p_.get(); }
-
- private:
-  std::unique_ptr<T> p_;
-};
-/// Like Boxed, but empty until emplace(): a member that most objects never need costs one
-/// pointer.
+/// A value on the heap with value semantics (copying copies the value), empty until
+/// emplace(): a member that most objects never need costs one pointer.
 template <typename T>
 class OptionalBox {
  public:
@@ -117,6 +95,14 @@ class OptionalBox {
 
  private:
   std::unique_ptr<T> p_;
+};
+
+/// A value on the heap with value semantics (copying copies the value): keeps large, rarely
+/// used members out of an object that many of its kind are stepped through in a row.
+template <typename T>
+class Boxed : public OptionalBox<T> {
+ public:
+  Boxed() { this->emplace(); }
 };
 }  // namespace detail
 
