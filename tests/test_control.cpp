@@ -193,7 +193,8 @@ TEST(DeadPeer, DecisionMinimisesRolloutCostWithTheFallbackAsAKnownInput) {
       for (Index j = 0; j < 3; ++j) {
         const Vec value = random_vector(gen, m.inputs(j));
         // Rates that leave a ramp unfinished within Nu on some entries and finish it on others.
-        const Vec rate = Vec::Constant(m.inputs(j), 0.15) + 0.3 * random_vector(gen, m.inputs(j)).cwiseAbs();
+        const Vec rate = Vec::Constant(m.inputs(j), 0.15) +
+                         0.3 * random_vector(gen, m.inputs(j)).cwiseAbs();
         t.fallbacks.push_back(kind == 0   ? Fallback::hold()
                               : kind == 1 ? Fallback::safe_value(value)
                                           : Fallback::ramp(value, rate));
@@ -214,7 +215,7 @@ TEST(DeadPeer, DecisionMinimisesRolloutCostWithTheFallbackAsAKnownInput) {
             inbox[k].payload = random_vector(gen, inbox[k].payload.size());
           }
         };
-        send_all(0);                  // every neighbour's plan of sample 0, the dead one's too
+        send_all(0);  // every neighbour's plan of sample 0, the dead one's too
         const Vec applied = random_vector(gen, m.inputs(dead));  // u_dead(k-1) at the plant
         if (kind == 0)
           ctl.declare_dead(dead);
@@ -232,9 +233,9 @@ TEST(DeadPeer, DecisionMinimisesRolloutCostWithTheFallbackAsAKnownInput) {
               else if (!m.coupled(i, j))
                 moves[j] = Mat::Zero(m.inputs(j), Np);
               else if (j == dead && dead_now)  // the fallback's moves over Nu, 0 after
-                moves[j] = plan_columns(
-                    fallback_moves_by_hand(t.fallbacks[j], applied, Nu).reshaped(), m.inputs(j),
-                    Np);
+                moves[j] =
+                    plan_columns(fallback_moves_by_hand(t.fallbacks[j], applied, Nu).reshaped(),
+                                 m.inputs(j), Np);
               else
                 moves[j] = plan_columns(peer_prediction(inbox[ctl.slot_of(j)].payload, scheme, 0.6,
                                                         false, m.inputs(j), Nu),
@@ -269,7 +270,9 @@ TEST(DeadPeer, FallbacksAreValidatedByName) {
   Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(6, 2), .move_weight = 0.1});
   expect_field([] { Fallback::ramp(Vec::Ones(1), Vec::Zero(1)); }, "fallback.rate[0]");
   expect_field([] { Fallback::ramp(Vec::Ones(2), Vec::Ones(1)); }, "fallback.rate");
-  expect_field([] { Fallback::safe_value(Vec::Constant(1, NAN)); }, "fallback.value");
+  expect_field(
+      [] { Fallback::safe_value(Vec::Constant(1, std::numeric_limits<double>::quiet_NaN())); },
+      "fallback.value");
   expect_field([] { Fallback::ramp_over(Vec::Ones(1), Vec::Zero(1), 0); }, "fallback.samples");
   t.fallbacks = {Fallback::hold(), Fallback::hold()};
   expect_field([&] { dmpc::validate(t, m, Scheme::Distributed); }, "fallbacks");
@@ -289,7 +292,11 @@ TEST(DeadPeer, FallbacksAreValidatedByName) {
   auto ctl = dmpc::LocalController<double>::make(m, listener, t, Scheme::Distributed);
   expect_field([&] { ctl.declare_dead(1); }, "applied");
   expect_field([&] { ctl.declare_dead(1, Vec::Ones(m.inputs(1) + 1)); }, "applied");
-  expect_field([&] { ctl.declare_dead(1, Vec::Constant(m.inputs(1), NAN)); }, "applied");
+  expect_field(
+      [&] {
+        ctl.declare_dead(1, Vec::Constant(m.inputs(1), std::numeric_limits<double>::quiet_NaN()));
+      },
+      "applied");
   expect_field([&] { ctl.declare_dead(listener, Vec::Ones(m.inputs(listener))); }, "j");
   EXPECT_FALSE(ctl.is_dead(1));
 }
