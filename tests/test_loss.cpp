@@ -65,6 +65,59 @@ bool hashed_drop(Index i, Index j, std::int64_t k, double p) {
   return static_cast<double>(h % 1000000) / 1e6 < p;
 }
 
+/// An exchange that delivers every message `delay` samples late: the message of sample s
+/// reaches the receiver's collect of sample s + 1 + delay, unless `drop(receiver, sender, that
+/// sample)` refuses it (then it is lost for that receiver). The newest message held stays in
+/// the inbox.
+class DelayedExchange final : public dmpc::Exchange<double> {
+ public:
+  using Drop = std::function<bool(Index, Index, std::int64_t)>;
+  DelayedExchange(std::int64_t delay, Drop drop) : delay_(delay), drop_(std::move(drop)) {}
+  void publish(const dmpc::Message<double>& m) override { sent_[m.sender][m.sample] = m; }
+  void collect(Index receiver, std::int64_t sample, dmpc::Inbox<double>& inbox) override {
+    for (auto& slot : inbox) {
+      const auto& history = sent_[slot.sender];
+      const auto it = history.find(sample - 1 - delay_);
+      if (it != history.end() && !drop_(receiver, slot.sender, sample)) slot = it->second;
+    }
+  }
+
+ private:
+  std::int64_t delay_;
+  Drop drop_;
+  std::map<Index, std::map<std::int64_t, dmpc::Message<double>>> sent_;
+};
+
+std::unique_ptr<dmpc::DistributedMpc<double>> delayed_controller(
+    const dmpc::CoupledModel<double>& m, const Tuning& t, Scheme s, std::int64_t delay,
+    DelayedExchange::Drop drop) {
+  dmpc::ControllerOptions<double> o;
+  o.exchange = std::make_shared<DelayedExchange>(delay, std::move(drop));
+  return std::make_unique<dmpc::DistributedMpc<double>>(m, t, s, o);
+}
+
+/// z(k) = [x_aug,i(k) = (x_i(k) - x_i(k-1), y_i(k)) for every i ; m_j(k-1), ..., m_j(k-Nu) for
+/// every sender j], rebuilt from a simulation log (k >= Nu).
+Vec z_from_log(const dmpc::CoupledModel<double>& m, const dmpc::DistributedMpc<double>& ctl,
+               const dmpc::SimulationLog<double>& log, Index Nu, Index k) {
+  std::vector<double> z;
+  for (Index i = 0; i < m.subsystems(); ++i) {
+    const Index o = m.state_offset(i), n = m.states(i);
+    for (Index r = 0; r < n; ++r) z.push_back(log.x(o + r, k) - log.x(o + r, k - 1));
+    for (Index r = 0; r < m.outputs(i); ++r) z.push_back(log.y(m.output_offset(i) + r, k));
+  }
+  for (Index j = 0; j < m.subsystems(); ++j) {
+    if (ctl.local(j).message_size() == 0) continue;
+    for (Index b = 1; b <= Nu; ++b)
+      for (const auto& msg : log.messages[static_cast<size_t>(k - b)])
+        if (msg.sender == j)
+          z.insert(z.end(), msg.payload.data(), msg.payload.data() + msg.payload.size());
+  }
+  return Eigen::Map<Vec>(z.data(), static_cast<Index>(z.size()));
+}
+
+double dense_radius(const Mat& T) { return T.eigenvalues().cwiseAbs().maxCoeff(); }
+
 }  // namespace
 
 // z(k+1) = M(a(k)) z(k) holds exactly for the controllers' own loop under a loss pattern, with
@@ -120,6 +173,52 @@ TEST(Loss, ModeMatricesReproduceTheControllersLoop) {
   }
 }
 
+// The same with every message d samples late (LossOptions::delay): the message of sample s
+// reaches its receiver at s + 1 + d, if the pattern lets it through, with age d + 1. The ages are
+// rebuilt here from that rule alone; d = Nu: nothing usable ever arrives (every age Nu + 1).
+TEST(Loss, ModeMatricesReproduceTheDelayedLoop) {
+  const auto m = three_subsystems();
+  const Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
+  const Index K = 40, Nu = t.horizon.control;
+  for (const Index d : {Index(1), Index(2), Nu}) {
+    for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
+      auto drop = [](Index i, Index j, std::int64_t k) { return hashed_drop(i, j, k, 0.3); };
+      auto ctl = delayed_controller(m, t, s, d, drop);
+      std::mt19937 gen(5);
+      const auto log =
+          dmpc::simulate<double>(m, *ctl, random_vector(gen, m.total_states()),
+                                 Vec::Zero(m.total_inputs()), K,
+                                 dmpc::constant_reference<double>(Vec::Zero(m.total_outputs())));
+      const auto links = dmpc::loss_links(*ctl);
+      std::vector<std::vector<Index>> ages(static_cast<size_t>(K + 1),
+                                           std::vector<Index>(links.size(), Nu + 1));
+      std::map<Index, Index> seen;  // age -> samples (k >= Nu + 1) with it on some link
+      for (Index k = 1; k <= K; ++k)
+        for (size_t l = 0; l < links.size(); ++l) {
+          // The message of k - 1 - d arrives at k, unless it does not exist yet or is dropped.
+          const bool delivered = k - 1 - d >= 0 && !drop(links[l].first, links[l].second, k);
+          ages[k][l] = std::min(delivered ? d + 1 : ages[k - 1][l] + 1, Nu + 1);
+          if (k > Nu) ++seen[ages[k][l]];
+        }
+      const std::string what = std::string(dmpc::to_string(s)) + " delay " + std::to_string(d);
+      // The pattern visits every age the delay allows, d + 1..Nu + 1, and no other.
+      EXPECT_EQ(static_cast<Index>(seen.size()), Nu + 1 - std::min(d, Nu)) << what;
+      EXPECT_EQ(seen.begin()->first, std::min(d, Nu) + 1) << what;
+      Index checked = 0;
+      for (Index k = Nu + 1; k < K; ++k) {
+        const Mat M = dmpc::loss_mode_matrix(*ctl, ages[k]);
+        const Vec z = z_from_log(m, *ctl, log, Nu, k), z1 = z_from_log(m, *ctl, log, Nu, k + 1);
+        ASSERT_EQ(z.size(), M.rows());
+        EXPECT_LT((M * z - z1).norm(), 1e-9 * (1 + z1.norm())) << what << " k=" << k;
+        ++checked;
+      }
+      EXPECT_GT(checked, 30);
+      EXPECT_GT(z_from_log(m, *ctl, log, Nu, K).norm(), 1e-6) << what;  // not a trivial zero
+    }
+  }
+}
+
 // The moment operators formed densely: (T2)_{m' m} = P(m, m') (M_m kron M_m), (T1)_{m' m} =
 // P(m, m') M_m, P from the per-link loss model built here.
 // two_scalar (test_systems.hpp): small enough for the dense oracle.
@@ -128,44 +227,117 @@ TEST(Loss, ExactRadiiEqualTheDenseOperators) {
   const auto m = two_scalar(0.4);
   // Nu = 2 gives three message ages and a dense oracle of size 1296; under the sanitizers
   // (tens of times slower) Nu = 1: two ages, size 256.
-  const Index Nu = dmpc_test::kSanitized ? 1 : 2, R = Nu + 1, modes = R * R;
+  const Index Nu = dmpc_test::kSanitized ? 1 : 2;
   const Tuning t =
       Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, Nu), .move_weight = 0.1, .beta = 0.5});
-  for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
-    const dmpc::DistributedMpc<double> ctl(m, t, s);
-    const auto links = dmpc::loss_links(ctl);
-    ASSERT_EQ(links.size(), 2u);
-    const std::vector<double> p{0.3, 0.55};
-    std::vector<Mat> M;
-    for (Index mode = 0; mode < modes; ++mode)
-      M.push_back(dmpc::loss_mode_matrix(ctl, {mode % R + 1, mode / R + 1}));
-    const Index n = M[0].rows();
-    auto next_age = [&](Index a, bool arrives) { return arrives ? 1 : std::min(a + 1, R); };
-    Mat P = Mat::Zero(modes, modes);
-    for (Index mode = 0; mode < modes; ++mode)
-      for (int d0 = 0; d0 < 2; ++d0)
-        for (int d1 = 0; d1 < 2; ++d1) {
-          const Index a0 = next_age(mode % R + 1, d0 == 1), a1 = next_age(mode / R + 1, d1 == 1);
-          P(mode, (a0 - 1) + (a1 - 1) * R) += (d0 ? 1 - p[0] : p[0]) * (d1 ? 1 - p[1] : p[1]);
+  // delay d: a message arrives with age d + 1 (unusable, Nu + 1, when d >= Nu), so the ages on a
+  // link are lo..Nu + 1, lo = min(d, Nu) + 1.
+  for (const Index delay : {Index(0), Index(1), Index(2)})
+    for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
+      const dmpc::DistributedMpc<double> ctl(m, t, s);
+      const auto links = dmpc::loss_links(ctl);
+      ASSERT_EQ(links.size(), 2u);
+      const std::vector<double> p{0.3, 0.55};
+      const Index lo = std::min(delay + 1, Nu + 1), R = Nu + 2 - lo, modes = R * R;
+      // mode = (a0 - lo) + (a1 - lo) R
+      auto age0 = [&](Index mode) { return mode % R + lo; };
+      auto age1 = [&](Index mode) { return mode / R + lo; };
+      std::vector<Mat> M;
+      for (Index mode = 0; mode < modes; ++mode)
+        M.push_back(dmpc::loss_mode_matrix(ctl, {age0(mode), age1(mode)}));
+      const Index n = M[0].rows();
+      auto next_age = [&](Index a, bool arrives) {
+        return arrives ? std::min(delay + 1, Nu + 1) : std::min(a + 1, Nu + 1);
+      };
+      Mat P = Mat::Zero(modes, modes);
+      for (Index mode = 0; mode < modes; ++mode)
+        for (int d0 = 0; d0 < 2; ++d0)
+          for (int d1 = 0; d1 < 2; ++d1) {
+            const Index a0 = next_age(age0(mode), d0 == 1), a1 = next_age(age1(mode), d1 == 1);
+            P(mode, (a0 - lo) + (a1 - lo) * R) += (d0 ? 1 - p[0] : p[0]) * (d1 ? 1 - p[1] : p[1]);
+          }
+      ASSERT_LT((P.rowwise().sum() - Vec::Ones(modes)).norm(), 1e-14);
+      Mat T1 = Mat::Zero(modes * n, modes * n), T2 = Mat::Zero(modes * n * n, modes * n * n);
+      for (Index a = 0; a < modes; ++a)
+        for (Index b = 0; b < modes; ++b) {
+          if (P(a, b) == 0) continue;
+          T1.block(b * n, a * n, n, n) = P(a, b) * M[a];
+          for (Index r = 0; r < n; ++r)  // kron(M, M): vec(M X M') = (M kron M) vec(X)
+            for (Index c = 0; c < n; ++c)
+              T2.block(b * n * n + r * n, a * n * n + c * n, n, n) = P(a, b) * M[a](r, c) * M[a];
         }
-    Mat T1 = Mat::Zero(modes * n, modes * n), T2 = Mat::Zero(modes * n * n, modes * n * n);
-    for (Index a = 0; a < modes; ++a)
-      for (Index b = 0; b < modes; ++b) {
-        if (P(a, b) == 0) continue;
-        T1.block(b * n, a * n, n, n) = P(a, b) * M[a];
-        for (Index r = 0; r < n; ++r)  // kron(M, M): vec(M X M') = (M kron M) vec(X)
-          for (Index c = 0; c < n; ++c)
-            T2.block(b * n * n + r * n, a * n * n + c * n, n, n) = P(a, b) * M[a](r, c) * M[a];
+      dmpc::LossOptions o;
+      o.delay = delay;
+      const auto report = dmpc::check_mean_square<double>(ctl, p, o);
+      const std::string what = std::string(dmpc::to_string(s)) + " delay " + std::to_string(delay);
+      EXPECT_EQ(report.method, dmpc::LossMethod::Exact);
+      EXPECT_TRUE(report.converged);
+      EXPECT_NEAR(report.spectral_radius, std::sqrt(dense_radius(T2)), 1e-10) << what;
+      EXPECT_NEAR(report.mean_spectral_radius, dense_radius(T1), 1e-10) << what;
+      EXPECT_EQ(report.links, 2);
+      EXPECT_EQ(report.modes, static_cast<double>(modes));
+      EXPECT_EQ(report.dimension, n);
+      EXPECT_EQ(report.delay, delay);
+    }
+}
+
+// Without loss, a delay d makes the loop deterministic with every age d + 1: the radius is that
+// one mode matrix's, and the real controllers, their messages d samples late, decay at it.
+TEST(Loss, ADelayWithoutLossIsTheDelayedLoop) {
+  const auto m = three_subsystems(11, 0.9, 0.6);
+  const Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
+  const Index Nu = t.horizon.control, K1 = 60, K2 = 560, W = 40;
+  for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
+    const dmpc::DistributedMpc<double> plain(m, t, s);
+    const double nominal = dmpc::check_stability(plain).spectral_radius;
+    const auto links = dmpc::loss_links(plain);
+    const double silent =
+        dense_radius(dmpc::loss_mode_matrix(plain, std::vector<Index>(links.size(), Nu + 1)));
+    for (const Index d : {Index(1), Index(2), Nu, Nu + 5}) {
+      const std::string what = std::string(dmpc::to_string(s)) + " delay " + std::to_string(d);
+      dmpc::LossOptions o;
+      o.delay = d;
+      const auto r = dmpc::check_mean_square<double>(plain, 0.0, o);
+      const double mode = dense_radius(
+          dmpc::loss_mode_matrix(plain, std::vector<Index>(links.size(), std::min(d + 1, Nu + 1))));
+      EXPECT_NEAR(r.spectral_radius, mode, 1e-9) << what;
+      EXPECT_NEAR(r.mean_spectral_radius, mode, 1e-9) << what;
+      EXPECT_EQ(r.modes, d >= Nu ? 1.0 : std::pow(double(Nu + 1 - d), double(links.size())));
+      if (d >= Nu) {  // nothing usable ever arrives: the loop without messages, at any loss
+        EXPECT_NEAR(r.spectral_radius, silent, 1e-9) << what;
+        EXPECT_NEAR(dmpc::check_mean_square<double>(plain, 0.5, o).spectral_radius, silent, 1e-9)
+            << what;
       }
-    auto radius = [](const Mat& T) { return T.eigenvalues().cwiseAbs().maxCoeff(); };
-    const auto report = dmpc::check_mean_square<double>(ctl, p);
-    EXPECT_EQ(report.method, dmpc::LossMethod::Exact);
-    EXPECT_TRUE(report.converged);
-    EXPECT_NEAR(report.spectral_radius, std::sqrt(radius(T2)), 1e-10) << dmpc::to_string(s);
-    EXPECT_NEAR(report.mean_spectral_radius, radius(T1), 1e-10) << dmpc::to_string(s);
-    EXPECT_EQ(report.links, 2);
-    EXPECT_EQ(report.modes, static_cast<double>(modes));
-    EXPECT_EQ(report.dimension, n);
+      // The real controllers, every message d samples late and none lost: the growth rate of
+      // the velocity-form state v(k) = (x(k) - x(k-1), y(k)), a part of z, from its energy over
+      // a window of W samples at K1 and at K2 (the window averages out the rotation of the
+      // dominant complex pair, which makes ||v(k)|| itself oscillate).
+      auto ctl = delayed_controller(m, t, s, d, [](Index, Index, std::int64_t) { return false; });
+      const Mat A = m.stacked_A(), B = m.stacked_B(), C = m.stacked_C();
+      Vec x = Vec::Ones(m.total_states()), u(m.total_inputs());
+      ctl->reset(x, Vec::Zero(m.total_inputs()));
+      const Mat ref = Mat::Zero(m.total_outputs(), t.horizon.prediction);
+      auto velocity = [&](const Vec& xk, const Vec& xprev) {
+        Vec v(xk.size() + C.rows());
+        v << xk - xprev, C * xk;
+        return v.norm();
+      };
+      double e1 = 0, e2 = 0;
+      for (Index k = 1; k < K2 + W; ++k) {
+        ctl->step(x, ref, u);
+        const Vec next = A * x + B * u;
+        const double v = velocity(next, x);  // ||v(k)||
+        if (k >= K1 && k < K1 + W) e1 += v * v;
+        if (k >= K2) e2 += v * v;
+        x = next;
+      }
+      const double rate = std::pow(e2 / e1, 1.0 / (2.0 * double(K2 - K1)));
+      EXPECT_NEAR(rate, r.spectral_radius, 5e-4) << what;
+      if (d == 1) {
+        EXPECT_GT(std::abs(r.spectral_radius - nominal), 0.005) << what;
+      }
+    }
   }
 }
 
@@ -224,19 +396,30 @@ TEST(Loss, MaxLossIsTheStabilityBoundary) {
   const auto m = two_scalar(0.4);  // DMPC: max_loss inside (0, 1); CP-DMPC: stable at p = 1
   const Tuning t =
       Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.5});
-  for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
-    const auto ctl = dmpc::make_controller(m, t, s);
-    const auto r = dmpc::max_loss(*ctl);
-    ASSERT_TRUE(r.stable_without_loss);
-    if (r.stable_at_total_loss) {
-      EXPECT_EQ(r.max_loss, 1.0);
-      EXPECT_TRUE(dmpc::check_mean_square<double>(*ctl, 1.0).stable);
-      continue;
+  // With a delay of one sample too: max_loss is then the boundary of the delayed loop (DMPC's
+  // delayed loop is unstable already without loss, so its max_loss is 0).
+  for (const Index delay : {Index(0), Index(1)}) {
+    for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
+      const std::string what = std::string(dmpc::to_string(s)) + " delay " + std::to_string(delay);
+      const auto ctl = dmpc::make_controller(m, t, s);
+      dmpc::LossOptions o;
+      o.delay = delay;
+      const auto r = dmpc::max_loss(*ctl, o);
+      if (delay > 0 && !r.stable_without_loss) {
+        EXPECT_EQ(r.max_loss, 0.0) << what;
+        EXPECT_FALSE(dmpc::check_mean_square<double>(*ctl, 0.0, o).stable) << what;
+        continue;
+      }
+      ASSERT_TRUE(r.stable_without_loss) << what;
+      if (r.stable_at_total_loss) {
+        EXPECT_EQ(r.max_loss, 1.0);
+        EXPECT_TRUE(dmpc::check_mean_square<double>(*ctl, 1.0, o).stable) << what;
+        continue;
+      }
+      EXPECT_GT(r.max_loss, 0.05) << what;
+      EXPECT_TRUE(dmpc::check_mean_square<double>(*ctl, r.max_loss, o).stable) << what;
+      EXPECT_FALSE(dmpc::check_mean_square<double>(*ctl, r.max_loss + 2e-4, o).stable) << what;
     }
-    EXPECT_GT(r.max_loss, 0.05) << dmpc::to_string(s);
-    EXPECT_TRUE(dmpc::check_mean_square<double>(*ctl, r.max_loss).stable) << dmpc::to_string(s);
-    EXPECT_FALSE(dmpc::check_mean_square<double>(*ctl, r.max_loss + 2e-4).stable)
-        << dmpc::to_string(s);
   }
 }
 
@@ -282,6 +465,12 @@ TEST(Loss, BadInputIsNamed) {
   dmpc::LossOptions o;
   o.steps = 1;
   EXPECT_EQ(field([&] { dmpc::check_mean_square<double>(d, 0.1, o); }), "options.steps");
+  for (const Index delay : {Index(-1), dmpc::LossOptions::kMaxDelay + 1}) {
+    dmpc::LossOptions bad;
+    bad.delay = delay;
+    EXPECT_EQ(field([&] { dmpc::check_mean_square<double>(d, 0.1, bad); }), "options.delay");
+    EXPECT_EQ(field([&] { dmpc::max_loss(d, bad); }), "options.delay");
+  }
 }
 
 // -- single-failure modes (issue 13, part 4): controller `dead` silent, its input held -------

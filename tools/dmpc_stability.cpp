@@ -3,7 +3,8 @@
 // unconstrained closed loop (Theorem 6, eqs. 25-27; conventions section 4) and, with
 // --sensitivity, its derivatives with respect to beta_i and the R scale
 // (docs/stability_sensitivity.md); with --failures, each local controller dead in turn with
-// its input held (docs/faults.md); with --loss, the mean-square check under message loss.
+// its input held (docs/faults.md); with --loss, the mean-square check under message loss
+// (with --delay, every message that many samples late).
 //
 // Exit status: 0 success, 1 bad command line, 2 bad configuration (the message on stderr
 // names the JSON path of the offending field), 3 any other failure (e.g. writing the output).
@@ -85,10 +86,17 @@ int main(int argc, char** argv) {
                "Also check DMPC and CP-DMPC with each local controller dead and its input held "
                "(\"failure_modes\"; one eigenvalue problem per subsystem)");
   std::optional<double> loss;
-  app.add_option("--loss", loss,
-                 "Also check DMPC and CP-DMPC for mean-square stability when every link loses "
-                 "each message with this probability, and report max_loss")
-      ->check(CLI::Range(0.0, 1.0));
+  auto* loss_option =
+      app.add_option("--loss", loss,
+                     "Also check DMPC and CP-DMPC for mean-square stability when every link "
+                     "loses each message with this probability, and report max_loss")
+          ->check(CLI::Range(0.0, 1.0));
+  dmpc::LossOptions loss_options;
+  app.add_option("--delay", loss_options.delay,
+                 "With --loss: every message arrives this many samples late (age delay + 1)")
+      ->check(CLI::Range(dmpc::Index(0), dmpc::LossOptions::kMaxDelay))
+      ->needs(loss_option)
+      ->capture_default_str();
   // What a configuration may ask for (it may come from anyone): checked before the work.
   dmpc::io::ReadLimits limits;
   app.add_option("--max-bytes", limits.max_bytes, "Largest configuration file, in bytes")
@@ -152,9 +160,9 @@ int main(int argc, char** argv) {
         j["failure_modes"] =
             dmpc::io::failure_modes_to_json(dmpc::check_failure_modes(*controller));
       if (loss && name != "cmpc") {
-        j["mean_square"] =
-            dmpc::io::mean_square_to_json(dmpc::check_mean_square<double>(*controller, *loss),
-                                          dmpc::max_loss(*controller), false);
+        j["mean_square"] = dmpc::io::mean_square_to_json(
+            dmpc::check_mean_square<double>(*controller, *loss, loss_options),
+            dmpc::max_loss(*controller, loss_options), false);
       }
       if (!config.estimators.empty()) {
         // The certificate of the loop with the configuration's filters (one per subsystem;
@@ -170,8 +178,8 @@ int main(int argc, char** argv) {
         // leaves their errors alone; docs/faults.md).
         if (loss && name != "cmpc")
           w["mean_square"] = dmpc::io::mean_square_to_json(
-              dmpc::check_mean_square<double>(*controller, est, *loss),
-              dmpc::max_loss(*controller, est), true);
+              dmpc::check_mean_square<double>(*controller, est, *loss, loss_options),
+              dmpc::max_loss(*controller, est, loss_options), true);
         j["with_estimators"] = std::move(w);
       }
       checks[name] = std::move(j);

@@ -643,6 +643,7 @@ json mean_square_to_json(const MeanSquareReport<double>& ms, const MaxLossReport
   if (ms.method == LossMethod::MonteCarlo)
     j["confidence_interval"] = {ms.confidence_low, ms.confidence_high};
   if (with_estimators) j["estimation_error_radius"] = ms.estimation_error_radius;
+  if (ms.delay > 0) j["delay"] = ms.delay;
   return j;
 }
 

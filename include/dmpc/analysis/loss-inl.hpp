@@ -16,6 +16,15 @@
 // Systems", 2005, ch. 3): with X_m(k) = E[z z' 1{a(k) = m}] and mu_m(k) = E[z 1{a(k) = m}],
 //   X_m'(k+1) = sum_m P(m, m') M_m X_m M_m',     mu_m'(k+1) = sum_m P(m, m') M_m mu_m,
 // and the loop is mean-square stable iff the spectral radius of the first map (T2) is < 1.
+//
+// A fixed delay of d samples on every link (LossOptions::delay): the message of sample k - 1
+// arrives, if at all, at sample k + d, with age d + 1. The newest message held is then of age
+// d + 1 when the message of k - 1 - d arrived at k, else one more than before, up to Nu + 1:
+// a' = d + 1 with probability 1 - p_l, else min(a + 1, Nu + 1), the ages d + 1..Nu + 1. z and
+// the mode matrices stay as they are: the messages of ages 1..d are the ones on their way, the
+// ages d + 1..Nu the ones that can be read, so z must hold every message of age up to Nu, the
+// last Nu. With d >= Nu no message is ever read (one mode, every age Nu + 1): the loop without
+// messages, and the message history in z is a shift register nothing reads (zero eigenvalues).
 #pragma once
 
 #include <dmpc/analysis/loss.hpp>
@@ -124,25 +133,32 @@ void apply_mode(const LossLoop<Scalar>& L, const Index* ages,
   }
 }
 
-/// The mixed-radix mode <-> ages map (radix Nu + 1 per link) and the chain's transitions.
+/// The youngest age a message can have under a fixed delay: delay + 1, or Nu + 1 (nothing
+/// usable) when delay >= Nu.
+inline Index freshest_age(Index Nu, Index delay) { return std::min(delay, Nu) + 1; }
+
+/// The mixed-radix mode <-> ages map (the ages freshest..Nu + 1 on each link, radix
+/// Nu + 2 - freshest) and the chain's transitions.
 template <typename Scalar>
 struct LossChain {
-  Index links = 0, radix = 0, modes = 0;
+  Index links = 0, radix = 0, modes = 0, freshest = 1;
   std::vector<Scalar> p;  // per link
   // successors of mode m: [succ_start[m], succ_start[m+1]) in succ / prob
   std::vector<Index> succ_start, succ;
   std::vector<Scalar> prob;
 
   void ages_of(Index m, Index* ages) const {
-    for (Index l = 0; l < links; ++l, m /= radix) ages[l] = m % radix + 1;
+    for (Index l = 0; l < links; ++l, m /= radix) ages[l] = m % radix + freshest;
   }
 };
 
 template <typename Scalar>
-LossChain<Scalar> make_loss_chain(Index links, Index Nu, const std::vector<Scalar>& p) {
+LossChain<Scalar> make_loss_chain(Index links, Index Nu, Index delay,
+                                  const std::vector<Scalar>& p) {
   LossChain<Scalar> ch;
   ch.links = links;
-  ch.radix = Nu + 1;
+  ch.freshest = freshest_age(Nu, delay);
+  ch.radix = Nu + 2 - ch.freshest;
   ch.p = p;
   Index modes = 1;
   for (Index l = 0; l < links; ++l) modes *= ch.radix;
@@ -157,8 +173,8 @@ LossChain<Scalar> make_loss_chain(Index links, Index Nu, const std::vector<Scala
       for (Index l = 0; l < links; ++l, scale *= ch.radix) {
         const bool arrives = ((mask >> l) & 1) != 0;
         pr *= arrives ? Scalar(1) - p[static_cast<size_t>(l)] : p[static_cast<size_t>(l)];
-        const Index next = arrives ? 1 : std::min(a[static_cast<size_t>(l)] + 1, ch.radix);
-        target += (next - 1) * scale;
+        const Index next = arrives ? ch.freshest : std::min(a[static_cast<size_t>(l)] + 1, Nu + 1);
+        target += (next - ch.freshest) * scale;
       }
       if (pr == Scalar(0)) continue;
       ch.succ.push_back(target);
@@ -270,6 +286,10 @@ void validate_loss_options(const LossOptions& o) {
   if (o.steps < 4) throw InvalidArgument("options.steps", "must be >= 4");
   if (!(o.loss_tolerance > 0) || !(o.loss_tolerance < 1))
     throw InvalidArgument("options.loss_tolerance", "must be in (0, 1)");
+  if (o.delay < 0 || o.delay > LossOptions::kMaxDelay)
+    throw InvalidArgument("options.delay", "must be in 0.." +
+                                               std::to_string(LossOptions::kMaxDelay) +
+                                               " samples, is " + std::to_string(o.delay));
 }
 
 /// Monte Carlo: random loss sequences of the linear loop from one random initial state,
@@ -297,7 +317,8 @@ void monte_carlo(const LossLoop<Scalar>& L, const std::vector<Scalar>& p, const 
     acc += std::exp(lg - scale) * z.template cast<double>();
   };
   Vector<Scalar> z(n), next(n);
-  std::vector<Index> ages(static_cast<size_t>(links), 1);
+  const Index freshest = freshest_age(L.Nu, o.delay);
+  std::vector<Index> ages(static_cast<size_t>(links), freshest);
   for (Index b = 0; b < o.batches; ++b) {
     // log of sum over the batch of ||z_K1||^2 and ||z_K||^2
     double s1 = -std::numeric_limits<double>::infinity(), s2 = s1;
@@ -309,7 +330,7 @@ void monte_carlo(const LossLoop<Scalar>& L, const std::vector<Scalar>& p, const 
     for (Index q = 0; q < per_batch; ++q) {
       z = z0;
       double lg = 0;  // log ||z||
-      std::fill(ages.begin(), ages.end(), Index(1));
+      std::fill(ages.begin(), ages.end(), freshest);
       for (Index k = 1; k <= K; ++k) {
         apply_mode<Scalar>(L, ages.data(), z, next);
         const double nn = static_cast<double>(next.norm());
@@ -322,7 +343,7 @@ void monte_carlo(const LossLoop<Scalar>& L, const std::vector<Scalar>& p, const 
         for (Index l = 0; l < links; ++l) {  // the ages of sample k
           const bool arrives = uniform(gen) >= static_cast<double>(p[static_cast<size_t>(l)]);
           ages[static_cast<size_t>(l)] =
-              arrives ? 1 : std::min(ages[static_cast<size_t>(l)] + 1, L.Nu + 1);
+              arrives ? freshest : std::min(ages[static_cast<size_t>(l)] + 1, L.Nu + 1);
         }
         if (k == K1) {
           s1 = lse(s1, 2 * lg);
@@ -402,7 +423,9 @@ MeanSquareReport<Scalar> check_mean_square(const Controller<Scalar>& controller,
   }
   r.links = links;
   r.dimension = L.n;
-  r.modes = std::pow(static_cast<double>(L.Nu + 1), static_cast<double>(links));
+  r.delay = options.delay;
+  r.modes = std::pow(static_cast<double>(L.Nu + 2 - detail::freshest_age(L.Nu, options.delay)),
+                     static_cast<double>(links));
   const double second_dimension = r.modes * static_cast<double>(L.n) * static_cast<double>(L.n);
   LossMethod method = options.method;
   if (method == LossMethod::Auto) {
@@ -425,7 +448,7 @@ MeanSquareReport<Scalar> check_mean_square(const Controller<Scalar>& controller,
     throw InvalidArgument("options.method", "Exact would need an operator of " +
                                                 std::to_string(second_dimension) +
                                                 " unknowns; use MonteCarlo");
-  const auto chain = detail::make_loss_chain<Scalar>(links, L.Nu, link_loss);
+  const auto chain = detail::make_loss_chain<Scalar>(links, L.Nu, options.delay, link_loss);
   std::vector<Matrix<Scalar>> modes(static_cast<size_t>(chain.modes));
   std::vector<Index> ages(static_cast<size_t>(links));
   for (Index m = 0; m < chain.modes; ++m) {

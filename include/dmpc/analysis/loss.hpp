@@ -47,17 +47,28 @@ struct LossOptions {
   std::uint64_t seed = 1;
   /// max_loss: the bisection stops when the bracket is narrower than this.
   double loss_tolerance = 1e-4;
+  /// A fixed delay of `delay` samples on every link: the message broadcast at sample k - 1 can
+  /// first be used at sample k + delay, with age delay + 1 (0: no delay). The ages are then
+  /// delay + 1..Nu + 1 and the chain is a' = delay + 1 with probability 1 - p, else
+  /// min(a + 1, Nu + 1). With delay >= Nu no message is ever usable: the loop is the one
+  /// without messages (every age Nu + 1), whatever the loss. In 0..kMaxDelay
+  /// (InvalidArgument "options.delay").
+  Index delay = 0;
+  /// The largest `delay` accepted, in samples (any delay >= Nu gives the same loop).
+  static constexpr Index kMaxDelay = 1000000;
 };
 
 /// The verdict under independent message loss (every link i <- j loses each sample's message
 /// with its probability; the receiver uses the newest message it has, of age a, shifted by a as
-/// the controllers do; after Nu samples without one nothing of it is left).
+/// the controllers do; after Nu samples without one nothing of it is left), with every message
+/// LossOptions::delay samples late.
 template <typename Scalar>
 struct MeanSquareReport {
   /// The loss probability of every link (the largest one when they differ).
   Scalar loss = 0;
   /// sqrt(rho(T2)), T2 the second-moment operator: mean-square stable iff < 1. At loss 0 it
-  /// equals the nominal spectral radius (check_stability).
+  /// equals the nominal spectral radius (check_stability) without delay, and the spectral
+  /// radius of the one mode with every age delay + 1 with one.
   Scalar spectral_radius = 0;
   /// rho(T1), T1 the first-moment operator: the mean converges iff < 1.
   Scalar mean_spectral_radius = 0;
@@ -75,11 +86,13 @@ struct MeanSquareReport {
   Scalar confidence_high = 0;
   /// Links (i listens to j).
   Index links = 0;
-  /// Modes: (Nu + 1)^links, as a double (it may not fit an Index).
+  /// Modes: (Nu + 1 - min(delay, Nu))^links, as a double (it may not fit an Index).
   double modes = 0;
   /// The size n of the extended state [augmented states; the last Nu messages of every
-  /// sender].
+  /// sender] (the same for every delay: the messages of ages 1..delay are still on their way).
   Index dimension = 0;
+  /// LossOptions::delay of the check.
+  Index delay = 0;
   /// The check with estimators: estimation_error_radius(estimators), the filters' part, which
   /// the loss does not change. 0 for the check without estimators.
   Scalar estimation_error_radius = 0;
@@ -94,7 +107,8 @@ std::vector<std::pair<Index, Index>> loss_links(const DistributedMpc<Scalar>& co
 /// The closed-loop matrix of one mode: z(k+1) = M(ages) z(k) for the extended state
 /// z = [x_aug,0 ; ... ; x_aug,N-1 ; m_j(k-1), ..., m_j(k-Nu) for every sender j], with
 /// `ages[l]` in 1..Nu+1 the age of the newest message on link l (loss_links order; Nu+1:
-/// nothing usable). For tests and for users who want the modes themselves.
+/// nothing usable). A fixed delay d does not change the matrices, only which ages occur
+/// (d + 1..Nu + 1). For tests and for users who want the modes themselves.
 template <typename Scalar>
 Matrix<Scalar> loss_mode_matrix(const DistributedMpc<Scalar>& controller,
                                 const std::vector<Index>& ages);
@@ -124,8 +138,8 @@ MeanSquareReport<Scalar> check_mean_square(const Controller<Scalar>& controller,
 /// spectrum of T1 times that of F) and X -> F X F'. So
 ///   spectral_radius = max(sqrt(rho(T2)), sqrt(rho(T1) rho(F)), rho(F)),
 ///   mean_spectral_radius = max(rho(T1), rho(F)),
-/// with rho(F) = estimation_error_radius(estimators) (reported). At loss 0 this is
-/// check_stability(controller, estimators).spectral_radius. Monte Carlo: the interval of the
+/// with rho(F) = estimation_error_radius(estimators) (reported). At loss 0 without delay this
+/// is check_stability(controller, estimators).spectral_radius. Monte Carlo: the interval of the
 /// controllers' part, each end combined the same way. Filters that read their neighbours'
 /// inputs from the messages would couple e to the loss; that wiring is not modelled.
 template <typename Scalar>
@@ -150,8 +164,8 @@ struct MaxLossReport {
 
 /// max_loss by a scan of p = 0, 0.05, ..., 1 to the first unstable point, then bisection
 /// between it and the last stable one to options.loss_tolerance (each verdict with the Arnoldi
-/// tolerance max(options.tolerance, 1e-8)). The scan finds the first
-/// crossing even where the radius is not monotone in p.
+/// tolerance max(options.tolerance, 1e-8)), with options.delay at every p. The scan finds the
+/// first crossing even where the radius is not monotone in p.
 template <typename Scalar>
 MaxLossReport<Scalar> max_loss(const Controller<Scalar>& controller,
                                const LossOptions& options = {});

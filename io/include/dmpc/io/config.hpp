@@ -89,8 +89,8 @@ nlohmann::json failure_modes_to_json(const FailureReport<double>& report);
 
 /// The check under message loss (check_mean_square, max_loss): {"loss", "spectral_radius",
 /// "mean_spectral_radius", "stable", "max_loss", "method", "modes", "dimension"}, plus
-/// "confidence_interval" for a Monte Carlo estimate and "estimation_error_radius" for the
-/// check with estimators.
+/// "confidence_interval" for a Monte Carlo estimate, "estimation_error_radius" for the
+/// check with estimators and "delay" (samples) for a check with a fixed delay.
 nlohmann::json mean_square_to_json(const MeanSquareReport<double>& report,
                                    const MaxLossReport<double>& max_loss, bool with_estimators);
 
