@@ -294,7 +294,11 @@ TEST(Loss, ADelayWithoutLossIsTheDelayedLoop) {
     const auto links = dmpc::loss_links(plain);
     const double silent =
         dense_radius(dmpc::loss_mode_matrix(plain, std::vector<Index>(links.size(), Nu + 1)));
-    for (const Index d : {Index(1), Index(2), Nu, Nu + 5}) {
+    // d = 1 has 81 modes here (1.5 s for DMPC's check in the release build): not under the
+    // sanitizers, tens of times slower.
+    const std::vector<Index> delays = dmpc_test::kSanitized ? std::vector<Index>{2, Nu, Nu + 5}
+                                                            : std::vector<Index>{1, 2, Nu, Nu + 5};
+    for (const Index d : delays) {
       const std::string what = std::string(dmpc::to_string(s)) + " delay " + std::to_string(d);
       dmpc::LossOptions o;
       o.delay = d;
