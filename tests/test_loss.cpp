@@ -193,12 +193,14 @@ TEST(Loss, ModeMatricesReproduceTheDelayedLoop) {
       const auto links = dmpc::loss_links(*ctl);
       std::vector<std::vector<Index>> ages(static_cast<size_t>(K + 1),
                                            std::vector<Index>(links.size(), Nu + 1));
+      auto naive = ages;  // the ages if the delay were ignored (a delivered message: age 1)
       std::map<Index, Index> seen;  // age -> samples (k >= Nu + 1) with it on some link
       for (Index k = 1; k <= K; ++k)
         for (size_t l = 0; l < links.size(); ++l) {
           // The message of k - 1 - d arrives at k, unless it does not exist yet or is dropped.
           const bool delivered = k - 1 - d >= 0 && !drop(links[l].first, links[l].second, k);
           ages[k][l] = std::min(delivered ? d + 1 : ages[k - 1][l] + 1, Nu + 1);
+          naive[k][l] = delivered ? 1 : std::min(naive[k - 1][l] + 1, Nu + 1);
           if (k > Nu) ++seen[ages[k][l]];
         }
       const std::string what = std::string(dmpc::to_string(s)) + " delay " + std::to_string(d);
@@ -206,14 +208,19 @@ TEST(Loss, ModeMatricesReproduceTheDelayedLoop) {
       EXPECT_EQ(static_cast<Index>(seen.size()), Nu + 1 - std::min(d, Nu)) << what;
       EXPECT_EQ(seen.begin()->first, std::min(d, Nu) + 1) << what;
       Index checked = 0;
+      double naive_worst = 0;
       for (Index k = Nu + 1; k < K; ++k) {
         const Mat M = dmpc::loss_mode_matrix(*ctl, ages[k]);
         const Vec z = z_from_log(m, *ctl, log, Nu, k), z1 = z_from_log(m, *ctl, log, Nu, k + 1);
         ASSERT_EQ(z.size(), M.rows());
         EXPECT_LT((M * z - z1).norm(), 1e-9 * (1 + z1.norm())) << what << " k=" << k;
+        naive_worst =
+            std::max(naive_worst,
+                     (dmpc::loss_mode_matrix(*ctl, naive[k]) * z - z1).norm() / (1 + z1.norm()));
         ++checked;
       }
       EXPECT_GT(checked, 30);
+      EXPECT_GT(naive_worst, 1e-4) << what;                             // the check sees the delay
       EXPECT_GT(z_from_log(m, *ctl, log, Nu, K).norm(), 1e-6) << what;  // not a trivial zero
     }
   }
@@ -232,7 +239,7 @@ TEST(Loss, ExactRadiiEqualTheDenseOperators) {
       Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, Nu), .move_weight = 0.1, .beta = 0.5});
   // delay d: a message arrives with age d + 1 (unusable, Nu + 1, when d >= Nu), so the ages on a
   // link are lo..Nu + 1, lo = min(d, Nu) + 1.
-  for (const Index delay : {Index(0), Index(1), Index(2)})
+  for (const Index delay : {Index(0), Index(1), Index(2)}) {
     for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
       const dmpc::DistributedMpc<double> ctl(m, t, s);
       const auto links = dmpc::loss_links(ctl);
@@ -279,6 +286,7 @@ TEST(Loss, ExactRadiiEqualTheDenseOperators) {
       EXPECT_EQ(report.dimension, n);
       EXPECT_EQ(report.delay, delay);
     }
+  }
 }
 
 // Without loss, a delay d makes the loop deterministic with every age d + 1: the radius is that

@@ -51,8 +51,10 @@ struct LossOptions {
   /// first be used at sample k + delay, with age delay + 1 (0: no delay). The ages are then
   /// delay + 1..Nu + 1 and the chain is a' = delay + 1 with probability 1 - p, else
   /// min(a + 1, Nu + 1). With delay >= Nu no message is ever usable: the loop is the one
-  /// without messages (every age Nu + 1), whatever the loss. In 0..kMaxDelay
-  /// (InvalidArgument "options.delay").
+  /// without messages (every age Nu + 1), whatever the loss. (With the shifted interaction
+  /// reading, the default, a message of age Nu has nothing left either, peer_gain(j, Nu) = 0,
+  /// so delay = Nu - 1 gives that loop too.) In 0..kMaxDelay (InvalidArgument
+  /// "options.delay").
   Index delay = 0;
   /// The largest `delay` accepted, in samples (any delay >= Nu gives the same loop).
   static constexpr Index kMaxDelay = 1000000;
