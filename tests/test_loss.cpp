@@ -449,6 +449,26 @@ TEST(Loss, MonteCarloAgreesWithTheExactRadius) {
   EXPECT_LT(mc.confidence_low, mc.confidence_high);
 }
 
+// The Monte Carlo path with a delay: on this plant a one-sample delay moves DMPC's radius by
+// far more than the 3 % tolerance, so a Monte Carlo that ignored it could not pass.
+TEST(Loss, MonteCarloAgreesWithTheExactRadiusWithADelay) {
+  const auto m = two_scalar(0.3);
+  const Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 3), .move_weight = 0.1, .beta = 0.5});
+  const auto ctl = dmpc::make_controller(m, t, Scheme::Distributed);
+  std::vector<double> exact;
+  for (const Index delay : {Index(0), Index(1)}) {
+    dmpc::LossOptions o;
+    o.delay = delay;
+    exact.push_back(dmpc::check_mean_square<double>(*ctl, 0.3, o).spectral_radius);
+    o.method = dmpc::LossMethod::MonteCarlo;
+    const auto mc = dmpc::check_mean_square<double>(*ctl, 0.3, o);
+    EXPECT_EQ(mc.method, dmpc::LossMethod::MonteCarlo);
+    EXPECT_NEAR(mc.spectral_radius, exact.back(), 0.03 * exact.back()) << "delay " << delay;
+  }
+  EXPECT_GT(std::abs(exact[1] - exact[0]), 0.1 * exact[0]);
+}
+
 TEST(Loss, BadInputIsNamed) {
   const auto m = two_tanks();
   const Tuning t =
