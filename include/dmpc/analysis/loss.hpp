@@ -69,8 +69,8 @@ struct MeanSquareReport {
   /// The loss probability of every link (the largest one when they differ).
   Scalar loss = 0;
   /// sqrt(rho(T2)), T2 the second-moment operator: mean-square stable iff < 1. At loss 0 it
-  /// equals the nominal spectral radius (check_stability) without delay, and the spectral
-  /// radius of the one mode with every age delay + 1 with one.
+  /// equals the nominal spectral radius (check_stability); with a delay d, the spectral radius
+  /// of the one mode with every age d + 1 (Nu + 1 when d >= Nu).
   Scalar spectral_radius = 0;
   /// rho(T1), T1 the first-moment operator: the mean converges iff < 1.
   Scalar mean_spectral_radius = 0;
