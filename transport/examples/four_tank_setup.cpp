@@ -30,7 +30,8 @@ Problem::Problem(const ProblemSettings& o, const std::string& scheme_name) {
   op = pl::operating_point(p);
   N = static_cast<int>(model.subsystems());
   // The fallback value is the operating point's flow: u = q - q0 = 0 (subsystem order).
-  const Eigen::Vector2d range = pl::inputs_to_subsystem_order(pl::FourTankLimits{}.q_max(), pairing);
+  const Eigen::Vector2d range = pl::inputs_to_subsystem_order(pl::FourTankLimits{}.q_max(),
+                                                              pairing);
   for (int i = 0; i < N && o.fallback != "hold"; ++i) {
     const dmpc::Index ni = model.inputs(i), at = model.input_offset(i);
     const std::string field = dmpc::detail::indexed("fallbacks", i);
