@@ -122,6 +122,16 @@ double dense_radius(const Mat& T) { return T.eigenvalues().cwiseAbs().maxCoeff()
 
 // z(k+1) = M(a(k)) z(k) holds exactly for the controllers' own loop under a loss pattern, with
 // z and the ages rebuilt here from the run's log and the pattern alone.
+// K samples of `ctl` on the linear plant from a random state (seed 5) to a zero reference: the
+// run whose log the mode tests rebuild z from.
+dmpc::SimulationLog<double> regulation_run(const dmpc::CoupledModel<double>& m,
+                                           dmpc::Controller<double>& ctl, Index K) {
+  std::mt19937 gen(5);
+  return dmpc::simulate<double>(m, ctl, random_vector(gen, m.total_states()),
+                                Vec::Zero(m.total_inputs()), K,
+                                dmpc::constant_reference<double>(Vec::Zero(m.total_outputs())));
+}
+
 TEST(Loss, ModeMatricesReproduceTheControllersLoop) {
   const auto m = three_subsystems();
   const Tuning t =
@@ -130,11 +140,7 @@ TEST(Loss, ModeMatricesReproduceTheControllersLoop) {
     auto drop = [](Index i, Index j, std::int64_t k) { return hashed_drop(i, j, k, 0.4); };
     auto ctl = lossy_controller(m, t, s, drop);
     const Index K = 40, Nu = t.horizon.control, N = m.subsystems();
-    std::mt19937 gen(5);
-    const auto log =
-        dmpc::simulate<double>(m, *ctl, random_vector(gen, m.total_states()),
-                               Vec::Zero(m.total_inputs()), K,
-                               dmpc::constant_reference<double>(Vec::Zero(m.total_outputs())));
+    const auto log = regulation_run(m, *ctl, K);
     const auto links = dmpc::loss_links(*ctl);
     // Ages: 1 when the message of k-1 was delivered at k, else one more, at most Nu + 1; none
     // before the first delivery.
@@ -185,11 +191,7 @@ TEST(Loss, ModeMatricesReproduceTheDelayedLoop) {
     for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
       auto drop = [](Index i, Index j, std::int64_t k) { return hashed_drop(i, j, k, 0.3); };
       auto ctl = delayed_controller(m, t, s, d, drop);
-      std::mt19937 gen(5);
-      const auto log =
-          dmpc::simulate<double>(m, *ctl, random_vector(gen, m.total_states()),
-                                 Vec::Zero(m.total_inputs()), K,
-                                 dmpc::constant_reference<double>(Vec::Zero(m.total_outputs())));
+      const auto log = regulation_run(m, *ctl, K);
       const auto links = dmpc::loss_links(*ctl);
       std::vector<std::vector<Index>> ages(static_cast<size_t>(K + 1),
                                            std::vector<Index>(links.size(), Nu + 1));

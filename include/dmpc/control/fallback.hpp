@@ -24,12 +24,13 @@ namespace dmpc {
 /// covers a given distance in a given number of samples.
 template <typename Scalar>
 struct InputFallback {
+  /// The three rules.
   enum class Kind {
     Hold,       ///< hold the last input (the default, and the plant's behaviour before a death)
     SafeValue,  ///< apply `value` at once
     Ramp,       ///< move to `value` at `rate` per sample per entry
   };
-  Kind kind = Kind::Hold;
+  Kind kind = Kind::Hold;  ///< which rule
   Vector<Scalar> value;  ///< n_ui entries (SafeValue, Ramp); empty for Hold
   Vector<Scalar> rate;   ///< n_ui entries > 0 (Ramp); empty otherwise
 
