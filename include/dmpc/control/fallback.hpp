@@ -31,8 +31,8 @@ struct InputFallback {
     Ramp,       ///< move to `value` at `rate` per sample per entry
   };
   Kind kind = Kind::Hold;  ///< which rule
-  Vector<Scalar> value;  ///< n_ui entries (SafeValue, Ramp); empty for Hold
-  Vector<Scalar> rate;   ///< n_ui entries > 0 (Ramp); empty otherwise
+  Vector<Scalar> value;    ///< n_ui entries (SafeValue, Ramp); empty for Hold
+  Vector<Scalar> rate;     ///< n_ui entries > 0 (Ramp); empty otherwise
 
   /// Hold the last input.
   static InputFallback hold() { return {}; }
