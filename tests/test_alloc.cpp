@@ -122,4 +122,32 @@ TEST(Allocation, LocalStepWithMessagesAllocatesNothing) {
   EXPECT_EQ(w.stop(), 0);
 }
 
+// A survivor with a dead peer (issue 13, part 4): declaring it dead at every step, with its
+// applied input for a moving fallback, allocates only on the first declaration.
+TEST(Allocation, StepsWithDeadPeersAllocateNothing) {
+  if (!DMPC_COUNT_ALLOCATIONS) GTEST_SKIP() << "allocations are not counted under AddressSanitizer";
+  const auto m = three_subsystems();
+  auto t = dmpc::Tuning<double>::uniform(
+      m, {.horizon = dmpc::Horizon::make(15, 4), .move_weight = 0.1, .beta = 0.7});
+  t.fallbacks = {dmpc::InputFallback<double>::ramp(Vec::Ones(m.inputs(0)),
+                                                   Vec::Constant(m.inputs(0), 0.1)),
+                 dmpc::InputFallback<double>::hold(), dmpc::InputFallback<double>::hold()};
+  for (const Scheme scheme : {Scheme::Distributed, Scheme::PlanningSet}) {
+    auto local = dmpc::LocalController<double>::make(m, 1, t, scheme);
+    auto inbox = local.make_inbox();
+    const Vec x = Vec::Ones(2), applied = Vec::Zero(m.inputs(0));
+    const Mat ref = Mat::Zero(2, 15);
+    local.declare_dead(0, applied);
+    local.declare_dead(2);
+    local.step(x, ref, inbox);
+    Window w;
+    for (int k = 1; k < 100; ++k) {
+      local.declare_dead(0, applied);  // a ramp: its applied input changes in a real run
+      local.declare_dead(2);           // hold
+      local.step(x, ref, inbox);
+    }
+    EXPECT_EQ(w.stop(), 0) << dmpc::to_string(scheme);
+  }
+}
+
 }  // namespace

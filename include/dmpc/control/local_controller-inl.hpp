@@ -310,39 +310,48 @@ typename LocalController<Scalar>::DeadPeers& LocalController<Scalar>::dead_peers
 template <typename Scalar>
 void LocalController<Scalar>::declare_dead(Index j,
                                            const Eigen::Ref<const Vector<Scalar>>& applied) {
+  const auto k = static_cast<size_t>(neighbour_slot(j));
+  auto& d = dead_peers();
+  detail::require_length(applied.size(), d.inputs[k], "applied");
+  detail::require_finite(applied, "applied");
+  if (!d.fallback[k].holds()) d.fallback[k].known_moves(applied, horizon_.control, d.moves[k]);
+  mark_dead(k);
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::declare_dead(Index j) {
+  const auto k = static_cast<size_t>(neighbour_slot(j));
+  if (fallback_moves(j))
+    throw InvalidArgument("applied", "peer " + std::to_string(j) +
+                                         "'s fallback moves: give the input applied to it");
+  dead_peers();  // allocates on the first call only
+  mark_dead(k);
+}
+
+template <typename Scalar>
+Index LocalController<Scalar>::neighbour_slot(Index j) const {
   const Index k = slot_of(j);
   if (k < 0)
     throw InvalidArgument("j", "controller " + std::to_string(id_) + " does not listen to " +
                                    std::to_string(j));
-  auto& d = dead_peers();
-  const auto uk = static_cast<size_t>(k);
-  detail::require_length(applied.size(), d.inputs[uk], "applied");
-  detail::require_finite(applied, "applied");
-  if (!d.fallback[uk].holds()) d.fallback[uk].known_moves(applied, horizon_.control, d.moves[uk]);
-  if (d.dead[uk]) return;
-  d.dead[uk] = 1;
+  return k;
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::mark_dead(size_t k) {
+  auto& d = *dead_;
+  if (d.dead[k]) return;
+  d.dead[k] = 1;
   ++d.count;
-  auto& link = links_[uk];  // what it sent before its death is not used again
+  auto& link = links_[k];  // what it sent before its death is not used again
   link.held.sample = -1;
   link.held.payload.setZero();
   input().segment(link.offset, link.message_size).setZero();
 }
 
 template <typename Scalar>
-void LocalController<Scalar>::declare_dead(Index j) {
-  const Index k = slot_of(j);
-  if (fallback_moves(j))
-    throw InvalidArgument("applied", "peer " + std::to_string(j) +
-                                         "'s fallback moves: give the input applied to it");
-  declare_dead(j, Vector<Scalar>::Zero(k >= 0 ? dead_peers().inputs[static_cast<size_t>(k)] : 0));
-}
-
-template <typename Scalar>
 void LocalController<Scalar>::declare_alive(Index j) {
-  const Index k = slot_of(j);
-  if (k < 0)
-    throw InvalidArgument("j", "controller " + std::to_string(id_) + " does not listen to " +
-                                   std::to_string(j));
+  const Index k = neighbour_slot(j);
   if (!link_dead(static_cast<size_t>(k))) return;
   dead_->dead[static_cast<size_t>(k)] = 0;
   --dead_->count;

@@ -325,7 +325,9 @@ class LocalController {
     std::vector<Matrix<Scalar>> free;             // Z_j's output rows (output bounds only)
     std::vector<Vector<Scalar>> moves;            // the known moves, Nu n_uj
   };
-  DeadPeers& dead_peers();  // allocates on first use
+  DeadPeers& dead_peers();              // allocates on first use
+  Index neighbour_slot(Index j) const;  // slot_of(j), or InvalidArgument naming "j"
+  void mark_dead(size_t k);             // link k declared dead (dead_ exists)
   bool link_dead(size_t k) const { return dead_ && dead_->dead[k] != 0; }
   void absorb(const Inbox<Scalar>& inbox);
   void load_held_messages();
