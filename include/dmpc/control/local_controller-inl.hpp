@@ -136,7 +136,6 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   // for the shifted reading and s = 0 for the paper-literal CP-DMPC variant.
   const Index s = (planning && tuning.interaction == InteractionPrediction::PaperLiteral) ? 0 : 1;
   c.links_.resize(c.neighbours_.size());
-  std::vector<Matrix<Scalar>> known_gain, known_free;
   for (size_t k = 0; k < c.neighbours_.size(); ++k) {
     const Index j = c.neighbours_[k];
     auto& link = c.links_[k];
@@ -155,24 +154,13 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
     // A dead peer whose fallback moves is a known input du_j(k..k+Nu-1): the gain of its raw
     // moves, offline (issue 13, part 4).
     if (!tuning.fallbacks.empty() && !tuning.fallbacks[static_cast<size_t>(j)].holds()) {
-      if (known_gain.empty()) known_gain.resize(c.neighbours_.size());
-      known_gain[k] = KZ;
-      if (free_output) {
-        known_free.resize(c.neighbours_.size());
-        known_free[k] = Zj.topRows(Np * ny);
-      }
+      auto& d = c.dead_peers();
+      d.fallback[k] = tuning.fallbacks[static_cast<size_t>(j)];
+      d.gain[k] = KZ;
+      if (free_output) d.free[k] = Zj.topRows(Np * ny);
     }
     link.held.sender = j;
     link.held.payload.setZero(link.message_size);
-  }
-  if (!known_gain.empty()) {
-    auto& d = c.dead_peers();
-    for (size_t k = 0; k < c.neighbours_.size(); ++k) {
-      if (known_gain[k].size() == 0) continue;
-      d.fallback[k] = tuning.fallbacks[static_cast<size_t>(c.neighbours_[k])];
-      d.gain[k] = std::move(known_gain[k]);
-      if (!known_free.empty()) d.free[k] = std::move(known_free[k]);
-    }
   }
 
   // Fuse the law into one matrix over [Y^d; x_aug; fresh messages] (one product online), and
@@ -299,11 +287,8 @@ typename LocalController<Scalar>::DeadPeers& LocalController<Scalar>::dead_peers
   d.gain.resize(n);
   d.free.resize(n);
   d.moves.resize(n);
-  d.inputs.resize(n);
-  for (size_t k = 0; k < n; ++k) {
-    d.inputs[k] = neighbour_inputs(static_cast<Index>(k));
-    d.moves[k].setZero(horizon_.control * d.inputs[k]);
-  }
+  for (size_t k = 0; k < n; ++k)
+    d.moves[k].setZero(horizon_.control * neighbour_inputs(static_cast<Index>(k)));
   return d;
 }
 
@@ -312,7 +297,7 @@ void LocalController<Scalar>::declare_dead(Index j,
                                            const Eigen::Ref<const Vector<Scalar>>& applied) {
   const auto k = static_cast<size_t>(neighbour_slot(j));
   auto& d = dead_peers();
-  detail::require_length(applied.size(), d.inputs[k], "applied");
+  detail::require_length(applied.size(), neighbour_inputs(static_cast<Index>(k)), "applied");
   detail::require_finite(applied, "applied");
   if (!d.fallback[k].holds()) d.fallback[k].known_moves(applied, horizon_.control, d.moves[k]);
   mark_dead(k);

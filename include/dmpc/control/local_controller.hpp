@@ -319,7 +319,6 @@ class LocalController {
   struct DeadPeers {
     std::vector<char> dead;                       // declared dead
     Index count = 0;                              // how many are
-    std::vector<Index> inputs;                    // n_uj
     std::vector<InputFallback<Scalar>> fallback;  // Tuning::fallbacks[j] (Hold without)
     std::vector<Matrix<Scalar>> gain;             // K Z_j per unit du_j(k..k+Nu-1); empty: holds
     std::vector<Matrix<Scalar>> free;             // Z_j's output rows (output bounds only)
