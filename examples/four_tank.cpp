@@ -344,8 +344,8 @@ void add_feedback_performance(json& j, const pl::ClosedLoopResult& res) {
   j["final_disturbance_estimate"] = std::move(d);
 }
 
-json scenario_json(const Settings& s, const pl::OperatingPoint& op, const pl::FourTankLimits& lim,
-                   long samples) {
+json scenario_json(const Settings& s, const pl::FourTankParameters& params,
+                   const pl::OperatingPoint& op, const pl::FourTankLimits& lim, long samples) {
   json j;
   j["plant"] = "four-tank, paper section 5.1: nonlinear eq. (29) integrated by CVODE";
   j["model"] = "linearised eqs. (30)-(34) at the operating point, ZOH at ts_s, deviation variables";
@@ -367,6 +367,14 @@ json scenario_json(const Settings& s, const pl::OperatingPoint& op, const pl::Fo
   j["preview"] = s.preview;
   j["controllers"] = s.controllers;
   j["operating_point"] = {{"h_m", levels_json(op.h)}, {"q_m3_per_h", {op.q(0), op.q(1)}}};
+  // The model's right-half-plane zero bounds how fast any loop rejects a disturbance
+  // (docs/estimation.md): s0, its time constant, and the per-sample rate exp(-s0 Ts).
+  if (const auto s0_per_h = pl::nonminimum_phase_zero_per_hour(params)) {
+    const double s0 = *s0_per_h / 3600.0;
+    j["nonminimum_phase_zero"] = {{"s0_per_s", s0},
+                                  {"time_constant_s", 1.0 / s0},
+                                  {"mirrored_rate_per_sample", std::exp(-s0 * kTs)}};
+  }
   j["pump_limits_m3_per_h"] = {{"q_a", {lim.q_min, lim.qa_max}}, {"q_b", {lim.q_min, lim.qb_max}}};
   j["level_limits_m"] = {{"tanks12", {lim.level_min, lim.level_max_tanks12}},
                          {"tanks34", {lim.level_min, lim.level_max_tanks34}}};
@@ -631,7 +639,7 @@ int main(int argc, char** argv) {
 #endif
     }
     std::filesystem::create_directories(s.out);
-    summary["scenario"] = scenario_json(s, op, limits, samples);
+    summary["scenario"] = scenario_json(s, params, op, limits, samples);
     json controllers = json::object();
     for (const auto& name : names) {
       const dmpc::Scheme scheme = dmpc::parse_scheme(name, "--controllers");

@@ -228,6 +228,16 @@ LinearModel linearize(const FourTankParameters& p) {
   return m;
 }
 
+std::optional<double> nonminimum_phase_zero_per_hour(const FourTankParameters& p) {
+  const Eigen::Vector4d tau = time_constants_hours(p);  // validates
+  const double eta = (1.0 - p.gamma_a) * (1.0 - p.gamma_b) / (p.gamma_a * p.gamma_b);
+  if (!(eta > 1.0)) return std::nullopt;  // gamma_a + gamma_b >= 1: both zeros are stable
+  // tau_3 tau_4 s^2 + (tau_3 + tau_4) s + (1 - eta) = 0; the product of the roots is negative,
+  // so exactly one is positive. Written as 2c / (-b - sqrt(b^2 - 4ac)) to avoid cancellation.
+  const double a = tau(2) * tau(3), b = tau(2) + tau(3), c = 1.0 - eta;
+  return 2.0 * c / (-b - std::sqrt(b * b - 4.0 * a * c));
+}
+
 // ---------------------------------------------------------------------------------------------
 // Eqs. (33)-(34)
 

@@ -5,6 +5,8 @@
 
 #include <gtest/gtest.h>
 
+#include <Eigen/LU>
+
 #include <cmath>
 #include <iomanip>
 #include <iostream>
@@ -204,6 +206,64 @@ TEST(FourTankModel, TimeConstantsAreCorrectedAndMatchTheJacobian) {
   Mat C = Mat::Zero(2, 4);
   C(0, 0) = C(1, 1) = 1;
   EXPECT_EQ(lin.C, C);
+}
+
+// det(C (sI - A)^-1 B) of a 2x2 model, evaluated directly (Eigen's LU), not from the formula
+// the function under test uses.
+double transfer_determinant(const Mat& A, const Mat& B, const Mat& C, double s) {
+  const Mat G = C * (s * Mat::Identity(A.rows(), A.cols()) - A).partialPivLu().solve(B);
+  return G.determinant();
+}
+
+TEST(FourTankModel, NonminimumPhaseZeroIsWhereTheTransferDeterminantVanishes) {
+  const FourTankParameters p;  // gamma_a + gamma_b = 0.7 < 1: non-minimum phase
+  const auto zero = pl::nonminimum_phase_zero_per_hour(p);
+  ASSERT_TRUE(zero.has_value());
+  const double s0 = *zero;
+  ASSERT_GT(s0, 0.0);
+  const auto J = pl::jacobian(p, pl::operating_point(p).h, pl::operating_point(p).q);
+  Mat C = Mat::Zero(2, 4);
+  C(0, 0) = C(1, 1) = 1;
+  const Mat A = J.A, B = J.B;
+  const double d0 = transfer_determinant(A, B, C, 0.0);
+  EXPECT_LT(std::abs(transfer_determinant(A, B, C, s0)), 1e-9 * std::abs(d0));
+  EXPECT_LT(transfer_determinant(A, B, C, s0 * (1 - 1e-6)) *
+                transfer_determinant(A, B, C, s0 * (1 + 1e-6)),
+            0.0);
+  // The only sign change on the positive real axis (a grid up to 100 times the zero).
+  int changes = 0;
+  for (int k = 0; k < 2000; ++k) {
+    const double a = s0 * 0.05 * k, b = s0 * 0.05 * (k + 1);
+    if (transfer_determinant(A, B, C, a) * transfer_determinant(A, B, C, b) < 0) ++changes;
+  }
+  EXPECT_EQ(changes, 1);
+  // The sampled model (ZOH, 5 s) has its zero at about exp(s0 Ts) (a zero does not map exactly).
+  const double Ts_h = 5.0 / 3600.0;
+  const auto zoh = pl::centralized_model_zoh(p, 5.0);
+  const Mat Ad = zoh.subsystem(0).A, Bd = zoh.subsystem(0).couplings.at(0).B,
+            Cd = zoh.subsystem(0).C;
+  const double z0 = std::exp(s0 * Ts_h);
+  EXPECT_LT(transfer_determinant(Ad, Bd, Cd, z0 * (1 - 1e-4)) *
+                transfer_determinant(Ad, Bd, Cd, z0 * (1 + 1e-4)),
+            0.0);
+  std::cout << std::setprecision(6) << "[ info     ] s0 = " << s0 << " 1/h = " << s0 / 3600
+            << " 1/s, exp(s0 Ts) = " << z0 << "\n";
+
+  FourTankParameters minimum_phase;  // gamma_a + gamma_b = 1.3 > 1
+  minimum_phase.gamma_a = 0.7;
+  minimum_phase.gamma_b = 0.6;
+  EXPECT_FALSE(pl::nonminimum_phase_zero_per_hour(minimum_phase).has_value());
+  const auto Jm = pl::jacobian(minimum_phase, pl::operating_point(minimum_phase).h,
+                               pl::operating_point(minimum_phase).q);
+  const Mat Am = Jm.A, Bm = Jm.B;
+  for (int k = 0; k < 2000; ++k)
+    EXPECT_GT(transfer_determinant(Am, Bm, C, s0 * 0.05 * k) *
+                  transfer_determinant(Am, Bm, C, s0 * 0.05 * (k + 1)),
+              0.0)
+        << "k = " << k;
+  FourTankParameters bad;
+  bad.gamma_a = 1.5;
+  EXPECT_THROW(pl::nonminimum_phase_zero_per_hour(bad), InvalidArgument);
 }
 
 TEST(FourTankModel, ZohSampleTimeIsConvertedFromSeconds) {

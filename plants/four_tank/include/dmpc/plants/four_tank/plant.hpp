@@ -17,6 +17,7 @@
 
 #include <array>
 #include <memory>
+#include <optional>
 #include <stdexcept>
 #include <string>
 
@@ -134,6 +135,16 @@ struct LinearModel {
 };
 /// Linearises eq. (29) at the operating point of p (eqs. 30-32, corrected time constants).
 LinearModel linearize(const FourTankParameters& p);
+
+/// The real transmission zero of the linear model in the right half plane, in 1/h, or none.
+/// The model's 2x2 transfer matrix from (q_a, q_b) to (h1, h2) has
+/// det G(s) = c (gamma_a gamma_b - (1 - gamma_a)(1 - gamma_b) / ((1 + s tau_3)(1 + s tau_4)))
+/// / ((1 + s tau_1)(1 + s tau_2)), so its zeros solve (1 + s tau_3)(1 + s tau_4) = eta with
+/// eta = (1 - gamma_a)(1 - gamma_b) / (gamma_a gamma_b); one is positive exactly when
+/// gamma_a + gamma_b < 1 (eta > 1), the non-minimum-phase rig (Johansson 2000). Such a zero
+/// bounds how fast any loop can reject a disturbance at the outputs (about s0 / 2 of bandwidth,
+/// Skogestad and Postlethwaite 2005, section 5.6); docs/estimation.md measures it.
+std::optional<double> nonminimum_phase_zero_per_hour(const FourTankParameters& p);
 
 // ---------------------------------------------------------------------------------------------
 // Subsystems, eqs. (33)-(34)
