@@ -24,14 +24,22 @@
 
 namespace dmpc {
 
-#define DMPC_INSTANTIATE(S)                                                                    \
-  template ComplexVector<S> sorted_eigenvalues(const Matrix<S>&);                              \
-  template SpectralResult<S> spectral_radius(const SparseMatrix<S>&, const SpectralOptions&);  \
-  template SpectralResult<S> dense_spectral_radius(const Matrix<S>&);                          \
-  template StabilityReport<S> check_stability(const Controller<S>&, const SpectralOptions&);   \
-  template Matrix<S> paper_form_closed_loop(const CoupledModel<S>&, const Tuning<S>&);         \
-  template SimulationLog<S> simulate(const CoupledModel<S>&, Controller<S>&, const Vector<S>&, \
-                                     const Vector<S>&, Index, const ReferenceFunction<S>&, bool);
+#define DMPC_INSTANTIATE(S)                                                                       \
+  template ComplexVector<S> sorted_eigenvalues(const Matrix<S>&);                                 \
+  template SpectralResult<S> spectral_radius(const SparseMatrix<S>&, const SpectralOptions&);     \
+  template SpectralResult<S> dense_spectral_radius(const Matrix<S>&);                             \
+  template StabilityReport<S> check_stability(const Controller<S>&, const SpectralOptions&);      \
+  template Matrix<S> paper_form_closed_loop(const CoupledModel<S>&, const Tuning<S>&);            \
+  template SimulationLog<S> simulate(const CoupledModel<S>&, Controller<S>&, const Vector<S>&,    \
+                                     const Vector<S>&, Index, const ReferenceFunction<S>&, bool); \
+  template SimulationLog<S> simulate(const PlantFunction<S>&, Controller<S>&, const Vector<S>&,   \
+                                     const Vector<S>&, Index, const ReferenceFunction<S>&, bool); \
+  template ReferenceFunction<S> schedule_reference(const std::vector<ReferenceStep<S>>&, bool);   \
+  template SteadyTarget<S> steady_state(const CoupledModel<S>&, const Vector<S>&);                \
+  template RunMetrics<S> run_metrics(const SimulationLog<S>&, S, const Vector<S>&);               \
+  template void write_csv(std::ostream&, const SimulationLog<S>&, S);                             \
+  template void write_gnuplot_script(std::ostream&, const SimulationLog<S>&, const std::string&,  \
+                                     const std::string&);
 DMPC_INSTANTIATE(double)
 #ifndef DMPC_NO_FLOAT_INSTANTIATIONS  // option DMPC_INSTANTIATE_FLOAT
 DMPC_INSTANTIATE(float)

@@ -5,6 +5,13 @@
 
 #include <gtest/gtest.h>
 
+#include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <sstream>
+#include <string>
+#include <vector>
+
 #include "test_systems.hpp"
 
 namespace {
@@ -165,3 +172,200 @@ TEST(Stability, FloatAgreesWithDouble) {
 }
 
 }  // namespace
+
+// ---------------------------------------------------------------------------------------------
+// Simulation helpers (issue 11, part 4): a plant callback, schedules, the steady state of a
+// set-point, metrics, CSV and gnuplot files. Each is checked against a hand-written version.
+namespace sim {
+
+Tuning tuning_of(const dmpc::CoupledModel<double>& m) {
+  return Tuning::uniform(m,
+                         {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.1, .beta = 0.7});
+}
+
+TEST(Simulation, PlantCallbackEqualsAHandRolledLoop) {
+  const auto m = three_subsystems();
+  const Mat A = m.stacked_A(), B = m.stacked_B();
+  // A plant the model does not describe: saturating actuators.
+  auto plant = [&](Index, const Vec& x, const Vec& u, Vec& x_next) {
+    x_next = A * x + B * u.array().tanh().matrix();
+  };
+  std::mt19937 gen(5);
+  const Vec x0 = random_vector(gen, m.total_states()), r = random_vector(gen, m.total_outputs());
+  const Index K = 40;
+  for (Scheme s : {Scheme::Centralized, Scheme::PlanningSet}) {
+    auto ctl = dmpc::make_controller(m, tuning_of(m), s);
+    const auto log = dmpc::simulate<double>(plant, *ctl, x0, Vec::Zero(m.total_inputs()), K,
+                                            dmpc::constant_reference<double>(r));
+    // The loop by hand, with a second controller object.
+    auto hand = dmpc::make_controller(m, tuning_of(m), s);
+    hand->reset(x0, Vec::Zero(m.total_inputs()));
+    Mat preview(m.total_outputs(), tuning_of(m).horizon.prediction);
+    preview.colwise() = r;
+    Vec x = x0, u(m.total_inputs());
+    for (Index k = 0; k < K; ++k) {
+      hand->step(x, preview, u);
+      EXPECT_LT((log.u.col(k) - u).norm(), 1e-12 * (1 + u.norm())) << "k=" << k;
+      x = A * x + B * u.array().tanh().matrix();
+      EXPECT_LT((log.x.col(k + 1) - x).norm(), 1e-12 * (1 + x.norm())) << "k=" << k;
+    }
+    EXPECT_LT((log.y.col(K) - m.stacked_C() * x).norm(), 1e-12 * (1 + x.norm()));
+  }
+  // The linear plant as a callback is the model overload.
+  auto ctl = dmpc::make_controller(m, tuning_of(m), Scheme::Distributed);
+  auto linear = [&](Index, const Vec& x, const Vec& u, Vec& x_next) { x_next = A * x + B * u; };
+  const auto a = dmpc::simulate<double>(linear, *ctl, x0, Vec::Zero(m.total_inputs()), K,
+                                        dmpc::constant_reference<double>(r));
+  const auto b = dmpc::simulate<double>(m, *ctl, x0, Vec::Zero(m.total_inputs()), K,
+                                        dmpc::constant_reference<double>(r));
+  EXPECT_LT((a.x - b.x).norm(), 1e-12 * (1 + b.x.norm()));
+  EXPECT_EQ(a.numbers_sent, b.numbers_sent);
+  // A plant that writes the wrong size or a NaN is named, with the sample.
+  auto short_state = [](Index, const Vec&, const Vec&, Vec& x_next) { x_next = Vec::Zero(1); };
+  auto nan_at_3 = [&](Index k, const Vec& x, const Vec& u, Vec& x_next) {
+    x_next = A * x + B * u;
+    if (k == 3) x_next(0) = std::nan("");
+  };
+  for (const dmpc::PlantFunction<double>& bad :
+       {dmpc::PlantFunction<double>(short_state), dmpc::PlantFunction<double>(nan_at_3)}) {
+    try {
+      (void)dmpc::simulate<double>(bad, *ctl, x0, Vec::Zero(m.total_inputs()), K,
+                                   dmpc::constant_reference<double>(r));
+      ADD_FAILURE() << "no exception";
+    } catch (const dmpc::InvalidArgument& e) {
+      EXPECT_EQ(e.field(), "plant");
+    }
+  }
+  EXPECT_THROW((void)dmpc::simulate<double>(dmpc::PlantFunction<double>(), *ctl, x0,
+                                            Vec::Zero(m.total_inputs()), K,
+                                            dmpc::constant_reference<double>(r)),
+               dmpc::InvalidArgument);
+}
+
+TEST(Simulation, ScheduleReferencePreviewsTheComingSteps) {
+  using Step = dmpc::ReferenceStep<double>;
+  const std::vector<Step> schedule = {{0, Vec::Constant(1, 1.0)},
+                                      {3, Vec::Constant(1, 2.0)},
+                                      {5, Vec::Constant(1, -1.0)}};
+  auto r_of = [](Index sample) { return sample < 3 ? 1.0 : sample < 5 ? 2.0 : -1.0; };
+  const auto with_preview = dmpc::schedule_reference(schedule, true);
+  const auto held = dmpc::schedule_reference(schedule, false);
+  Mat preview(1, 6);
+  for (Index k = 0; k < 8; ++k) {
+    with_preview(k, preview);
+    for (Index l = 0; l < 6; ++l) EXPECT_EQ(preview(0, l), r_of(k + l + 1)) << k << "," << l;
+    held(k, preview);
+    for (Index l = 0; l < 6; ++l) EXPECT_EQ(preview(0, l), r_of(k + 1)) << k << "," << l;
+  }
+  auto field_of = [](const std::vector<Step>& s) {
+    try {
+      (void)dmpc::schedule_reference(s);
+    } catch (const dmpc::InvalidArgument& e) {
+      return e.field();
+    }
+    return std::string("no exception");
+  };
+  EXPECT_EQ(field_of({}), "schedule");
+  EXPECT_EQ(field_of({{1, Vec::Ones(1)}}), "schedule[0].from");
+  EXPECT_EQ(field_of({{0, Vec::Ones(1)}, {0, Vec::Ones(1)}}), "schedule[1].from");
+  EXPECT_EQ(field_of({{0, Vec::Ones(1)}, {2, Vec::Ones(2)}}), "schedule[1].r");
+  EXPECT_EQ(field_of({{0, Vec::Constant(1, std::nan(""))}}), "schedule[0].r");
+}
+
+TEST(Simulation, SteadyStateHoldsTheSetPointAndIsWhereTheLoopSettles) {
+  const auto m = three_subsystems();
+  std::mt19937 gen(9);
+  const Vec r = random_vector(gen, m.total_outputs());
+  const auto ss = dmpc::steady_state(m, r);
+  ASSERT_TRUE(ss.exact);
+  const Mat A = m.stacked_A(), B = m.stacked_B(), C = m.stacked_C();
+  EXPECT_LT((A * ss.x + B * ss.u - ss.x).norm(), 1e-10 * (1 + ss.x.norm()));
+  EXPECT_LT((C * ss.x - r).norm(), 1e-10 * (1 + r.norm()));
+  // The controllers' integrators find the same steady input by themselves.
+  auto ctl = dmpc::make_controller(m, tuning_of(m), Scheme::Distributed);
+  const auto log = dmpc::simulate<double>(m, *ctl, Vec::Zero(m.total_states()),
+                                          Vec::Zero(m.total_inputs()), 400,
+                                          dmpc::constant_reference<double>(r));
+  EXPECT_LT((log.u.col(399) - ss.u).norm(), 1e-6 * (1 + ss.u.norm()));
+  EXPECT_THROW((void)dmpc::steady_state(m, Vec(Vec::Zero(1))), dmpc::InvalidArgument);
+}
+
+TEST(Simulation, MetricsOfAHandBuiltLog) {
+  dmpc::SimulationLog<double> log;
+  log.y.resize(1, 4);
+  log.y << 0.0, 0.5, 2.0, 1.0;  // y(0..3)
+  log.r.resize(1, 3);
+  log.r << 1.0, 1.0, 1.0;  // r(1..3)
+  log.u.resize(2, 3);
+  log.u << 1.0, -2.0, 0.5,  //
+      0.0, 3.0, 3.0;
+  log.x.resize(1, 4);
+  const auto m = dmpc::run_metrics(log, 2.0, Vec(Vec::Constant(2, 1.0)));
+  // e(1..3) = -0.5, 1, 0.
+  EXPECT_DOUBLE_EQ(m.iae(0), 2.0 * (0.5 + 1.0 + 0.0));
+  EXPECT_DOUBLE_EQ(m.ise(0), 2.0 * (0.25 + 1.0));
+  EXPECT_DOUBLE_EQ(m.max_abs_error(0), 1.0);
+  EXPECT_DOUBLE_EQ(m.input_integral(0), 2.0 * (2.0 - 1.0 + 1.5));
+  EXPECT_DOUBLE_EQ(m.input_abs_integral(0), 2.0 * (2.0 + 1.0 + 1.5));
+  EXPECT_DOUBLE_EQ(m.input_integral(1), 2.0 * (1.0 + 4.0 + 4.0));
+  EXPECT_DOUBLE_EQ(m.total_variation(0), 3.0 + 2.5);
+  EXPECT_DOUBLE_EQ(m.total_variation(1), 3.0);
+  EXPECT_THROW((void)dmpc::run_metrics(log, 0.0), dmpc::InvalidArgument);
+  EXPECT_THROW((void)dmpc::run_metrics(log, 1.0, Vec(Vec::Zero(3))), dmpc::InvalidArgument);
+}
+
+TEST(Simulation, CsvReadsBackExactlyAndTheGnuplotScriptPlotsIt) {
+  const auto m = two_tanks();
+  auto ctl = dmpc::make_controller(m, tuning_of(m), Scheme::PlanningSet);
+  std::mt19937 gen(3);
+  const auto log = dmpc::simulate<double>(m, *ctl, random_vector(gen, m.total_states()),
+                                          Vec::Zero(m.total_inputs()), 30,
+                                          dmpc::constant_reference<double>(Vec::Ones(2)));
+  std::ostringstream csv;
+  dmpc::write_csv(csv, log, 0.5);
+  std::istringstream in(csv.str());
+  std::string line;
+  std::getline(in, line);
+  EXPECT_EQ(line, "t,x0,x1,x2,x3,y0,y1,r0,r1,u0,u1");
+  for (Index k = 0; k <= 30; ++k) {
+    ASSERT_TRUE(std::getline(in, line)) << k;
+    std::vector<std::string> fields;
+    std::stringstream ss(line);
+    for (std::string f; std::getline(ss, f, ',');) fields.push_back(f);
+    if (k == 30) fields.resize(11);  // the trailing empty fields of the last row
+    ASSERT_EQ(fields.size(), 11u) << line;
+    EXPECT_EQ(std::stod(fields[0]), 0.5 * double(k));
+    for (Index i = 0; i < 4; ++i) EXPECT_EQ(std::stod(fields[1 + i]), log.x(i, k));
+    for (Index i = 0; i < 2; ++i) EXPECT_EQ(std::stod(fields[5 + i]), log.y(i, k));
+    for (Index i = 0; i < 2; ++i) {
+      if (k == 30) {
+        EXPECT_TRUE(fields[7 + i].empty() && fields[9 + i].empty());
+        continue;
+      }
+      EXPECT_EQ(std::stod(fields[7 + i]), log.r(i, k));
+      EXPECT_EQ(std::stod(fields[9 + i]), log.u(i, k));
+    }
+  }
+  std::ostringstream gp;
+  dmpc::write_gnuplot_script(gp, log, "run.csv", "run.png");
+  // The columns it plots are those the header names y0, r0, u1 (counted from 1).
+  EXPECT_NE(gp.str().find("'run.csv' using 1:6 with lines title 'y0'"), std::string::npos);
+  EXPECT_NE(gp.str().find("'' using 1:8 with lines dashtype 2 title 'r0'"), std::string::npos);
+  EXPECT_NE(gp.str().find("using 1:11 with steps title 'u1'"), std::string::npos);
+  if (std::system("gnuplot --version > /dev/null 2>&1") != 0)
+    GTEST_SKIP() << "gnuplot is not installed (scripts/dev.sh deps installs gnuplot-nox)";
+  const std::string dir = ::testing::TempDir();
+  {
+    std::ofstream(dir + "dmpc_sim.csv") << csv.str();
+    std::ofstream script(dir + "dmpc_sim.gp");
+    dmpc::write_gnuplot_script(script, log, dir + "dmpc_sim.csv", dir + "dmpc_sim.png");
+  }
+  std::remove((dir + "dmpc_sim.png").c_str());
+  ASSERT_EQ(std::system(("gnuplot " + dir + "dmpc_sim.gp").c_str()), 0);
+  std::ifstream png(dir + "dmpc_sim.png", std::ios::binary);
+  char magic[4] = {};
+  png.read(magic, 4);
+  EXPECT_EQ(std::string(magic + 1, 3), "PNG");
+}
+
+}  // namespace sim
