@@ -413,8 +413,9 @@ json scenario_json(const Settings& s, const pl::OperatingPoint& op, const pl::Fo
 // --write-config: the controllers' linear model (eqs. 30-34, ZOH at Ts, subsystem order) and the
 // tuning as a configuration (docs/config_format.md), then the round trip: the file is read back
 // with dmpc::io::load_config and every controller's certificate from it is compared with the one
-// from the model in memory. The pump bounds are not part of the format (the certificate is of the
-// unconstrained loop, which they do not change). Returns false when the certificates differ.
+// from the model in memory. The pump bounds are written too ("tuning.bounds", in the
+// controllers' input variables; the certificate is of the unconstrained loop, which they do not
+// change). Returns false when the certificates differ.
 bool write_config_file(const std::string& path, const Settings& s,
                        const dmpc::CoupledModel<double>& model,
                        const dmpc::Tuning<double>& tuning) {
@@ -428,7 +429,8 @@ bool write_config_file(const std::string& path, const Settings& s,
                               : "subsystem 0 (tanks 1, 3) owns q_a, subsystem 1 owns q_b") +
       "). Tuning Np " + std::to_string(s.np) + ", Nu " + std::to_string(s.nu) + ", Q " +
       json(s.q).dump() + ", R " + json(s.r).dump() + ", beta " + json(s.beta).dump() +
-      ", terminal cost " + s.terminal_cost + "; the pump limits are not in this format.";
+      ", terminal cost " + s.terminal_cost +
+      "; tuning.bounds (unless --constraints none): the pump limits as bounds on u.";
   const nlohmann::json config = dmpc::io::config_to_json(model, tuning, kTs, description);
   {
     std::ofstream f(path, std::ios::binary);
@@ -604,7 +606,8 @@ int main(int argc, char** argv) {
           throw std::runtime_error("--tuning-from " + s.tuning_from +
                                    ": its model does not have the four-tank's sizes (2 "
                                    "subsystems of 2 states, 1 input, 1 output)");
-      // The pump bounds and their handling stay the four-tank's (the format has no bounds).
+      // Only the horizons, weights and planning-set options are taken from the file: the pump
+      // bounds and their handling stay the four-tank's (--constraints, --box-solver).
       tuning.horizon = from.tuning.horizon;
       tuning.weights = from.tuning.weights;
       tuning.beta = from.tuning.beta;

@@ -139,11 +139,15 @@ int main(int argc, char** argv) {
   nlohmann::json out;
   out["model"] = dmpc::io::model_summary_to_json(config);
   out["tuning"] = dmpc::io::tuning_to_json(config.tuning);
+  out["solver"] = dmpc::io::solver_to_json(config.solver);
   if (!config.description.empty()) out["description"] = config.description;
   nlohmann::json checks = nlohmann::json::object();
   try {
     for (const auto& name : names) {
+      // The controllers are built with the file's bounds and solver settings (they are
+      // checked while building); the verdict is the unconstrained loop's (conventions 4).
       dmpc::ControllerOptions<double> options;
+      options.solver = config.solver;
       options.limits = limits.work;
       const auto controller = dmpc::make_controller(config.model, config.tuning,
                                                     dmpc::parse_scheme(name, "--controllers"),

@@ -299,8 +299,11 @@ int run_search(const dmpc::io::Config<double>& config, const std::string& config
   const std::string description = "Written by dmpc-tune --scheme " + a.scheme + " --margin " +
                                   number(spec.margin) + " from " + config_path +
                                   (config.description.empty() ? "" : ": " + config.description);
-  const nlohmann::json tuned = dmpc::io::config_to_json(config.model, r.tuning, config.sample_time,
-                                                        description);
+  // The configuration as read (model, bounds, solver settings, estimator) with the tuning found.
+  dmpc::io::Config<double> tuned_config = config;
+  tuned_config.tuning = r.tuning;
+  tuned_config.description = description;
+  const nlohmann::json tuned = dmpc::io::config_to_json(tuned_config);
   if (!write_file(a.out, tuned.dump(2) + "\n")) {
     std::cerr << "dmpc-tune: cannot write '" << a.out << "'\n";
     return kExitFailure;

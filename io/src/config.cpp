@@ -17,6 +17,7 @@
 #include <iterator>
 #include <limits>
 #include <set>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -29,7 +30,6 @@ const char* to_string(TimeDomain t) {
 namespace {
 
 using json = nlohmann::json;
-using Mat = Matrix<double>;
 
 std::string key_path(const std::string& parent, const std::string& key) {
   return parent.empty() ? key : parent + "." + key;
@@ -88,13 +88,35 @@ const json* optional_member(const json& object, const char* key) {
   return it == object.end() ? nullptr : &*it;
 }
 
-double read_number(const json& j, const std::string& path) {
+// A JSON number as a Scalar. For float, the double the parser read is rounded to the nearest
+// float; a number that overflows a float, or a nonzero one that rounds to 0, is an error.
+template <typename Scalar>
+Scalar narrow(double v, const std::string& path) {
+  if constexpr (std::is_same<Scalar, double>::value) {
+    (void)path;
+    return v;
+  } else {
+    // 0x1.ffffffp+127 is the midpoint between FLT_MAX and the next power of two: from it on,
+    // round-to-nearest gives inf (checked before the cast, which would be undefined there).
+    if (std::abs(v) >= 0x1.ffffffp+127)
+      fail(path, json(v).dump() + " overflows a float (largest " +
+                     json(double(std::numeric_limits<float>::max())).dump() + ")");
+    const auto f = static_cast<Scalar>(v);
+    if (f == Scalar(0) && v != 0)
+      fail(path, json(v).dump() + " underflows a float to 0 (smallest nonzero " +
+                     json(double(std::numeric_limits<float>::denorm_min())).dump() + ")");
+    return f;
+  }
+}
+
+template <typename Scalar = double>
+Scalar read_number(const json& j, const std::string& path) {
   // Strings such as "nan" or "1.0" are rejected here: only JSON numbers are numbers.
   if (!j.is_number()) fail(path, "must be a number, is " + type_of(j));
   const double v = j.get<double>();
   // A json built in code can hold NaN or Inf; text cannot (parse_config_text rejects overflow).
   if (!std::isfinite(v)) fail(path, "is not finite");
-  return v;
+  return narrow<Scalar>(v, path);
 }
 
 Index read_integer(const json& j, const std::string& path) {
@@ -115,12 +137,13 @@ std::string read_string(const json& j, const std::string& path) {
 }
 
 // A matrix is a non-empty array of non-empty rows of equal length.
-Mat read_matrix(const json& j, const std::string& path) {
+template <typename Scalar>
+Matrix<Scalar> read_matrix(const json& j, const std::string& path) {
   if (!j.is_array()) fail(path, "must be a matrix (an array of rows), is " + type_of(j));
   if (j.empty()) fail(path, "is an empty matrix");
   const std::size_t rows = j.size();
   std::size_t cols = 0;
-  Mat M;
+  Matrix<Scalar> M;
   for (std::size_t r = 0; r < rows; ++r) {
     const json& row = j[r];
     const std::string rp = index_path(path, r);
@@ -134,24 +157,27 @@ Mat read_matrix(const json& j, const std::string& path) {
                    ", row 0 has " + std::to_string(cols) + " (ragged rows)");
     }
     for (std::size_t c = 0; c < cols; ++c)
-      M(static_cast<Index>(r), static_cast<Index>(c)) = read_number(row[c], index_path(rp, c));
+      M(static_cast<Index>(r), static_cast<Index>(c)) = read_number<Scalar>(row[c],
+                                                                            index_path(rp, c));
   }
   return M;
 }
 
 // A weight is a matrix, or a number q meaning q I of size n.
-Mat read_weight(const json& j, const std::string& path, Index n) {
-  if (j.is_number()) return read_number(j, path) * Mat::Identity(n, n);
-  return read_matrix(j, path);
+template <typename Scalar>
+Matrix<Scalar> read_weight(const json& j, const std::string& path, Index n) {
+  if (j.is_number()) return read_number<Scalar>(j, path) * Matrix<Scalar>::Identity(n, n);
+  return read_matrix<Scalar>(j, path);
 }
 
 // B is keyed by the canonical decimal index of the subsystem whose input acts ("0", "1", ...).
 // The B object {"j": B_ij, ...} as the sparse couplings of the core, sorted by j (a missing
 // key: u_j does not act on this subsystem). Work grows with the keys present, never with N.
-std::vector<Coupling<double>> read_coupling(const json& j, const std::string& path, std::size_t N) {
+template <typename Scalar>
+std::vector<Coupling<Scalar>> read_coupling(const json& j, const std::string& path, std::size_t N) {
   if (!j.is_object())
     fail(path, "must be an object keyed by subsystem index (\"0\", \"1\", ...), is " + type_of(j));
-  std::vector<Coupling<double>> couplings;
+  std::vector<Coupling<Scalar>> couplings;
   for (const auto& item : j.items()) {
     const std::string& key = item.key();
     const std::string kp = key_path(path, key);
@@ -159,11 +185,11 @@ std::vector<Coupling<double>> read_coupling(const json& j, const std::string& pa
     for (char ch : key) digits = digits && ch >= '0' && ch <= '9';
     if (!digits || std::stoul(key) >= N)
       fail(kp, "is not a subsystem index (0.." + std::to_string(N - 1) + ")");
-    couplings.push_back(
-        Coupling<double>{static_cast<Index>(std::stoul(key)), read_matrix(item.value(), kp)});
+    couplings.push_back(Coupling<Scalar>{static_cast<Index>(std::stoul(key)),
+                                         read_matrix<Scalar>(item.value(), kp)});
   }
   std::sort(couplings.begin(), couplings.end(),
-            [](const Coupling<double>& a, const Coupling<double>& b) { return a.from < b.from; });
+            [](const Coupling<Scalar>& a, const Coupling<Scalar>& b) { return a.from < b.from; });
   return couplings;
 }
 
@@ -195,7 +221,8 @@ std::string model_path(std::string field, const std::vector<std::vector<Index>>&
   return "model." + field;
 }
 
-CoupledModel<double> make_model_at_paths(std::vector<Subsystem<double>> subs) {
+template <typename Scalar>
+CoupledModel<Scalar> make_model_at_paths(std::vector<Subsystem<Scalar>> subs) {
   std::vector<std::vector<Index>> froms(subs.size());
   for (std::size_t i = 0; i < subs.size(); ++i)
     for (const auto& c : subs[i].couplings) froms[i].push_back(c.from);
@@ -206,7 +233,8 @@ CoupledModel<double> make_model_at_paths(std::vector<Subsystem<double>> subs) {
   }
 }
 
-Config<double> read_model(const json& j, Config<double> config) {
+template <typename Scalar>
+Config<Scalar> read_model(const json& j, Config<Scalar> config) {
   const std::string path = "model";
   require_object(j, path, {"time", "sample_time", "subsystems"});
   const std::string tp = key_path(path, "time");
@@ -220,7 +248,7 @@ Config<double> read_model(const json& j, Config<double> config) {
 
   const std::string sp = key_path(path, "sample_time");
   if (const json* ts = optional_member(j, "sample_time")) {
-    config.sample_time = read_number(*ts, sp);
+    config.sample_time = read_number<Scalar>(*ts, sp);
     // For a continuous model discretize_zoh checks this; a discrete one is only labelled.
     if (config.time == TimeDomain::Discrete && !(*config.sample_time > 0))
       fail(sp, "must be a finite positive sample time");
@@ -231,15 +259,15 @@ Config<double> read_model(const json& j, Config<double> config) {
   const std::string ssp = key_path(path, "subsystems");
   const json& list = member(j, path, "subsystems");
   if (!list.is_array()) fail(ssp, "must be an array of subsystems, is " + type_of(list));
-  std::vector<Subsystem<double>> subs;
+  std::vector<Subsystem<Scalar>> subs;
   for (std::size_t i = 0; i < list.size(); ++i) {
     const std::string ip = index_path(ssp, i);
     const json& s = list[i];
     require_object(s, ip, {"A", "B", "C"});
-    Subsystem<double> sub;
-    sub.A = read_matrix(member(s, ip, "A"), key_path(ip, "A"));
-    sub.couplings = read_coupling(member(s, ip, "B"), key_path(ip, "B"), list.size());
-    sub.C = read_matrix(member(s, ip, "C"), key_path(ip, "C"));
+    Subsystem<Scalar> sub;
+    sub.A = read_matrix<Scalar>(member(s, ip, "A"), key_path(ip, "A"));
+    sub.couplings = read_coupling<Scalar>(member(s, ip, "B"), key_path(ip, "B"), list.size());
+    sub.C = read_matrix<Scalar>(member(s, ip, "C"), key_path(ip, "C"));
     subs.push_back(std::move(sub));
   }
   config.model = make_model_at_paths(std::move(subs));
@@ -290,21 +318,144 @@ const char* move_penalty_name(MovePenalty m) {
   return m == MovePenalty::PaperPrinted ? "paper_printed" : "planning_set";
 }
 
-Weights<double> read_weights_entry(const json& j, const std::string& path,
-                                   const CoupledModel<double>& m, Index i) {
+template <typename Scalar>
+Weights<Scalar> read_weights_entry(const json& j, const std::string& path,
+                                   const CoupledModel<Scalar>& m, Index i) {
   require_object(j, path, {"Q", "R"});
   // Not Weights::make here: validate() below runs it after the size checks.
-  return Weights<double>{read_weight(member(j, path, "Q"), key_path(path, "Q"), m.outputs(i)),
-                         read_weight(member(j, path, "R"), key_path(path, "R"), m.inputs(i))};
+  return Weights<Scalar>{
+      read_weight<Scalar>(member(j, path, "Q"), key_path(path, "Q"), m.outputs(i)),
+      read_weight<Scalar>(member(j, path, "R"), key_path(path, "R"), m.inputs(i))};
 }
 
-Tuning<double> read_tuning(const json& j, const CoupledModel<double>& model,
+ConstraintHandling read_constraint_handling(const json& j, const std::string& path) {
+  const std::string s = read_string(j, path);
+  if (s == to_string(ConstraintHandling::Exact)) return ConstraintHandling::Exact;
+  if (s == to_string(ConstraintHandling::Saturate)) return ConstraintHandling::Saturate;
+  fail(path, "'" + s + "' is not one of exact, saturate");
+}
+
+BoxSolver read_box_solver(const json& j, const std::string& path) {
+  const std::string s = read_string(j, path);
+  for (BoxSolver b : {BoxSolver::FastGradient, BoxSolver::DualActiveSet, BoxSolver::ActiveSet})
+    if (s == to_string(b)) return b;
+  fail(path, "'" + s + "' is not one of fast_gradient, dual_active_set, active_set");
+}
+
+template <typename Kind>
+const char* fallback_kind_name(Kind k) {
+  return k == Kind::SafeValue ? "safe_value" : k == Kind::Ramp ? "ramp" : "hold";
+}
+
+// A vector of a bounds entry: an array with one entry per input (or output), null meaning
+// unbounded on that side (`unbounded`, -inf for a lower bound, +inf for an upper one), or a
+// number meaning that value for all `n` entries. The paths given as a number are recorded in
+// `scalar_paths` (an entry-level error then names the number itself).
+template <typename Scalar>
+Vector<Scalar> read_bound_vector(const json& j, const std::string& path, Index n, Scalar unbounded,
+                                 std::set<std::string>& scalar_paths) {
+  if (j.is_number()) {
+    scalar_paths.insert(path);
+    return Vector<Scalar>::Constant(n, read_number<Scalar>(j, path));
+  }
+  if (!j.is_array())
+    fail(path, "must be an array of numbers (null: unbounded) or one number for all entries, is " +
+                   type_of(j));
+  Vector<Scalar> v(static_cast<Index>(j.size()));
+  for (std::size_t k = 0; k < j.size(); ++k)
+    v(static_cast<Index>(k)) = j[k].is_null() ? unbounded
+                                              : read_number<Scalar>(j[k], index_path(path, k));
+  return v;
+}
+
+// One entry of "tuning.bounds": the fields of Bounds<Scalar> (constraints.hpp), sizes from
+// subsystem i; checked by validate() (detail::check_bounds) afterwards.
+template <typename Scalar>
+Bounds<Scalar> read_bounds_entry(const json& j, const std::string& path,
+                                 const CoupledModel<Scalar>& m, Index i,
+                                 std::set<std::string>& scalar_paths) {
+  require_object(j, path,
+                 {"u_min", "u_max", "du_min", "du_max", "y_min", "y_max", "output_penalty",
+                  "output_penalty_quadratic"});
+  const Scalar inf = std::numeric_limits<Scalar>::infinity();
+  Bounds<Scalar> b;
+  const auto vec = [&](const char* key, Index n, Scalar unbounded, Vector<Scalar>& out) {
+    if (const json* v = optional_member(j, key))
+      out = read_bound_vector<Scalar>(*v, key_path(path, key), n, unbounded, scalar_paths);
+  };
+  vec("u_min", m.inputs(i), -inf, b.u_min);
+  vec("u_max", m.inputs(i), inf, b.u_max);
+  vec("du_min", m.inputs(i), -inf, b.du_min);
+  vec("du_max", m.inputs(i), inf, b.du_max);
+  vec("y_min", m.outputs(i), -inf, b.y_min);
+  vec("y_max", m.outputs(i), inf, b.y_max);
+  if (const json* p = optional_member(j, "output_penalty"))
+    b.output_penalty = read_number<Scalar>(*p, key_path(path, "output_penalty"));
+  if (const json* p = optional_member(j, "output_penalty_quadratic"))
+    b.output_penalty_quadratic = read_number<Scalar>(*p,
+                                                     key_path(path, "output_penalty_quadratic"));
+  return b;
+}
+
+template <typename Scalar>
+Vector<Scalar> read_vector(const json& j, const std::string& path) {
+  if (!j.is_array()) fail(path, "must be an array of numbers, is " + type_of(j));
+  Vector<Scalar> v(static_cast<Index>(j.size()));
+  for (std::size_t k = 0; k < j.size(); ++k)
+    v(static_cast<Index>(k)) = read_number<Scalar>(j[k], index_path(path, k));
+  return v;
+}
+
+// One entry of "tuning.fallbacks" (InputFallback, fallback.hpp): {"kind": "hold"},
+// {"kind": "safe_value", "value": [...]} or {"kind": "ramp", "value": [...], "rate": [...]};
+// checked by validate() (InputFallback::validate) afterwards.
+template <typename Scalar>
+InputFallback<Scalar> read_fallback_entry(const json& j, const std::string& path) {
+  using Kind = typename InputFallback<Scalar>::Kind;
+  require_object(j, path, {"kind", "value", "rate"});
+  const std::string kp = key_path(path, "kind");
+  const std::string kind = read_string(member(j, path, "kind"), kp);
+  InputFallback<Scalar> f;
+  if (kind == "hold")
+    f.kind = Kind::Hold;
+  else if (kind == "safe_value")
+    f.kind = Kind::SafeValue;
+  else if (kind == "ramp")
+    f.kind = Kind::Ramp;
+  else
+    fail(kp, "'" + kind + "' is not one of hold, safe_value, ramp");
+  if (f.kind == Kind::Hold) {
+    if (optional_member(j, "value")) fail(key_path(path, "value"), "is not used by kind hold");
+  } else {
+    f.value = read_vector<Scalar>(member(j, path, "value"), key_path(path, "value"));
+  }
+  if (f.kind == Kind::Ramp) {
+    f.rate = read_vector<Scalar>(member(j, path, "rate"), key_path(path, "rate"));
+  } else if (optional_member(j, "rate")) {
+    fail(key_path(path, "rate"), "is only used by kind ramp");
+  }
+  return f;
+}
+
+// "entry r ..." at the start of a core message names entry r of the vector `field`.
+std::string with_entry(const std::string& field, const std::string& problem) {
+  const std::string prefix = "entry ";
+  if (problem.compare(0, prefix.size(), prefix) != 0) return field;
+  std::size_t end = prefix.size();
+  while (end < problem.size() && problem[end] >= '0' && problem[end] <= '9') ++end;
+  if (end == prefix.size() || end >= problem.size() || problem[end] != ' ') return field;
+  return field + "[" + problem.substr(prefix.size(), end - prefix.size()) + "]";
+}
+
+template <typename Scalar>
+Tuning<Scalar> read_tuning(const json& j, const CoupledModel<Scalar>& model,
                            const WorkLimits& limits) {
   const std::string path = "tuning";
   require_object(j, path,
                  {"prediction_horizon", "control_horizon", "weights", "beta",
-                  "interaction_prediction", "move_penalty", "terminal_cost"});
-  Tuning<double> t;
+                  "interaction_prediction", "move_penalty", "terminal_cost", "bounds",
+                  "constraint_handling", "fallbacks"});
+  Tuning<Scalar> t;
   const std::string pp = key_path(path, "prediction_horizon");
   const std::string cp = key_path(path, "control_horizon");
   t.horizon.prediction = read_integer(member(j, path, "prediction_horizon"), pp);
@@ -333,10 +484,10 @@ Tuning<double> read_tuning(const json& j, const CoupledModel<double>& model,
   const json& b = member(j, path, "beta");
   const bool uniform_beta = b.is_number();
   if (uniform_beta) {
-    t.beta.assign(static_cast<std::size_t>(N), read_number(b, bp));
+    t.beta.assign(static_cast<std::size_t>(N), read_number<Scalar>(b, bp));
   } else if (b.is_array()) {
     for (std::size_t i = 0; i < b.size(); ++i)
-      t.beta.push_back(read_number(b[i], index_path(bp, i)));
+      t.beta.push_back(read_number<Scalar>(b[i], index_path(bp, i)));
   } else {
     fail(bp, "must be a number or an array with one number per subsystem, is " + type_of(b));
   }
@@ -347,6 +498,28 @@ Tuning<double> read_tuning(const json& j, const CoupledModel<double>& model,
     t.move_penalty = read_move_penalty(*mp, key_path(path, "move_penalty"));
   if (const json* tc = optional_member(j, "terminal_cost"))
     t.terminal_cost = read_terminal_cost(*tc, key_path(path, "terminal_cost"));
+
+  // Bounds, their handling and the fallbacks (constraints.hpp, fallback.hpp). An entry beyond
+  // the model's subsystems is read with the last subsystem's sizes; validate() reports the count.
+  std::set<std::string> scalar_paths;  // bound vectors written as one number
+  if (const json* bj = optional_member(j, "bounds")) {
+    const std::string bnp = key_path(path, "bounds");
+    if (!bj->is_array())
+      fail(bnp, "must be an array with one object per subsystem (or empty), is " + type_of(*bj));
+    for (std::size_t i = 0; i < bj->size(); ++i) {
+      const Index si = std::min<Index>(static_cast<Index>(i), N - 1);
+      t.bounds.push_back(read_bounds_entry((*bj)[i], index_path(bnp, i), model, si, scalar_paths));
+    }
+  }
+  if (const json* ch = optional_member(j, "constraint_handling"))
+    t.constraint_handling = read_constraint_handling(*ch, key_path(path, "constraint_handling"));
+  if (const json* fj = optional_member(j, "fallbacks")) {
+    const std::string fp = key_path(path, "fallbacks");
+    if (!fj->is_array())
+      fail(fp, "must be an array with one object per subsystem (or empty), is " + type_of(*fj));
+    for (std::size_t i = 0; i < fj->size(); ++i)
+      t.fallbacks.push_back(read_fallback_entry<Scalar>((*fj)[i], index_path(fp, i)));
+  }
 
   try {
     // PlanningSet checks everything (beta included); the other schemes need a subset.
@@ -369,9 +542,30 @@ Tuning<double> read_tuning(const json& j, const CoupledModel<double>& model,
       jp = bp;
     else
       jp = key_path(path, f);
+    // "bounds[i].u_min" with "entry r exceeds u_max": the entry, unless written as one number.
+    if (f.rfind("bounds[", 0) == 0 && f.find('.') != std::string::npos &&
+        scalar_paths.count(jp) == 0)
+      jp = with_entry(jp, problem_of(e));
     throw InvalidArgument(jp, problem_of(e));
   }
   return t;
+}
+
+// The optional top-level "solver" section (SolverOptions, control/options.hpp), checked by
+// dmpc::validate(SolverOptions), whose field names ("solver.tolerance", ...) are the JSON paths.
+template <typename Scalar>
+SolverOptions<Scalar> read_solver(const json& j) {
+  const std::string path = "solver";
+  require_object(j, path, {"max_iterations", "tolerance", "box_solver"});
+  SolverOptions<Scalar> s;
+  if (const json* m = optional_member(j, "max_iterations"))
+    s.max_iterations = read_integer(*m, key_path(path, "max_iterations"));
+  if (const json* tol = optional_member(j, "tolerance"))
+    s.tolerance = read_number<Scalar>(*tol, key_path(path, "tolerance"));
+  if (const json* bs = optional_member(j, "box_solver"))
+    s.box_solver = read_box_solver(*bs, key_path(path, "box_solver"));
+  validate(s);
+  return s;
 }
 
 // Tracks the JSON path while the parser runs, to reject duplicate keys, to bound the nesting
@@ -435,8 +629,9 @@ class PathTracker {
 // The optional "estimator" section (docs/config_format.md): the disturbance model for all
 // subsystems and one filter per subsystem. Each filter is built here (LocalEstimator::make
 // checks sizes, definiteness and detectability), its errors named by their JSON path.
-std::vector<EstimatorSettings<double>> read_estimator(const json& j,
-                                                      const CoupledModel<double>& model) {
+template <typename Scalar>
+std::vector<EstimatorSettings<Scalar>> read_estimator(const json& j,
+                                                      const CoupledModel<Scalar>& model) {
   const std::string path = "estimator";
   require_object(j, path, {"disturbance", "subsystems"});
   DisturbanceKind kind = DisturbanceKind::None;
@@ -458,14 +653,14 @@ std::vector<EstimatorSettings<double>> read_estimator(const json& j,
   if (subs.size() != N)
     fail(sp, "has " + std::to_string(subs.size()) + " entries, the model " + std::to_string(N) +
                  " subsystems");
-  std::vector<EstimatorSettings<double>> out;
+  std::vector<EstimatorSettings<Scalar>> out;
   out.reserve(N);
   for (std::size_t i = 0; i < N; ++i) {
     const std::string ip = index_path(sp, i);
     const json& e = subs[i];
     require_object(e, ip, {"measured_outputs", "W", "W_disturbance", "V"});
     const auto id = static_cast<Index>(i);
-    EstimatorSettings<double> s;
+    EstimatorSettings<Scalar> s;
     s.disturbance.kind = kind;
     if (const json* m = optional_member(e, "measured_outputs")) {
       const std::string mp = key_path(ip, "measured_outputs");
@@ -484,21 +679,21 @@ std::vector<EstimatorSettings<double>> read_estimator(const json& j,
     const json& w = member(e, ip, "W");
     const std::string wp = key_path(ip, "W");
     if (w.is_number()) {
-      s.W = read_number(w, wp) * Mat::Identity(nz, nz);
+      s.W = read_number<Scalar>(w, wp) * Matrix<Scalar>::Identity(nz, nz);
       if (const json* wd = optional_member(e, "W_disturbance"))
-        s.W.bottomRightCorner(nd, nd) = read_number(*wd, key_path(ip, "W_disturbance")) *
-                                        Mat::Identity(nd, nd);
+        s.W.bottomRightCorner(nd, nd) = read_number<Scalar>(*wd, key_path(ip, "W_disturbance")) *
+                                        Matrix<Scalar>::Identity(nd, nd);
     } else {
       if (optional_member(e, "W_disturbance"))
         fail(key_path(ip, "W_disturbance"),
              "is for a W given as a number; put it into the matrix W");
-      s.W = read_matrix(w, wp);
+      s.W = read_matrix<Scalar>(w, wp);
     }
-    s.V = read_weight(member(e, ip, "V"), key_path(ip, "V"), nm);
+    s.V = read_weight<Scalar>(member(e, ip, "V"), key_path(ip, "V"), nm);
     // Build it once: the estimator's own checks, under this entry's path (the disturbance
     // kind is the section's).
     try {
-      (void)LocalEstimator<double>::make(model, id, s, ip);
+      (void)LocalEstimator<Scalar>::make(model, id, s, ip);
     } catch (const InvalidArgument& err) {
       if (err.field() == key_path(ip, "disturbance.kind"))
         fail(key_path(path, "disturbance"),
@@ -513,16 +708,6 @@ std::vector<EstimatorSettings<double>> read_estimator(const json& j,
 }
 
 }  // namespace
-
-json matrix_to_json(const Mat& M) {
-  json rows = json::array();
-  for (Index r = 0; r < M.rows(); ++r) {
-    json row = json::array();
-    for (Index c = 0; c < M.cols(); ++c) row.push_back(M(r, c));
-    rows.push_back(std::move(row));
-  }
-  return rows;
-}
 
 void write_json(std::ostream& os, const json& j, int indent) {
   const auto scalar = [](const json& e) { return !e.is_structured(); };
@@ -553,19 +738,23 @@ void write_json(std::ostream& os, const json& j, int indent) {
   }
 }
 
-Config<double> parse_config(const json& document, const ReadLimits& limits) {
-  require_object(document, "", {"description", "model", "tuning", "estimator"});
-  Config<double> config;
+template <typename Scalar>
+Config<Scalar> parse_config(const json& document, const ReadLimits& limits) {
+  require_object(document, "", {"description", "model", "tuning", "estimator", "solver"});
+  Config<Scalar> config;
   if (const json* d = optional_member(document, "description"))
     config.description = read_string(*d, "description");
   config = read_model(member(document, "", "model"), std::move(config));
   config.tuning = read_tuning(member(document, "", "tuning"), config.model, limits.work);
   if (const json* e = optional_member(document, "estimator"))
     config.estimators = read_estimator(*e, config.model);
+  if (const json* so = optional_member(document, "solver"))
+    config.solver = read_solver<Scalar>(*so);
   return config;
 }
 
-Config<double> parse_config_text(const std::string& text, const std::string& source,
+template <typename Scalar>
+Config<Scalar> parse_config_text(const std::string& text, const std::string& source,
                                  const ReadLimits& limits) {
   if (text.size() > limits.max_bytes)
     fail("config", "'" + source + "' has " + std::to_string(text.size()) +
@@ -586,10 +775,11 @@ Config<double> parse_config_text(const std::string& text, const std::string& sou
   } catch (const json::exception& e) {
     fail("config", "'" + source + "' could not be parsed: " + parser_message(e));
   }
-  return parse_config(document, limits);
+  return parse_config<Scalar>(document, limits);
 }
 
-Config<double> load_config(const std::string& path, const ReadLimits& limits) {
+template <typename Scalar>
+Config<Scalar> load_config(const std::string& path, const ReadLimits& limits) {
   std::error_code ec;
   if (std::filesystem::is_directory(path, ec)) fail("config", "'" + path + "' is a directory");
   // Refuse an oversized file before reading it (a regular file reports its size).
@@ -602,7 +792,7 @@ Config<double> load_config(const std::string& path, const ReadLimits& limits) {
   if (!in) fail("config", "cannot open '" + path + "' for reading");
   std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
   if (in.bad()) fail("config", "error while reading '" + path + "'");
-  return parse_config_text(text, path, limits);
+  return parse_config_text<Scalar>(text, path, limits);
 }
 
 json stability_to_json(const StabilityReport<double>& report, bool eigenvalues) {
@@ -670,38 +860,179 @@ json model_summary_to_json(const Config<double>& config) {
   return j;
 }
 
-json tuning_to_json(const Tuning<double>& tuning) {
+namespace {
+
+template <typename Scalar>
+json matrix_json(const Matrix<Scalar>& M) {
+  json rows = json::array();
+  for (Index r = 0; r < M.rows(); ++r) {
+    json row = json::array();
+    // A float widens to double exactly; the writer prints the shortest text of that double.
+    for (Index c = 0; c < M.cols(); ++c) row.push_back(static_cast<double>(M(r, c)));
+    rows.push_back(std::move(row));
+  }
+  return rows;
+}
+
+// A bound vector: one entry per input or output, an infinite one as null (what the reader
+// takes for unbounded on that side; validate() keeps +inf out of a lower bound and -inf out
+// of an upper one).
+template <typename Scalar>
+json bound_vector_json(const Vector<Scalar>& v) {
+  json a = json::array();
+  for (Index k = 0; k < v.size(); ++k)
+    a.push_back(std::isinf(static_cast<double>(v(k))) ? json(nullptr)
+                                                      : json(static_cast<double>(v(k))));
+  return a;
+}
+
+template <typename Scalar>
+json vector_json(const Vector<Scalar>& v) {
+  json a = json::array();
+  for (Index k = 0; k < v.size(); ++k) a.push_back(static_cast<double>(v(k)));
+  return a;
+}
+
+template <typename Scalar>
+json bounds_json(const Bounds<Scalar>& b) {
+  json j = json::object();
+  const auto vec = [&j](const char* key, const Vector<Scalar>& v) {
+    if (v.size() > 0) j[key] = bound_vector_json(v);  // empty: no bound of that kind
+  };
+  vec("u_min", b.u_min);
+  vec("u_max", b.u_max);
+  vec("du_min", b.du_min);
+  vec("du_max", b.du_max);
+  vec("y_min", b.y_min);
+  vec("y_max", b.y_max);
+  j["output_penalty"] = static_cast<double>(b.output_penalty);
+  j["output_penalty_quadratic"] = static_cast<double>(b.output_penalty_quadratic);
+  return j;
+}
+
+template <typename Scalar>
+json fallback_json(const InputFallback<Scalar>& f) {
+  using Kind = typename InputFallback<Scalar>::Kind;
+  json j = {{"kind", fallback_kind_name(f.kind)}};
+  if (f.kind != Kind::Hold) j["value"] = vector_json(f.value);
+  if (f.kind == Kind::Ramp) j["rate"] = vector_json(f.rate);
+  return j;
+}
+
+template <typename Scalar>
+json model_json(const CoupledModel<Scalar>& model, std::optional<Scalar> sample_time) {
+  json subsystems = json::array();
+  for (Index i = 0; i < model.subsystems(); ++i) {
+    const auto& sub = model.subsystem(i);
+    json b = json::object();
+    for (const auto& c : sub.couplings) b[std::to_string(c.from)] = matrix_json(c.B);
+    subsystems.push_back(
+        {{"A", matrix_json(sub.A)}, {"B", std::move(b)}, {"C", matrix_json(sub.C)}});
+  }
+  json m = {{"time", "discrete"}};
+  if (sample_time) m["sample_time"] = static_cast<double>(*sample_time);
+  m["subsystems"] = std::move(subsystems);
+  return m;
+}
+
+// The "estimator" section of the filters as read (a matrix W and V, the disturbance kind).
+template <typename Scalar>
+json estimator_json(const std::vector<EstimatorSettings<Scalar>>& filters) {
+  const DisturbanceKind kind = filters.front().disturbance.kind;
+  json subs = json::array();
+  for (std::size_t i = 0; i < filters.size(); ++i) {
+    const auto& f = filters[i];
+    if (f.disturbance.kind != kind || kind == DisturbanceKind::Custom)
+      fail("estimator.disturbance",
+           "subsystem " + std::to_string(i) +
+               ": the format holds one disturbance model of kind none, output or input for "
+               "every filter");
+    json e = json::object();
+    if (!f.measured_outputs.empty()) e["measured_outputs"] = f.measured_outputs;
+    e["W"] = matrix_json(f.W);
+    e["V"] = matrix_json(f.V);
+    subs.push_back(std::move(e));
+  }
+  const char* name = kind == DisturbanceKind::Output  ? "output"
+                     : kind == DisturbanceKind::Input ? "input"
+                                                      : "none";
+  return {{"disturbance", name}, {"subsystems", std::move(subs)}};
+}
+
+}  // namespace
+
+json matrix_to_json(const Matrix<double>& M) { return matrix_json(M); }
+json matrix_to_json(const Matrix<float>& M) { return matrix_json(M); }
+
+template <typename Scalar>
+json tuning_to_json(const Tuning<Scalar>& tuning) {
   json j;
   j["prediction_horizon"] = tuning.horizon.prediction;
   j["control_horizon"] = tuning.horizon.control;
   json weights = json::array();
   for (const auto& w : tuning.weights)
-    weights.push_back({{"Q", matrix_to_json(w.Q)}, {"R", matrix_to_json(w.R)}});
+    weights.push_back({{"Q", matrix_json(w.Q)}, {"R", matrix_json(w.R)}});
   j["weights"] = std::move(weights);
-  j["beta"] = tuning.beta;
+  json beta = json::array();
+  for (Scalar b : tuning.beta) beta.push_back(static_cast<double>(b));
+  j["beta"] = std::move(beta);
   j["interaction_prediction"] = interaction_name(tuning.interaction);
   j["move_penalty"] = move_penalty_name(tuning.move_penalty);
   j["terminal_cost"] = tuning.terminal_cost == TerminalCost::Riccati ? "riccati" : "none";
+  j["constraint_handling"] = to_string(tuning.constraint_handling);
+  if (!tuning.bounds.empty()) {
+    json bounds = json::array();
+    for (const auto& b : tuning.bounds) bounds.push_back(bounds_json(b));
+    j["bounds"] = std::move(bounds);
+  }
+  if (!tuning.fallbacks.empty()) {
+    json fallbacks = json::array();
+    for (const auto& f : tuning.fallbacks) fallbacks.push_back(fallback_json(f));
+    j["fallbacks"] = std::move(fallbacks);
+  }
   return j;
+}
+
+template <typename Scalar>
+json solver_to_json(const SolverOptions<Scalar>& solver) {
+  return {{"max_iterations", solver.max_iterations},
+          {"tolerance", static_cast<double>(solver.tolerance)},
+          {"box_solver", to_string(solver.box_solver)}};
 }
 
 json config_to_json(const CoupledModel<double>& model, const Tuning<double>& tuning,
                     std::optional<double> sample_time, const std::string& description) {
-  json subsystems = json::array();
-  for (Index i = 0; i < model.subsystems(); ++i) {
-    const auto& sub = model.subsystem(i);
-    json b = json::object();
-    for (const auto& c : sub.couplings) b[std::to_string(c.from)] = matrix_to_json(c.B);
-    subsystems.push_back(
-        {{"A", matrix_to_json(sub.A)}, {"B", std::move(b)}, {"C", matrix_to_json(sub.C)}});
-  }
   json config;
   if (!description.empty()) config["description"] = description;
-  config["model"] = {{"time", "discrete"}};
-  if (sample_time) config["model"]["sample_time"] = *sample_time;
-  config["model"]["subsystems"] = std::move(subsystems);
+  config["model"] = model_json(model, sample_time);
   config["tuning"] = tuning_to_json(tuning);
   return config;
 }
+
+template <typename Scalar>
+json config_to_json(const Config<Scalar>& c) {
+  json config;
+  if (!c.description.empty()) config["description"] = c.description;
+  config["model"] = model_json(c.model, c.sample_time);
+  config["tuning"] = tuning_to_json(c.tuning);
+  config["solver"] = solver_to_json(c.solver);
+  if (!c.estimators.empty()) config["estimator"] = estimator_json(c.estimators);
+  return config;
+}
+
+// The reader and the writers exist for double and float (docs/config_format.md).
+template Config<double> parse_config(const json&, const ReadLimits&);
+template Config<float> parse_config(const json&, const ReadLimits&);
+template Config<double> parse_config_text(const std::string&, const std::string&,
+                                          const ReadLimits&);
+template Config<float> parse_config_text(const std::string&, const std::string&, const ReadLimits&);
+template Config<double> load_config(const std::string&, const ReadLimits&);
+template Config<float> load_config(const std::string&, const ReadLimits&);
+template json tuning_to_json(const Tuning<double>&);
+template json tuning_to_json(const Tuning<float>&);
+template json solver_to_json(const SolverOptions<double>&);
+template json solver_to_json(const SolverOptions<float>&);
+template json config_to_json(const Config<double>&);
+template json config_to_json(const Config<float>&);
 
 }  // namespace dmpc::io

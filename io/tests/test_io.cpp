@@ -471,7 +471,9 @@ TEST(Io, MessagesKeepTheReason) {
   // The name of an unknown key and the allowed ones.
   const std::string key =
       what([] { (void)dmpc::io::parse_config(two_with([](json& j) { j["modle"] = 1; })); });
-  EXPECT_EQ(key, "dmpc: modle: unknown key (allowed here: description, model, tuning, estimator)");
+  EXPECT_EQ(key,
+            "dmpc: modle: unknown key (allowed here: description, model, tuning, estimator, "
+            "solver)");
 }
 
 }  // namespace
@@ -559,6 +561,495 @@ TEST(ConfigIo, TunedConfigurationRoundTrips) {
     const auto rep =
         dmpc::check_stability(*dmpc::make_controller(back.model, back.tuning, v.scheme));
     EXPECT_EQ(rep.spectral_radius, v.spectral_radius) << dmpc::to_string(v.scheme);
+  }
+}
+
+}  // namespace
+
+// Issue 11, part 4: bounds, constraint handling, fallbacks and the solver settings in the
+// format (docs/config_format.md), read in double and float, written back exactly.
+namespace {
+
+const double kInf = std::numeric_limits<double>::infinity();
+
+// kTwo with every new section, non-default values everywhere, numbers that print long (0.1,
+// 1/3), a tiny one (1e-300) and infinite bounds (null).
+json two_with_everything() {
+  return two_with([](json& j) {
+    json& t = j["tuning"];
+    t["bounds"] = json::array();
+    t["bounds"].push_back({{"u_min", {-0.1}},
+                           {"u_max", {1.0 / 3.0}},
+                           {"du_min", {nullptr}},
+                           {"du_max", {1e-300}},
+                           {"y_min", {nullptr}},
+                           {"y_max", {2.5}},
+                           {"output_penalty", 0.1},
+                           {"output_penalty_quadratic", 1.0 / 3.0}});
+    t["bounds"].push_back({{"u_max", {0.7}}, {"du_min", {-0.05}}, {"du_max", {nullptr}}});
+    t["constraint_handling"] = "saturate";
+    t["fallbacks"] = json::array();
+    t["fallbacks"].push_back({{"kind", "ramp"}, {"value", {0.1}}, {"rate", {1.0 / 3.0}}});
+    t["fallbacks"].push_back({{"kind", "safe_value"}, {"value", {-1e-300}}});
+    j["solver"] = {{"max_iterations", 77}, {"tolerance", 1e-300}, {"box_solver", "fast_gradient"}};
+  });
+}
+
+// The same with the three numbers that are not floats (1e-300, -1e-300) replaced by floats.
+json two_with_everything_float() {
+  json j = two_with_everything();
+  j["tuning"]["bounds"][0]["du_max"] = {1e-30};
+  j["tuning"]["fallbacks"][1]["value"] = {-1e-30};
+  j["solver"]["tolerance"] = 1e-7;
+  return j;
+}
+
+// Equal entries, with no tolerance: inf == inf, and the sizes must agree.
+template <typename A, typename B>
+::testing::AssertionResult SameVector(const A& a, const B& b) {
+  if (a.size() != b.size())
+    return ::testing::AssertionFailure() << "sizes " << a.size() << " and " << b.size();
+  for (Index k = 0; k < a.size(); ++k)
+    if (!(a(k) == b(k)))
+      return ::testing::AssertionFailure() << "entry " << k << ": " << a(k) << " and " << b(k);
+  return ::testing::AssertionSuccess();
+}
+
+// Every field of two tunings, compared with ==.
+template <typename S>
+void expect_same_tuning(const dmpc::Tuning<S>& a, const dmpc::Tuning<S>& b) {
+  EXPECT_EQ(a.horizon.prediction, b.horizon.prediction);
+  EXPECT_EQ(a.horizon.control, b.horizon.control);
+  ASSERT_EQ(a.weights.size(), b.weights.size());
+  for (std::size_t i = 0; i < a.weights.size(); ++i) {
+    EXPECT_TRUE(Same(a.weights[i].Q, b.weights[i].Q)) << i;
+    EXPECT_TRUE(Same(a.weights[i].R, b.weights[i].R)) << i;
+  }
+  EXPECT_EQ(a.beta, b.beta);
+  EXPECT_EQ(a.interaction, b.interaction);
+  EXPECT_EQ(a.move_penalty, b.move_penalty);
+  EXPECT_EQ(a.terminal_cost, b.terminal_cost);
+  EXPECT_EQ(a.constraint_handling, b.constraint_handling);
+  ASSERT_EQ(a.bounds.size(), b.bounds.size());
+  for (std::size_t i = 0; i < a.bounds.size(); ++i) {
+    SCOPED_TRACE("bounds " + std::to_string(i));
+    EXPECT_TRUE(SameVector(a.bounds[i].u_min, b.bounds[i].u_min));
+    EXPECT_TRUE(SameVector(a.bounds[i].u_max, b.bounds[i].u_max));
+    EXPECT_TRUE(SameVector(a.bounds[i].du_min, b.bounds[i].du_min));
+    EXPECT_TRUE(SameVector(a.bounds[i].du_max, b.bounds[i].du_max));
+    EXPECT_TRUE(SameVector(a.bounds[i].y_min, b.bounds[i].y_min));
+    EXPECT_TRUE(SameVector(a.bounds[i].y_max, b.bounds[i].y_max));
+    EXPECT_EQ(a.bounds[i].output_penalty, b.bounds[i].output_penalty);
+    EXPECT_EQ(a.bounds[i].output_penalty_quadratic, b.bounds[i].output_penalty_quadratic);
+  }
+  ASSERT_EQ(a.fallbacks.size(), b.fallbacks.size());
+  for (std::size_t i = 0; i < a.fallbacks.size(); ++i) {
+    SCOPED_TRACE("fallback " + std::to_string(i));
+    EXPECT_EQ(a.fallbacks[i].kind, b.fallbacks[i].kind);
+    EXPECT_TRUE(SameVector(a.fallbacks[i].value, b.fallbacks[i].value));
+    EXPECT_TRUE(SameVector(a.fallbacks[i].rate, b.fallbacks[i].rate));
+  }
+}
+
+template <typename S>
+void expect_same_solver(const dmpc::SolverOptions<S>& a, const dmpc::SolverOptions<S>& b) {
+  EXPECT_EQ(a.max_iterations, b.max_iterations);
+  EXPECT_EQ(a.tolerance, b.tolerance);
+  EXPECT_EQ(a.box_solver, b.box_solver);
+}
+
+dmpc::Vector<double> vec(std::initializer_list<double> v) {
+  dmpc::Vector<double> out(static_cast<Index>(v.size()));
+  Index k = 0;
+  for (double x : v) out(k++) = x;
+  return out;
+}
+
+TEST(ConfigBounds, EveryNewSectionReadsAsWritten) {
+  const auto c = dmpc::io::parse_config(two_with_everything());
+  // What the file says, written out by hand.
+  dmpc::Tuning<double> expected = two_tuning_by_hand();
+  expected.bounds.resize(2);
+  expected.bounds[0].u_min = vec({-0.1});
+  expected.bounds[0].u_max = vec({1.0 / 3.0});
+  expected.bounds[0].du_min = vec({-kInf});
+  expected.bounds[0].du_max = vec({1e-300});
+  expected.bounds[0].y_min = vec({-kInf});
+  expected.bounds[0].y_max = vec({2.5});
+  expected.bounds[0].output_penalty = 0.1;
+  expected.bounds[0].output_penalty_quadratic = 1.0 / 3.0;
+  expected.bounds[1].u_max = vec({0.7});
+  expected.bounds[1].du_min = vec({-0.05});
+  expected.bounds[1].du_max = vec({kInf});  // output_penalty*: the defaults
+  expected.constraint_handling = dmpc::ConstraintHandling::Saturate;
+  expected.fallbacks = {dmpc::InputFallback<double>::ramp(vec({0.1}), vec({1.0 / 3.0})),
+                        dmpc::InputFallback<double>::safe_value(vec({-1e-300}))};
+  expect_same_tuning(c.tuning, expected);
+  dmpc::SolverOptions<double> solver;
+  solver.max_iterations = 77;
+  solver.tolerance = 1e-300;
+  solver.box_solver = dmpc::BoxSolver::FastGradient;
+  expect_same_solver(c.solver, solver);
+  // Without the sections: no bounds, no fallbacks, exact handling, the default solver.
+  const auto plain = dmpc::io::parse_config(J(kTwo));
+  EXPECT_TRUE(plain.tuning.bounds.empty());
+  EXPECT_TRUE(plain.tuning.fallbacks.empty());
+  EXPECT_EQ(plain.tuning.constraint_handling, dmpc::ConstraintHandling::Exact);
+  expect_same_solver(plain.solver, dmpc::SolverOptions<double>{});
+  // The scalar form: one number for every entry; an empty array: no bound of that kind.
+  const auto scalar = dmpc::io::parse_config(
+      two_with([](json& j) { j["tuning"]["bounds"] = J(R"([{"u_max": 0.5, "y_min": []}, {}])"); }));
+  EXPECT_TRUE(SameVector(scalar.tuning.bounds[0].u_max, vec({0.5})));
+  EXPECT_EQ(scalar.tuning.bounds[0].y_min.size(), 0);
+  EXPECT_TRUE(scalar.tuning.bounds[1].empty());
+}
+
+TEST(ConfigBounds, ParseWriteParseIsExact) {
+  const auto first = dmpc::io::parse_config(two_with_everything());
+  const json written = dmpc::io::config_to_json(first);
+  // Through the text (the shortest round-trip printing of every double) and through the
+  // json value itself (infinities are null in both).
+  for (const auto& back :
+       {dmpc::io::parse_config_text(written.dump()), dmpc::io::parse_config_text(written.dump(2)),
+        dmpc::io::parse_config(written)}) {
+    expect_same_tuning(back.tuning, first.tuning);
+    expect_same_solver(back.solver, first.solver);
+    EXPECT_EQ(back.description, first.description);
+    for (Index i = 0; i < 2; ++i) {
+      EXPECT_TRUE(Same(back.model.subsystem(i).A, first.model.subsystem(i).A));
+      EXPECT_TRUE(Same(back.model.subsystem(i).C, first.model.subsystem(i).C));
+      for (std::size_t j = 0; j < 2; ++j)
+        EXPECT_TRUE(Same(back.model.input_matrix(i, j), first.model.input_matrix(i, j)));
+    }
+  }
+  EXPECT_EQ(written["tuning"]["bounds"][0]["du_min"], J("[null]"));
+  // The second trip writes the same document.
+  EXPECT_EQ(dmpc::io::config_to_json(dmpc::io::parse_config(written)), written);
+  // The estimator section and the float writer survive a round trip as well.
+  const auto est = dmpc::io::parse_config(two_with_estimator());
+  const auto est_back = dmpc::io::parse_config(dmpc::io::config_to_json(est));
+  ASSERT_EQ(est_back.estimators.size(), 2u);
+  for (std::size_t i = 0; i < 2; ++i) {
+    EXPECT_EQ(est_back.estimators[i].measured_outputs, est.estimators[i].measured_outputs);
+    EXPECT_TRUE(Same(est_back.estimators[i].W, est.estimators[i].W));
+    EXPECT_TRUE(Same(est_back.estimators[i].V, est.estimators[i].V));
+    EXPECT_EQ(est_back.estimators[i].disturbance.kind, est.estimators[i].disturbance.kind);
+  }
+  const auto f = dmpc::io::parse_config<float>(two_with_everything_float());
+  const auto f_back = dmpc::io::parse_config_text<float>(dmpc::io::config_to_json(f).dump());
+  expect_same_tuning(f_back.tuning, f.tuning);
+  expect_same_solver(f_back.solver, f.solver);
+  // The old writer of the tuning alone keeps everything too.
+  const auto t_back = dmpc::io::parse_config(
+      two_with([&](json& j) { j["tuning"] = dmpc::io::tuning_to_json(first.tuning); }));
+  expect_same_tuning(t_back.tuning, first.tuning);
+}
+
+struct BadField {
+  const char* what;
+  std::function<void(json&)> edit;
+  const char* field;
+};
+
+TEST(ConfigBounds, EachBadNewFieldIsNamedByItsPath) {
+  const std::vector<BadField> cases = {
+      {"bounds not an array", [](json& j) { j["tuning"]["bounds"] = 1; }, "tuning.bounds"},
+      {"bounds count", [](json& j) { j["tuning"]["bounds"].erase(1); }, "tuning.bounds"},
+      {"bounds entry type", [](json& j) { j["tuning"]["bounds"][0] = json::array(); },
+       "tuning.bounds[0]"},
+      {"unknown bound", [](json& j) { j["tuning"]["bounds"][0]["v_max"] = J("[1]"); },
+       "tuning.bounds[0].v_max"},
+      {"string entry", [](json& j) { j["tuning"]["bounds"][1]["u_max"][0] = "1"; },
+       "tuning.bounds[1].u_max[0]"},
+      {"bool entry", [](json& j) { j["tuning"]["bounds"][0]["y_max"][0] = true; },
+       "tuning.bounds[0].y_max[0]"},
+      {"NaN entry", [](json& j) { j["tuning"]["bounds"][0]["du_min"][0] = std::nan(""); },
+       "tuning.bounds[0].du_min[0]"},
+      {"vector type", [](json& j) { j["tuning"]["bounds"][1]["u_max"] = "x"; },
+       "tuning.bounds[1].u_max"},
+      {"vector null", [](json& j) { j["tuning"]["bounds"][1]["u_max"] = nullptr; },
+       "tuning.bounds[1].u_max"},
+      {"vector size", [](json& j) { j["tuning"]["bounds"][1]["u_max"] = J("[1, 2]"); },
+       "tuning.bounds[1].u_max"},
+      {"output vector size", [](json& j) { j["tuning"]["bounds"][0]["y_max"] = J("[1, 2]"); },
+       "tuning.bounds[0].y_max"},
+      {"inverted input bounds", [](json& j) { j["tuning"]["bounds"][1]["u_min"] = J("[0.8]"); },
+       "tuning.bounds[1].u_min[0]"},
+      {"inverted, one number", [](json& j) { j["tuning"]["bounds"][1]["u_min"] = 0.8; },
+       "tuning.bounds[1].u_min"},
+      {"inverted move bounds", [](json& j) { j["tuning"]["bounds"][1]["du_max"] = J("[-0.1]"); },
+       "tuning.bounds[1].du_min[0]"},
+      {"negative penalty", [](json& j) { j["tuning"]["bounds"][0]["output_penalty"] = -1.0; },
+       "tuning.bounds[0].output_penalty"},
+      {"zero quadratic penalty",
+       [](json& j) { j["tuning"]["bounds"][0]["output_penalty_quadratic"] = 0.0; },
+       "tuning.bounds[0].output_penalty_quadratic"},
+      {"penalty type", [](json& j) { j["tuning"]["bounds"][1]["output_penalty"] = J("[1]"); },
+       "tuning.bounds[1].output_penalty"},
+      {"handling name", [](json& j) { j["tuning"]["constraint_handling"] = "clip"; },
+       "tuning.constraint_handling"},
+      {"handling type", [](json& j) { j["tuning"]["constraint_handling"] = true; },
+       "tuning.constraint_handling"},
+      {"fallbacks type", [](json& j) { j["tuning"]["fallbacks"] = json::object(); },
+       "tuning.fallbacks"},
+      {"fallbacks count", [](json& j) { j["tuning"]["fallbacks"].erase(0); }, "tuning.fallbacks"},
+      {"fallback kind", [](json& j) { j["tuning"]["fallbacks"][0]["kind"] = "stop"; },
+       "tuning.fallbacks[0].kind"},
+      {"fallback no kind", [](json& j) { j["tuning"]["fallbacks"][1].erase("kind"); },
+       "tuning.fallbacks[1].kind"},
+      {"fallback unknown key", [](json& j) { j["tuning"]["fallbacks"][1]["samples"] = 3; },
+       "tuning.fallbacks[1].samples"},
+      {"ramp without rate", [](json& j) { j["tuning"]["fallbacks"][0].erase("rate"); },
+       "tuning.fallbacks[0].rate"},
+      {"ramp rate zero", [](json& j) { j["tuning"]["fallbacks"][0]["rate"] = J("[0.0]"); },
+       "tuning.fallbacks[0].rate[0]"},
+      {"ramp rate size", [](json& j) { j["tuning"]["fallbacks"][0]["rate"] = J("[1, 1]"); },
+       "tuning.fallbacks[0].rate"},
+      {"safe value without value", [](json& j) { j["tuning"]["fallbacks"][1].erase("value"); },
+       "tuning.fallbacks[1].value"},
+      {"safe value size", [](json& j) { j["tuning"]["fallbacks"][1]["value"] = J("[0, 0]"); },
+       "tuning.fallbacks[1].value"},
+      {"safe value above u_max", [](json& j) { j["tuning"]["fallbacks"][1]["value"] = J("[5]"); },
+       "tuning.fallbacks[1].value[0]"},
+      {"ramp target below u_min",
+       [](json& j) { j["tuning"]["fallbacks"][0]["value"] = J("[-0.5]"); },
+       "tuning.fallbacks[0].value[0]"},
+      {"value entry type", [](json& j) { j["tuning"]["fallbacks"][1]["value"][0] = "0"; },
+       "tuning.fallbacks[1].value[0]"},
+      {"hold with a value",
+       [](json& j) { j["tuning"]["fallbacks"][1] = J(R"({"kind": "hold", "value": [0]})"); },
+       "tuning.fallbacks[1].value"},
+      {"safe value with a rate", [](json& j) { j["tuning"]["fallbacks"][1]["rate"] = J("[1]"); },
+       "tuning.fallbacks[1].rate"},
+      {"solver type", [](json& j) { j["solver"] = json::array(); }, "solver"},
+      {"solver unknown key", [](json& j) { j["solver"]["iterations"] = 5; }, "solver.iterations"},
+      {"tolerance zero", [](json& j) { j["solver"]["tolerance"] = 0.0; }, "solver.tolerance"},
+      {"tolerance negative", [](json& j) { j["solver"]["tolerance"] = -1e-9; }, "solver.tolerance"},
+      {"tolerance type", [](json& j) { j["solver"]["tolerance"] = "1e-9"; }, "solver.tolerance"},
+      {"max_iterations zero", [](json& j) { j["solver"]["max_iterations"] = 0; },
+       "solver.max_iterations"},
+      {"max_iterations not integer", [](json& j) { j["solver"]["max_iterations"] = 1.5; },
+       "solver.max_iterations"},
+      {"box solver name", [](json& j) { j["solver"]["box_solver"] = "qpoases"; },
+       "solver.box_solver"},
+  };
+  for (const auto& c : cases) {
+    json j = two_with_everything();
+    c.edit(j);
+    EXPECT_EQ(field_of(j), c.field) << c.what;
+    json f = two_with_everything_float();
+    c.edit(f);
+    EXPECT_EQ(field_of([&] { (void)dmpc::io::parse_config<float>(f); }), c.field)
+        << c.what << " (float)";
+  }
+  // What only the text can hold: numbers that overflow a double.
+  const auto text_with = [](const std::function<void(json&)>& place, const std::string& raw) {
+    json j = two_with_everything();
+    place(j);
+    std::string text = j.dump();
+    const auto at = text.find("\"@@\"");
+    return text.replace(at, 4, raw);
+  };
+  EXPECT_EQ(text_field_of(
+                text_with([](json& j) { j["tuning"]["bounds"][1]["u_max"][0] = "@@"; }, "1e999")),
+            "tuning.bounds[1].u_max[0]");
+  EXPECT_EQ(text_field_of(text_with([](json& j) { j["solver"]["tolerance"] = "@@"; }, "1e400")),
+            "solver.tolerance");
+  // The validators' messages are the library's own.
+  try {
+    (void)dmpc::io::parse_config(two_with([](json& j) { j["solver"] = {{"tolerance", 0.0}}; }));
+    ADD_FAILURE() << "no exception";
+  } catch (const dmpc::InvalidArgument& e) {
+    EXPECT_STREQ(e.what(), "dmpc: solver.tolerance: must be finite and > 0");
+  }
+  try {
+    json j = two_with_everything();
+    j["tuning"]["bounds"][1]["u_min"] = J("[0.8]");
+    (void)dmpc::io::parse_config(j);
+    ADD_FAILURE() << "no exception";
+  } catch (const dmpc::InvalidArgument& e) {
+    EXPECT_STREQ(e.what(),
+                 "dmpc: tuning.bounds[1].u_min[0]: entry 0 exceeds u_max (inverted bounds)");
+  }
+}
+
+template <typename Fm, typename Dm>
+::testing::AssertionResult CastEqual(const Fm& f, const Dm& d) {
+  return Same(f, d.template cast<float>().eval());
+}
+
+TEST(ConfigFloat, FloatConfigIsTheDoubleConfigCast) {
+  const json j = two_with_everything_float();
+  const auto d = dmpc::io::parse_config(j);
+  const auto f = dmpc::io::parse_config<float>(j);
+  ASSERT_EQ(f.model.subsystems(), 2);
+  for (Index i = 0; i < 2; ++i) {
+    EXPECT_TRUE(CastEqual(f.model.subsystem(i).A, d.model.subsystem(i).A));
+    EXPECT_TRUE(CastEqual(f.model.subsystem(i).C, d.model.subsystem(i).C));
+    for (std::size_t k = 0; k < 2; ++k)
+      EXPECT_TRUE(CastEqual(f.model.input_matrix(i, k), d.model.input_matrix(i, k)));
+  }
+  EXPECT_EQ(f.description, d.description);
+  // The tuning, every field, cast from the double one.
+  dmpc::Tuning<float> cast;
+  cast.horizon = d.tuning.horizon;
+  for (const auto& w : d.tuning.weights)
+    cast.weights.push_back(dmpc::Weights<float>{w.Q.cast<float>(), w.R.cast<float>()});
+  for (double b : d.tuning.beta) cast.beta.push_back(static_cast<float>(b));
+  cast.interaction = d.tuning.interaction;
+  cast.move_penalty = d.tuning.move_penalty;
+  cast.terminal_cost = d.tuning.terminal_cost;
+  cast.constraint_handling = d.tuning.constraint_handling;
+  for (const auto& b : d.tuning.bounds) {
+    dmpc::Bounds<float> c;
+    c.u_min = b.u_min.cast<float>();
+    c.u_max = b.u_max.cast<float>();
+    c.du_min = b.du_min.cast<float>();
+    c.du_max = b.du_max.cast<float>();
+    c.y_min = b.y_min.cast<float>();
+    c.y_max = b.y_max.cast<float>();
+    c.output_penalty = static_cast<float>(b.output_penalty);
+    c.output_penalty_quadratic = static_cast<float>(b.output_penalty_quadratic);
+    cast.bounds.push_back(c);
+  }
+  EXPECT_TRUE(std::isinf(cast.bounds[0].du_min(0)));  // null: -inf in both
+  for (const auto& fb : d.tuning.fallbacks) {
+    dmpc::InputFallback<float> c;
+    c.kind = static_cast<dmpc::InputFallback<float>::Kind>(fb.kind);
+    c.value = fb.value.cast<float>();
+    c.rate = fb.rate.cast<float>();
+    cast.fallbacks.push_back(c);
+  }
+  expect_same_tuning(f.tuning, cast);
+  EXPECT_EQ(f.solver.max_iterations, d.solver.max_iterations);
+  EXPECT_EQ(f.solver.tolerance, static_cast<float>(d.solver.tolerance));
+  EXPECT_EQ(f.solver.box_solver, d.solver.box_solver);
+  // Without a "solver" section the tolerance is float's own default, not double's cast.
+  const auto plain = dmpc::io::parse_config<float>(J(kTwo));
+  EXPECT_EQ(plain.solver.tolerance, dmpc::SolverOptions<float>{}.tolerance);
+  EXPECT_EQ(plain.solver.tolerance, 1e-5f);
+  EXPECT_NE(plain.solver.tolerance,
+            static_cast<float>(dmpc::io::parse_config(J(kTwo)).solver.tolerance));
+  // A continuous model with an estimator section, from a file, in float: ZOH in float.
+  json cont = two_with_estimator();
+  cont["model"]["time"] = "continuous";
+  cont["model"]["sample_time"] = 0.5;
+  cont["model"]["subsystems"][0]["A"] = J("[[-1.0, 0.5], [0.0, -0.2]]");
+  cont["model"]["subsystems"][1]["A"] = J("[[-0.4]]");
+  const std::string path = temp_path("float.json");
+  write_file(path, cont.dump());
+  const auto fc = dmpc::io::load_config<float>(path);
+  std::remove(path.c_str());
+  json disc = cont;
+  disc["model"]["time"] = "discrete";
+  disc.erase("estimator");
+  const auto expected = dmpc::discretize_zoh(dmpc::io::parse_config<float>(disc).model, 0.5f);
+  EXPECT_EQ(fc.estimators.size(), 2u);
+  for (Index i = 0; i < 2; ++i) {
+    EXPECT_TRUE(Same(fc.model.subsystem(i).A, expected.subsystem(i).A));
+    for (std::size_t k = 0; k < 2; ++k)
+      EXPECT_TRUE(Same(fc.model.input_matrix(i, k), expected.input_matrix(i, k)));
+  }
+}
+
+TEST(ConfigFloat, NumbersThatAreNotFloatsAreNamed) {
+  struct Case {
+    const char* what;
+    std::function<void(json&)> edit;
+    const char* field;
+  };
+  const std::vector<Case> cases = {
+      {"bound overflow", [](json& j) { j["tuning"]["bounds"][1]["u_max"][0] = 1e39; },
+       "tuning.bounds[1].u_max[0]"},
+      {"negative overflow", [](json& j) { j["tuning"]["bounds"][0]["u_min"][0] = -1e300; },
+       "tuning.bounds[0].u_min[0]"},
+      {"bound underflow", [](json& j) { j["tuning"]["bounds"][0]["du_max"][0] = 1e-300; },
+       "tuning.bounds[0].du_max[0]"},
+      {"matrix overflow", [](json& j) { j["model"]["subsystems"][0]["A"][0][1] = 4e38; },
+       "model.subsystems[0].A[0][1]"},
+      {"matrix underflow", [](json& j) { j["model"]["subsystems"][1]["C"][0][0] = 1e-50; },
+       "model.subsystems[1].C[0][0]"},
+      {"scalar weight", [](json& j) { j["tuning"]["weights"][1]["Q"] = 1e39; },
+       "tuning.weights[1].Q"},
+      {"beta", [](json& j) { j["tuning"]["beta"][1] = 1e-46; }, "tuning.beta[1]"},
+      {"tolerance underflow", [](json& j) { j["solver"]["tolerance"] = 1e-300; },
+       "solver.tolerance"},
+      {"fallback value", [](json& j) { j["tuning"]["fallbacks"][1]["value"][0] = -1e-300; },
+       "tuning.fallbacks[1].value[0]"},
+  };
+  for (const auto& c : cases) {
+    json j = two_with_everything();
+    j["tuning"]["bounds"][0]["du_max"] = {0.5};
+    j["tuning"]["fallbacks"][1]["value"] = {0.0};
+    j["solver"]["tolerance"] = 1e-6;
+    EXPECT_EQ(field_of([&] { (void)dmpc::io::parse_config<float>(j); }), "<no exception>");
+    c.edit(j);
+    EXPECT_EQ(field_of([&] { (void)dmpc::io::parse_config<float>(j); }), c.field) << c.what;
+  }
+  // The largest float and the smallest nonzero one are floats; just past them is not.
+  json edge = two_with_everything();
+  edge["tuning"]["bounds"][1]["u_max"] = {3.4028235e38};  // rounds to FLT_MAX
+  edge["model"]["subsystems"][1]["C"] = {{1.5e-45}};      // rounds to the smallest subnormal
+  edge["solver"]["tolerance"] = 1e-6;
+  edge["tuning"]["fallbacks"][1]["value"] = {0.0};
+  edge["tuning"]["bounds"][0]["du_max"] = {0.5};
+  const auto f = dmpc::io::parse_config<float>(edge);
+  EXPECT_EQ(f.tuning.bounds[1].u_max(0), std::numeric_limits<float>::max());
+  EXPECT_EQ(f.model.subsystem(1).C(0, 0), std::numeric_limits<float>::denorm_min());
+  edge["tuning"]["bounds"][1]["u_max"] = {3.4028236e38};
+  EXPECT_EQ(field_of([&] { (void)dmpc::io::parse_config<float>(edge); }),
+            "tuning.bounds[1].u_max[0]");
+  // The message says what happened.
+  try {
+    json j = edge;
+    j["tuning"]["bounds"][1]["u_max"] = {1e39};
+    (void)dmpc::io::parse_config<float>(j);
+    ADD_FAILURE() << "no exception";
+  } catch (const dmpc::InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("overflows a float"), std::string::npos) << e.what();
+  }
+}
+
+// Independent of the reader's own view: the bounds read from JSON are the ones the controllers
+// enforce. A reference far away drives the unconstrained move beyond u_max; with the bounds
+// read from the file, the first input of CMPC and DMPC is u_max (the dual active-set method the
+// "solver" section asks for), and CP-DMPC's plan reaches u_max at its last input (the exact
+// closed-form clamp).
+TEST(ConfigBounds, ControllersEnforceTheBoundsReadFromJson) {
+  const json j = two_with([](json& c) {
+    c["tuning"]["bounds"] = J(R"([{"u_max": [0.3], "u_min": [null]}, {"u_max": 0.2}])");
+    c["solver"] = {{"box_solver", "dual_active_set"}, {"max_iterations", 500}};
+  });
+  const auto bounded = dmpc::io::parse_config(j);
+  const auto free = dmpc::io::parse_config(J(kTwo));
+  const dmpc::Vector<double> x0 = dmpc::Vector<double>::Zero(3);
+  const dmpc::Vector<double> u0 = dmpc::Vector<double>::Zero(2);
+  const Mat reference = Mat::Constant(2, bounded.tuning.horizon.prediction, 10.0);
+  const double u_max[2] = {0.3, 0.2};
+  for (auto scheme :
+       {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+    SCOPED_TRACE(dmpc::to_string(scheme));
+    dmpc::Vector<double> u(2);
+    const auto open = dmpc::make_controller(free.model, free.tuning, scheme);
+    open->reset(x0, u0);
+    open->step(x0, reference, u);
+    for (Index i = 0; i < 2; ++i) EXPECT_GT(u(i), u_max[i] + 0.1) << "unconstrained " << i;
+
+    dmpc::ControllerOptions<double> options;
+    options.solver = bounded.solver;
+    const auto c = dmpc::make_controller(bounded.model, bounded.tuning, scheme, options);
+    c->reset(x0, u0);
+    c->step(x0, reference, u);
+    for (Index i = 0; i < 2; ++i) {
+      // CP-DMPC plans u(k+l) = u(k-1) + (1 + beta + ... + beta^l) d (eq. 13), so the bound
+      // holds at the plan's last input: d = u_max / (1 + beta + beta^2) with Nu = 3.
+      const double b = bounded.tuning.beta[static_cast<std::size_t>(i)];
+      const double expected = scheme == dmpc::Scheme::PlanningSet ? u_max[i] / (1 + b + b * b)
+                                                                  : u_max[i];
+      EXPECT_LE(u(i), u_max[i] + 1e-12) << i;
+      EXPECT_NEAR(u(i), expected, 1e-9) << i;
+    }
+    for (const auto& r : c->last_reports()) EXPECT_EQ(r.status, dmpc::StepStatus::Solved);
   }
 }
 

@@ -40,6 +40,10 @@ struct Config {
   /// The optional "estimator" section: one filter per subsystem (measured outputs, W, V, the
   /// disturbance model), each checked by building it (LocalEstimator::make). Empty: no section.
   std::vector<EstimatorSettings<Scalar>> estimators;
+  /// The optional top-level "solver" section (how constrained steps are solved), checked by
+  /// dmpc::validate(SolverOptions). A field the file omits keeps SolverOptions<Scalar>'s
+  /// default (so a float configuration's tolerance defaults to float's, 1e-5).
+  SolverOptions<Scalar> solver;
 };
 
 /// Limits on what reading a configuration may cost, checked before the work they bound (a
@@ -53,22 +57,31 @@ struct ReadLimits {
 /// Builds a Config from a parsed JSON document. Every malformed or invalid input throws
 /// dmpc::InvalidArgument whose field() is the JSON path of the offending node, e.g.
 /// "model.subsystems[1].A[0][2]", "model.subsystems[0].B.1", "tuning.weights[0].R",
+/// "tuning.bounds[1].u_max[0]", "tuning.fallbacks[0].rate[0]", "solver.tolerance",
 /// "estimator.subsystems[0].W", "estimator.disturbance";
 /// "config" for the document as a whole. A tuning whose controllers would exceed
 /// `limits.work` (check_work, for each of the three schemes) fails with field "tuning".
-Config<double> parse_config(const nlohmann::json& document, const ReadLimits& limits = {});
+/// `Scalar` is double (the default) or float: a float configuration is read from the same
+/// numbers, each rounded to the nearest float; a number that overflows a float, or a nonzero
+/// number that rounds to 0 in a float, fails naming its path. Defined (instantiated) for
+/// double and float only.
+template <typename Scalar = double>
+Config<Scalar> parse_config(const nlohmann::json& document, const ReadLimits& limits = {});
 
 /// Parses JSON text, then as parse_config. Also rejects duplicate object keys (which the
 /// JSON parser would otherwise resolve silently) and numbers that overflow a double, naming
 /// their JSON path; syntax errors throw with field "config", the parser's message and the
 /// byte position. `source` names the text in messages (a file name, say). A text longer than
 /// limits.max_bytes or nested deeper than limits.max_depth fails with field "config" or the
-/// path of the level that is too deep, in time linear in the text.
-Config<double> parse_config_text(const std::string& text, const std::string& source = "<text>",
+/// path of the level that is too deep, in time linear in the text. `Scalar`: as parse_config.
+template <typename Scalar = double>
+Config<Scalar> parse_config_text(const std::string& text, const std::string& source = "<text>",
                                  const ReadLimits& limits = {});
 
 /// Reads and parses a file; an unreadable file throws with field "config", naming the path.
-Config<double> load_config(const std::string& path, const ReadLimits& limits = {});
+/// `Scalar`: as parse_config.
+template <typename Scalar = double>
+Config<Scalar> load_config(const std::string& path, const ReadLimits& limits = {});
 
 /// {"spectral_radius", "stable", "closed_loop_size"} and, if asked,
 /// "eigenvalues": [[re, im], ...] sorted by decreasing modulus (as in the report).
@@ -76,6 +89,8 @@ nlohmann::json stability_to_json(const StabilityReport<double>& report, bool eig
 
 /// A matrix as the format writes it: an array of rows.
 nlohmann::json matrix_to_json(const Matrix<double>& M);
+/// A float matrix as the format writes it (each entry widened to double, exactly).
+nlohmann::json matrix_to_json(const Matrix<float>& M);
 
 /// JSON with two-space indentation, but an array of scalars on one line, so that a matrix
 /// prints one row per line and an eigenvalue as [re, im] (the tools' output). `indent`: the
@@ -99,16 +114,33 @@ nlohmann::json mean_square_to_json(const MeanSquareReport<double>& report,
 /// whose input acts on i)}.
 nlohmann::json model_summary_to_json(const Config<double>& config);
 
-/// The tuning in the input format, fully expanded (matrices, one beta per subsystem), so
-/// that parse_config accepts it back.
-nlohmann::json tuning_to_json(const Tuning<double>& tuning);
+/// The tuning in the input format, fully expanded (matrices, one beta per subsystem, the
+/// enum defaults, "constraint_handling"; "bounds" and "fallbacks" when not empty), so that
+/// parse_config accepts it back as the same tuning, bit for bit (the JSON numbers are written
+/// with the shortest text that reads back as the same double; an infinite bound is null).
+/// Scalar: double or float.
+template <typename Scalar>
+nlohmann::json tuning_to_json(const Tuning<Scalar>& tuning);
+
+/// The "solver" section: {"max_iterations", "tolerance", "box_solver"}, every field written.
+template <typename Scalar>
+nlohmann::json solver_to_json(const SolverOptions<Scalar>& solver);
 
 /// A whole configuration in the input format, which parse_config reads back as the same model
 /// and tuning: "description" (when not empty), the model as discrete-time matrices (A, B by
 /// owner of the input, C per subsystem; "sample_time" when given) and the tuning by
-/// tuning_to_json. What four_tank --write-config and dmpc-tune --out write.
+/// tuning_to_json. No "solver" section: a reader takes the defaults. What four_tank
+/// --write-config writes.
 nlohmann::json config_to_json(const CoupledModel<double>& model, const Tuning<double>& tuning,
                               std::optional<double> sample_time = std::nullopt,
                               const std::string& description = "");
+
+/// The whole Config in the input format, which parse_config<Scalar> reads back as the same
+/// Config (the model as its discrete-time matrices, "time" always "discrete"): as the
+/// overload above plus "solver" (solver_to_json) and, when there are filters, "estimator".
+/// A filter with a disturbance model the format cannot hold (DisturbanceKind::Custom) throws
+/// InvalidArgument naming "estimator.disturbance". What dmpc-tune --out writes.
+template <typename Scalar>
+nlohmann::json config_to_json(const Config<Scalar>& config);
 
 }  // namespace dmpc::io
