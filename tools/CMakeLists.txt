@@ -108,6 +108,23 @@ endif()
            COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0 -DEXPECT_CONTROLLERS=3
                    -DEXPECT_STDOUT=with_estimators -P ${_expect}
                    -- ${_tool} ${_configs}/two_tanks_estimator.json)
+  # Bounds, fallbacks and solver settings (issue 11 part 4): accepted, the controllers built
+  # with them, the settings echoed; an inverted bound is named by its JSON path.
+  add_test(NAME dmpc-stability.two_tanks_bounds
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0 -DEXPECT_CONTROLLERS=3
+                   "-DEXPECT_STDOUT=\"box_solver\": \"dual_active_set\"" -P ${_expect}
+                   -- ${_tool} ${_configs}/two_tanks_bounds.json)
+  set(_bad_bound ${CMAKE_CURRENT_BINARY_DIR}/bad_bound.json)
+  file(WRITE ${_bad_bound} [=[{
+  "model": {"time": "discrete",
+            "subsystems": [{"A": [[0.9]], "B": {"0": [[1.0]]}, "C": [[1.0]]}]},
+  "tuning": {"prediction_horizon": 5, "control_horizon": 2,
+             "weights": [{"Q": 1.0, "R": 0.1}], "beta": 1.0,
+             "bounds": [{"u_min": [1.0], "u_max": [0.5]}]}
+}]=])
+  add_test(NAME dmpc-stability.bad_bound
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=2 "-DEXPECT_STDERR=tuning.bounds[0].u_min[0]"
+                   -P ${_expect} -- ${_tool} ${_bad_bound})
   set(_bad_estimator ${CMAKE_CURRENT_BINARY_DIR}/bad_estimator.json)
   file(WRITE ${_bad_estimator} [=[{
   "model": {"time": "discrete",
