@@ -962,7 +962,6 @@ json estimator_json(const std::vector<EstimatorSettings<Scalar>>& filters) {
 }  // namespace
 
 json matrix_to_json(const Matrix<double>& M) { return matrix_json(M); }
-json matrix_to_json(const Matrix<float>& M) { return matrix_json(M); }
 
 template <typename Scalar>
 json tuning_to_json(const Tuning<Scalar>& tuning) {

@@ -89,8 +89,6 @@ nlohmann::json stability_to_json(const StabilityReport<double>& report, bool eig
 
 /// A matrix as the format writes it: an array of rows.
 nlohmann::json matrix_to_json(const Matrix<double>& M);
-/// A float matrix as the format writes it (each entry widened to double, exactly).
-nlohmann::json matrix_to_json(const Matrix<float>& M);
 
 /// JSON with two-space indentation, but an array of scalars on one line, so that a matrix
 /// prints one row per line and an eigenvalue as [re, im] (the tools' output). `indent`: the
