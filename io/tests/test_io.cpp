@@ -10,6 +10,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
+#include <cstring>
 #include <fstream>
 #include <functional>
 #include <limits>
@@ -586,7 +587,8 @@ json two_with_everything() {
                            {"y_max", {2.5}},
                            {"output_penalty", 0.1},
                            {"output_penalty_quadratic", 1.0 / 3.0}});
-    t["bounds"].push_back({{"u_max", {0.7}}, {"du_min", {-0.05}}, {"du_max", {nullptr}}});
+    t["bounds"].push_back(
+        {{"u_max", {0.7}}, {"du_min", {-0.05}}, {"du_max", {nullptr}}, {"output_penalty", -0.0}});
     t["constraint_handling"] = "saturate";
     t["fallbacks"] = json::array();
     t["fallbacks"].push_back({{"kind", "ramp"}, {"value", {0.1}}, {"rate", {1.0 / 3.0}}});
@@ -604,13 +606,19 @@ json two_with_everything_float() {
   return j;
 }
 
-// Equal entries, with no tolerance: inf == inf, and the sizes must agree.
+// The same bits (stricter than ==: -0.0 is not 0.0).
+template <typename S>
+bool same_bits(S a, S b) {
+  return std::memcmp(&a, &b, sizeof(S)) == 0;
+}
+
+// Equal entries, bit for bit, and equal sizes.
 template <typename A, typename B>
 ::testing::AssertionResult SameVector(const A& a, const B& b) {
   if (a.size() != b.size())
     return ::testing::AssertionFailure() << "sizes " << a.size() << " and " << b.size();
   for (Index k = 0; k < a.size(); ++k)
-    if (!(a(k) == b(k)))
+    if (!(a(k) == b(k)) || !same_bits(a(k), b(k)))
       return ::testing::AssertionFailure() << "entry " << k << ": " << a(k) << " and " << b(k);
   return ::testing::AssertionSuccess();
 }
@@ -639,8 +647,9 @@ void expect_same_tuning(const dmpc::Tuning<S>& a, const dmpc::Tuning<S>& b) {
     EXPECT_TRUE(SameVector(a.bounds[i].du_max, b.bounds[i].du_max));
     EXPECT_TRUE(SameVector(a.bounds[i].y_min, b.bounds[i].y_min));
     EXPECT_TRUE(SameVector(a.bounds[i].y_max, b.bounds[i].y_max));
-    EXPECT_EQ(a.bounds[i].output_penalty, b.bounds[i].output_penalty);
-    EXPECT_EQ(a.bounds[i].output_penalty_quadratic, b.bounds[i].output_penalty_quadratic);
+    EXPECT_TRUE(same_bits(a.bounds[i].output_penalty, b.bounds[i].output_penalty));
+    EXPECT_TRUE(
+        same_bits(a.bounds[i].output_penalty_quadratic, b.bounds[i].output_penalty_quadratic));
   }
   ASSERT_EQ(a.fallbacks.size(), b.fallbacks.size());
   for (std::size_t i = 0; i < a.fallbacks.size(); ++i) {
@@ -655,6 +664,7 @@ template <typename S>
 void expect_same_solver(const dmpc::SolverOptions<S>& a, const dmpc::SolverOptions<S>& b) {
   EXPECT_EQ(a.max_iterations, b.max_iterations);
   EXPECT_EQ(a.tolerance, b.tolerance);
+  EXPECT_TRUE(same_bits(a.tolerance, b.tolerance));
   EXPECT_EQ(a.box_solver, b.box_solver);
 }
 
@@ -680,7 +690,9 @@ TEST(ConfigBounds, EveryNewSectionReadsAsWritten) {
   expected.bounds[0].output_penalty_quadratic = 1.0 / 3.0;
   expected.bounds[1].u_max = vec({0.7});
   expected.bounds[1].du_min = vec({-0.05});
-  expected.bounds[1].du_max = vec({kInf});  // output_penalty*: the defaults
+  expected.bounds[1].du_max = vec({kInf});
+  expected.bounds[1].output_penalty = -0.0;  // allowed (>= 0), and its sign survives
+  // expected.bounds[1].output_penalty_quadratic: the default
   expected.constraint_handling = dmpc::ConstraintHandling::Saturate;
   expected.fallbacks = {dmpc::InputFallback<double>::ramp(vec({0.1}), vec({1.0 / 3.0})),
                         dmpc::InputFallback<double>::safe_value(vec({-1e-300}))};
@@ -723,6 +735,8 @@ TEST(ConfigBounds, ParseWriteParseIsExact) {
     }
   }
   EXPECT_EQ(written["tuning"]["bounds"][0]["du_min"], J("[null]"));
+  EXPECT_NE(written.dump().find("\"output_penalty\":-0.0"), std::string::npos);
+  EXPECT_NE(written.dump().find("0.3333333333333333"), std::string::npos);
   // The second trip writes the same document.
   EXPECT_EQ(dmpc::io::config_to_json(dmpc::io::parse_config(written)), written);
   // The estimator section and the float writer survive a round trip as well.
