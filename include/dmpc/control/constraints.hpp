@@ -36,6 +36,26 @@ struct Bounds {
   bool has_output_bounds() const { return y_min.size() > 0 || y_max.size() > 0; }
   /// No bound of any kind.
   bool empty() const { return !has_input_bounds() && !has_move_bounds() && !has_output_bounds(); }
+
+  /// The bounds in NewScalar: every entry and both penalties converted; an infinite entry
+  /// stays infinite, an empty vector empty. Throws InvalidArgument naming `field` + ".u_min",
+  /// ".u_max", ".du_min", ".du_max", ".y_min", ".y_max", ".output_penalty" or
+  /// ".output_penalty_quadratic" when a finite number overflows NewScalar or a nonzero one
+  /// underflows to 0.
+  template <typename NewScalar>
+  Bounds<NewScalar> cast(const std::string& field = "bounds") const {
+    Bounds<NewScalar> b;
+    b.u_min = detail::convert_matrix<NewScalar>(u_min, field + ".u_min");
+    b.u_max = detail::convert_matrix<NewScalar>(u_max, field + ".u_max");
+    b.du_min = detail::convert_matrix<NewScalar>(du_min, field + ".du_min");
+    b.du_max = detail::convert_matrix<NewScalar>(du_max, field + ".du_max");
+    b.y_min = detail::convert_matrix<NewScalar>(y_min, field + ".y_min");
+    b.y_max = detail::convert_matrix<NewScalar>(y_max, field + ".y_max");
+    b.output_penalty = detail::convert_scalar<NewScalar>(output_penalty, field + ".output_penalty");
+    b.output_penalty_quadratic = detail::convert_scalar<NewScalar>(
+        output_penalty_quadratic, field + ".output_penalty_quadratic");
+    return b;
+  }
 };
 
 /// How a controller treats its bounds.

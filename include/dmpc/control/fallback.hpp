@@ -68,6 +68,22 @@ struct InputFallback {
     return ramp(std::move(value), std::move(rate), field);
   }
 
+  /// The fallback in NewScalar: the kind copied, `value` and `rate` converted entry by entry.
+  /// Throws InvalidArgument naming `field` + ".value" or ".rate" when a finite entry
+  /// overflows NewScalar or a nonzero one underflows to 0 (a tiny ramp rate, say).
+  template <typename NewScalar>
+  InputFallback<NewScalar> cast(const std::string& field = "fallback") const {
+    InputFallback<NewScalar> f;
+    switch (kind) {
+      case Kind::Hold: f.kind = InputFallback<NewScalar>::Kind::Hold; break;
+      case Kind::SafeValue: f.kind = InputFallback<NewScalar>::Kind::SafeValue; break;
+      case Kind::Ramp: f.kind = InputFallback<NewScalar>::Kind::Ramp; break;
+    }
+    f.value = detail::convert_matrix<NewScalar>(value, field + ".value");
+    f.rate = detail::convert_matrix<NewScalar>(rate, field + ".rate");
+    return f;
+  }
+
   /// True for Hold: the dead input's moves are all zero.
   bool holds() const { return kind == Kind::Hold; }
 

@@ -33,6 +33,14 @@ struct Weights {
   static Weights make(Matrix<Scalar> Q, Matrix<Scalar> R, const std::string& field = "weights");
   /// Scalar weights q I and r I of the given sizes.
   static Weights diagonal(Index outputs, Scalar q, Index inputs, Scalar r);
+  /// The weights in NewScalar (Q and R converted entry by entry; not validated again). Throws
+  /// InvalidArgument naming `field` + ".Q" or ".R" when a finite entry overflows NewScalar or a
+  /// nonzero one underflows to 0.
+  template <typename NewScalar>
+  Weights<NewScalar> cast(const std::string& field = "weights") const {
+    return Weights<NewScalar>{detail::convert_matrix<NewScalar>(Q, field + ".Q"),
+                              detail::convert_matrix<NewScalar>(R, field + ".R")};
+  }
 };
 
 /// The three controllers of the paper (section 2.1, 2.2, 3).
@@ -107,6 +115,39 @@ struct Tuning {
   /// The same weights and beta for every subsystem (sizes taken from the model); validates
   /// the horizon.
   static Tuning uniform(const CoupledModel<Scalar>& model, const UniformTuning<Scalar>& spec);
+
+  /// The tuning in NewScalar, e.g. `tuning.cast<float>()`: every weight, beta, bound and
+  /// fallback converted (infinite bounds stay infinite), the horizon and the options copied;
+  /// nothing is validated again (make_controller does). Throws InvalidArgument naming the
+  /// field as validate() does ("weights[0].R", "beta[1]", "bounds[1].u_max",
+  /// "bounds[0].output_penalty", "fallbacks[2].rate") when a finite number overflows
+  /// NewScalar or a nonzero one underflows to 0. How it is solved (SolverOptions) is cast
+  /// apart: SolverOptions::cast.
+  template <typename NewScalar>
+  Tuning<NewScalar> cast() const {
+    Tuning<NewScalar> t;
+    t.horizon = horizon;
+    t.weights.reserve(weights.size());
+    for (size_t i = 0; i < weights.size(); ++i)
+      t.weights.push_back(
+          weights[i].template cast<NewScalar>(detail::indexed("weights", Index(i))));
+    t.beta.reserve(beta.size());
+    for (size_t i = 0; i < beta.size(); ++i)
+      t.beta.push_back(
+          detail::convert_scalar<NewScalar>(beta[i], detail::indexed("beta", Index(i))));
+    t.interaction = interaction;
+    t.move_penalty = move_penalty;
+    t.terminal_cost = terminal_cost;
+    t.bounds.reserve(bounds.size());
+    for (size_t i = 0; i < bounds.size(); ++i)
+      t.bounds.push_back(bounds[i].template cast<NewScalar>(detail::indexed("bounds", Index(i))));
+    t.constraint_handling = constraint_handling;
+    t.fallbacks.reserve(fallbacks.size());
+    for (size_t i = 0; i < fallbacks.size(); ++i)
+      t.fallbacks.push_back(
+          fallbacks[i].template cast<NewScalar>(detail::indexed("fallbacks", Index(i))));
+    return t;
+  }
 };
 
 /// Checks a tuning against a model (one weight pair per subsystem of the right sizes, finite

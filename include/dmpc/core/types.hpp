@@ -11,6 +11,7 @@
 #include <sstream>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
 
 /// Forces inlining of the few small functions of an online step (a plant of many controllers
 /// calls them once per controller per sample).
@@ -114,6 +115,71 @@ inline void require_length(Index got, Index expected, const char* field) {
 
 inline std::string indexed(const std::string& name, Index i) {
   return name + "[" + std::to_string(i) + "]";
+}
+
+/// The name of a scalar type in error messages ("float", "double", "long double").
+template <typename Scalar>
+const char* scalar_name() {
+  if (std::is_same<Scalar, float>::value) return "float";
+  if (std::is_same<Scalar, double>::value) return "double";
+  if (std::is_same<Scalar, long double>::value) return "long double";
+  return "the target scalar type";
+}
+
+/// Whether `out`, the conversion of `v` to another scalar type, keeps what `v` means: a finite
+/// v must stay finite (no overflow to inf) and a nonzero v nonzero (no underflow to 0).
+/// Non-finite v (an infinite bound, a NaN the validators reject) convert as they are.
+template <typename NewScalar, typename Scalar>
+bool converts_faithfully(Scalar v, NewScalar out) {
+  using std::isfinite;
+  if (!isfinite(v)) return true;
+  if (!isfinite(out)) return false;
+  return !(v != Scalar(0) && out == NewScalar(0));
+}
+
+/// Throws InvalidArgument(field) for a value that converts_faithfully() refused; `entry` names
+/// the entry of a matrix or vector ("entry (1, 0)"), empty for a scalar field.
+template <typename NewScalar, typename Scalar>
+[[noreturn]] void throw_unrepresentable(const std::string& field, const std::string& entry,
+                                        Scalar v, NewScalar out) {
+  using std::isfinite;
+  std::ostringstream s;
+  s.precision(6);
+  if (!entry.empty()) s << entry << " = ";
+  s << static_cast<long double>(v);
+  if (!isfinite(out))
+    s << " overflows " << scalar_name<NewScalar>() << " (largest finite value "
+      << static_cast<long double>(std::numeric_limits<NewScalar>::max()) << ")";
+  else
+    s << " underflows to 0 in " << scalar_name<NewScalar>() << " (smallest positive value "
+      << static_cast<long double>(std::numeric_limits<NewScalar>::denorm_min()) << ")";
+  throw InvalidArgument(field, s.str());
+}
+
+/// v as NewScalar; throws InvalidArgument(field) when a finite v overflows or a nonzero v
+/// underflows to 0 (converts_faithfully). The cast<NewScalar>() of the value types use it.
+template <typename NewScalar, typename Scalar>
+NewScalar convert_scalar(Scalar v, const std::string& field) {
+  const NewScalar out = static_cast<NewScalar>(v);
+  if (!converts_faithfully(v, out)) throw_unrepresentable(field, std::string(), v, out);
+  return out;
+}
+
+/// m with every entry converted to NewScalar (Eigen's cast), checked entry by entry as in
+/// convert_scalar; the error names `field` and the entry.
+template <typename NewScalar, typename Derived>
+Eigen::Matrix<NewScalar, Derived::RowsAtCompileTime, Derived::ColsAtCompileTime> convert_matrix(
+    const Eigen::MatrixBase<Derived>& m, const std::string& field) {
+  Eigen::Matrix<NewScalar, Derived::RowsAtCompileTime, Derived::ColsAtCompileTime> out =
+      m.template cast<NewScalar>();
+  for (Index c = 0; c < m.cols(); ++c)
+    for (Index r = 0; r < m.rows(); ++r)
+      if (!converts_faithfully(m(r, c), out(r, c))) {
+        std::ostringstream e;
+        e << "entry (" << r << ", " << c << ")";
+        throw_unrepresentable(field, e.str(), m(r, c), out(r, c));
+      }
+  return out;
 }
 
 }  // namespace detail

@@ -24,6 +24,18 @@ struct DisturbanceSpec {
   DisturbanceKind kind = DisturbanceKind::None;  ///< the kind of disturbance model
   Matrix<Scalar> Bd;  ///< Custom: how d enters the states (n_x x n_d); empty: zero
   Matrix<Scalar> Cd;  ///< Custom: how d enters all n_y outputs (n_y x n_d); empty: zero
+
+  /// The spec in NewScalar: the kind copied, Bd and Cd converted entry by entry. Throws
+  /// InvalidArgument naming `field` + ".Bd" or ".Cd" when a finite entry overflows NewScalar
+  /// or a nonzero one underflows to 0.
+  template <typename NewScalar>
+  DisturbanceSpec<NewScalar> cast(const std::string& field = "disturbance") const {
+    DisturbanceSpec<NewScalar> d;
+    d.kind = kind;
+    d.Bd = detail::convert_matrix<NewScalar>(Bd, field + ".Bd");
+    d.Cd = detail::convert_matrix<NewScalar>(Cd, field + ".Cd");
+    return d;
+  }
 };
 
 /// A resolved, checked disturbance model: x(k+1) = A x + B u + Bd d, y = C x + Cd d, d constant.

@@ -26,6 +26,22 @@ struct EstimatorSettings {
   Matrix<Scalar> V;
   /// The offset-free disturbance model (default: none).
   DisturbanceSpec<Scalar> disturbance;
+
+  /// The settings in NewScalar, e.g. `settings.cast<float>()`: measured_outputs and the
+  /// disturbance kind copied, W, V, Bd and Cd converted entry by entry (not validated again:
+  /// LocalEstimator::make does). Throws InvalidArgument naming `field` + ".W", ".V",
+  /// ".disturbance.Bd" or ".disturbance.Cd" (as LocalEstimator::make names them) when a finite
+  /// entry overflows NewScalar or a nonzero one underflows to 0.
+  template <typename NewScalar>
+  EstimatorSettings<NewScalar> cast(const std::string& field = "estimator") const {
+    auto name = [&field](const char* part) { return field.empty() ? part : field + "." + part; };
+    EstimatorSettings<NewScalar> s;
+    s.measured_outputs = measured_outputs;
+    s.W = detail::convert_matrix<NewScalar>(W, name("W"));
+    s.V = detail::convert_matrix<NewScalar>(V, name("V"));
+    s.disturbance = disturbance.template cast<NewScalar>(name("disturbance"));
+    return s;
+  }
 };
 
 /// The steady-state Kalman filter of subsystem i of an input-coupled model (paper eq. 1),

@@ -5,6 +5,7 @@
 
 #include <Eigen/SparseCore>
 
+#include <string>
 #include <vector>
 
 namespace dmpc {
@@ -21,6 +22,14 @@ struct Coupling {
   Index from = -1;
   /// B_m,ij (states of i x inputs of j).
   Matrix<Scalar> B;
+
+  /// The block in NewScalar (`from` copied, every entry of B converted). Throws
+  /// InvalidArgument naming `field` + ".B" when a finite entry overflows NewScalar or a nonzero
+  /// one underflows to 0.
+  template <typename NewScalar>
+  Coupling<NewScalar> cast(const std::string& field = "coupling") const {
+    return Coupling<NewScalar>{from, detail::convert_matrix<NewScalar>(B, field + ".B")};
+  }
 };
 
 /// One subsystem's physical model, paper eq. (1):
@@ -42,6 +51,26 @@ struct Subsystem {
   Matrix<Scalar> C;
   /// Sparse form: the (j, B_m,ij) blocks that act on this subsystem, the own input included.
   std::vector<Coupling<Scalar>> couplings;
+
+  /// The subsystem in NewScalar, e.g. `s.cast<float>()`: A, every B[j], C and every coupling
+  /// block converted entry by entry (as Eigen's cast), empty blocks and `from` copied. Throws
+  /// InvalidArgument naming the matrix (`field` + ".A", ".B[j]", ".C", ".couplings[k].B") when
+  /// a finite entry overflows NewScalar (would become inf) or a nonzero one underflows to 0.
+  template <typename NewScalar>
+  Subsystem<NewScalar> cast(const std::string& field = "subsystem") const {
+    Subsystem<NewScalar> s;
+    s.A = detail::convert_matrix<NewScalar>(A, field + ".A");
+    s.B.reserve(B.size());
+    for (size_t j = 0; j < B.size(); ++j)
+      s.B.push_back(
+          detail::convert_matrix<NewScalar>(B[j], detail::indexed(field + ".B", Index(j))));
+    s.C = detail::convert_matrix<NewScalar>(C, field + ".C");
+    s.couplings.reserve(couplings.size());
+    for (size_t k = 0; k < couplings.size(); ++k)
+      s.couplings.push_back(
+          couplings[k].template cast<NewScalar>(detail::indexed(field + ".couplings", Index(k))));
+    return s;
+  }
 };
 
 /// Who influences whom. An edge j -> i means subsystem j acts on subsystem i (today: u_j enters
@@ -129,8 +158,30 @@ class CoupledModel {
   Matrix<Scalar> stacked_C() const;
   /// @}
 
+  /// The model in NewScalar, e.g. `model.cast<float>()` (Eigen style): every matrix of every
+  /// subsystem converted entry by entry; the sizes, offsets and the coupling graph copied (a
+  /// nonzero block stays nonzero or the cast throws, so the graph still holds). Nothing is
+  /// validated again. Throws InvalidArgument naming the matrix, e.g. "subsystems[2].A" or
+  /// "subsystems[0].couplings[1].B" (k: the position in subsystem(i).couplings), when a finite
+  /// entry overflows NewScalar (would become inf) or a nonzero one underflows to 0.
+  template <typename NewScalar>
+  CoupledModel<NewScalar> cast() const {
+    CoupledModel<NewScalar> m;
+    m.subs_.reserve(subs_.size());
+    for (size_t i = 0; i < subs_.size(); ++i)
+      m.subs_.push_back(subs_[i].template cast<NewScalar>(detail::indexed("subsystems", Index(i))));
+    m.own_slot_ = own_slot_;
+    m.state_offsets_ = state_offsets_;
+    m.input_offsets_ = input_offsets_;
+    m.output_offsets_ = output_offsets_;
+    m.graph_ = graph_;
+    return m;
+  }
+
   template <typename S>
   friend CoupledModel<S> make_model(std::vector<Subsystem<S>> subsystems);
+  template <typename S>
+  friend class CoupledModel;
 
  private:
   std::vector<Subsystem<Scalar>> subs_;
