@@ -7,8 +7,10 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
+#include <string>
 
 #include "support/expect_field.hpp"
 #include "test_systems.hpp"
@@ -663,6 +665,294 @@ TEST(Errors, FloatControllersWork) {
                                            dmpc::constant_reference<double>(Vec::Zero(4)));
     EXPECT_LT((lf.u.cast<double>() - ld.u).cwiseAbs().maxCoeff(),
               1e-3 * (1 + ld.u.cwiseAbs().maxCoeff()));
+  }
+}
+
+// ---------------------------------------------------------------- cast (issue 11, part 4)
+
+// Every element of a cast matrix is static_cast of the original's, and back in double it is the
+// original within half a float ulp; infinite entries stay infinite.
+template <typename Dense, typename DenseF>
+void expect_cast(const Dense& d, const DenseF& f, const std::string& what) {
+  ASSERT_EQ(f.rows(), d.rows()) << what;
+  ASSERT_EQ(f.cols(), d.cols()) << what;
+  const double half_ulp = 0.5 * static_cast<double>(std::numeric_limits<float>::epsilon());
+  for (Index c = 0; c < d.cols(); ++c)
+    for (Index r = 0; r < d.rows(); ++r) {
+      const double x = d(r, c);
+      EXPECT_EQ(f(r, c), static_cast<float>(x)) << what << "(" << r << ", " << c << ")";
+      if (std::isinf(x)) {
+        EXPECT_EQ(static_cast<double>(f(r, c)), x) << what;
+      } else {
+        EXPECT_LE(std::abs(static_cast<double>(f(r, c)) - x), half_ulp * std::abs(x)) << what;
+      }
+    }
+}
+
+// A tuning with every kind of field filled (three_subsystems: 1, 2, 1 inputs; 1, 2, 1 outputs).
+Tuning full_tuning(const dmpc::CoupledModel<double>& m) {
+  const double inf = std::numeric_limits<double>::infinity();
+  Tuning t = Tuning::uniform(
+      m, {.horizon = dmpc::Horizon::make(9, 3), .output_weight = 1.7, .move_weight = 0.13});
+  t.weights[1] = dmpc::Weights<double>::make((Mat(2, 2) << 2.1, 0.3, 0.3, 1.1).finished(),
+                                             (Mat(2, 2) << 0.7, 0.1, 0.1, 0.9).finished());
+  t.beta = {0.1, 0.37, 0.93};
+  t.interaction = dmpc::InteractionPrediction::PaperLiteral;
+  t.move_penalty = dmpc::MovePenalty::PaperPrinted;
+  t.terminal_cost = dmpc::TerminalCost::Riccati;
+  t.constraint_handling = dmpc::ConstraintHandling::Saturate;
+  t.bounds.resize(3);
+  for (Index i = 0; i < 3; ++i) {
+    auto& b = t.bounds[static_cast<size_t>(i)];
+    const Index nu = m.inputs(i), ny = m.outputs(i);
+    b.u_min = Vec::Constant(nu, -1.3);
+    b.u_max = Vec::Constant(nu, 2.1);
+    b.u_max(0) = inf;  // an infinite bound stays infinite
+    b.du_min = Vec::Constant(nu, -0.11);
+    b.du_max = Vec::Constant(nu, 0.17);
+    if (i == 1) {
+      b.y_min = Vec::Constant(ny, -inf);
+      b.y_max = Vec::Constant(ny, 0.77);
+    }
+    b.output_penalty = 3.3e3;
+    b.output_penalty_quadratic = 0.3;
+  }
+  t.fallbacks = {dmpc::InputFallback<double>::hold(),
+                 dmpc::InputFallback<double>::ramp((Vec(2) << 0.1, -0.3).finished(),
+                                                   (Vec(2) << 0.01, 0.03).finished()),
+                 dmpc::InputFallback<double>::safe_value(Vec::Constant(1, 0.7))};
+  return t;
+}
+
+TEST(Cast, TuningRoundTripIsTheEntrywiseStaticCast) {
+  const auto m = three_subsystems();
+  const Tuning t = full_tuning(m);
+  dmpc::validate(t, m, Scheme::PlanningSet);
+  const dmpc::Tuning<float> f = t.cast<float>();
+  const Tuning back = f.cast<double>();
+  EXPECT_EQ(f.horizon.prediction, 9);
+  EXPECT_EQ(f.horizon.control, 3);
+  EXPECT_EQ(f.interaction, t.interaction);
+  EXPECT_EQ(f.move_penalty, t.move_penalty);
+  EXPECT_EQ(f.terminal_cost, t.terminal_cost);
+  EXPECT_EQ(f.constraint_handling, t.constraint_handling);
+  ASSERT_EQ(f.weights.size(), 3u);
+  ASSERT_EQ(f.beta.size(), 3u);
+  ASSERT_EQ(f.bounds.size(), 3u);
+  ASSERT_EQ(f.fallbacks.size(), 3u);
+  for (size_t i = 0; i < 3; ++i) {
+    const std::string n = "[" + std::to_string(i) + "]";
+    expect_cast(t.weights[i].Q, f.weights[i].Q, "weights" + n + ".Q");
+    expect_cast(t.weights[i].R, f.weights[i].R, "weights" + n + ".R");
+    EXPECT_EQ(f.beta[i], static_cast<float>(t.beta[i]));
+    const auto& bd = t.bounds[i];
+    const auto& bf = f.bounds[i];
+    expect_cast(bd.u_min, bf.u_min, "u_min" + n);
+    expect_cast(bd.u_max, bf.u_max, "u_max" + n);
+    expect_cast(bd.du_min, bf.du_min, "du_min" + n);
+    expect_cast(bd.du_max, bf.du_max, "du_max" + n);
+    expect_cast(bd.y_min, bf.y_min, "y_min" + n);
+    expect_cast(bd.y_max, bf.y_max, "y_max" + n);
+    EXPECT_EQ(bf.output_penalty, static_cast<float>(bd.output_penalty));
+    EXPECT_EQ(bf.output_penalty_quadratic, static_cast<float>(bd.output_penalty_quadratic));
+    EXPECT_EQ(static_cast<int>(f.fallbacks[i].kind), static_cast<int>(t.fallbacks[i].kind));
+    expect_cast(t.fallbacks[i].value, f.fallbacks[i].value, "fallbacks" + n + ".value");
+    expect_cast(t.fallbacks[i].rate, f.fallbacks[i].rate, "fallbacks" + n + ".rate");
+    // double -> float -> double: the double of each float
+    EXPECT_EQ(back.weights[i].R, f.weights[i].R.cast<double>());
+    EXPECT_EQ(back.bounds[i].du_max, bf.du_max.cast<double>());
+    EXPECT_EQ(back.fallbacks[i].rate, f.fallbacks[i].rate.cast<double>());
+    EXPECT_EQ(back.beta[i], static_cast<double>(f.beta[i]));
+  }
+  EXPECT_TRUE(std::isinf(f.bounds[0].u_max(0)));
+  EXPECT_TRUE(std::isinf(back.bounds[1].y_min(0)) && back.bounds[1].y_min(0) < 0);
+  EXPECT_EQ(f.bounds[0].y_min.size(), 0);  // empty stays empty
+  dmpc::validate(f, m.cast<float>(), Scheme::PlanningSet);
+}
+
+TEST(Cast, TuningOverflowAndUnderflowAreNamed) {
+  const auto m = three_subsystems();
+  auto fails = [&](auto mutate, const std::string& field) {
+    Tuning t = full_tuning(m);
+    mutate(t);
+    expect_field([&] { t.cast<float>(); }, field);
+  };
+  fails([](Tuning& t) { t.weights[0].R(0, 0) = 1e300; }, "weights[0].R");
+  fails([](Tuning& t) { t.weights[1].Q(1, 0) = 1e-50; }, "weights[1].Q");
+  fails([](Tuning& t) { t.beta[2] = -1e39; }, "beta[2]");
+  fails([](Tuning& t) { t.bounds[1].u_max(1) = 1e300; }, "bounds[1].u_max");  // finite: error
+  fails([](Tuning& t) { t.bounds[2].du_min(0) = -1e-60; }, "bounds[2].du_min");
+  fails([](Tuning& t) { t.bounds[1].y_max(0) = 5e38; }, "bounds[1].y_max");
+  fails([](Tuning& t) { t.bounds[0].output_penalty = 1e40; }, "bounds[0].output_penalty");
+  fails([](Tuning& t) { t.bounds[0].output_penalty_quadratic = 1e-50; },
+        "bounds[0].output_penalty_quadratic");
+  fails([](Tuning& t) { t.fallbacks[1].rate(0) = 1e-50; }, "fallbacks[1].rate");
+  fails([](Tuning& t) { t.fallbacks[2].value(0) = 1e300; }, "fallbacks[2].value");
+  // The message says what happened, in which type.
+  Tuning t = full_tuning(m);
+  t.bounds[1].u_max(1) = 1e300;
+  try {
+    t.cast<float>();
+  } catch (const dmpc::InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("entry (1, 0) = 1e+300 overflows float"),
+              std::string::npos)
+        << e.what();
+  }
+  t.bounds[1].u_max(1) = std::numeric_limits<double>::infinity();  // infinite: allowed
+  EXPECT_TRUE(std::isinf(t.cast<float>().bounds[1].u_max(1)));
+  // The standalone value types name their own prefix.
+  expect_field(
+      [] {
+        dmpc::InputFallback<double>::ramp(Vec::Ones(1), Vec::Constant(1, 1e-60)).cast<float>();
+      },
+      "fallback.rate");
+  expect_field([] { dmpc::Weights<double>::diagonal(1, 1e300, 1, 1.0).cast<float>("weights[3]"); },
+               "weights[3].Q");
+}
+
+// The tolerance rule of SolverOptions::cast and the smallest tolerance validate() accepts.
+TEST(Cast, SolverOptionsTakeTheTargetsDefaultToleranceAndRefuseOneItCannotReach) {
+  using dmpc::SolverOptions;
+  EXPECT_EQ(SolverOptions<float>::min_tolerance(), 10 * std::numeric_limits<float>::epsilon());
+  EXPECT_EQ(SolverOptions<double>::min_tolerance(), 10 * std::numeric_limits<double>::epsilon());
+  // The defaults pass validation, and lie above the bound.
+  EXPECT_NO_THROW(dmpc::validate(SolverOptions<float>{}));
+  EXPECT_NO_THROW(dmpc::validate(SolverOptions<double>{}));
+  EXPECT_GT(SolverOptions<float>{}.tolerance, SolverOptions<float>::min_tolerance());
+  // The default becomes the target's default, both ways; the rest is copied.
+  SolverOptions<double> d;
+  d.max_iterations = 77;
+  d.box_solver = dmpc::BoxSolver::FastGradient;
+  const SolverOptions<float> f = d.cast<float>();
+  EXPECT_EQ(f.tolerance, SolverOptions<float>{}.tolerance);
+  EXPECT_EQ(f.tolerance, 1e-5f);
+  EXPECT_EQ(f.max_iterations, 77);
+  EXPECT_EQ(f.box_solver, dmpc::BoxSolver::FastGradient);
+  EXPECT_EQ(f.cast<double>().tolerance, 1e-9);
+  EXPECT_EQ(f.cast<double>().max_iterations, 77);
+  EXPECT_EQ(d.cast<double>().tolerance, d.tolerance);
+  // Another tolerance is converted ...
+  d.tolerance = 1e-4;
+  EXPECT_EQ(d.cast<float>().tolerance, static_cast<float>(1e-4));
+  d.tolerance = 2e-6;
+  EXPECT_EQ(d.cast<float>().tolerance, static_cast<float>(2e-6));
+  // ... and refused below what float can honour, with the smallest allowed value.
+  for (double tol : {1e-6, 1e-8, 1e-12}) {
+    d.tolerance = tol;
+    expect_field([&] { d.cast<float>(); }, "solver.tolerance");
+  }
+  d.tolerance = 1e-8;
+  try {
+    d.cast<float>();
+  } catch (const dmpc::InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("1.19209e-06"), std::string::npos) << e.what();
+  }
+  EXPECT_EQ(d.cast<double>().tolerance, 1e-8);  // fine in double
+  // validate(): a float tolerance of 1e-9 (what copying double's default gave) is refused,
+  // naming the field and the smallest allowed value; so is one below double's bound.
+  SolverOptions<float> bad;
+  bad.tolerance = 1e-9f;
+  expect_field([&] { dmpc::validate(bad); }, "solver.tolerance");
+  try {
+    dmpc::validate(bad);
+  } catch (const dmpc::InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("smallest tolerance float can honour, 1.19209e-06"),
+              std::string::npos)
+        << e.what();
+  }
+  bad.tolerance = SolverOptions<float>::min_tolerance();
+  EXPECT_NO_THROW(dmpc::validate(bad));
+  SolverOptions<double> tiny;
+  tiny.tolerance = 1e-16;
+  expect_field([&] { dmpc::validate(tiny); }, "solver.tolerance");
+  // ... and so does make_controller.
+  const auto m = three_subsystems().cast<float>();
+  const auto t = dmpc::Tuning<float>::uniform(m, {.horizon = dmpc::Horizon::make(8, 2)});
+  dmpc::ControllerOptions<float> o;
+  o.solver.tolerance = 1e-9f;
+  for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet})
+    expect_field([&] { dmpc::make_controller(m, t, s, o); }, "solver.tolerance");
+}
+
+// two_tanks (the small four-tank-like plant) with bounds that bind for the steps below.
+Tuning bounded_two_tank_tuning(const dmpc::CoupledModel<double>& m) {
+  Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.05, .beta = 0.7});
+  dmpc::Bounds<double> b;
+  b.u_min = Vec::Constant(1, -0.3);
+  b.u_max = Vec::Constant(1, 0.35);
+  t.bounds = {b, b};
+  return t;
+}
+
+// The float controller built from the cast model, tuning and options applies the double
+// controller's moves within float accuracy, for every scheme, with and without bounds.
+TEST(Cast, FloatControllerFromTheCastModelAndTuningGivesTheDoubleMoves) {
+  const auto m = two_tanks(0.4);
+  const auto mf = m.cast<float>();
+  const Vec r = (Vec(2) << 1.0, -0.8).finished();
+  for (bool bounded : {false, true}) {
+    Tuning t = bounded_two_tank_tuning(m);
+    if (!bounded) t.bounds.clear();
+    const auto tf = t.cast<float>();
+    for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
+      dmpc::ControllerOptions<double> od;
+      dmpc::ControllerOptions<float> of;
+      of.solver = od.solver.cast<float>();
+      auto cd = dmpc::make_controller(m, t, s, od);
+      auto cf = dmpc::make_controller(mf, tf, s, of);
+      const auto ld = dmpc::simulate<double>(m, *cd, Vec::Zero(4), Vec::Zero(2), 120,
+                                             dmpc::constant_reference<double>(r));
+      const auto lf = dmpc::simulate<float>(mf, *cf, dmpc::Vector<float>::Zero(4),
+                                            dmpc::Vector<float>::Zero(2), 120,
+                                            dmpc::constant_reference<float>(r.cast<float>()));
+      const double scale = 1 + ld.u.cwiseAbs().maxCoeff();
+      EXPECT_LT((lf.u.cast<double>() - ld.u).cwiseAbs().maxCoeff(), 1e-4 * scale)
+          << dmpc::to_string(s) << (bounded ? " bounded" : "");
+      EXPECT_LT((lf.y.cast<double>() - ld.y).cwiseAbs().maxCoeff(), 1e-4 * scale)
+          << dmpc::to_string(s) << (bounded ? " bounded" : "");
+      if (bounded) {  // the bounds bind: the comparison covers the constrained steps
+        EXPECT_NEAR(ld.u.maxCoeff(), 0.35, 1e-12) << dmpc::to_string(s);
+      }
+    }
+  }
+}
+
+// Issue 11's symptom: a constrained float CMPC whose options are double's defaults cast to
+// float solves every step (the tolerance 1e-9 copied from double made the fast gradient method
+// run to its iteration limit); with ActiveSet and DualActiveSet too.
+TEST(Cast, FloatCmpcWithTheCastDoubleOptionsNeverHitsItsIterationLimit) {
+  const auto m = two_tanks(0.4);
+  const auto mf = m.cast<float>();
+  const auto tf = bounded_two_tank_tuning(m).cast<float>();
+  for (dmpc::BoxSolver solver : {dmpc::BoxSolver::FastGradient, dmpc::BoxSolver::ActiveSet,
+                                 dmpc::BoxSolver::DualActiveSet}) {
+    dmpc::SolverOptions<double> d;
+    d.box_solver = solver;
+    dmpc::ControllerOptions<float> o;
+    o.solver = d.cast<float>();
+    EXPECT_EQ(o.solver.tolerance, 1e-5f);
+    auto c = dmpc::make_controller(mf, tf, Scheme::Centralized, o);
+    const dmpc::Matrix<float> A = mf.stacked_A(), B = mf.stacked_B();
+    dmpc::Vector<float> x = dmpc::Vector<float>::Zero(4), u(2);
+    c->reset(x, dmpc::Vector<float>::Zero(2));
+    dmpc::Matrix<float> ref(2, 12);
+    ref.row(0).setConstant(1.0f);
+    ref.row(1).setConstant(-0.8f);
+    Index limited = 0, solved = 0, max_iterations = 0;
+    for (int k = 0; k < 150; ++k) {
+      c->step(x, ref, u);
+      ASSERT_EQ(c->last_reports().size(), 1u);
+      const auto& rep = c->last_reports()[0];
+      limited += rep.status == dmpc::StepStatus::IterationLimit;
+      solved += rep.status == dmpc::StepStatus::Solved;
+      max_iterations = std::max(max_iterations, rep.iterations);
+      x = A * x + B * u;
+    }
+    EXPECT_EQ(limited, 0) << dmpc::to_string(solver);
+    EXPECT_EQ(solved, 150) << dmpc::to_string(solver);
+    EXPECT_LT(max_iterations, 200) << dmpc::to_string(solver);  // measured: 36 (FGM), 6
+    EXPECT_GT(max_iterations, 0) << "the bounds must bind";
   }
 }
 

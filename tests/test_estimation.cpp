@@ -531,6 +531,55 @@ TEST(Target, SolvesTheSteadyStateEquationsOrTheirLeastSquares) {
 
 // -- bad input --------------------------------------------------------------------------------
 
+// Issue 11, part 4: settings.cast<float>() converts W, V, Bd and Cd entry by entry (static_cast
+// of each), copies the rest, and a float estimator built from the cast model and settings has
+// the double one's gain within float accuracy.
+TEST(Estimator, SettingsCastToFloat) {
+  const auto m = three_subsystems();
+  std::mt19937 gen(5);
+  Settings s;
+  s.measured_outputs = {0, 1};
+  s.disturbance.kind = DisturbanceKind::Output;
+  const Mat G = random_matrix(gen, 4, 4);
+  s.W = G * G.transpose() + 0.1 * Mat::Identity(4, 4);
+  s.V = Mat::Identity(2, 2) * 0.37;
+  const auto f = s.cast<float>();
+  EXPECT_EQ(f.measured_outputs, s.measured_outputs);
+  EXPECT_EQ(f.disturbance.kind, DisturbanceKind::Output);
+  for (Index c = 0; c < 4; ++c)
+    for (Index r = 0; r < 4; ++r) EXPECT_EQ(f.W(r, c), static_cast<float>(s.W(r, c)));
+  EXPECT_EQ(f.V(1, 1), static_cast<float>(0.37));
+  EXPECT_EQ(f.cast<double>().W, f.W.cast<double>());
+  const auto ed = Estimator::make(m, 1, s);
+  const auto ef = dmpc::LocalEstimator<float>::make(m.cast<float>(), 1, f);
+  EXPECT_LT((ef.gain().L.cast<double>() - ed.gain().L).cwiseAbs().maxCoeff(),
+            1e-4 * (1 + ed.gain().L.cwiseAbs().maxCoeff()));
+  // A custom disturbance model converts too.
+  Settings c;
+  c.disturbance.kind = DisturbanceKind::Custom;
+  c.disturbance.Bd = random_matrix(gen, 2, 1);
+  c.disturbance.Cd = Mat::Ones(2, 1) * 0.3;
+  const auto cf = c.cast<float>();
+  EXPECT_EQ(cf.disturbance.kind, DisturbanceKind::Custom);
+  EXPECT_EQ(cf.disturbance.Bd(1, 0), static_cast<float>(c.disturbance.Bd(1, 0)));
+  EXPECT_EQ(cf.disturbance.Cd(0, 0), static_cast<float>(0.3));
+  EXPECT_EQ(cf.W.size(), 0);
+  // Overflow and underflow, named as LocalEstimator::make names the fields.
+  Settings bad = s;
+  bad.W(1, 2) = 1e300;
+  expect_field([&] { bad.cast<float>(); }, "estimator.W");
+  expect_field([&] { bad.cast<float>("estimators[2]"); }, "estimators[2].W");
+  bad = s;
+  bad.V(0, 0) = 1e-60;
+  expect_field([&] { bad.cast<float>(); }, "estimator.V");
+  bad = c;
+  bad.disturbance.Bd(0, 0) = -1e45;
+  expect_field([&] { bad.cast<float>(); }, "estimator.disturbance.Bd");
+  bad = c;
+  bad.disturbance.Cd(1, 0) = 1e-50;
+  expect_field([&] { bad.cast<float>(); }, "estimator.disturbance.Cd");
+}
+
 TEST(Estimator, BadInputNamesTheField) {
   const auto m = three_subsystems();
   auto good = [&] {

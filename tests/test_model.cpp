@@ -7,7 +7,10 @@
 
 #include <gtest/gtest.h>
 
+#include <cmath>
+#include <limits>
 #include <random>
+#include <string>
 #include <utility>
 #include <vector>
 
@@ -179,6 +182,106 @@ TEST(ModelErrors, NamesTheOffendingField) {
   EXPECT_THROW(dmpc::make_model<double>({}), dmpc::InvalidArgument);
   EXPECT_THROW(dmpc::discretize_zoh<double>(Mat::Identity(2, 2), Mat::Ones(2, 1), -1.0),
                dmpc::InvalidArgument);
+}
+
+// Issue 11, part 4: model.cast<float>() converts every matrix as static_cast of each entry and
+// copies the structure; back in double it is the original within float rounding.
+TEST(ModelCast, RoundTripIsTheEntrywiseStaticCast) {
+  const auto m = three_subsystems();
+  const auto f = m.cast<float>();
+  const auto back = f.cast<double>();
+  ASSERT_EQ(f.subsystems(), m.subsystems());
+  EXPECT_EQ(f.couplings(), m.couplings());
+  for (Index i = 0; i < m.subsystems(); ++i) {
+    EXPECT_EQ(f.state_offset(i), m.state_offset(i));
+    EXPECT_EQ(f.input_offset(i), m.input_offset(i));
+    EXPECT_EQ(f.output_offset(i), m.output_offset(i));
+    EXPECT_EQ(f.graph().in(i), m.graph().in(i));
+    EXPECT_EQ(f.graph().out(i), m.graph().out(i));
+    for (Index j = 0; j < m.subsystems(); ++j) EXPECT_EQ(f.coupled(i, j), m.coupled(i, j));
+    const auto& sd = m.subsystem(i);
+    const auto& sf = f.subsystem(i);
+    ASSERT_EQ(sf.couplings.size(), sd.couplings.size());
+    std::vector<std::pair<const Mat*, const dmpc::Matrix<float>*>> pairs = {{&sd.A, &sf.A},
+                                                                            {&sd.C, &sf.C}};
+    for (size_t k = 0; k < sd.couplings.size(); ++k) {
+      EXPECT_EQ(sf.couplings[k].from, sd.couplings[k].from);
+      pairs.emplace_back(&sd.couplings[k].B, &sf.couplings[k].B);
+    }
+    for (const auto& [d, fl] : pairs) {
+      ASSERT_EQ(fl->rows(), d->rows());
+      ASSERT_EQ(fl->cols(), d->cols());
+      for (Index c = 0; c < d->cols(); ++c)
+        for (Index r = 0; r < d->rows(); ++r) {
+          const double x = (*d)(r, c);
+          EXPECT_EQ((*fl)(r, c), static_cast<float>(x));  // the independent check
+          // and back in double: x within half a float ulp (round to nearest)
+          EXPECT_LE(std::abs(static_cast<double>((*fl)(r, c)) - x),
+                    0.5 * static_cast<double>(std::numeric_limits<float>::epsilon()) * std::abs(x));
+        }
+    }
+    // double -> float -> double: entry by entry the double of the float
+    EXPECT_EQ(back.subsystem(i).A, sf.A.cast<double>());
+    EXPECT_EQ(back.subsystem(i).C, sf.C.cast<double>());
+    for (Index j = 0; j < m.subsystems(); ++j)
+      EXPECT_EQ(back.input_matrix(i, j), f.input_matrix(i, j).cast<double>());
+  }
+  EXPECT_EQ(back.stacked_B(), m.stacked_B().cast<float>().cast<double>());
+  // A model already in float converts to itself.
+  EXPECT_EQ(f.cast<float>().stacked_A(), f.stacked_A());
+  // An unvalidated subsystem in the dense form: empty blocks stay empty.
+  dmpc::Subsystem<double> s{Mat::Identity(2, 2) * 0.3, {Mat::Ones(2, 1), Mat()}, Mat::Ones(1, 2)};
+  const auto sf = s.cast<float>();
+  ASSERT_EQ(sf.B.size(), 2u);
+  EXPECT_EQ(sf.B[1].size(), 0);
+  EXPECT_EQ(sf.A(0, 0), static_cast<float>(0.3));
+}
+
+// A finite entry that overflows float, or a nonzero one that underflows to 0, is an error
+// naming the matrix as make_model would.
+TEST(ModelCast, OverflowAndUnderflowAreNamed) {
+  auto cast_fails = [](auto mutate, const std::string& field, const char* what) {
+    std::vector<dmpc::Subsystem<double>> subs(3);
+    for (Index i = 0; i < 3; ++i) {
+      auto& s = subs[static_cast<size_t>(i)];
+      s.A = Mat::Identity(2, 2) * 0.5;
+      s.C = Mat::Ones(1, 2);
+      for (Index j = 0; j < 3; ++j)
+        s.couplings.push_back({j, Mat::Ones(2, 1) * (j == i ? 1 : 0.1)});
+    }
+    mutate(subs);
+    const auto m = dmpc::make_model(subs);  // valid in double
+    try {
+      m.cast<float>();
+      ADD_FAILURE() << "no exception for " << field;
+    } catch (const dmpc::InvalidArgument& e) {
+      EXPECT_EQ(e.field(), field) << e.what();
+      EXPECT_NE(std::string(e.what()).find(what), std::string::npos) << e.what();
+      EXPECT_NE(std::string(e.what()).find("float"), std::string::npos) << e.what();
+    }
+  };
+  cast_fails([](auto& s) { s[2].A(1, 0) = 1e300; }, "subsystems[2].A", "overflows");
+  cast_fails([](auto& s) { s[1].A(0, 1) = 1e-300; }, "subsystems[1].A", "underflows to 0");
+  cast_fails([](auto& s) { s[0].C(0, 1) = -4e38; }, "subsystems[0].C", "overflows");
+  // couplings[k]: k is the position in the validated (sorted) subsystem(i).couplings
+  cast_fails([](auto& s) { s[0].couplings[2].B(1, 0) = 1e-46; }, "subsystems[0].couplings[2].B",
+             "underflows to 0");
+  cast_fails([](auto& s) { s[1].couplings[1].B(0, 0) = 1e39; }, "subsystems[1].couplings[1].B",
+             "overflows");
+  // A float subnormal is not zero: allowed.
+  std::vector<dmpc::Subsystem<double>> subs(1);
+  subs[0] = {Mat::Identity(1, 1) * 1e-40, {Mat::Ones(1, 1)}, Mat::Ones(1, 1)};
+  EXPECT_GT(dmpc::make_model(subs).cast<float>().subsystem(0).A(0, 0), 0.0f);
+  // The unvalidated subsystem names its own blocks.
+  dmpc::Subsystem<double> s{Mat::Identity(2, 2),
+                            {Mat::Ones(2, 1), Mat::Ones(2, 1) * 1e300},
+                            Mat::Ones(1, 2)};
+  try {
+    s.cast<float>("subsystems[4]");
+    ADD_FAILURE() << "no exception";
+  } catch (const dmpc::InvalidArgument& e) {
+    EXPECT_EQ(e.field(), "subsystems[4].B[1]") << e.what();
+  }
 }
 
 }  // namespace
