@@ -360,4 +360,63 @@ TEST(FourTankProgram, BadCommandLineExitsWithOne) {
 }
 #endif
 
+// Issue 11, part 4, on the four-tank: the linear ZOH model with the paper's tuning and the pump
+// limits as hard bounds, 288 samples from the operating point (the pumps run into their limits
+// after the start and the set-point switch at 1000 s). CMPC in float built from
+// model.cast<float>(), tuning.cast<float>() and the double solver options cast to float solves
+// every step (double's tolerance 1e-9 copied into float made the fast gradient method stop at
+// its iteration limit in 11 of these 288 steps) and, given the same measured states, applies
+// the double controller's flows: within float accuracy for the exact active-set methods
+// (measured 6e-6 m^3/h), within the fast gradient method's own stopping accuracy for it
+// (measured 2.8e-3 m^3/h at float's relative tolerance 1e-5).
+TEST(FourTankCast, FloatCmpcFromTheCastDoubleConfigurationSolvesEveryStep) {
+  const pl::FourTankParameters p;
+  const auto model = pl::subsystem_model_zoh(p, pl::Pairing::QbToSubsystem1, kTs);
+  const auto tuning = make_tuning(model, paper(pl::Pairing::QbToSubsystem1));
+  ASSERT_EQ(tuning.bounds.size(), 2u);
+  const auto model_f = model.cast<float>();
+  const auto tuning_f = tuning.cast<float>();
+  const pl::Levels h0 = pl::operating_point(p).h;
+  const Mat A = model.stacked_A(), B = model.stacked_B();
+  const dmpc::Index Np = tuning.horizon.prediction;
+  struct Case {
+    dmpc::BoxSolver solver;
+    double flows;  // [m^3/h] allowed difference of the applied flows
+  };
+  for (const Case c :
+       {Case{dmpc::BoxSolver::ActiveSet, 1e-4}, Case{dmpc::BoxSolver::DualActiveSet, 1e-4},
+        Case{dmpc::BoxSolver::FastGradient, 1e-2}}) {
+    dmpc::ControllerOptions<double> od;
+    od.solver.box_solver = c.solver;
+    dmpc::ControllerOptions<float> of;
+    of.solver = od.solver.cast<float>();
+    ASSERT_EQ(of.solver.tolerance, dmpc::SolverOptions<float>{}.tolerance);
+    auto cd = dmpc::make_controller(model, tuning, dmpc::Scheme::Centralized, od);
+    auto cf = dmpc::make_controller(model_f, tuning_f, dmpc::Scheme::Centralized, of);
+    Vec x = Vec::Zero(4), ud(2);
+    dmpc::Vector<float> uf(2);
+    cd->reset(x, Vec::Zero(2));
+    cf->reset(x.cast<float>(), dmpc::Vector<float>::Zero(2));
+    int limited = 0, at_bound = 0;
+    double worst = 0;
+    for (int k = 0; k < 288; ++k) {
+      const Eigen::Vector2d r = pl::setpoint(kTs * (k + 1)) - h0.head<2>();  // r(k+1), held
+      const Mat ref = r.replicate(1, Np);
+      cd->step(x, ref, ud);
+      cf->step(x.cast<float>(), ref.cast<float>(), uf);
+      limited += cf->last_reports()[0].status == dmpc::StepStatus::IterationLimit;
+      EXPECT_NE(cd->last_reports()[0].status, dmpc::StepStatus::IterationLimit) << k;
+      worst = std::max(worst, (uf.cast<double>() - ud).cwiseAbs().maxCoeff());
+      for (dmpc::Index i = 0; i < 2; ++i) {
+        const auto& b = tuning.bounds[static_cast<size_t>(i)];
+        at_bound += std::abs(ud(i) - b.u_min(0)) < 1e-9 || std::abs(ud(i) - b.u_max(0)) < 1e-9;
+      }
+      x = A * x + B * ud;
+    }
+    EXPECT_EQ(limited, 0) << dmpc::to_string(c.solver);
+    EXPECT_GT(at_bound, 0) << "the pump limits must bind";
+    EXPECT_LT(worst, c.flows) << dmpc::to_string(c.solver) << " [m^3/h]";
+  }
+}
+
 }  // namespace
