@@ -73,8 +73,9 @@ struct SolverOptions {
   /// The options for a controller in NewScalar, e.g. `SolverOptions<double>{}.cast<float>()`.
   /// max_iterations and box_solver are copied. The tolerance is not copied blindly (a double
   /// tolerance can lie below what float can reach):
-  ///  * equal to Scalar's default_tolerance(): it becomes NewScalar's default_tolerance()
-  ///    (double's 1e-9 becomes float's 1e-5, and back);
+  ///  * equal to Scalar's default_tolerance() (left at the default or set to that value: the
+  ///    two cannot be told apart): it becomes NewScalar's default_tolerance() (double's 1e-9
+  ///    becomes float's 1e-5, and back);
   ///  * any other value is converted, and must be at least NewScalar's min_tolerance():
   ///    else InvalidArgument naming "solver.tolerance" with the smallest allowed value (as
   ///    validate() of the result would; so a chosen double tolerance below 1.19e-6 must be
