@@ -26,7 +26,7 @@ dmpc::CoupledModel<double> four_tank_sized() {
                        : std::vector<Mat>{d.B.col(1), d.B.col(0)};
     subs[i].C = (Mat(1, 2) << 1.0, 0.0).finished();
   }
-  return dmpc::make_model(std::move(subs));
+  return dmpc::make_model(std::move(subs), 5.0);
 }
 
 // The tuning of the benchmarks: Np 15, Nu 4, Q = I, R = 0.01 I, beta 0.1.

@@ -30,9 +30,9 @@ namespace dmpc {
 #define DMPC_INSTANTIATE(S)                                                                        \
   /* model/ */                                                                                     \
   template class CoupledModel<S>;                                                                  \
-  template CoupledModel<S> make_model(std::vector<Subsystem<S>>);                                  \
-  template CoupledModel<S> make_single_model(const Matrix<S>&, const Matrix<S>&,                   \
-                                             const Matrix<S>&);                                    \
+  template CoupledModel<S> make_model(std::vector<Subsystem<S>>, std::optional<S>);                \
+  template CoupledModel<S> make_single_model(const Matrix<S>&, const Matrix<S>&, const Matrix<S>&, \
+                                             std::optional<S>);                                    \
   template struct AugmentedModel<S>;                                                               \
   template AugmentedSubsystem<S> augment(const CoupledModel<S>&, Index);                           \
   template AugmentedModel<S> augment(const CoupledModel<S>&);                                      \

@@ -105,7 +105,7 @@ TEST(Certificate, ComplexPairOfLargestModulus) {
     if (i > 0) s.couplings.push_back({i - 1, (Mat(2, 1) << 0.01, 0.0).finished()});
     if (i + 1 < N) s.couplings.push_back({i + 1, (Mat(2, 1) << 0.0, 0.01).finished()});
   }
-  const auto m = dmpc::make_model(std::move(subs));
+  const auto m = dmpc::make_model(std::move(subs), 1.0);
   const auto t = dmpc::Tuning<double>::uniform(
       m, {.horizon = dmpc::Horizon::make(20, 3), .move_weight = 50.0, .beta = 0.9});
   for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {

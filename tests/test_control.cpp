@@ -650,7 +650,7 @@ TEST(Errors, FloatControllersWork) {
     for (Index j = 0; j < 3; ++j) f.B.push_back(m.input_matrix(i, j).cast<float>());
     subs.push_back(f);
   }
-  const auto mf = dmpc::make_model(subs);
+  const auto mf = dmpc::make_model(subs, 1.0f);
   const auto tf = dmpc::Tuning<float>::uniform(
       mf, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1f, .beta = 0.7f});
   const auto td =

@@ -448,7 +448,7 @@ TEST(OffsetFree, UndetectableDisturbanceModelsAreRejected) {
   subs[0].B = {Mat::Ones(2, 1)};
   subs[0].C = Mat(1, 2);
   subs[0].C << 1.0, 0.0;
-  const auto integ = dmpc::make_model(subs);
+  const auto integ = dmpc::make_model(subs, 1.0);
   Settings s;
   s.W = Mat::Identity(3, 3);
   s.V = Mat::Identity(1, 1);
@@ -480,7 +480,7 @@ TEST(OffsetFree, UndetectableDisturbanceModelsAreRejected) {
   subs[0].A << 1.05, 0.0, 0.0, 0.5;
   subs[0].B = {Mat::Ones(2, 1)};
   subs[0].C = Mat::Identity(2, 2);
-  const auto two_out = dmpc::make_model(subs);
+  const auto two_out = dmpc::make_model(subs, 1.0);
   Settings u;
   u.measured_outputs = {1};
   u.W = Mat::Identity(2, 2);

@@ -527,7 +527,7 @@ dmpc::CoupledModel<double> without(const dmpc::CoupledModel<double>& m, Index de
     s.couplings = std::move(kept);
     subs.push_back(std::move(s));
   }
-  return dmpc::make_model(std::move(subs));
+  return dmpc::make_model(std::move(subs), 1.0);
 }
 
 }  // namespace

@@ -156,6 +156,54 @@ TEST(Model, ZohOfCoupledModelKeepsCouplingPattern) {
   EXPECT_LT((d.input_matrix(1, 1) - ref.B.middleCols(1, 2)).norm(), 1e-14);
 }
 
+// Issue 11, part 4: a continuous-time model was accepted by make_controller and certified
+// "stable". A model now carries its sample time, and only a model with one is controlled.
+TEST(ModelSampleTime, OnlyDiscreteModelsAreControlledOrFiltered) {
+  const auto continuous = three_subsystems();  // make_model without a sample time
+  EXPECT_FALSE(continuous.is_discrete());
+  const auto discrete = dmpc::discretize_zoh(continuous, 0.1);
+  ASSERT_TRUE(discrete.is_discrete());
+  EXPECT_EQ(*discrete.sample_time(), 0.1);
+  EXPECT_EQ(*discrete.cast<float>().sample_time(), 0.1f);
+  const auto tuning = dmpc::Tuning<double>::uniform(discrete, {dmpc::Horizon::make(8, 2)});
+  auto field_of = [](auto&& f) {
+    try {
+      f();
+    } catch (const dmpc::InvalidArgument& e) {
+      return e.field();
+    }
+    return std::string("no exception");
+  };
+  for (auto scheme :
+       {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+    EXPECT_EQ(field_of([&] { (void)dmpc::make_controller(continuous, tuning, scheme); }),
+              "model.sample_time");
+    EXPECT_NE(dmpc::make_controller(discrete, tuning, scheme), nullptr);
+  }
+  EXPECT_EQ(field_of([&] {
+              (void)dmpc::LocalController<double>::make(continuous, 0, tuning,
+                                                        dmpc::Scheme::Distributed);
+            }),
+            "model.sample_time");
+  dmpc::EstimatorSettings<double> filter;
+  filter.W = Mat::Identity(3, 3);
+  filter.V = Mat::Identity(1, 1);
+  EXPECT_EQ(field_of([&] { (void)dmpc::LocalEstimator<double>::make(continuous, 0, filter); }),
+            "model.sample_time");
+  // Discretising twice would be wrong, and the sample time is validated.
+  EXPECT_EQ(field_of([&] { (void)dmpc::discretize_zoh(discrete, 0.1); }), "continuous");
+  std::vector<dmpc::Subsystem<double>> subs(1);
+  subs[0].A = Mat::Constant(1, 1, 0.5);
+  subs[0].couplings.push_back({0, Mat::Ones(1, 1)});
+  subs[0].C = Mat::Ones(1, 1);
+  for (double bad : {0.0, -1.0, std::nan(""), std::numeric_limits<double>::infinity()})
+    EXPECT_EQ(field_of([&] { (void)dmpc::make_model(subs, bad); }), "sample_time") << bad;
+  EXPECT_EQ(*dmpc::make_model(subs, 2.5).sample_time(), 2.5);
+  EXPECT_EQ(*dmpc::make_single_model<double>(subs[0].A, subs[0].couplings[0].B, subs[0].C, 2.5)
+                 .sample_time(),
+            2.5);
+}
+
 TEST(ModelErrors, NamesTheOffendingField) {
   auto bad = [](auto mutate, const std::string& field) {
     std::vector<dmpc::Subsystem<double>> subs(2);

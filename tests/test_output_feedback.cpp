@@ -283,7 +283,7 @@ TEST(OutputFeedback, NonzerosGrowLinearlyOnAChain) {
       if (i > 0) s.B[static_cast<size_t>(i - 1)] = (Mat(2, 1) << 0.0, 0.3).finished();
       s.C = (Mat(1, 2) << 1.0, 0.0).finished();
     }
-    return dmpc::make_model(std::move(subs));
+    return dmpc::make_model(std::move(subs), 1.0);
   };
   Index nnz[2] = {0, 0};
   const Index sizes[2] = {10, 40};
@@ -322,7 +322,7 @@ TEST(OutputFeedback, BadEstimatorsNameTheField) {
   expect_field({local[0], wrong[1]}, "estimators[1].neighbour_B");
   std::vector<dmpc::Subsystem<double>> subs = {m.subsystem(0), m.subsystem(1)};
   subs[0].A(0, 0) = 0.5;
-  auto changed = make_estimators(dmpc::make_model(subs), false, DisturbanceKind::None, 1e-2);
+  auto changed = make_estimators(dmpc::make_model(subs, 1.0), false, DisturbanceKind::None, 1e-2);
   expect_field({changed[0], local[1]}, "estimators[0].A");
   EXPECT_THROW(dmpc::estimation_error_radius<double>({}), dmpc::InvalidArgument);
 }

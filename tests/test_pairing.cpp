@@ -42,7 +42,7 @@ dmpc::CoupledModel<double> two_scalar(double a0, double a1, const Mat& b) {
   s[1].A = mat(1, 1, {a1});
   s[1].B = {mat(1, 1, {b(1, 0)}), mat(1, 1, {b(1, 1)})};
   s[1].C = mat(1, 1, {1.0});
-  return dmpc::make_model(std::move(s));
+  return dmpc::make_model(std::move(s), 1.0);
 }
 
 // The 3x3 determinant by the rule of Sarrus (independent of the LU the library uses).
@@ -124,7 +124,7 @@ TEST(Pairing, FrequencyResponseMatchesASimulatedSinusoid) {
   s[1].A = mat(2, 2, {0.6, 0.0, 0.4, 0.9});
   s[1].B = {mat(2, 1, {0.0, 0.3}), mat(2, 1, {1.0, 0.1})};
   s[1].C = mat(1, 2, {0.2, 1.0});
-  const auto model = dmpc::make_model(std::move(s));
+  const auto model = dmpc::make_model(std::move(s), 1.0);
   const Mat A = model.stacked_A(), B = model.stacked_B(), C = model.stacked_C();
   const double w = 0.4;  // rad/sample
   const CMat G = dmpc::frequency_response(model, std::polar(1.0, w));
@@ -194,7 +194,7 @@ TEST(Pairing, BlockSubsystemsAreCandidatesOnlyWithMatchingSizes) {
   s[1].A = mat(1, 1, {0.5});
   s[1].B = {mat(1, 2, {0.1, 0.2}), mat(1, 1, {1.0})};
   s[1].C = mat(1, 1, {1.0});
-  const auto model = dmpc::make_model(std::move(s));
+  const auto model = dmpc::make_model(std::move(s), 1.0);
   const auto r = dmpc::analyze_pairings(model, 0.5);
   ASSERT_EQ(r.candidates.size(), 1u);
   const auto& c = r.candidates[0];
@@ -243,7 +243,7 @@ TEST(Pairing, BadInputsNameTheField) {
   s[0].A = mat(1, 1, {0.5});
   s[0].B = {mat(1, 2, {1.0, 0.5})};
   s[0].C = mat(1, 1, {1.0});
-  const auto wide = dmpc::make_model(std::move(s));
+  const auto wide = dmpc::make_model(std::move(s), 1.0);
   expect_field([&] { dmpc::analyze_pairings(wide, 0.1); }, "model");
   const auto fine = two_scalar(0.9, 0.8, mat(2, 2, {0.1, 0.3, 0.2, 0.1}));
   expect_field([&] { dmpc::analyze_pairings(fine, 0.0); }, "frequency");
@@ -332,7 +332,7 @@ TEST(TuningSearch, StepResponseCostOfAScalarLoopIsTheHandSum) {
   s[0].A = mat(1, 1, {0.5});
   s[0].B = {mat(1, 1, {1.0})};
   s[0].C = mat(1, 1, {1.0});
-  const auto model = dmpc::make_model(std::move(s));
+  const auto model = dmpc::make_model(std::move(s), 1.0);
   const auto tuning = uniform_tuning(model, 4, 2, 0.3, 1.0);
   auto c = dmpc::make_controller(model, tuning, dmpc::Scheme::Centralized);
   const Index K = 30;

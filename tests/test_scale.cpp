@@ -166,8 +166,8 @@ TEST(Scale, SparseFormEqualsDenseFormAndGraphIsRight) {
   for (int trial = 0; trial < 20; ++trial) {
     const Index N = 2 + trial % 19;
     const auto dense_in = random_plant(gen, N, 0.25);
-    const auto dense = dmpc::make_model(dense_in);
-    const auto sparse = dmpc::make_model(to_sparse(dense_in, gen));
+    const auto dense = dmpc::make_model(dense_in, 1.0);
+    const auto sparse = dmpc::make_model(to_sparse(dense_in, gen), 1.0);
     Index edges = 0;
     for (Index i = 0; i < N; ++i) {
       std::vector<Index> expected_in;
@@ -348,7 +348,7 @@ TEST(Scale, LocalControllersHoldOnlyTheirNeighbours) {
       if (i > 0) subs[i].couplings.push_back({i - 1, (Mat(2, 1) << 0.1, 0.0).finished()});
       if (i + 1 < N) subs[i].couplings.push_back({i + 1, (Mat(2, 1) << 0.0, 0.1).finished()});
     }
-    return dmpc::make_model(std::move(subs));
+    return dmpc::make_model(std::move(subs), 1.0);
   };
   const auto small = chain(7), large = chain(3000);
   const auto t_small = Tuning::uniform(

@@ -258,7 +258,7 @@ TEST(Sensitivity, TiedDominantEigenvaluesAreNotDifferentiable) {
     subs[i].C = Mat(1, 2);
     subs[i].C << 1.0, 0.0;
   }
-  const Model m = dmpc::make_model(std::move(subs));
+  const Model m = dmpc::make_model(std::move(subs), 1.0);
   Tuning t = Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 3), .move_weight = 0.2});
   t.beta = {0.7, 0.7};
   for (Scheme s : kSchemes) {
@@ -307,7 +307,7 @@ TEST(Sensitivity, FloatAgreesWithDouble) {
     }
     subs.push_back(f);
   }
-  const auto mf = dmpc::make_model(std::move(subs));
+  const auto mf = dmpc::make_model(std::move(subs), 1.0f);
   dmpc::Tuning<float> tf = dmpc::Tuning<float>::uniform(mf, {.horizon = c.tuning.horizon});
   for (size_t i = 0; i < tf.weights.size(); ++i) {
     tf.weights[i].Q = c.tuning.weights[i].Q.cast<float>();

@@ -501,7 +501,7 @@ dmpc::CoupledModel<double> ring(Index N, double coupling) {
     std::sort(s.couplings.begin(), s.couplings.end(),
               [](const auto& a, const auto& b) { return a.from < b.from; });
   }
-  return dmpc::make_model(std::move(subs));
+  return dmpc::make_model(std::move(subs), 1.0);
 }
 
 TEST(Spectral, CheckStabilitySparseAgreesWithDense) {

@@ -159,7 +159,7 @@ TEST(Stability, FloatAgreesWithDouble) {
                     {m.input_matrix(i, 0).cast<float>(), m.input_matrix(i, 1).cast<float>()},
                     s.C.cast<float>()});
   }
-  const auto mf = dmpc::make_model(subs);
+  const auto mf = dmpc::make_model(subs, 1.0f);
   const auto tf = dmpc::Tuning<float>::uniform(
       mf, {.horizon = dmpc::Horizon::make(10, 2), .move_weight = 0.1f, .beta = 0.5f});
   const auto td =

@@ -47,7 +47,7 @@ inline dmpc::CoupledModel<double> three_subsystems(unsigned seed = 11, double rh
     }
     subs.push_back(s);
   }
-  return dmpc::make_model(std::move(subs));
+  return dmpc::make_model(std::move(subs), 1.0);
 }
 
 /// Two first-order-plus-lag subsystems (2 states, 1 input, 1 output each) with input coupling
@@ -64,7 +64,7 @@ inline dmpc::CoupledModel<double> two_tanks(double c = 0.4) {
     subs[i].C = Mat(1, 2);
     subs[i].C << 1.0, 0.0;
   }
-  return dmpc::make_model(std::move(subs));
+  return dmpc::make_model(std::move(subs), 1.0);
 }
 
 /// Two one-state subsystems, input-coupled both ways with gain `c`; their loop under message
@@ -77,7 +77,7 @@ inline dmpc::CoupledModel<double> two_scalar(double c) {
     subs[i].B = i == 0 ? std::vector<Mat>{own, other} : std::vector<Mat>{other, own};
     subs[i].C = Mat::Identity(1, 1);
   }
-  return dmpc::make_model(std::move(subs));
+  return dmpc::make_model(std::move(subs), 1.0);
 }
 
 }  // namespace dmpc_test

@@ -90,7 +90,7 @@ endif()
   file(WRITE ${_bad_syntax} [=[{"model": {"time": "discrete",, "subsystems": []}}]=])
   set(_bad_weight ${CMAKE_CURRENT_BINARY_DIR}/bad_weight.json)
   file(WRITE ${_bad_weight} [=[{
-  "model": {"time": "discrete",
+  "model": {"time": "discrete", "sample_time": 1.0,
             "subsystems": [{"A": [[0.9]], "B": {"0": [[1.0]]}, "C": [[1.0]]}]},
   "tuning": {"prediction_horizon": 5, "control_horizon": 2,
              "weights": [{"Q": 1.0, "R": 0.0}], "beta": 1.0}
@@ -116,7 +116,7 @@ endif()
                    -- ${_tool} ${_configs}/two_tanks_bounds.json)
   set(_bad_bound ${CMAKE_CURRENT_BINARY_DIR}/bad_bound.json)
   file(WRITE ${_bad_bound} [=[{
-  "model": {"time": "discrete",
+  "model": {"time": "discrete", "sample_time": 1.0,
             "subsystems": [{"A": [[0.9]], "B": {"0": [[1.0]]}, "C": [[1.0]]}]},
   "tuning": {"prediction_horizon": 5, "control_horizon": 2,
              "weights": [{"Q": 1.0, "R": 0.1}], "beta": 1.0,
@@ -127,7 +127,7 @@ endif()
                    -P ${_expect} -- ${_tool} ${_bad_bound})
   set(_bad_estimator ${CMAKE_CURRENT_BINARY_DIR}/bad_estimator.json)
   file(WRITE ${_bad_estimator} [=[{
-  "model": {"time": "discrete",
+  "model": {"time": "discrete", "sample_time": 1.0,
             "subsystems": [{"A": [[0.9]], "B": {"0": [[1.0]]}, "C": [[1.0]]}]},
   "tuning": {"prediction_horizon": 5, "control_horizon": 2,
              "weights": [{"Q": 1.0, "R": 1.0}], "beta": 1.0},
@@ -188,7 +188,7 @@ endif()
                       --frequency 0.01)
   set(_integrating ${CMAKE_CURRENT_BINARY_DIR}/integrating.json)
   file(WRITE ${_integrating} [=[{
-  "model": {"time": "discrete",
+  "model": {"time": "discrete", "sample_time": 1.0,
             "subsystems": [{"A": [[1.0]], "B": {"0": [[1.0]]}, "C": [[1.0]]}]},
   "tuning": {"prediction_horizon": 5, "control_horizon": 2,
              "weights": [{"Q": 1.0, "R": 1.0}], "beta": 1.0}
@@ -198,7 +198,7 @@ endif()
                    -P ${_expect} -- ${_tune} ${_integrating} --pairing-report --frequency 0.1)
   set(_wide ${CMAKE_CURRENT_BINARY_DIR}/wide.json)
   file(WRITE ${_wide} [=[{
-  "model": {"time": "discrete",
+  "model": {"time": "discrete", "sample_time": 1.0,
             "subsystems": [{"A": [[0.5]], "B": {"0": [[1.0, 0.5]]}, "C": [[1.0]]}]},
   "tuning": {"prediction_horizon": 5, "control_horizon": 2,
              "weights": [{"Q": 1.0, "R": 1.0}], "beta": 1.0}

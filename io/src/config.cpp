@@ -222,12 +222,13 @@ std::string model_path(std::string field, const std::vector<std::vector<Index>>&
 }
 
 template <typename Scalar>
-CoupledModel<Scalar> make_model_at_paths(std::vector<Subsystem<Scalar>> subs) {
+CoupledModel<Scalar> make_model_at_paths(std::vector<Subsystem<Scalar>> subs,
+                                         std::optional<Scalar> sample_time) {
   std::vector<std::vector<Index>> froms(subs.size());
   for (std::size_t i = 0; i < subs.size(); ++i)
     for (const auto& c : subs[i].couplings) froms[i].push_back(c.from);
   try {
-    return make_model(std::move(subs));
+    return make_model(std::move(subs), sample_time);
   } catch (const InvalidArgument& e) {
     throw InvalidArgument(model_path(e.field(), froms), problem_of(e));
   }
@@ -254,6 +255,8 @@ Config<Scalar> read_model(const json& j, Config<Scalar> config) {
       fail(sp, "must be a finite positive sample time");
   } else if (config.time == TimeDomain::Continuous) {
     fail(sp, "is required for a continuous-time model (ZOH discretisation)");
+  } else {
+    fail(sp, "is required for a discrete-time model: the controllers need the sample time");
   }
 
   const std::string ssp = key_path(path, "subsystems");
@@ -270,7 +273,10 @@ Config<Scalar> read_model(const json& j, Config<Scalar> config) {
     sub.C = read_matrix<Scalar>(member(s, ip, "C"), key_path(ip, "C"));
     subs.push_back(std::move(sub));
   }
-  config.model = make_model_at_paths(std::move(subs));
+  // A discrete model carries its sample time; a continuous one gets it from discretize_zoh.
+  config.model = make_model_at_paths(std::move(subs), config.time == TimeDomain::Discrete
+                                                          ? config.sample_time
+                                                          : std::optional<Scalar>());
 
   if (config.time == TimeDomain::Continuous) {
     std::vector<std::vector<Index>> froms(static_cast<std::size_t>(config.model.subsystems()));
@@ -930,6 +936,8 @@ json model_json(const CoupledModel<Scalar>& model, std::optional<Scalar> sample_
         {{"A", matrix_json(sub.A)}, {"B", std::move(b)}, {"C", matrix_json(sub.C)}});
   }
   json m = {{"time", "discrete"}};
+  // The model's own sample time unless the caller gives one (a reader requires it).
+  if (!sample_time) sample_time = model.sample_time();
   if (sample_time) m["sample_time"] = static_cast<double>(*sample_time);
   m["subsystems"] = std::move(subsystems);
   return m;

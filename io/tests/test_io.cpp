@@ -44,6 +44,7 @@ const char* const kTwo = R"({
   "description": "test",
   "model": {
     "time": "discrete",
+    "sample_time": 5.0,
     "subsystems": [
       {"A": [[0.9, 0.1], [0.0, 0.8]], "B": {"0": [[0.0], [1.0]], "1": [[0.2], [0.0]]},
        "C": [[1.0, 0.0]]},
@@ -67,7 +68,7 @@ dmpc::CoupledModel<double> two_by_hand() {
   subs[1].A = mat(1, 1, {0.7});
   subs[1].B = {Mat(), mat(1, 1, {0.5})};
   subs[1].C = mat(1, 1, {2.0});
-  return dmpc::make_model(subs);
+  return dmpc::make_model(subs, 5.0);
 }
 
 dmpc::Tuning<double> two_tuning_by_hand() {
@@ -142,7 +143,8 @@ TEST(Io, DiscreteConfigGivesTheWrittenMatrices) {
   EXPECT_TRUE(c.model.coupled(0, 1));
   EXPECT_FALSE(c.model.coupled(1, 0));
   EXPECT_EQ(c.time, dmpc::io::TimeDomain::Discrete);
-  EXPECT_FALSE(c.sample_time.has_value());
+  EXPECT_EQ(c.sample_time, 5.0);
+  EXPECT_EQ(c.model.sample_time(), 5.0);  // the model carries it
   EXPECT_EQ(c.description, "test");
 
   EXPECT_EQ(c.tuning.horizon.prediction, 8);
@@ -321,8 +323,13 @@ TEST(Io, MalformedInputNamesTheJsonPath) {
                 two_with([](json& j) { j["model"]["subsystems"][1]["B"]["01"] = J("[[0.1]]"); })),
             "model.subsystems[1].B.01");  // not the canonical index
   EXPECT_EQ(field_of(two_with([](json& j) { j["model"]["time"] = "hybrid"; })), "model.time");
-  EXPECT_EQ(field_of(two_with([](json& j) { j["model"]["time"] = "continuous"; })),
+  EXPECT_EQ(field_of(two_with([](json& j) {
+              j["model"]["time"] = "continuous";
+              j["model"].erase("sample_time");
+            })),
             "model.sample_time");  // continuous needs a sample time
+  EXPECT_EQ(field_of(two_with([](json& j) { j["model"].erase("sample_time"); })),
+            "model.sample_time");  // so does a discrete one: the controllers need it
   EXPECT_EQ(field_of(two_with([](json& j) { j["tuning"]["control_horizon"] = "3"; })),
             "tuning.control_horizon");
   EXPECT_EQ(field_of(two_with([](json& j) { j["tuning"]["control_horizon"] = 2.5; })),
@@ -593,16 +600,19 @@ json two_with_everything() {
     t["fallbacks"] = json::array();
     t["fallbacks"].push_back({{"kind", "ramp"}, {"value", {0.1}}, {"rate", {1.0 / 3.0}}});
     t["fallbacks"].push_back({{"kind", "safe_value"}, {"value", {-1e-300}}});
-    j["solver"] = {{"max_iterations", 77}, {"tolerance", 1e-300}, {"box_solver", "fast_gradient"}};
+    j["solver"] = {{"max_iterations", 77},
+                   {"tolerance", 1e-12 / 3},
+                   {"box_solver", "fast_gradient"}};
   });
 }
 
-// The same with the three numbers that are not floats (1e-300, -1e-300) replaced by floats.
+// The same with the numbers that are not floats (1e-300, -1e-300) replaced by floats, and a
+// tolerance float can honour.
 json two_with_everything_float() {
   json j = two_with_everything();
   j["tuning"]["bounds"][0]["du_max"] = {1e-30};
   j["tuning"]["fallbacks"][1]["value"] = {-1e-30};
-  j["solver"]["tolerance"] = 1e-7;
+  j["solver"]["tolerance"] = 2e-6;  // above float's smallest, 10 eps
   return j;
 }
 
@@ -699,7 +709,7 @@ TEST(ConfigBounds, EveryNewSectionReadsAsWritten) {
   expect_same_tuning(c.tuning, expected);
   dmpc::SolverOptions<double> solver;
   solver.max_iterations = 77;
-  solver.tolerance = 1e-300;
+  solver.tolerance = 1e-12 / 3;
   solver.box_solver = dmpc::BoxSolver::FastGradient;
   expect_same_solver(c.solver, solver);
   // Without the sections: no bounds, no fallbacks, exact handling, the default solver.
@@ -957,7 +967,12 @@ TEST(ConfigFloat, FloatConfigIsTheDoubleConfigCast) {
   json disc = cont;
   disc["model"]["time"] = "discrete";
   disc.erase("estimator");
-  const auto expected = dmpc::discretize_zoh(dmpc::io::parse_config<float>(disc).model, 0.5f);
+  // The continuous matrices read as written, then discretised here (a model read as discrete
+  // carries its sample time, so it is rebuilt without one first).
+  const auto raw = dmpc::io::parse_config<float>(disc).model;
+  std::vector<dmpc::Subsystem<float>> raw_subs;
+  for (Index i = 0; i < raw.subsystems(); ++i) raw_subs.push_back(raw.subsystem(i));
+  const auto expected = dmpc::discretize_zoh(dmpc::make_model(std::move(raw_subs)), 0.5f);
   EXPECT_EQ(fc.estimators.size(), 2u);
   for (Index i = 0; i < 2; ++i) {
     EXPECT_TRUE(Same(fc.model.subsystem(i).A, expected.subsystem(i).A));
@@ -995,7 +1010,7 @@ TEST(ConfigFloat, NumbersThatAreNotFloatsAreNamed) {
     json j = two_with_everything();
     j["tuning"]["bounds"][0]["du_max"] = {0.5};
     j["tuning"]["fallbacks"][1]["value"] = {0.0};
-    j["solver"]["tolerance"] = 1e-6;
+    j["solver"]["tolerance"] = 2e-6;
     EXPECT_EQ(field_of([&] { (void)dmpc::io::parse_config<float>(j); }), "<no exception>");
     c.edit(j);
     EXPECT_EQ(field_of([&] { (void)dmpc::io::parse_config<float>(j); }), c.field) << c.what;
@@ -1004,7 +1019,7 @@ TEST(ConfigFloat, NumbersThatAreNotFloatsAreNamed) {
   json edge = two_with_everything();
   edge["tuning"]["bounds"][1]["u_max"] = {3.4028235e38};  // rounds to FLT_MAX
   edge["model"]["subsystems"][1]["C"] = {{1.5e-45}};      // rounds to the smallest subnormal
-  edge["solver"]["tolerance"] = 1e-6;
+  edge["solver"]["tolerance"] = 2e-6;
   edge["tuning"]["fallbacks"][1]["value"] = {0.0};
   edge["tuning"]["bounds"][0]["du_max"] = {0.5};
   const auto f = dmpc::io::parse_config<float>(edge);

@@ -21,7 +21,7 @@ int main() {
   using Vec = dmpc::Vector<double>;
   const double a = 0.8, b = 0.5, r = 1.0;
   const auto model = dmpc::make_single_model<double>(Mat::Constant(1, 1, a), Mat::Constant(1, 1, b),
-                                                     Mat::Constant(1, 1, 1.0));
+                                                     Mat::Constant(1, 1, 1.0), 1.0);
   dmpc::UniformTuning<double> spec;  // C++17: fields set by name
   spec.horizon = dmpc::Horizon::make(1, 1);
   spec.move_weight = 1e-12;

@@ -23,7 +23,7 @@ int main() {
   auto m = [](S v) { return Mat::Constant(1, 1, v); };
   dmpc::Subsystem<S> s0{m(0.9L), {m(0.5L), m(0.1L)}, m(1.0L), {}};
   dmpc::Subsystem<S> s1{m(0.8L), {m(0.2L), m(0.6L)}, m(1.0L), {}};
-  const auto model = dmpc::make_model<S>({s0, s1});
+  const auto model = dmpc::make_model<S>({s0, s1}, S(1));
   dmpc::UniformTuning<S> spec;  // C++17: fields set by name
   spec.horizon = dmpc::Horizon::make(10, 3);
   spec.move_weight = 0.1L;

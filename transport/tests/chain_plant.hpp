@@ -30,7 +30,7 @@ inline dmpc::CoupledModel<double> chain_model(int n, double a_spread, double b_s
     s.couplings.push_back({i, block(0.1, 0.05 + b_spread * i)});
     if (i + 1 < n) s.couplings.push_back({i + 1, block(0.015, -0.01)});
   }
-  return dmpc::make_model(std::move(subs));
+  return dmpc::make_model(std::move(subs), 1.0);
 }
 
 /// The linear plant x(k+1) = A x(k) + B u(k), block by block.

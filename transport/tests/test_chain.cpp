@@ -269,7 +269,7 @@ TEST(Chain, NeighbourhoodLinksFollowTheCouplingGraph) {
     subs[static_cast<size_t>(i)].couplings.push_back({i, dmpc::Matrix<double>::Ones(1, 1)});
   }
   subs[1].couplings.insert(subs[1].couplings.begin(), {0, dmpc::Matrix<double>::Ones(1, 1) * 0.1});
-  const auto oneway = dmpc::make_model(std::move(subs));
+  const auto oneway = dmpc::make_model(std::move(subs), 1.0);
   ASSERT_TRUE(oneway.coupled(1, 0));
   ASSERT_FALSE(oneway.coupled(0, 1));
   EXPECT_EQ(dmpc::neighbourhood_links(oneway, 0), (std::vector<int>{1}));

@@ -17,7 +17,8 @@ namespace dmpc {
 // ---------------------------------------------------------------------------- CMPC
 template <typename Scalar>
 CoupledModel<Scalar> merge_subsystems(const CoupledModel<Scalar>& model) {
-  return make_single_model<Scalar>(model.stacked_A(), model.stacked_B(), model.stacked_C());
+  return make_single_model<Scalar>(model.stacked_A(), model.stacked_B(), model.stacked_C(),
+                                   model.sample_time());
 }
 
 template <typename Scalar>
@@ -445,6 +446,7 @@ template <typename Scalar>
 std::unique_ptr<Controller<Scalar>> make_controller(const CoupledModel<Scalar>& model,
                                                     const Tuning<Scalar>& tuning, Scheme scheme,
                                                     const ControllerOptions<Scalar>& options) {
+  detail::require_discrete(model);
   if (scheme == Scheme::Centralized) {
     if (options.exchange)
       throw InvalidArgument("options.exchange", "CMPC exchanges no messages: leave it null");

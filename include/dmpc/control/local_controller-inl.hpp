@@ -44,6 +44,7 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
                                                       const WorkLimits& limits) {
   if (id < 0 || id >= model.subsystems())
     throw InvalidArgument("id", "is not a subsystem of the model");
+  detail::require_discrete(model);
   if (scheme == Scheme::Centralized && model.subsystems() != 1)
     throw InvalidArgument("scheme", "a centralized law needs the merged one-subsystem model");
   detail::validate_local(tuning, model, id, scheme);

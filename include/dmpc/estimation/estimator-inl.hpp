@@ -20,6 +20,7 @@ LocalEstimator<Scalar> LocalEstimator<Scalar>::make(const CoupledModel<Scalar>& 
   if (id < 0 || id >= model.subsystems())
     throw InvalidArgument("id", "is " + std::to_string(id) + ", not a subsystem in [0, " +
                                     std::to_string(model.subsystems()) + ")");
+  detail::require_discrete(model);
   auto name = [&field](const std::string& part) { return detail::estimation_field(field, part); };
   const Subsystem<Scalar>& s = model.subsystem(id);
   const Matrix<Scalar>& Bii = model.own_input(id);
@@ -90,8 +91,9 @@ LocalEstimator<Scalar> LocalEstimator<Scalar>::centralized(
     const CoupledModel<Scalar>& model, const EstimatorSettings<Scalar>& settings,
     const std::string& field) {
   if (model.subsystems() < 1) throw InvalidArgument("model", "has no subsystems");
+  detail::require_discrete(model);
   const CoupledModel<Scalar> single = make_single_model(model.stacked_A(), model.stacked_B(),
-                                                        model.stacked_C());
+                                                        model.stacked_C(), model.sample_time());
   return make(single, 0, settings, field);
 }
 

@@ -36,6 +36,10 @@ DiscreteSystem<Scalar> discretize_zoh(const Matrix<Scalar>& Ac, const Matrix<Sca
 template <typename Scalar>
 CoupledModel<Scalar> discretize_zoh(const CoupledModel<Scalar>& continuous,
                                     detail::NonDeduced<Scalar> Ts) {
+  if (continuous.is_discrete())
+    throw InvalidArgument("continuous", "is already discrete-time (sample time " +
+                                            std::to_string(*continuous.sample_time()) +
+                                            "): discretising it again would be wrong");
   // Subsystem i needs only A_i and its own input blocks: the exponential of the block
   // matrix of [A_i, B_i,j1 .. B_i,jm] is exact for each block, and a zero block stays zero.
   std::vector<Subsystem<Scalar>> subs;
@@ -62,7 +66,7 @@ CoupledModel<Scalar> discretize_zoh(const CoupledModel<Scalar>& continuous,
     }
     subs.push_back(std::move(out));
   }
-  return make_model(std::move(subs));
+  return make_model(std::move(subs), Ts);
 }
 
 }  // namespace dmpc

@@ -4,6 +4,7 @@
 #include <dmpc/model/subsystem.hpp>
 
 #include <algorithm>
+#include <cmath>
 #include <string>
 #include <utility>
 
@@ -102,8 +103,11 @@ Matrix<Scalar> CoupledModel<Scalar>::stacked_C() const {
 }
 
 template <typename Scalar>
-CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems) {
+CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems,
+                                std::optional<detail::NonDeduced<Scalar>> sample_time) {
   using detail::indexed;
+  if (sample_time && !(std::isfinite(static_cast<double>(*sample_time)) && *sample_time > 0))
+    throw InvalidArgument("sample_time", "must be finite and > 0");
   const Index N = static_cast<Index>(subsystems.size());
   if (N < 1) throw InvalidArgument("subsystems", "at least one subsystem is required");
   // Pass 1: shapes of A and C, which form each subsystem uses, and its input size (from its
@@ -222,17 +226,19 @@ CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems) {
     m.input_offsets_[ui + 1] = m.input_offsets_[ui] + nu[ui];
     m.output_offsets_[ui + 1] = m.output_offsets_[ui] + m.subs_[ui].C.rows();
   }
+  m.sample_time_ = sample_time;
   return m;
 }
 
 template <typename Scalar>
 CoupledModel<Scalar> make_single_model(const Matrix<Scalar>& A, const Matrix<Scalar>& B,
-                                       const Matrix<Scalar>& C) {
+                                       const Matrix<Scalar>& C,
+                                       std::optional<detail::NonDeduced<Scalar>> sample_time) {
   Subsystem<Scalar> s;
   s.A = A;
   s.C = C;
   s.couplings.push_back(Coupling<Scalar>{0, B});
-  return make_model<Scalar>({std::move(s)});
+  return make_model<Scalar>({std::move(s)}, sample_time);
 }
 
 }  // namespace dmpc

@@ -5,6 +5,7 @@
 
 #include <Eigen/SparseCore>
 
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -144,6 +145,14 @@ class CoupledModel {
   /// The number of couplings i != j.
   Index couplings() const { return graph_.edges(); }
 
+  /// The sample time of a discrete-time model (make_model(subsystems, Ts), discretize_zoh), in
+  /// the unit the caller uses for time; empty for a model built without one, which is taken as
+  /// continuous-time: discretize_zoh accepts only such a model, the controllers and estimators
+  /// only a model with a sample time.
+  const std::optional<Scalar>& sample_time() const { return sample_time_; }
+  /// True when the model carries a sample time (a discrete-time model).
+  bool is_discrete() const { return sample_time_.has_value(); }
+
   /// @{
   /// The stacked physical model x_m(k+1) = A x_m(k) + B u(k), y = C x_m, as sparse matrices
   /// (nonzeros: the blocks that exist).
@@ -175,11 +184,13 @@ class CoupledModel {
     m.input_offsets_ = input_offsets_;
     m.output_offsets_ = output_offsets_;
     m.graph_ = graph_;
+    if (sample_time_) m.sample_time_ = static_cast<NewScalar>(*sample_time_);
     return m;
   }
 
   template <typename S>
-  friend CoupledModel<S> make_model(std::vector<Subsystem<S>> subsystems);
+  friend CoupledModel<S> make_model(std::vector<Subsystem<S>> subsystems,
+                                    std::optional<detail::NonDeduced<S>> sample_time);
   template <typename S>
   friend class CoupledModel;
 
@@ -188,28 +199,51 @@ class CoupledModel {
   std::vector<Index> own_slot_;  // where the own block sits in subs_[i].couplings
   std::vector<Index> state_offsets_{0}, input_offsets_{0}, output_offsets_{0};
   CouplingGraph graph_;
+  std::optional<Scalar> sample_time_;  // empty: continuous-time (or no sample time given)
 };
 
 /// Validates sizes and finiteness and stores the model sparsely (zero neighbour blocks are
 /// dropped: they are no coupling). Throws InvalidArgument naming the field, e.g.
 /// "subsystems[2].B[0]" (dense form) or "subsystems[2].couplings[1].from" (sparse form).
+/// `sample_time`: the sample time of discrete-time matrices (finite, > 0, else
+/// InvalidArgument "sample_time"); without it the matrices are taken as continuous-time, for
+/// discretize_zoh, and no controller accepts the model.
 template <typename Scalar>
-CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems);
+CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems,
+                                std::optional<detail::NonDeduced<Scalar>> sample_time = {});
 
-/// Convenience: one subsystem that owns all inputs (the centralized view of a plant).
+/// Convenience: one subsystem that owns all inputs (the centralized view of a plant), with
+/// the sample time as in make_model.
 template <typename Scalar>
 CoupledModel<Scalar> make_single_model(const Matrix<Scalar>& A, const Matrix<Scalar>& B,
-                                       const Matrix<Scalar>& C);
+                                       const Matrix<Scalar>& C,
+                                       std::optional<detail::NonDeduced<Scalar>> sample_time = {});
+
+namespace detail {
+/// Throws InvalidArgument("<field>.sample_time") unless `model` carries a sample time: what the
+/// controllers and estimators check, so that a continuous-time model is never controlled or
+/// certified as if it were discrete.
+template <typename Scalar>
+void require_discrete(const CoupledModel<Scalar>& model, const std::string& field = "model") {
+  if (!model.is_discrete())
+    throw InvalidArgument(field + ".sample_time",
+                          "the model has no sample time: it is taken as continuous-time. "
+                          "Discretise it (discretize_zoh(model, Ts)) or, if its matrices are "
+                          "discrete-time, build it with make_model(subsystems, Ts)");
+}
+}  // namespace detail
 
 #ifndef DMPC_HEADER_ONLY
 extern template class CoupledModel<double>;
 extern template class CoupledModel<float>;
-extern template CoupledModel<double> make_model(std::vector<Subsystem<double>>);
-extern template CoupledModel<float> make_model(std::vector<Subsystem<float>>);
+extern template CoupledModel<double> make_model(std::vector<Subsystem<double>>,
+                                                std::optional<double>);
+extern template CoupledModel<float> make_model(std::vector<Subsystem<float>>, std::optional<float>);
 extern template CoupledModel<double> make_single_model(const Matrix<double>&, const Matrix<double>&,
-                                                       const Matrix<double>&);
+                                                       const Matrix<double>&,
+                                                       std::optional<double>);
 extern template CoupledModel<float> make_single_model(const Matrix<float>&, const Matrix<float>&,
-                                                      const Matrix<float>&);
+                                                      const Matrix<float>&, std::optional<float>);
 #endif
 
 }  // namespace dmpc

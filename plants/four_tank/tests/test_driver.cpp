@@ -188,7 +188,7 @@ TEST(FourTankDriverErrors, BadOptionsAreRejectedBeforeAnythingRuns) {
   // A controller of another plant.
   const auto scalar = dmpc::make_single_model<double>(Mat::Constant(1, 1, 0.9),
                                                       Mat::Constant(1, 1, 1.0),
-                                                      Mat::Constant(1, 1, 1.0));
+                                                      Mat::Constant(1, 1, 1.0), 5.0);
   auto other = dmpc::make_controller(
       scalar,
       dmpc::Tuning<double>::uniform(scalar,

@@ -35,8 +35,9 @@ struct Config {
   Tuning<Scalar> tuning;       ///< validated against `model` for every scheme
   /// Whether the file gave a continuous-time model (discretised here) or a discrete one.
   TimeDomain time = TimeDomain::Discrete;
-  std::optional<Scalar> sample_time;  ///< required for continuous; optional, informative otherwise
-  std::string description;            ///< the optional top-level "description"
+  /// The file's "sample_time", required (the discrete model carries it: model.sample_time()).
+  std::optional<Scalar> sample_time;
+  std::string description;  ///< the optional top-level "description"
   /// The optional "estimator" section: one filter per subsystem (measured outputs, W, V, the
   /// disturbance model), each checked by building it (LocalEstimator::make). Empty: no section.
   std::vector<EstimatorSettings<Scalar>> estimators;
@@ -126,8 +127,8 @@ nlohmann::json solver_to_json(const SolverOptions<Scalar>& solver);
 
 /// A whole configuration in the input format, which parse_config reads back as the same model
 /// and tuning: "description" (when not empty), the model as discrete-time matrices (A, B by
-/// owner of the input, C per subsystem; "sample_time" when given) and the tuning by
-/// tuning_to_json. No "solver" section: a reader takes the defaults. What four_tank
+/// owner of the input, C per subsystem; "sample_time": the argument, else the model's) and the
+/// tuning by tuning_to_json. No "solver" section: a reader takes the defaults. What four_tank
 /// --write-config writes.
 nlohmann::json config_to_json(const CoupledModel<double>& model, const Tuning<double>& tuning,
                               std::optional<double> sample_time = std::nullopt,
