@@ -284,4 +284,27 @@ TEST(ModelCast, OverflowAndUnderflowAreNamed) {
   }
 }
 
+#ifdef DMPC_HEADER_ONLY
+// Header-only mode has every Scalar: double -> long double -> double is exact, and a long double
+// beyond double's range is named.
+TEST(ModelCast, AnyScalarInHeaderOnlyMode) {
+  const auto m = three_subsystems();
+  const auto l = m.cast<long double>();
+  EXPECT_EQ(l.stacked_A(), m.stacked_A().cast<long double>());
+  EXPECT_EQ(l.cast<double>().stacked_B(), m.stacked_B());
+  // (make_model validates through double, so the subsystem is cast unvalidated.)
+  dmpc::Subsystem<long double> s;
+  s.A = dmpc::Matrix<long double>::Constant(1, 1, 1e400L);
+  s.couplings = {{0, dmpc::Matrix<long double>::Ones(1, 1)}};
+  s.C = dmpc::Matrix<long double>::Ones(1, 1);
+  try {
+    s.cast<double>("subsystems[0]");
+    ADD_FAILURE() << "no exception";
+  } catch (const dmpc::InvalidArgument& e) {
+    EXPECT_EQ(e.field(), "subsystems[0].A") << e.what();
+    EXPECT_NE(std::string(e.what()).find("overflows double"), std::string::npos) << e.what();
+  }
+}
+#endif
+
 }  // namespace
