@@ -6,6 +6,7 @@
 #error "src/ is the compiled library; header-only mode (DMPC_HEADER_ONLY) compiles nothing here"
 #endif
 
+#include <dmpc/control/closed_loop_layout-inl.hpp>
 #include <dmpc/control/constrained_solver-inl.hpp>
 #include <dmpc/control/constraints-inl.hpp>
 #include <dmpc/control/controller-inl.hpp>

@@ -70,6 +70,8 @@ DMPC_INSTANTIATE(float)
   /* analysis/ with estimators (stability.hpp) */                                                  \
   template SparseMatrix<S> closed_loop_with_estimators(const Controller<S>&,                       \
                                                        const std::vector<LocalEstimator<S>>&);     \
+  template ClosedLoopLayout closed_loop_with_estimators_layout(                                    \
+      const Controller<S>&, const std::vector<LocalEstimator<S>>&);                                \
   template StabilityReport<S> check_stability(const Controller<S>&,                                \
                                               const std::vector<LocalEstimator<S>>&,               \
                                               const SpectralOptions&);                             \

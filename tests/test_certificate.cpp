@@ -1,7 +1,9 @@
 // The sparse stability certificate (Krylov solver on closed_loop_sparse()) against the dense
 // oracle (all eigenvalues of the dense closed loop) on controllers: chains up to N = 200, the
 // four-tank plant under both pairings, and a plant whose dominant closed-loop eigenvalues are
-// a complex pair. Then the predicted rate is confirmed by simulation on a large chain.
+// a complex pair. Then the predicted rate is confirmed by simulation on a large chain. And the
+// layout of z (ClosedLoopLayout): z rebuilt from a simulation log by the layout's ranges alone
+// follows z(k+1) = M z(k) for every scheme.
 #include <dmpc/analysis/simulation.hpp>
 #include <dmpc/analysis/stability.hpp>
 #include <dmpc/model/discretize.hpp>
@@ -10,8 +12,12 @@
 #include <gtest/gtest.h>
 
 #include <random>
+#include <set>
+#include <string>
+#include <vector>
 
 #include "support/sanitized.hpp"
+#include "test_systems.hpp"
 
 namespace {
 
@@ -150,6 +156,217 @@ TEST(Certificate, LargeChainRateConfirmedBySimulation) {
                              dmpc::constant_reference<double>(Vec::Zero(m.total_outputs())), false);
   const double rate = std::pow(log.y.col(K).norm() / log.y.col(200).norm(), 1.0 / 200.0);
   EXPECT_NEAR(rate, report.spectral_radius, 0.01) << "simulated decay rate";
+}
+
+// ---------------------------------------------------------------------------- the layout of z
+
+// The layout's own consistency: the segments cover [0, size) in order without gaps, the four
+// parts follow each other, every name is unique and name(k) = names()[k].
+void expect_consistent(const dmpc::ClosedLoopLayout& L, Index rows, const std::string& what) {
+  EXPECT_EQ(L.size(), rows) << what;
+  Index next = 0;
+  for (const auto& seg : L.segments()) {
+    EXPECT_EQ(seg.range.start, next) << what;
+    EXPECT_GT(seg.range.size, 0) << what;
+    next = seg.range.end();
+  }
+  EXPECT_EQ(next, rows) << what;
+  EXPECT_EQ(L.states().start, 0) << what;
+  EXPECT_EQ(L.messages().start, L.states().end()) << what;
+  EXPECT_EQ(L.errors().start, L.messages().end()) << what;
+  EXPECT_EQ(L.previous_errors().start, L.errors().end()) << what;
+  EXPECT_EQ(L.previous_errors().end(), rows) << what;
+  const auto names = L.names();
+  ASSERT_EQ(static_cast<Index>(names.size()), rows) << what;
+  EXPECT_EQ(std::set<std::string>(names.begin(), names.end()).size(), names.size())
+      << what << ": names not unique";
+  for (Index k = 0; k < rows; ++k) EXPECT_EQ(L.name(k), names[static_cast<size_t>(k)]) << what;
+}
+
+// z(k) built from the simulation log by the layout's ranges: dx_i = x_i(k) - x_i(k-1),
+// y_i(k), and sender j's payload of log.messages[k-1]. Every entry is written exactly once.
+Vec z_from_log(const dmpc::ClosedLoopLayout& L, const dmpc::CoupledModel<double>& m,
+               const dmpc::SimulationLog<double>& log, Index k) {
+  Vec z = Vec::Constant(L.size(), std::nan(""));
+  std::vector<int> written(static_cast<size_t>(L.size()), 0);
+  auto put = [&](dmpc::IndexRange r, const Vec& v) {
+    EXPECT_EQ(r.size, v.size());
+    if (r.size != v.size()) return;
+    z.segment(r.start, r.size) = v;
+    for (Index q = r.start; q < r.end(); ++q) ++written[static_cast<size_t>(q)];
+  };
+  for (Index i = 0; i < m.subsystems(); ++i) {
+    const Index o = m.state_offset(i), n = m.states(i);
+    put(L.dx(i), log.x.col(k).segment(o, n) - log.x.col(k - 1).segment(o, n));
+    put(L.y(i), log.y.col(k).segment(m.output_offset(i), m.outputs(i)));
+  }
+  for (const auto& msg : log.messages[static_cast<size_t>(k - 1)]) {
+    const auto r = L.message(msg.sender);
+    if (r.size > 0 || msg.payload.size() > 0) put(r, msg.payload);
+  }
+  for (Index q = 0; q < L.size(); ++q)
+    EXPECT_EQ(written[static_cast<size_t>(q)], 1) << "z entry " << q << " (" << L.name(q) << ")";
+  return z;
+}
+
+TEST(CertificateLayout, RebuildsZFromTheSimulationForEveryScheme) {
+  const auto m = dmpc_test::three_subsystems();  // 3, 2, 4 states; 1, 2, 1 inputs and outputs
+  const Index Nu = 3;
+  const auto t = dmpc::Tuning<double>::uniform(
+      m, {.horizon = dmpc::Horizon::make(12, Nu), .move_weight = 0.1, .beta = 0.7});
+  for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
+    const std::string what = dmpc::to_string(s);
+    auto ctl = dmpc::make_controller(m, t, s);
+    const Mat M = ctl->closed_loop_matrix();
+    const dmpc::ClosedLoopLayout L = ctl->closed_loop_layout();
+    EXPECT_EQ(L.scheme(), s);
+    EXPECT_EQ(L.subsystems(), 3);
+    EXPECT_EQ(L.estimators(), 0);
+    expect_consistent(L, M.rows(), what);
+    // The sizes, from the model alone.
+    EXPECT_EQ(L.states().size, 9 + 4) << what;
+    for (Index i = 0; i < 3; ++i) {
+      EXPECT_EQ(L.dx(i).size, m.states(i)) << what;
+      EXPECT_EQ(L.y(i).size, m.outputs(i)) << what;
+    }
+    if (s == Scheme::Centralized) {  // merged [dx_0 ; dx_1 ; dx_2 ; y_0 ; y_1 ; y_2]
+      for (Index i = 0; i < 3; ++i) {
+        EXPECT_EQ(L.dx(i).start, m.state_offset(i));
+        EXPECT_EQ(L.y(i).start, 9 + m.output_offset(i));
+        EXPECT_TRUE(L.message(i).empty());
+        EXPECT_TRUE(L.listeners(i).empty());
+      }
+      EXPECT_EQ(L.name(0), "dx[0][0]");
+      EXPECT_EQ(L.name(9 + 2), "y[1][1]");
+    } else {  // [dx_0 ; y_0 ; dx_1 ; y_1 ; dx_2 ; y_2 ; m_0 ; m_1 ; m_2]
+      Index o = 0;
+      for (Index i = 0; i < 3; ++i) {
+        EXPECT_EQ(L.dx(i).start, o) << what;
+        EXPECT_EQ(L.y(i).start, o + m.states(i)) << what;
+        o += m.states(i) + m.outputs(i);
+      }
+      // u_2 does not act on 0 and u_0 not on 2: 0 is heard by 1, 1 by 0 and 2, 2 by 1.
+      const std::vector<std::vector<Index>> listeners = {{1}, {0, 2}, {1}};
+      for (Index j = 0; j < 3; ++j) {
+        const Index per = s == Scheme::Distributed ? Nu * m.inputs(j) : m.inputs(j);
+        EXPECT_EQ(L.message(j).start, o) << what << " msg " << j;
+        EXPECT_EQ(L.message(j).size, per) << what << " msg " << j;
+        EXPECT_EQ(L.listeners(j), listeners[static_cast<size_t>(j)]) << what;
+        o += per;
+      }
+      EXPECT_EQ(L.messages().size, ctl->numbers_sent_per_sample()) << what;
+      EXPECT_EQ(L.name(3), "y[0][0]");
+      EXPECT_EQ(L.name(L.message(1).start + 1), "msg[1][1]");
+      const auto e = L.locate(L.dx(2).start + 3);
+      EXPECT_EQ(e.block, dmpc::ZBlock::Move);
+      EXPECT_EQ(e.owner, 2);
+      EXPECT_EQ(e.component, 3);
+    }
+    // z rebuilt by the layout from a simulation follows z(k+1) = M z(k).
+    std::mt19937 gen(5);
+    const auto log = dmpc::simulate<double>(
+        m, *ctl, dmpc_test::random_vector(gen, m.total_states()), Vec::Zero(m.total_inputs()), 40,
+        dmpc::constant_reference<double>(Vec::Zero(m.total_outputs())), true);
+    for (Index k = 1; k < 30; ++k) {
+      const Vec z = z_from_log(L, m, log, k), z1 = z_from_log(L, m, log, k + 1);
+      ASSERT_GT(z1.norm(), 0.0);
+      EXPECT_LE((M * z - z1).norm(), 1e-9 * z1.norm()) << what << " k=" << k;
+    }
+    // The certificate carries the same layout.
+    const auto report = dmpc::check_stability(*ctl);
+    EXPECT_EQ(report.layout.size(), report.dimension);
+    EXPECT_EQ(report.layout.names(), L.names());
+    EXPECT_NE(report.layout.describe().find(what + ": z has " + std::to_string(L.size())),
+              std::string::npos);
+  }
+}
+
+TEST(CertificateLayout, LoopWithEstimatorsNamesItsFourBlocks) {
+  const auto m = dmpc_test::three_subsystems();
+  const auto t = dmpc::Tuning<double>::uniform(
+      m, {.horizon = dmpc::Horizon::make(12, 3), .move_weight = 0.1, .beta = 0.7});
+  auto settings = [](Index nx, Index ny) {  // an output disturbance: n_d = n_y
+    dmpc::EstimatorSettings<double> e;
+    e.disturbance.kind = dmpc::DisturbanceKind::Output;
+    e.W = 1e-2 * Mat::Identity(nx + ny, nx + ny);
+    e.V = 1e-2 * Mat::Identity(ny, ny);
+    return e;
+  };
+  for (bool centralized : {false, true}) {
+    std::vector<dmpc::LocalEstimator<double>> est;
+    if (centralized)
+      est.push_back(dmpc::LocalEstimator<double>::centralized(m, settings(m.total_states(),
+                                                                          m.total_outputs())));
+    else
+      for (Index i = 0; i < 3; ++i)
+        est.push_back(
+            dmpc::LocalEstimator<double>::make(m, i, settings(m.states(i), m.outputs(i))));
+    for (Scheme s : {Scheme::Centralized, Scheme::Distributed, Scheme::PlanningSet}) {
+      const std::string what = std::string(dmpc::to_string(s)) + (centralized ? " central" : "");
+      auto ctl = dmpc::make_controller(m, t, s);
+      const auto M = dmpc::closed_loop_with_estimators(*ctl, est);
+      const auto L = dmpc::closed_loop_with_estimators_layout(*ctl, est);
+      const auto C = ctl->closed_loop_layout();
+      expect_consistent(L, M.rows(), what);
+      EXPECT_EQ(L.estimators(), static_cast<Index>(est.size()));
+      // [x_a ; m(k-1)] is the controller's loop; e(k) = [x - x^ ; -d^] per estimator; e_x(k-1)
+      // the plant's states.
+      EXPECT_EQ(L.states(), C.states()) << what;
+      EXPECT_EQ(L.messages(), C.messages()) << what;
+      for (Index i = 0; i < 3; ++i) {
+        EXPECT_EQ(L.dx(i), C.dx(i)) << what;
+        EXPECT_EQ(L.y(i), C.y(i)) << what;
+        EXPECT_EQ(L.message(i), C.message(i)) << what;
+      }
+      const Index nd = m.total_outputs();
+      EXPECT_EQ(L.errors().size, m.total_states() + nd) << what;
+      EXPECT_EQ(L.previous_errors().size, m.total_states()) << what;
+      Index e = L.errors().start;
+      for (Index q = 0; q < static_cast<Index>(est.size()); ++q) {
+        const auto& eq = est[static_cast<size_t>(q)];
+        EXPECT_EQ(L.range(dmpc::ZBlock::StateError, q), (dmpc::IndexRange{e, eq.states()}));
+        EXPECT_EQ(L.range(dmpc::ZBlock::DisturbanceError, q),
+                  (dmpc::IndexRange{e + eq.states(), eq.disturbances()}));
+        e += eq.states() + eq.disturbances();
+        EXPECT_EQ(
+            L.range(dmpc::ZBlock::PreviousStateError, q),
+            (dmpc::IndexRange{L.previous_errors().start + (centralized ? 0 : m.state_offset(q)),
+                              eq.states()}));
+      }
+      EXPECT_EQ(L.name(L.errors().start), "ex[0][0]");
+      EXPECT_EQ(L.name(L.previous_errors().start), "ex_prev[0][0]");
+      EXPECT_EQ(L.name(L.errors().start + est[0].states()), "ed[0][0]");
+      const auto report = dmpc::check_stability(*ctl, est);
+      EXPECT_EQ(report.layout.size(), report.dimension) << what;
+      EXPECT_EQ(report.layout.names(), L.names()) << what;
+    }
+  }
+}
+
+TEST(CertificateLayout, ScalesWithTheCouplingsAndRefusesBadUse) {
+  const Index N = kSanitized ? 200 : 2000;
+  const auto m = chain(N);
+  const auto t = dmpc::Tuning<double>::uniform(
+      m, {.horizon = dmpc::Horizon::make(30, 4), .move_weight = 0.1, .beta = 0.9});
+  auto ctl = dmpc::make_controller(m, t, Scheme::PlanningSet);
+  const auto L = ctl->closed_loop_layout();
+  EXPECT_EQ(L.size(), ctl->closed_loop_sparse().rows());
+  EXPECT_EQ(static_cast<Index>(L.segments().size()), 3 * N);  // dx, y, msg per subsystem
+  EXPECT_EQ(L.name(L.size() - 1), "msg[" + std::to_string(N - 1) + "][0]");
+  EXPECT_EQ(L.locate(L.message(N / 2).start).owner, N / 2);
+  EXPECT_EQ(L.listeners(N / 2), (std::vector<Index>{N / 2 - 1, N / 2 + 1}));
+
+  dmpc::ClosedLoopLayout b(Scheme::Distributed, 2);
+  b.append(dmpc::ZBlock::Move, 0, 2);
+  EXPECT_THROW(b.append(dmpc::ZBlock::Move, 0, 1), dmpc::InvalidArgument);        // again
+  EXPECT_THROW(b.append(dmpc::ZBlock::Move, 2, 1), dmpc::InvalidArgument);        // owner
+  EXPECT_THROW(b.append(dmpc::ZBlock::StateError, 0, 1), dmpc::InvalidArgument);  // no estimators
+  b.append(dmpc::ZBlock::Message, 1, 3);
+  EXPECT_THROW(b.append(dmpc::ZBlock::Output, 0, 1), dmpc::InvalidArgument);  // out of order
+  EXPECT_EQ(b.size(), 5);
+  EXPECT_EQ(b.message(0), (dmpc::IndexRange{2, 0}));  // none: empty, where the messages start
+  EXPECT_THROW(b.locate(5), dmpc::InvalidArgument);
+  EXPECT_THROW(b.dx(-1), dmpc::InvalidArgument);
 }
 
 }  // namespace

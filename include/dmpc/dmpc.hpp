@@ -13,6 +13,7 @@
 #include <dmpc/control/message.hpp>
 #include <dmpc/control/exchange.hpp>
 #include <dmpc/control/local_controller.hpp>
+#include <dmpc/control/closed_loop_layout.hpp>
 #include <dmpc/control/controller.hpp>
 #include <dmpc/control/options.hpp>
 #include <dmpc/estimation/kalman.hpp>

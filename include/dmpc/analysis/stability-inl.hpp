@@ -62,6 +62,10 @@ StabilityReport<Scalar> check_stability(const Controller<Scalar>& controller,
     s = spectral_radius(sparse, options);
   }
   detail::fill_report(std::move(s), sparse, r);
+  r.layout = controller.closed_loop_layout();
+  if (r.layout.size() != r.dimension)
+    throw NumericalError("closed_loop_layout() has " + std::to_string(r.layout.size()) +
+                         " entries, closed_loop_sparse() " + std::to_string(r.dimension) + " rows");
   return r;
 }
 
@@ -92,12 +96,17 @@ void require_same_matrix(const Matrix<Scalar>& a, const Matrix<Scalar>& b,
                           "on the model the controller was built on");
 }
 
-}  // namespace detail
+// Where each estimator of the loop with estimators sits in the plant (state rows qx, output
+// rows qy), after checking that the estimators are one per subsystem or one centralized and
+// built on the controller's model.
+struct EstimatorPlacement {
+  bool centralized = false;
+  std::vector<Index> qx, qy;
+};
 
 template <typename Scalar>
-SparseMatrix<Scalar> closed_loop_with_estimators(
-    const Controller<Scalar>& controller, const std::vector<LocalEstimator<Scalar>>& estimators) {
-  const CoupledModel<Scalar>& model = controller.model();
+EstimatorPlacement place_estimators(const CoupledModel<Scalar>& model,
+                                    const std::vector<LocalEstimator<Scalar>>& estimators) {
   const Index N = model.subsystems();
   const Index nq = static_cast<Index>(estimators.size());
   if (nq == 0)
@@ -156,6 +165,25 @@ SparseMatrix<Scalar> closed_loop_with_estimators(
     }
     detail::require_same_matrix<Scalar>(e.C().leftCols(n), Cm, f + ".C");
   }
+
+  EstimatorPlacement placement;
+  placement.centralized = centralized;
+  placement.qx = std::move(qx);
+  placement.qy = std::move(qy);
+  return placement;
+}
+
+}  // namespace detail
+
+template <typename Scalar>
+SparseMatrix<Scalar> closed_loop_with_estimators(
+    const Controller<Scalar>& controller, const std::vector<LocalEstimator<Scalar>>& estimators) {
+  const CoupledModel<Scalar>& model = controller.model();
+  const Index N = model.subsystems();
+  const Index nq = static_cast<Index>(estimators.size());
+  const detail::EstimatorPlacement placement = detail::place_estimators(model, estimators);
+  const std::vector<Index>& qx = placement.qx;
+  const std::vector<Index>& qy = placement.qy;
 
   // The controller blocks (the local laws, or the merged law of CMPC).
   std::vector<detail::FeedbackBlock<Scalar>> blocks;
@@ -282,6 +310,33 @@ SparseMatrix<Scalar> closed_loop_with_estimators(
 }
 
 template <typename Scalar>
+ClosedLoopLayout closed_loop_with_estimators_layout(
+    const Controller<Scalar>& controller, const std::vector<LocalEstimator<Scalar>>& estimators) {
+  const CoupledModel<Scalar>& model = controller.model();
+  const detail::EstimatorPlacement placement = detail::place_estimators(model, estimators);
+  const Index nq = static_cast<Index>(estimators.size());
+  // [x_a ; m(k-1)]: the controller's own loop, re-laid with the estimators as owners.
+  const ClosedLoopLayout base = controller.closed_loop_layout();
+  ClosedLoopLayout layout(base.scheme(), base.subsystems(), nq);
+  for (const auto& seg : base.segments()) layout.append(seg.block, seg.owner, seg.range.size);
+  for (Index j = 0; j < base.subsystems(); ++j)
+    if (!base.listeners(j).empty()) layout.set_listeners(j, base.listeners(j));
+  // e(k): per estimator [x - x^ ; -d^]; e_x(k-1): the state parts, in plant state order.
+  for (Index q = 0; q < nq; ++q) {
+    const auto& e = estimators[static_cast<size_t>(q)];
+    layout.append(ZBlock::StateError, q, e.states());
+    layout.append(ZBlock::DisturbanceError, q, e.A().rows() - e.states());
+  }
+  for (Index q = 0; q < nq; ++q) {
+    if (placement.qx[static_cast<size_t>(q)] != layout.previous_errors().size)
+      throw NumericalError("estimator " + std::to_string(q) + " does not follow its predecessor" +
+                           " in plant state order");
+    layout.append(ZBlock::PreviousStateError, q, estimators[static_cast<size_t>(q)].states());
+  }
+  return layout;
+}
+
+template <typename Scalar>
 StabilityReport<Scalar> check_stability(const Controller<Scalar>& controller,
                                         const std::vector<LocalEstimator<Scalar>>& estimators,
                                         const SpectralOptions& options) {
@@ -298,6 +353,11 @@ StabilityReport<Scalar> check_stability(const Controller<Scalar>& controller,
     s = spectral_radius(sparse, options);
   }
   detail::fill_report(std::move(s), sparse, r);
+  r.layout = closed_loop_with_estimators_layout(controller, estimators);
+  if (r.layout.size() != r.dimension)
+    throw NumericalError("closed_loop_with_estimators_layout() has " +
+                         std::to_string(r.layout.size()) + " entries, the loop " +
+                         std::to_string(r.dimension) + " rows");
   return r;
 }
 

@@ -38,6 +38,10 @@ struct StabilityReport {
   Index dimension = 0;   ///< size of z
   Index nonzeros = 0;    ///< stored entries of closed_loop_sparse()
   std::string note;      ///< fallbacks, retries, why it did not converge
+  /// Which entries of z are whose (controller.closed_loop_layout(), or
+  /// closed_loop_with_estimators_layout for the check with estimators): the rows and columns
+  /// of closed_loop, the components of an eigenvector. Its size() is `dimension`.
+  ClosedLoopLayout layout;
 };
 
 /// The check for the controller as configured. The method follows `options` (Auto: dense up
@@ -91,6 +95,17 @@ template <typename Scalar>
 SparseMatrix<Scalar> closed_loop_with_estimators(
     const Controller<Scalar>& controller, const std::vector<LocalEstimator<Scalar>>& estimators);
 
+/// The layout of the state z = [x_a ; m(k-1) ; e(k) ; e_x(k-1)] of
+/// closed_loop_with_estimators(controller, estimators): the first two parts are
+/// controller.closed_loop_layout() (states(), messages()); errors() holds per estimator q its
+/// StateError (x - x^, estimators[q].states() entries) and then its DisturbanceError (-d^, the
+/// rest of estimators[q].A()), previous_errors() per estimator its PreviousStateError
+/// (e_x(k-1), in plant state order). Its size() is the matrix's. O(N + couplings); validates
+/// the estimators as closed_loop_with_estimators does and throws the same errors.
+template <typename Scalar>
+ClosedLoopLayout closed_loop_with_estimators_layout(
+    const Controller<Scalar>& controller, const std::vector<LocalEstimator<Scalar>>& estimators);
+
 /// check_stability of the loop with estimators: the spectral radius of
 /// closed_loop_with_estimators(controller, estimators), dense or sparse as `options` say
 /// (closed_loop is filled on the dense path). Throws as closed_loop_with_estimators.
@@ -117,6 +132,10 @@ extern template Matrix<float> paper_form_closed_loop(const CoupledModel<float>&,
 extern template SparseMatrix<double> closed_loop_with_estimators(
     const Controller<double>&, const std::vector<LocalEstimator<double>>&);
 extern template SparseMatrix<float> closed_loop_with_estimators(
+    const Controller<float>&, const std::vector<LocalEstimator<float>>&);
+extern template ClosedLoopLayout closed_loop_with_estimators_layout(
+    const Controller<double>&, const std::vector<LocalEstimator<double>>&);
+extern template ClosedLoopLayout closed_loop_with_estimators_layout(
     const Controller<float>&, const std::vector<LocalEstimator<float>>&);
 extern template StabilityReport<double> check_stability(const Controller<double>&,
                                                         const std::vector<LocalEstimator<double>>&,

@@ -127,6 +127,20 @@ SparseMatrix<Scalar> CentralizedMpc<Scalar>::closed_loop_sparse() const {
   return closed_loop_matrix().sparseView();
 }
 
+template <typename Scalar>
+ClosedLoopLayout CentralizedMpc<Scalar>::closed_loop_layout() const {
+  // The merged model's augmented state [dx_m ; y] (eq. 3 of the stacked plant).
+  const Index N = model_.subsystems();
+  ClosedLoopLayout layout(Scheme::Centralized, N);
+  for (Index i = 0; i < N; ++i) layout.append(ZBlock::Move, i, model_.states(i));
+  for (Index i = 0; i < N; ++i) layout.append(ZBlock::Output, i, model_.outputs(i));
+  if (layout.size() != law_.augmented().A.rows())
+    throw NumericalError("closed_loop_layout(): " + std::to_string(layout.size()) +
+                         " entries, the merged augmented state has " +
+                         std::to_string(law_.augmented().A.rows()));
+  return layout;
+}
+
 // ---------------------------------------------------------------------------- DMPC, CP-DMPC
 template <typename Scalar>
 DistributedMpc<Scalar>::DistributedMpc(const CoupledModel<Scalar>& model,
@@ -434,6 +448,29 @@ SparseMatrix<Scalar> DistributedMpc<Scalar>::closed_loop_sparse(
   SparseMatrix<Scalar> M(n, n);
   M.setFromTriplets(t.begin(), t.end());
   return M;
+}
+
+template <typename Scalar>
+ClosedLoopLayout DistributedMpc<Scalar>::closed_loop_layout() const {
+  // The order of closed_loop_sparse(): every augmented state [dx_m,i ; y_i], then every
+  // message (message_size() is 0 for a controller nobody listens to: an empty slot).
+  const Index N = model_.subsystems();
+  ClosedLoopLayout layout(scheme_, N);
+  for (Index i = 0; i < N; ++i) {
+    const auto& l = locals_[static_cast<size_t>(i)];
+    const Index n = l.augmented().A.rows();
+    if (n != l.states() + l.outputs())
+      throw NumericalError("controller " + std::to_string(i) + ": augmented state of " +
+                           std::to_string(n) + " entries, not n_x + n_y");
+    layout.append(ZBlock::Move, i, l.states());
+    layout.append(ZBlock::Output, i, l.outputs());
+  }
+  for (Index i = 0; i < N; ++i) {
+    const auto& l = locals_[static_cast<size_t>(i)];
+    layout.append(ZBlock::Message, i, l.listeners().empty() ? 0 : l.message_size());
+    if (!l.listeners().empty()) layout.set_listeners(i, l.listeners());
+  }
+  return layout;
 }
 
 template <typename Scalar>

@@ -1,6 +1,7 @@
 // One interface for the three controllers: CMPC, traditional DMPC and CP-DMPC.
 #pragma once
 
+#include <dmpc/control/closed_loop_layout.hpp>
 #include <dmpc/control/exchange.hpp>
 #include <dmpc/control/local_controller.hpp>
 
@@ -49,6 +50,11 @@ class Controller {
   /// The same matrix, sparse: for DMPC and CP-DMPC its nonzeros grow with the number of
   /// couplings (each block row holds a subsystem, its neighbours and their messages).
   virtual SparseMatrix<Scalar> closed_loop_sparse() const = 0;
+  /// Which entries of z are whose: dx_m,i(k), y_i(k) per subsystem and each sender's message
+  /// m_j(k-1) (ClosedLoopLayout; DMPC and CP-DMPC [dx_0 ; y_0 ; ... ; m_0 ; m_1 ; ...], CMPC
+  /// the merged [dx_0 ; dx_1 ; ... ; y_0 ; y_1 ; ...]). Its size() is closed_loop_matrix().rows();
+  /// built in O(N + couplings), without the matrix.
+  virtual ClosedLoopLayout closed_loop_layout() const = 0;
 
  protected:
   // Declared because the virtual destructor would otherwise suppress the implicit moves, and
@@ -83,6 +89,9 @@ class CentralizedMpc final : public Controller<Scalar> {
   Index numbers_sent_per_sample() const override { return 0; }
   Matrix<Scalar> closed_loop_matrix() const override;
   SparseMatrix<Scalar> closed_loop_sparse() const override;
+  /// z = [dx_m ; y] of the merged model: dx(i) at model().state_offset(i), y(i) at
+  /// model().total_states() + model().output_offset(i); no messages.
+  ClosedLoopLayout closed_loop_layout() const override;
 
   /// The controller on the merged model (state order [dx_m ; y] of the stacked plant).
   const LocalController<Scalar>& law() const { return law_; }
@@ -131,6 +140,10 @@ class DistributedMpc final : public Controller<Scalar> {
   Index numbers_sent_per_sample() const override;
   Matrix<Scalar> closed_loop_matrix() const override;
   SparseMatrix<Scalar> closed_loop_sparse() const override;
+  /// z = [dx_0 ; y_0 ; ... ; dx_N-1 ; y_N-1 ; m_0 ; ... ; m_N-1]: each subsystem's augmented
+  /// state (eq. 3), then each controller's last message (message_size() numbers: DMPC the plan
+  /// over Nu, CP-DMPC d_j; none when nobody listens), with its listeners.
+  ClosedLoopLayout closed_loop_layout() const override;
   /// The unconstrained closed loop after the controllers in `silent` have died with the
   /// plant holding their inputs (du = 0) and nothing of them heard any more (their messages
   /// absent, as after Nu samples of loss). Nobody reads a dead controller's blocks, so they are
