@@ -262,11 +262,12 @@ TEST(CertificateLayout, RebuildsZFromTheSimulationForEveryScheme) {
       EXPECT_EQ(e.owner, 2);
       EXPECT_EQ(e.component, 3);
     }
-    if (s == Scheme::PlanningSet)  // as docs/api.md shows it
+    if (s == Scheme::PlanningSet) {  // as docs/api.md shows it
       EXPECT_EQ(L.describe(),
                 "cpdmpc: z has 17 entries\n[0, 3) dx[0]\n[3, 4) y[0]\n[4, 6) dx[1]\n[6, 8) y[1]\n"
                 "[8, 12) dx[2]\n[12, 13) y[2]\n[13, 14) msg[0] -> 1\n[14, 16) msg[1] -> 0 2\n"
                 "[16, 17) msg[2] -> 1\n");
+    }
     // z rebuilt by the layout from a simulation follows z(k+1) = M z(k).
     std::mt19937 gen(5);
     const auto log = dmpc::simulate<double>(
