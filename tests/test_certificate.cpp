@@ -123,13 +123,19 @@ TEST(Certificate, ComplexPairOfLargestModulus) {
   }
 }
 
-TEST(Certificate, LargeChainRateConfirmedBySimulation) {
-  // N = 1000: the sparse path against the decay of a simulated closed loop.
-  const Index N = kSanitized ? 100 : 1000;
+// CP-DMPC on chain(N) with Np 30, Nu 4, R 0.1, beta 0.9: the large cases below.
+std::unique_ptr<dmpc::Controller<double>> chain_controller(Index N) {
   const auto m = chain(N);
   const auto t = dmpc::Tuning<double>::uniform(
       m, {.horizon = dmpc::Horizon::make(30, 4), .move_weight = 0.1, .beta = 0.9});
-  auto ctl = dmpc::make_controller(m, t, Scheme::PlanningSet);
+  return dmpc::make_controller(m, t, Scheme::PlanningSet);
+}
+
+TEST(Certificate, LargeChainRateConfirmedBySimulation) {
+  // N = 1000: the sparse path against the decay of a simulated closed loop.
+  const Index N = kSanitized ? 100 : 1000;
+  auto ctl = chain_controller(N);
+  const auto& m = ctl->model();
   // Auto picks the sparse path at N = 1000 (4000 states); the sanitized run's 100 ask for it.
   const auto report = dmpc::check_stability(*ctl, kSanitized ? method(dmpc::EigenMethod::Sparse)
                                                              : dmpc::SpectralOptions{});
@@ -351,10 +357,7 @@ TEST(CertificateLayout, LoopWithEstimatorsNamesItsFourBlocks) {
 
 TEST(CertificateLayout, ScalesWithTheCouplingsAndRefusesBadUse) {
   const Index N = kSanitized ? 200 : 2000;
-  const auto m = chain(N);
-  const auto t = dmpc::Tuning<double>::uniform(
-      m, {.horizon = dmpc::Horizon::make(30, 4), .move_weight = 0.1, .beta = 0.9});
-  auto ctl = dmpc::make_controller(m, t, Scheme::PlanningSet);
+  auto ctl = chain_controller(N);
   const auto L = ctl->closed_loop_layout();
   EXPECT_EQ(L.size(), ctl->closed_loop_sparse().rows());
   EXPECT_EQ(static_cast<Index>(L.segments().size()), 3 * N);  // dx, y, msg per subsystem
