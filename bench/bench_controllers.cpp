@@ -5,6 +5,11 @@
 
 #include <benchmark/benchmark.h>
 
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <vector>
+
 namespace {
 
 using Mat = dmpc::Matrix<double>;
@@ -105,6 +110,119 @@ void run_constrained(benchmark::State& state, dmpc::Scheme scheme, bool bounded,
   state.counters["at_bound"] = benchmark::Counter(at_bound, benchmark::Counter::kAvgIterations);
 }
 
+// A building of six zones on a line (issue 11 part 4): per zone the zone temperature T_z
+// (air and furniture, C_z = 3 MJ/K) and the temperature T_w of its walls (C_w = 30 MJ/K);
+// zone-wall conductance K_zw = 500 W/K, wall-outdoor K_wo = 100 W/K, and the shared walls of
+// neighbouring zones exchange K_ww = 80 W/K. Heating power u_i in kW into zone i. Continuous:
+//   C_z dT_z,i/dt = K_zw (T_w,i - T_z,i) + 1000 u_i
+//   C_w dT_w,i/dt = K_zw (T_z,i - T_w,i) + K_wo (T_o - T_w,i) + K_ww sum_nbr (T_w,j - T_w,i)
+// (time constants: zone 1.7 h, walls about 14 h), ZOH at 600 s. Deviation variables around
+// 22 C in every zone at T_o = 5 C, which takes P0 = K_wo (22 - 5) / (1 + K_wo / K_zw) = 1.417 kW
+// per zone, so the 0-5 kW heaters are -1.417..3.583 kW and the comfort band 20-24 C is -2..+2.
+// The whole building is one subsystem (12 states, 6 inputs, 6 outputs: the zone temperatures)
+// for CMPC. `outdoor` returns the ZOH input matrix of T_o (12 x 1), the plant's disturbance.
+constexpr double kBuildingP0 = 100.0 * 17.0 / 1.2 / 1000.0;  // kW per zone at the operating point
+dmpc::CoupledModel<double> building(Mat* outdoor = nullptr) {
+  const int zones = 6, nx = 2 * zones;
+  const double Cz = 3e6, Cw = 3e7, Kzw = 500, Kwo = 100, Kww = 80;
+  Mat Ac = Mat::Zero(nx, nx), Bc = Mat::Zero(nx, zones + 1);  // last column: T_o
+  for (int i = 0; i < zones; ++i) {
+    const int z = 2 * i, w = 2 * i + 1;
+    Ac(z, z) = -Kzw / Cz;
+    Ac(z, w) = Kzw / Cz;
+    Bc(z, i) = 1000.0 / Cz;
+    Ac(w, z) = Kzw / Cw;
+    Ac(w, w) = -(Kzw + Kwo) / Cw;
+    Bc(w, zones) = Kwo / Cw;
+    for (int j : {i - 1, i + 1}) {
+      if (j < 0 || j >= zones) continue;
+      Ac(w, w) -= Kww / Cw;
+      Ac(w, 2 * j + 1) = Kww / Cw;
+    }
+  }
+  const auto d = dmpc::discretize_zoh<double>(Ac, Bc, 600.0);
+  if (outdoor) *outdoor = d.B.rightCols(1);
+  dmpc::Subsystem<double> s;
+  s.A = d.A;
+  s.B = {d.B.leftCols(zones)};
+  s.C = Mat::Zero(zones, nx);
+  for (int i = 0; i < zones; ++i) s.C(i, 2 * i) = 1;
+  return dmpc::make_model(std::vector<dmpc::Subsystem<double>>{s});
+}
+
+// The building's reference for zone i at sample k (deviation from 22 C), one day = 144
+// samples: a night set-back to 18 C (hours 0-6, below the band: its lower bound holds the
+// zones at 20 C), 22 C, then 25 C in zones 0-2 (hours 12-18, above the band: its upper bound
+// holds them at 24 C), 22 C again.
+double building_reference(int i, long k) {
+  const long h = (k % 144) / 6;
+  if (h < 6) return -4.0;
+  if (h >= 12 && h < 18 && i < 3) return 3.0;
+  return 0.0;
+}
+
+// CMPC of the building with the heater range (hard) and the comfort band 20-24 C (soft, the
+// default penalties) over Np = 36 (6 h), Nu = 4, Q = I, R = 0.1 I, the reference schedule
+// previewed over the horizon. The linear plant sees an outdoor temperature 5 C +- 5 C (a
+// daily sine) that the controller does not know. Each iteration is one closed-loop step
+// (controller and plant) continuing the loop, so the solver's warm starts carry over as in a
+// real run; the counters give the median and the 90th percentile of the step time (us), the
+// solver iterations per step, and the share of steps whose plan presses against the band
+// (status SoftViolated, or a predicted output at a bound: max_output_violation or a zone
+// within 0.01 K of the band).
+void run_building(benchmark::State& state, bool soft) {
+  Mat Bo;
+  const auto model = building(&Bo);
+  dmpc::UniformTuning<double> spec;
+  spec.horizon = dmpc::Horizon::make(36, 4);
+  spec.output_weight = 1;
+  spec.move_weight = 0.1;
+  auto tuning = dmpc::Tuning<double>::uniform(model, spec);
+  dmpc::Bounds<double> b;
+  b.u_min = Vec::Constant(6, -kBuildingP0);
+  b.u_max = Vec::Constant(6, 5.0 - kBuildingP0);
+  if (soft) {
+    b.y_min = Vec::Constant(6, -2.0);
+    b.y_max = Vec::Constant(6, 2.0);
+  }
+  tuning.bounds = {b};
+  auto ctl = dmpc::make_controller(model, tuning, dmpc::Scheme::Centralized);
+  const Mat A = model.stacked_A(), B = model.stacked_B(), C = model.stacked_C();
+  Vec x = Vec::Zero(12), next(12), u = Vec::Zero(6);
+  Mat ref(6, 36);
+  ctl->reset(x, u);
+  std::vector<double> times;
+  times.reserve(static_cast<size_t>(state.max_iterations));
+  long k = 0;
+  double iterations = 0, at_band = 0;
+  for (auto _ : state) {
+    for (int l = 0; l < 36; ++l)
+      for (int i = 0; i < 6; ++i) ref(i, l) = building_reference(i, k + 1 + l);
+    const auto t0 = std::chrono::steady_clock::now();
+    ctl->step(x, ref, u);
+    const auto t1 = std::chrono::steady_clock::now();
+    benchmark::DoNotOptimize(u.data());
+    times.push_back(std::chrono::duration<double, std::micro>(t1 - t0).count());
+    const auto& r = ctl->last_reports()[0];
+    iterations += static_cast<double>(r.iterations);
+    const Vec y = C * x;
+    at_band += (y.cwiseAbs().array() >= 2.0 - 0.01).any() ? 1 : 0;
+    next.noalias() = A * x;
+    next.noalias() += B * u;
+    next += Bo * (5.0 * std::sin(2 * 3.14159265358979 * static_cast<double>(k) / 144.0));
+    x.swap(next);
+    ++k;
+  }
+  std::sort(times.begin(), times.end());
+  const auto pct = [&](double p) {
+    return times.empty() ? 0.0 : times[static_cast<size_t>(p * static_cast<double>(times.size() - 1))];
+  };
+  state.counters["median_us"] = pct(0.5);
+  state.counters["p90_us"] = pct(0.9);
+  state.counters["iterations"] = benchmark::Counter(iterations, benchmark::Counter::kAvgIterations);
+  state.counters["at_band"] = benchmark::Counter(at_band, benchmark::Counter::kAvgIterations);
+}
+
 // The estimators of four_tank_sized(): one per subsystem (local) or one of the stacked plant
 // (centralized), every output measured, with an output disturbance state per output.
 dmpc::LocalEstimator<double> four_tank_estimator(bool centralized) {
@@ -178,6 +296,10 @@ BENCHMARK_CAPTURE(run_constrained, dmpc_pump_limits_fgm, dmpc::Scheme::Distribut
                   dmpc::BoxSolver::FastGradient);
 BENCHMARK_CAPTURE(run_constrained, cpdmpc_unconstrained, dmpc::Scheme::PlanningSet, false);
 BENCHMARK_CAPTURE(run_constrained, cpdmpc_pump_limits, dmpc::Scheme::PlanningSet, true);
+
+// Two days of the building (288 samples of 10 min) per run.
+BENCHMARK_CAPTURE(run_building, cmpc_heaters, false)->Iterations(288);
+BENCHMARK_CAPTURE(run_building, cmpc_heaters_comfort_band, true)->Iterations(288);
 
 BENCHMARK_CAPTURE(run_step, cmpc, dmpc::Scheme::Centralized);
 BENCHMARK_CAPTURE(run_step, dmpc, dmpc::Scheme::Distributed);
