@@ -215,7 +215,8 @@ void run_building(benchmark::State& state, bool soft) {
   }
   std::sort(times.begin(), times.end());
   const auto pct = [&](double p) {
-    return times.empty() ? 0.0 : times[static_cast<size_t>(p * static_cast<double>(times.size() - 1))];
+    return times.empty() ? 0.0
+                         : times[static_cast<size_t>(p * static_cast<double>(times.size() - 1))];
   };
   state.counters["median_us"] = pct(0.5);
   state.counters["p90_us"] = pct(0.9);

@@ -100,6 +100,46 @@ TEST(Allocation, ConstrainedStepsAllocateNothing) {
         }
 }
 
+// Soft outputs with box-shaped hard bounds (ConstraintPath::SoftBox): none, moves, input
+// levels; the reference drives the outputs into the band so that the working set changes.
+TEST(Allocation, SoftOutputBoxStepsAllocateNothing) {
+  if (!DMPC_COUNT_ALLOCATIONS) GTEST_SKIP() << "allocations are not counted under AddressSanitizer";
+  const auto m = two_tanks(0.4);
+  for (int hard = 0; hard < 3; ++hard)
+    for (Scheme s : {Scheme::Centralized, Scheme::Distributed}) {
+      dmpc::Bounds<double> b;
+      if (hard == 1) {
+        b.du_min = Vec::Constant(1, -0.02);
+        b.du_max = Vec::Constant(1, 0.03);
+      }
+      if (hard == 2) {
+        b.u_min = Vec::Constant(1, -0.3);
+        b.u_max = Vec::Constant(1, 0.35);
+      }
+      b.y_min = Vec::Constant(1, -0.6);
+      b.y_max = Vec::Constant(1, 0.7);
+      auto t = dmpc::Tuning<double>::uniform(
+          m, {.horizon = dmpc::Horizon::make(15, 4), .move_weight = 0.05, .beta = 0.7});
+      t.bounds = {b, b};
+      auto ctl = dmpc::make_controller(m, t, s);
+      Vec x = Vec::Zero(4), u(2), next(4);
+      Mat ref(2, 15);
+      const Mat A = m.stacked_A(), B = m.stacked_B();
+      ref.setConstant(1.0);
+      ctl->step(x, ref, u);
+      Window w;
+      for (int k = 0; k < 100; ++k) {
+        ref.row(0).setConstant((k / 20) % 2 ? 1.0 : -1.0);
+        ref.row(1).setConstant((k / 30) % 2 ? -0.8 : 0.9);
+        ctl->step(x, ref, u);
+        next.noalias() = A * x;
+        next.noalias() += B * u;
+        x.swap(next);
+      }
+      EXPECT_EQ(w.stop(), 0) << dmpc::to_string(s) << " hard " << hard;
+    }
+}
+
 TEST(Allocation, LocalStepWithMessagesAllocatesNothing) {
   if (!DMPC_COUNT_ALLOCATIONS) GTEST_SKIP() << "allocations are not counted under AddressSanitizer";
   const auto m = three_subsystems();

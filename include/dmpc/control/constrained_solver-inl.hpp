@@ -21,6 +21,7 @@ DMPC_FUNC const char* to_string(ConstraintPath p) {
     case ConstraintPath::BoxDecision: return "box_fgm_decision";
     case ConstraintPath::BoxLevels: return "box_fgm_levels";
     case ConstraintPath::Dense: return "dense_qp";
+    case ConstraintPath::SoftBox: return "soft_box";
   }
   return "unknown";
 }
@@ -102,10 +103,12 @@ void ConstrainedSolver<Scalar>::setup(const ConstraintData<Scalar>& data,
     if (!has_y)
       path_ = nu == 1 ? ConstraintPath::Clamp : ConstraintPath::BoxDecision;
     else
-      path_ = nu == 1 ? ConstraintPath::Scalar1D : ConstraintPath::Dense;
+      path_ = nu == 1 ? ConstraintPath::Scalar1D : ConstraintPath::SoftBox;
   } else {
-    if (has_y || (has_u && has_du))
+    if (has_u && has_du)
       path_ = ConstraintPath::Dense;
+    else if (has_y)
+      path_ = ConstraintPath::SoftBox;  // the hard bounds are a box in the moves or the levels
     else if (has_du)
       path_ = ConstraintPath::BoxDecision;
     else
@@ -141,20 +144,59 @@ void ConstrainedSolver<Scalar>::setup(const ConstraintData<Scalar>& data,
     }
   };
   if (path_ == ConstraintPath::BoxDecision) setup_box(d_.hessian);
-  if (path_ == ConstraintPath::BoxLevels) {
+  soft_levels_ = path_ == ConstraintPath::SoftBox && !d_.planning_set && has_u;
+  if (path_ == ConstraintPath::BoxLevels || soft_levels_) {
     // theta = D z - c with z the input levels over Nu and c = [u(k-1); 0; ...]
     levels_from_decision_ = Matrix<Scalar>::Identity(Nu * nu, Nu * nu);
     for (Index l = 1; l < Nu; ++l)
       levels_from_decision_.block(l * nu, (l - 1) * nu, nu, nu) = -Matrix<Scalar>::Identity(nu, nu);
     hessian_levels_map_ = levels_from_decision_.transpose() * d_.hessian;
+  }
+  if (path_ == ConstraintPath::BoxLevels) {
     const Matrix<Scalar> Hz = hessian_levels_map_ * levels_from_decision_;
     setup_box(Scalar(0.5) * (Hz + Hz.transpose()));
+  }
+  if (path_ == ConstraintPath::SoftBox) {
+    // The penalised cost over a box in z: z = theta (moves, d_i) or the levels (theta = D z - c).
+    needs_free_output_ = true;
+    const Index m = Np * ny;
+    if (soft_levels_) {
+      const Matrix<Scalar> Hz = hessian_levels_map_ * levels_from_decision_;
+      sb_H_ = Scalar(0.5) * (Hz + Hz.transpose());
+      sb_A_ = d_.output_map * levels_from_decision_;
+    } else {
+      sb_H_ = d_.hessian;
+      sb_A_ = d_.output_map;
+    }
+    sb_At_ = sb_A_.transpose();
+    sb_M_ = sb_H_;
+    sb_L_.setZero(nd_, nd_);
+    sb_Y_.setZero(nd_, nd_);
+    sb_S_.setZero(nd_, nd_);
+    sb_lo_row_.resize(m);
+    sb_hi_row_.resize(m);
+    sb_rnorm_ = sb_A_.rowwise().norm();
+    for (Index r = 0; r < m; ++r) {
+      sb_lo_row_(r) = y_lo_(r % ny);
+      sb_hi_row_(r) = y_hi_(r % ny);
+    }
+    for (Vector<Scalar>* v : {&sb_y0_, &sb_t_, &sb_dt_, &sb_coef_}) v->setZero(m);
+    for (Vector<Scalar>* v : {&sb_fv_, &sb_z_, &sb_zs_, &sb_p_, &sb_g_, &sb_v_, &sb_w_, &sb_b_,
+                              &sb_lo_, &sb_hi_, &sb_f_})
+      v->setZero(nd_);
+    sb_row_.assign(static_cast<std::size_t>(m), 0);
+    sb_var_.assign(static_cast<std::size_t>(nd_), 0);
+    sb_free_.assign(static_cast<std::size_t>(nd_), 0);
+    sb_kink_.assign(static_cast<std::size_t>(nd_), 0);
+    sb_kink_.clear();  // capacity nd: at most nd independent kinks (no allocation later)
+    sb_updates_ = 0;
   }
   if (path_ == ConstraintPath::Scalar1D) {
     needs_free_output_ = true;
     breaks_.resize(2 * Np * ny);
   }
-  if (path_ == ConstraintPath::Dense) {
+  setup_dense_ = path_ == ConstraintPath::Dense || path_ == ConstraintPath::SoftBox;
+  if (setup_dense_) {
     needs_free_output_ = has_y;
     nsoft_ = has_y ? Np * ny : 0;
     const Index n = nd_ + nsoft_;
@@ -319,11 +361,442 @@ Scalar ConstrainedSolver<Scalar>::scalar_soft_minimum(
   return best;
 }
 
+// SoftBox (docs/constraints.md, "Soft output bounds at building size"): the Dense QP's problem
+// with its slacks eliminated, s_r = dist(t_r, [y_lo, y_hi]) (one slack per output and step, as
+// there), so that the decision z (nd numbers) is all that remains:
+//   min 0.5 z'Hz + f'z + sum_r p(t_r),  t_r = y0_r + a_r'z,  lo <= z <= hi,
+//   p(t) = (rho/2) v + (rho2/2) v^2,  v = max(0, y_lo - t, t - y_hi).
+// p is convex and piecewise quadratic; its kinks are the band's edges. A working set fixes
+// variables at their bounds and holds rows at a kink (a_r'z = kink - y0_r); every other row is
+// in one regime, inside the band (p = 0) or beyond one edge (p quadratic, rho2 a_r a_r' in the
+// model Hessian M). KKT of the problem at z: the gradient of the smooth part plus
+// sum_kinks a_r w_r plus the bound multipliers vanishes, with w_r in the subdifferential of p
+// at the kink ([0, rho/2] at y_hi, [-rho/2, 0] at y_lo) and the bound multipliers of the right
+// sign. Every answer of this path satisfies these conditions (to the tolerances below), so it
+// is the optimum of the strictly convex problem, the Dense path's.
+namespace soft {
+constexpr signed char kFree = 0, kAtLow = 1, kAtHigh = 2, kViolLow = 3, kViolHigh = 4;
+inline bool violated(signed char s) { return s == kViolLow || s == kViolHigh; }
+inline bool kink(signed char s) { return s == kAtLow || s == kAtHigh; }
+}  // namespace soft
+
+template <typename Scalar>
+void ConstrainedSolver<Scalar>::soft_set_row(Index r, signed char state) {
+  signed char& old = sb_row_[static_cast<std::size_t>(r)];
+  if (soft::violated(old) != soft::violated(state)) {
+    const Scalar c = soft::violated(state) ? d_.bounds.output_penalty_quadratic
+                                           : -d_.bounds.output_penalty_quadratic;
+    sb_M_.template selfadjointView<Eigen::Lower>().rankUpdate(sb_At_.col(r), c);
+    ++sb_updates_;
+  }
+  old = state;
+}
+
+// The subdifferential of p at row r's kink: [cap(false), cap(true)].
+template <typename Scalar>
+Scalar ConstrainedSolver<Scalar>::soft_row_cap(Index r, bool high) const {
+  const Scalar half = d_.bounds.output_penalty / 2;
+  const signed char s = sb_row_[static_cast<std::size_t>(r)];
+  const bool both = sb_lo_row_(r) == sb_hi_row_(r);
+  if (high) return s == soft::kAtHigh || both ? half : Scalar(0);
+  return s == soft::kAtLow || both ? -half : Scalar(0);
+}
+
+// The minimiser sb_zs_ of the model (M, the regimes' linear terms) with the working set held,
+// the kink multipliers sb_w_ (order of sb_kink_) and the gradient sb_g_ of the Lagrangian
+// without the bound multipliers (so -sb_g_ at a fixed variable is its multiplier). A Cholesky
+// factor of M_FF and of the Schur complement of the kinks, no allocation. False when a pivot
+// is not positive (kinks dependent to rounding).
+template <typename Scalar>
+bool ConstrainedSolver<Scalar>::soft_model(Index& solves) {
+  ++solves;
+  const Index nd = nd_, m = sb_A_.rows(), k = static_cast<Index>(sb_kink_.size());
+  const Scalar rho_l = d_.bounds.output_penalty / 2, rho2 = d_.bounds.output_penalty_quadratic;
+  for (Index r = 0; r < m; ++r) {
+    const signed char s = sb_row_[static_cast<std::size_t>(r)];
+    sb_coef_(r) = s == soft::kViolHigh  ? rho_l + rho2 * (sb_y0_(r) - sb_hi_row_(r))
+                  : s == soft::kViolLow ? -rho_l + rho2 * (sb_y0_(r) - sb_lo_row_(r))
+                                        : Scalar(0);
+  }
+  sb_fv_ = sb_f_;
+  sb_fv_.noalias() += sb_At_ * sb_coef_;
+  Index nf = 0;
+  sb_p_ = sb_z_;  // the fixed part of z
+  for (Index i = 0; i < nd; ++i)
+    if (sb_var_[static_cast<std::size_t>(i)] == 0) {
+      sb_free_[static_cast<std::size_t>(nf++)] = i;
+      sb_p_(i) = 0;
+    }
+  sb_g_.noalias() = sb_M_.template selfadjointView<Eigen::Lower>() * sb_p_;
+  sb_g_ += sb_fv_;
+  const Scalar tiny = std::numeric_limits<Scalar>::epsilon() * Scalar(16);
+  // L L' = M_FF (lower triangle of M, free indices ascending)
+  for (Index j = 0; j < nf; ++j) {
+    const Index fj = sb_free_[static_cast<std::size_t>(j)];
+    Scalar d = sb_M_(fj, fj);
+    for (Index p = 0; p < j; ++p) d -= sb_L_(j, p) * sb_L_(j, p);
+    if (!(d > tiny * sb_M_(fj, fj))) return false;
+    d = std::sqrt(d);
+    sb_L_(j, j) = d;
+    for (Index i = j + 1; i < nf; ++i) {
+      Scalar v = sb_M_(sb_free_[static_cast<std::size_t>(i)], fj);
+      for (Index p = 0; p < j; ++p) v -= sb_L_(i, p) * sb_L_(j, p);
+      sb_L_(i, j) = v / d;
+    }
+  }
+  auto forward = [&](Scalar* x) {  // x <- L^{-1} x
+    for (Index i = 0; i < nf; ++i) {
+      Scalar v = x[i];
+      for (Index p = 0; p < i; ++p) v -= sb_L_(i, p) * x[p];
+      x[i] = v / sb_L_(i, i);
+    }
+  };
+  for (Index i = 0; i < nf; ++i) sb_v_(i) = -sb_g_(sb_free_[static_cast<std::size_t>(i)]);
+  forward(sb_v_.data());
+  if (k > nf) return false;
+  if (k > 0) {
+    for (Index j = 0; j < k; ++j) {
+      const Index r = sb_kink_[static_cast<std::size_t>(j)];
+      const signed char s = sb_row_[static_cast<std::size_t>(r)];
+      const Scalar kink = s == soft::kAtHigh ? sb_hi_row_(r) : sb_lo_row_(r);
+      // a_F' z_F = kink - y0 - a_X' z_X
+      sb_b_(j) = kink - sb_y0_(r) - sb_At_.col(r).dot(sb_p_);
+      for (Index i = 0; i < nf; ++i) sb_Y_(i, j) = sb_At_(sb_free_[static_cast<std::size_t>(i)], r);
+      forward(&sb_Y_(0, j));
+    }
+    // S = Y'Y, S w = Y'v - b, then v <- v - Y w
+    for (Index j = 0; j < k; ++j) {
+      for (Index i = j; i < k; ++i) sb_S_(i, j) = sb_Y_.col(i).head(nf).dot(sb_Y_.col(j).head(nf));
+      sb_w_(j) = sb_Y_.col(j).head(nf).dot(sb_v_.head(nf)) - sb_b_(j);
+    }
+    for (Index j = 0; j < k; ++j) {
+      Scalar d = sb_S_(j, j);
+      for (Index p = 0; p < j; ++p) d -= sb_S_(j, p) * sb_S_(j, p);
+      if (!(d > Scalar(1e3) * tiny * sb_S_(j, j))) return false;
+      d = std::sqrt(d);
+      sb_S_(j, j) = d;
+      for (Index i = j + 1; i < k; ++i) {
+        Scalar v = sb_S_(i, j);
+        for (Index p = 0; p < j; ++p) v -= sb_S_(i, p) * sb_S_(j, p);
+        sb_S_(i, j) = v / d;
+      }
+    }
+    for (Index i = 0; i < k; ++i) {  // forward, then backward with S's factor
+      Scalar v = sb_w_(i);
+      for (Index p = 0; p < i; ++p) v -= sb_S_(i, p) * sb_w_(p);
+      sb_w_(i) = v / sb_S_(i, i);
+    }
+    for (Index i = k - 1; i >= 0; --i) {
+      Scalar v = sb_w_(i);
+      for (Index p = i + 1; p < k; ++p) v -= sb_S_(p, i) * sb_w_(p);
+      sb_w_(i) = v / sb_S_(i, i);
+    }
+    for (Index j = 0; j < k; ++j) sb_v_.head(nf) -= sb_w_(j) * sb_Y_.col(j).head(nf);
+  }
+  for (Index i = nf - 1; i >= 0; --i) {  // z_F = L^{-T} v
+    Scalar v = sb_v_(i);
+    for (Index p = i + 1; p < nf; ++p) v -= sb_L_(p, i) * sb_v_(p);
+    sb_v_(i) = v / sb_L_(i, i);
+  }
+  sb_zs_ = sb_p_;
+  for (Index i = 0; i < nf; ++i) sb_zs_(sb_free_[static_cast<std::size_t>(i)]) = sb_v_(i);
+  // gradient of the Lagrangian without the bound multipliers
+  sb_g_.noalias() = sb_M_.template selfadjointView<Eigen::Lower>() * sb_zs_;
+  sb_g_ += sb_fv_;
+  for (Index j = 0; j < k; ++j)
+    sb_g_ += sb_w_(j) * sb_At_.col(sb_kink_[static_cast<std::size_t>(j)]);
+  return sb_zs_.allFinite() && sb_w_.head(k).allFinite();
+}
+
+template <typename Scalar>
+bool ConstrainedSolver<Scalar>::solve_soft_box(Index& iterations) {
+  using namespace soft;
+  const Index nd = nd_, m = sb_A_.rows();
+  const Scalar tol = d_.solver.tolerance;
+  const Scalar rho_l = d_.bounds.output_penalty / 2;
+  auto tol_at = [&](Scalar b) { return tol * std::max(Scalar(1), std::abs(b)); };
+  const Scalar tol_mult = Scalar(1e3) * std::numeric_limits<Scalar>::epsilon() *
+                          std::max({Scalar(1), rho_l, sb_f_.template lpNorm<Eigen::Infinity>(),
+                                    sb_H_.diagonal().maxCoeff()});
+  auto var_state = [&](Index i) -> signed char& { return sb_var_[static_cast<std::size_t>(i)]; };
+  auto row_state = [&](Index r) -> signed char { return sb_row_[static_cast<std::size_t>(r)]; };
+  auto rebuild_kinks = [&]() {
+    sb_kink_.clear();
+    for (Index r = 0; r < m; ++r)
+      if (kink(row_state(r)) && static_cast<Index>(sb_kink_.size()) < nd)
+        sb_kink_.push_back(r);
+      else if (kink(row_state(r)))
+        soft_set_row(r, kFree);
+  };
+  if (sb_updates_ > 8 * nd) {  // fresh M, so that rounding in the rank-one changes stays small
+    sb_M_ = sb_H_;
+    for (Index r = 0; r < m; ++r)
+      if (violated(row_state(r)))
+        sb_M_.template selfadjointView<Eigen::Lower>().rankUpdate(
+            sb_At_.col(r), d_.bounds.output_penalty_quadratic);
+    sb_updates_ = 0;
+  }
+  // Warm start: the previous sample's working set and regimes as they are (shifting them by
+  // one sample measured 8 times slower on the building of bench_controllers: the optimal
+  // working set there moves little in the horizon's own index from one sample to the next).
+  // Rows held at an edge that does not exist; fixed variables at an infinite bound: released.
+  for (Index r = 0; r < m; ++r) {
+    const signed char s = row_state(r);
+    if ((s == kAtHigh || s == kViolHigh) && !std::isfinite(static_cast<double>(sb_hi_row_(r))))
+      soft_set_row(r, kFree);
+    if ((s == kAtLow || s == kViolLow) && !std::isfinite(static_cast<double>(sb_lo_row_(r))))
+      soft_set_row(r, kFree);
+  }
+  auto place_fixed = [&]() {
+    for (Index i = 0; i < nd; ++i) {
+      signed char& v = var_state(i);
+      if (sb_lo_(i) == sb_hi_(i) && v == 0) v = 1;
+      if (v == 1 && !std::isfinite(static_cast<double>(sb_lo_(i)))) v = 0;
+      if (v == 2 && !std::isfinite(static_cast<double>(sb_hi_(i)))) v = 0;
+      if (v == 1) sb_z_(i) = sb_lo_(i);
+      if (v == 2) sb_z_(i) = sb_hi_(i);
+    }
+  };
+  place_fixed();
+  rebuild_kinks();
+
+  // Phase 1: from the guessed working set, one change per solve of the model: first the most
+  // wrong multiplier (as DenseQpSolver's warm start drops the negative ones first), then the
+  // condition of the answer's position that is violated most (a variable outside its box; a
+  // row beyond an edge that its regime does not price, which is held at that edge; a row
+  // priced beyond an edge that is back inside, held there too). An answer with nothing to
+  // change satisfies KKT: done. At most 4 nd + 8 solves, then phase 2.
+  // The last change (kind, index, former state), undone when the model cannot be solved after
+  // it: the answer before it then meets the working set, and phase 2 may start there.
+  enum { kNone, kVar, kRow, kRelease } last = kNone;
+  Index last_index = -1;
+  signed char last_state = 0;
+  bool inside = false;  // the last answer lies in the box
+  const Index passes = 4 * nd + 8;
+  bool phase1 = true, from_answer = false;
+  for (Index pass = 0; pass < passes && phase1; ++pass) {
+    if (!soft_model(iterations)) {
+      if (last == kVar) var_state(last_index) = last_state;
+      if (last == kRow) soft_set_row(last_index, last_state), sb_kink_.pop_back();
+      if (last == kRelease) soft_set_row(last_index, last_state), sb_kink_.push_back(last_index);
+      from_answer = last != kNone && inside;
+      break;
+    }
+    last = kNone;
+    inside = true;
+    for (Index i = 0; i < nd; ++i)
+      if (var_state(i) == 0 &&
+          (sb_zs_(i) < sb_lo_(i) - tol_at(sb_lo_(i)) || sb_zs_(i) > sb_hi_(i) + tol_at(sb_hi_(i))))
+        inside = false;
+    Scalar worst = tol_mult;
+    Index rel_var = -1, rel_kink = -1;
+    for (Index i = 0; i < nd; ++i) {
+      const signed char v = var_state(i);
+      if (v == 0 || sb_lo_(i) == sb_hi_(i)) continue;
+      const Scalar e = v == 1 ? -sb_g_(i)
+                              : sb_g_(i);  // > 0: the multiplier -g_i has the wrong sign
+      if (e > worst) worst = e, rel_var = i, rel_kink = -1;
+    }
+    for (std::size_t j = 0; j < sb_kink_.size(); ++j) {
+      const Index r = sb_kink_[j];
+      const Scalar w = sb_w_(static_cast<Index>(j));
+      const Scalar e = std::max(w - soft_row_cap(r, true), soft_row_cap(r, false) - w);
+      if (e > worst) worst = e, rel_kink = static_cast<Index>(j), rel_var = -1;
+    }
+    if (rel_var >= 0) {
+      last = kVar, last_index = rel_var, last_state = var_state(rel_var);
+      var_state(rel_var) = 0;
+      continue;
+    }
+    if (rel_kink >= 0) {
+      const Index r = sb_kink_[static_cast<std::size_t>(rel_kink)];
+      const Scalar w = sb_w_(rel_kink);
+      const Scalar hi = soft_row_cap(r, true), lo = soft_row_cap(r, false);
+      signed char next = kFree;
+      if (w > hi) next = row_state(r) == kAtHigh || hi > 0 ? kViolHigh : kFree;
+      if (w < lo) next = row_state(r) == kAtLow || lo < 0 ? kViolLow : kFree;
+      last = kRelease, last_index = r, last_state = row_state(r);
+      soft_set_row(r, next);
+      sb_kink_.erase(sb_kink_.begin() + rel_kink);
+      continue;
+    }
+    sb_t_ = sb_y0_;
+    sb_t_.noalias() += sb_A_ * sb_zs_;
+    Scalar most = 0;
+    Index add_var = -1, add_row = -1;
+    signed char side = 0;
+    for (Index i = 0; i < nd; ++i) {
+      if (var_state(i) != 0) continue;
+      const Scalar below = sb_lo_(i) - sb_zs_(i), above = sb_zs_(i) - sb_hi_(i);
+      if (below > tol_at(sb_lo_(i)) && below > most) most = below, add_var = i, side = 1;
+      if (above > tol_at(sb_hi_(i)) && above > most) most = above, add_var = i, side = 2;
+    }
+    for (Index r = 0; r < m; ++r) {
+      const signed char st = row_state(r);
+      if (kink(st)) continue;
+      const Scalar t = sb_t_(r), lo = sb_lo_row_(r), hi = sb_hi_row_(r);
+      const bool above = t > hi + tol_at(hi), below = t < lo - tol_at(lo);
+      if (sb_rnorm_(r) == 0) {  // the decision does not move this output: its regime is fixed
+        soft_set_row(r, above ? kViolHigh : below ? kViolLow : kFree);
+        continue;
+      }
+      Scalar e = 0;
+      signed char at = 0;
+      if (st == kFree && above) e = t - hi, at = kAtHigh;
+      if (st == kFree && below) e = lo - t, at = kAtLow;
+      if (st == kViolHigh && t < hi - tol_at(hi)) e = hi - t, at = kAtHigh;
+      if (st == kViolLow && t > lo + tol_at(lo)) e = t - lo, at = kAtLow;
+      e /= sb_rnorm_(r);
+      if (at != 0 && e > most) most = e, add_var = -1, add_row = r, side = at;
+    }
+    if (add_var >= 0) {
+      last = kVar, last_index = add_var, last_state = 0;
+      var_state(add_var) = side;
+      sb_z_(add_var) = side == 1 ? sb_lo_(add_var) : sb_hi_(add_var);
+    } else if (add_row >= 0) {
+      if (static_cast<Index>(sb_kink_.size()) >= nd) {
+        phase1 = false;
+        from_answer = inside;
+      } else {
+        last = kRow, last_index = add_row, last_state = row_state(add_row);
+        soft_set_row(add_row, side);
+        sb_kink_.push_back(add_row);
+      }
+    } else {
+      sb_z_ = sb_zs_.cwiseMax(sb_lo_).cwiseMin(sb_hi_);
+      sb_t_ = sb_y0_;
+      sb_t_.noalias() += sb_A_ * sb_z_;
+      return true;
+    }
+  }
+  // Phase 2 from the last point projected into the box, no kinks held, every row in the
+  // regime of its position there.
+  // Phase 2 starts from the last answer when it lies in the box (it meets the held kinks and
+  // bounds; the other rows take the regime of their position there), else from the last point
+  // projected into the box with no kinks held.
+  if (from_answer) {
+    sb_z_ = sb_zs_.cwiseMax(sb_lo_).cwiseMin(sb_hi_);
+    sb_t_ = sb_y0_;
+    sb_t_.noalias() += sb_A_ * sb_z_;
+    for (Index r = 0; r < m; ++r)
+      if (!kink(row_state(r)))
+        soft_set_row(r, sb_t_(r) > sb_hi_row_(r)   ? kViolHigh
+                        : sb_t_(r) < sb_lo_row_(r) ? kViolLow
+                                                   : kFree);
+  } else {
+    sb_z_ = sb_z_.cwiseMax(sb_lo_).cwiseMin(sb_hi_);
+    if (!sb_z_.allFinite()) return false;
+    for (Index i = 0; i < nd; ++i)
+      var_state(i) = sb_z_(i) == sb_lo_(i) ? 1 : sb_z_(i) == sb_hi_(i) ? 2 : 0;
+    sb_t_ = sb_y0_;
+    sb_t_.noalias() += sb_A_ * sb_z_;
+    for (Index r = 0; r < m; ++r)
+      soft_set_row(r, sb_t_(r) > sb_hi_row_(r)   ? kViolHigh
+                      : sb_t_(r) < sb_lo_row_(r) ? kViolLow
+                                                 : kFree);
+    sb_kink_.clear();
+  }
+  // Phase 2: the primal active-set method (Nocedal & Wright 2006, Alg. 16.3, with the kinks as
+  // the constraints that join and leave).
+  const Index limit = d_.solver.max_iterations;
+  for (Index it = 0; it < limit; ++it) {
+    if (!soft_model(iterations)) return false;
+    sb_p_ = sb_zs_ - sb_z_;
+    sb_dt_.noalias() = sb_A_ * sb_p_;
+    Scalar alpha = 1;
+    Index block_var = -1, block_row = -1;
+    signed char block_side = 0;
+    for (Index i = 0; i < nd; ++i) {
+      if (var_state(i) != 0) continue;
+      const Scalar p = sb_p_(i);
+      Scalar a = alpha;
+      if (p < 0 && std::isfinite(static_cast<double>(sb_lo_(i))))
+        a = (sb_lo_(i) - sb_z_(i)) / p;
+      else if (p > 0 && std::isfinite(static_cast<double>(sb_hi_(i))))
+        a = (sb_hi_(i) - sb_z_(i)) / p;
+      a = std::max(a, Scalar(0));
+      if (a < alpha) alpha = a, block_var = i, block_side = p < 0 ? 1 : 2;
+    }
+    for (Index r = 0; r < m; ++r) {
+      const signed char s = row_state(r);
+      const Scalar dt = sb_dt_(r), t = sb_t_(r);
+      if (kink(s) || dt == 0) continue;
+      Scalar a = alpha;
+      signed char side = 0;
+      if (dt > 0 && (s == kFree || s == kViolLow)) {
+        const Scalar edge = s == kFree ? sb_hi_row_(r) : sb_lo_row_(r);
+        if (std::isfinite(static_cast<double>(edge)))
+          a = (edge - t) / dt, side = s == kFree ? kAtHigh : kAtLow;
+      } else if (dt < 0 && (s == kFree || s == kViolHigh)) {
+        const Scalar edge = s == kFree ? sb_lo_row_(r) : sb_hi_row_(r);
+        if (std::isfinite(static_cast<double>(edge)))
+          a = (edge - t) / dt, side = s == kFree ? kAtLow : kAtHigh;
+      }
+      if (side == 0) continue;
+      a = std::max(a, Scalar(0));
+      if (a < alpha) alpha = a, block_var = -1, block_row = r, block_side = side;
+    }
+    sb_z_ += alpha * sb_p_;
+    sb_t_ += alpha * sb_dt_;
+    if (block_var >= 0) {
+      var_state(block_var) = block_side;
+      sb_z_(block_var) = block_side == 1 ? sb_lo_(block_var) : sb_hi_(block_var);
+      continue;
+    }
+    if (block_row >= 0) {
+      if (static_cast<Index>(sb_kink_.size()) >= nd) return false;
+      soft_set_row(block_row, block_side);
+      sb_t_(block_row) = block_side == kAtHigh ? sb_hi_row_(block_row) : sb_lo_row_(block_row);
+      sb_kink_.push_back(block_row);
+      continue;
+    }
+    // Full step: z is the model's minimiser; release the most wrong multiplier, if any.
+    sb_z_ = sb_zs_;
+    Scalar worst = tol_mult;
+    Index rel_var = -1, rel_kink = -1;
+    for (Index i = 0; i < nd; ++i) {
+      const signed char v = var_state(i);
+      if (v == 0 || sb_lo_(i) == sb_hi_(i)) continue;
+      const Scalar e = v == 1 ? -sb_g_(i) : sb_g_(i);  // > 0: the wrong sign
+      if (e > worst) worst = e, rel_var = i, rel_kink = -1;
+    }
+    for (std::size_t j = 0; j < sb_kink_.size(); ++j) {
+      const Index r = sb_kink_[j];
+      const Scalar w = sb_w_(static_cast<Index>(j));
+      const Scalar e = std::max(w - soft_row_cap(r, true), soft_row_cap(r, false) - w);
+      if (e > worst) worst = e, rel_kink = static_cast<Index>(j), rel_var = -1;
+    }
+    if (rel_var >= 0) {
+      var_state(rel_var) = 0;
+    } else if (rel_kink >= 0) {
+      const Index r = sb_kink_[static_cast<std::size_t>(rel_kink)];
+      const Scalar w = sb_w_(rel_kink);
+      const Scalar hi = soft_row_cap(r, true), lo = soft_row_cap(r, false);
+      signed char next = kFree;
+      if (w > hi) next = row_state(r) == kAtHigh || hi > 0 ? kViolHigh : kFree;
+      if (w < lo) next = row_state(r) == kAtLow || lo < 0 ? kViolLow : kFree;
+      soft_set_row(r, next);
+      sb_kink_.erase(sb_kink_.begin() + rel_kink);
+    } else {
+      sb_t_ = sb_y0_;
+      sb_t_.noalias() += sb_A_ * sb_z_;
+      return true;
+    }
+  }
+  return false;
+}
+
 template <typename Scalar>
 void ConstrainedSolver<Scalar>::reset() {
   warm_.setZero();
   std::fill(working_.begin(), working_.end(), BoundState::Free);
   dense_.reset_warm_start();
+  if (path_ == ConstraintPath::SoftBox) {
+    std::fill(sb_row_.begin(), sb_row_.end(), 0);
+    std::fill(sb_var_.begin(), sb_var_.end(), 0);
+    sb_M_ = sb_H_;
+    sb_updates_ = 0;
+  }
 }
 
 template <typename Scalar>
@@ -372,6 +845,46 @@ StepReport<Scalar> ConstrainedSolver<Scalar>::solve(
       return false;
     }
     return true;
+  };
+  // The dense QP with one slack per output and step (Goldfarb-Idnani, warm).
+  auto solve_dense = [&]() {
+    const Index Np = d_.Np, ny = d_.ny;
+    f_.head(nd_).noalias() = -d_.hessian * theta_unc_;
+    if (nsoft_ > 0) f_.tail(nsoft_).setConstant(d_.bounds.output_penalty / 2);
+    for (Index l = 0; l < Nu; ++l) {
+      if (row_du_ >= 0) {
+        lo_.segment(row_du_ + l * nu, nu) = du_lo_;
+        hi_.segment(row_du_ + l * nu, nu) = du_hi_;
+      }
+      if (row_u_ >= 0) {
+        lo_.segment(row_u_ + l * nu, nu) = u_lo_ - u_prev;
+        hi_.segment(row_u_ + l * nu, nu) = u_hi_ - u_prev;
+      }
+    }
+    if (row_y_ >= 0) {
+      for (Index l = 0; l < Np; ++l)
+        for (Index c = 0; c < ny; ++c) {
+          const Index r = l * ny + c;
+          lo_(row_y_ + r) = y_lo_(c) - y_free(r);
+          hi_(row_y_ + r) = inf;
+          lo_(row_y_ + Np * ny + r) = -inf;
+          hi_(row_y_ + Np * ny + r) = y_hi_(c) - y_free(r);
+        }
+      lo_.segment(row_s_, nsoft_).setZero();
+      hi_.segment(row_s_, nsoft_).setConstant(inf);
+    }
+    // Warm from the previous sample's active rows and factors (H and G are fixed): the
+    // same optimum as a cold solve, fewer active-set changes (DenseQpSolver::solve_warm).
+    const auto r = dense_.solve_warm(f_, lo_, hi_, z_);
+    if (!from_qp(r)) return fallback(StepStatus::Infeasible);
+    theta = z_.head(nd_);
+    if (nsoft_ > 0) {
+      rep.max_output_violation = std::max(Scalar(0), z_.tail(nsoft_).maxCoeff());
+      if (rep.status == StepStatus::Solved && rep.max_output_violation > d_.solver.tolerance)
+        rep.status = StepStatus::SoftViolated;
+    }
+    if (rep.status == StepStatus::IterationLimit) saturate_first_move(theta, u_prev);
+    return rep;
   };
   switch (path_) {
     case ConstraintPath::None: rep.status = StepStatus::Unconstrained; return rep;
@@ -468,43 +981,56 @@ StepReport<Scalar> ConstrainedSolver<Scalar>::solve(
       theta.head(nu) -= u_prev;
       return rep;
     }
-    case ConstraintPath::Dense: {
-      const Index Np = d_.Np, ny = d_.ny;
-      f_.head(nd_).noalias() = -d_.hessian * theta_unc_;
-      if (nsoft_ > 0) f_.tail(nsoft_).setConstant(d_.bounds.output_penalty / 2);
-      for (Index l = 0; l < Nu; ++l) {
-        if (row_du_ >= 0) {
-          lo_.segment(row_du_ + l * nu, nu) = du_lo_;
-          hi_.segment(row_du_ + l * nu, nu) = du_hi_;
+    case ConstraintPath::Dense: return solve_dense();
+    case ConstraintPath::SoftBox: {
+      const Index Np = d_.Np, ny = d_.ny, m = Np * ny;
+      // The box in z and the outputs t = y0 + A z.
+      if (d_.planning_set) {
+        if (!decision_box(u_prev)) return fallback(StepStatus::Infeasible);
+        sb_lo_ = lo_.head(nd_);
+        sb_hi_ = hi_.head(nd_);
+      } else {
+        const Vector<Scalar>& lo = soft_levels_ ? u_lo_ : du_lo_;
+        const Vector<Scalar>& hi = soft_levels_ ? u_hi_ : du_hi_;
+        for (Index l = 0; l < Nu; ++l) {
+          sb_lo_.segment(l * nu, nu) = lo;
+          sb_hi_.segment(l * nu, nu) = hi;
         }
-        if (row_u_ >= 0) {
-          lo_.segment(row_u_ + l * nu, nu) = u_lo_ - u_prev;
-          hi_.segment(row_u_ + l * nu, nu) = u_hi_ - u_prev;
-        }
       }
-      if (row_y_ >= 0) {
-        for (Index l = 0; l < Np; ++l)
-          for (Index c = 0; c < ny; ++c) {
-            const Index r = l * ny + c;
-            lo_(row_y_ + r) = y_lo_(c) - y_free(r);
-            hi_(row_y_ + r) = inf;
-            lo_(row_y_ + Np * ny + r) = -inf;
-            hi_(row_y_ + Np * ny + r) = y_hi_(c) - y_free(r);
-          }
-        lo_.segment(row_s_, nsoft_).setZero();
-        hi_.segment(row_s_, nsoft_).setConstant(inf);
+      sb_y0_ = y_free.head(m);
+      if (soft_levels_) {
+        // theta = D z - c, c = [u(k-1); 0; ...]: f_z = -D'H (theta_unc + c), y0 = y_free - Phi c
+        theta_unc_.head(nu) += u_prev;
+        sb_f_.noalias() = -hessian_levels_map_ * theta_unc_;
+        theta_unc_.head(nu) -= u_prev;
+        sb_y0_.noalias() -= d_.output_map.leftCols(nu) * u_prev;
+      } else {
+        sb_f_.noalias() = -d_.hessian * theta_unc_;
       }
-      // Warm from the previous sample's active rows and factors (H and G are fixed): the
-      // same optimum as a cold solve, fewer active-set changes (DenseQpSolver::solve_warm).
-      const auto r = dense_.solve_warm(f_, lo_, hi_, z_);
-      if (!from_qp(r)) return fallback(StepStatus::Infeasible);
-      theta = z_.head(nd_);
-      if (nsoft_ > 0) {
-        rep.max_output_violation = std::max(Scalar(0), z_.tail(nsoft_).maxCoeff());
-        if (rep.status == StepStatus::Solved && rep.max_output_violation > d_.solver.tolerance)
-          rep.status = StepStatus::SoftViolated;
+      Index its = 0;
+      if (!solve_soft_box(its)) {
+        // Not expected (a numerical breakdown or the iteration limit): the same problem by
+        // the dense QP, which then owns the step; the active-set state starts afresh.
+        std::fill(sb_row_.begin(), sb_row_.end(), 0);
+        std::fill(sb_var_.begin(), sb_var_.end(), 0);
+        sb_M_ = sb_H_;
+        sb_updates_ = 0;
+        rep = solve_dense();
+        rep.iterations += its;
+        return rep;
       }
-      if (rep.status == StepStatus::IterationLimit) saturate_first_move(theta, u_prev);
+      rep.iterations = its;
+      if (soft_levels_) {
+        theta.noalias() = levels_from_decision_ * sb_z_;
+        theta.head(nu) -= u_prev;
+      } else {
+        theta = sb_z_;
+      }
+      Scalar viol = 0;
+      for (Index r = 0; r < m; ++r)
+        viol = std::max({viol, sb_lo_row_(r) - sb_t_(r), sb_t_(r) - sb_hi_row_(r)});
+      rep.max_output_violation = viol;
+      rep.status = viol > d_.solver.tolerance ? StepStatus::SoftViolated : StepStatus::Solved;
       return rep;
     }
   }

@@ -36,6 +36,10 @@ enum class ConstraintPath {
   BoxLevels,    ///< DMPC/CMPC input bounds only: box in the input levels u(k..k+Nu-1)
   Dense,        ///< everything else (and the box problems with BoxSolver::DualActiveSet):
                 ///< dense QP (Goldfarb-Idnani) with slacks for soft outputs
+  SoftBox,      ///< soft outputs whose hard bounds are a box (in the moves, the input levels or
+                ///< d_i; CP-DMPC n_ui > 1): the penalised cost minimised directly over the
+                ///< box by an active-set method on the decision alone, no slack variables
+                ///< (the Dense problem's optimum; docs/constraints.md)
 };
 const char* to_string(ConstraintPath p);
 
@@ -88,6 +92,21 @@ class ConstrainedSolver {
   Vector<Scalar> scale_;  // Jacobi scaling of the box problems
   DenseQpSolver<Scalar> dense_;
   Index row_du_ = -1, row_u_ = -1, row_y_ = -1, row_s_ = -1;
+  // SoftBox: min 0.5 z'Hz + f'z + sum_r p(t_r), t_r = y0_r + a_r'z, over lo <= z <= hi, with
+  // p(t) = (rho/2) v + (rho2/2) v^2 and v the distance of t to [y_lo, y_hi] (half the cost
+  // (11a), as the Dense QP). See solve_soft_box.
+  bool setup_dense_ = false;               // the Dense solver is set up (SoftBox falls back to it)
+  bool soft_levels_ = false;               // z = input levels (theta = D z - c), else z = theta
+  bool soft_model(Index& solves);          // the minimiser on the working set
+  bool solve_soft_box(Index& iterations);  // false: not solved, the Dense QP takes over
+  void soft_set_row(Index r, signed char state);
+  Scalar soft_row_cap(Index r, bool high) const;
+  Matrix<Scalar> sb_H_, sb_A_, sb_At_, sb_M_, sb_L_, sb_Y_, sb_S_;
+  Vector<Scalar> sb_y0_, sb_lo_row_, sb_hi_row_, sb_t_, sb_dt_, sb_coef_, sb_fv_, sb_z_, sb_zs_,
+      sb_p_, sb_g_, sb_v_, sb_w_, sb_b_, sb_lo_, sb_hi_, sb_f_, sb_rnorm_;
+  std::vector<signed char> sb_row_, sb_var_;
+  std::vector<Index> sb_free_, sb_kink_;
+  Index sb_updates_ = 0;  // rank-one changes of sb_M_ since it was rebuilt
   // workspace
   Vector<Scalar> f_, lo_, hi_, z_, warm_, theta_unc_, breaks_;
 };
