@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <limits>
 #include <string>
 
@@ -706,7 +707,15 @@ bool ConstrainedSolver<Scalar>::solve_soft_box(Index& iterations) {
     Scalar alpha = 1;
     Index block_var = -1, block_row = -1;
     signed char block_side = 0;
-    for (Index i = 0; i < nd; ++i) {
+    // A step of rounding size only (the working set determines z, or z is its minimiser) is
+    // the full step: no bound or edge can block it (a blocking row would be dependent).
+    Index held = static_cast<Index>(sb_kink_.size());
+    for (Index i = 0; i < nd; ++i) held += var_state(i) != 0 ? 1 : 0;
+    const bool negligible = held >= nd ||
+                            sb_p_.template lpNorm<Eigen::Infinity>() <=
+                                Scalar(100) * std::numeric_limits<Scalar>::epsilon() *
+                                    (Scalar(1) + sb_z_.template lpNorm<Eigen::Infinity>());
+    for (Index i = 0; i < nd && !negligible; ++i) {
       if (var_state(i) != 0) continue;
       const Scalar p = sb_p_(i);
       Scalar a = alpha;
@@ -717,7 +726,7 @@ bool ConstrainedSolver<Scalar>::solve_soft_box(Index& iterations) {
       a = std::max(a, Scalar(0));
       if (a < alpha) alpha = a, block_var = i, block_side = p < 0 ? 1 : 2;
     }
-    for (Index r = 0; r < m; ++r) {
+    for (Index r = 0; r < m && !negligible; ++r) {
       const signed char s = row_state(r);
       const Scalar dt = sb_dt_(r), t = sb_t_(r);
       if (kink(s) || dt == 0) continue;
