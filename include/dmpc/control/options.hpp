@@ -16,15 +16,16 @@ class Exchange;
 
 /// Which method solves a box-constrained step (only input bounds, or only move bounds, of
 /// DMPC and CMPC; hard bounds of CP-DMPC with several inputs). The CP-DMPC one-input cases
-/// have exact closed forms and everything else goes to the dual active-set method either way
-/// (docs/constraints.md, docs/solvers.md).
+/// have exact closed forms; soft output bounds over such a box go to the soft-box active-set
+/// path, and input and move bounds together to the dual active-set method, whatever is chosen
+/// here (docs/constraints.md, docs/solvers.md).
 enum class BoxSolver {
-  FastGradient,   ///< default: projected fast gradient method on the Jacobi-scaled box QP
+  FastGradient,   ///< projected fast gradient method on the Jacobi-scaled box QP
   DualActiveSet,  ///< the dense dual active-set method (Goldfarb-Idnani) of general problems
   /// The warm-started primal active-set method (ActiveSetBoxQpSolver) on the Jacobi-scaled box
   /// QP, exact (its own tolerance, 1000 eps, on the multipliers' signs; SolverOptions::tolerance
   /// is not used). The controller keeps the working set of the previous sample and the Cholesky
-  /// factor of its free block, and clears the working set on reset().
+  /// factor of its free block, and clears the working set on reset(). The default.
   ActiveSet,
 };
 /// "fast_gradient", "dual_active_set" or "active_set".
