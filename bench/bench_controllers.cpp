@@ -147,7 +147,7 @@ dmpc::CoupledModel<double> building(Mat* outdoor = nullptr) {
   s.B = {d.B.leftCols(zones)};
   s.C = Mat::Zero(zones, nx);
   for (int i = 0; i < zones; ++i) s.C(i, 2 * i) = 1;
-  return dmpc::make_model(std::vector<dmpc::Subsystem<double>>{s});
+  return dmpc::make_model(std::vector<dmpc::Subsystem<double>>{s}, 600.0);
 }
 
 // The building's reference for zone i at sample k (deviation from 22 C), one day = 144
