@@ -520,6 +520,26 @@ bool ConstrainedSolver<Scalar>::solve_soft_box(Index& iterations) {
                                     sb_H_.diagonal().maxCoeff()});
   auto var_state = [&](Index i) -> signed char& { return sb_var_[static_cast<std::size_t>(i)]; };
   auto row_state = [&](Index r) -> signed char { return sb_row_[static_cast<std::size_t>(r)]; };
+  // The held variable (rel_var) or kinked output (rel_kink) whose multiplier has the wrong sign
+  // by the most, more than tol_mult: the one to release; both -1 when none has.
+  auto most_wrong_multiplier = [&](Index& rel_var, Index& rel_kink) {
+    Scalar worst = tol_mult;
+    rel_var = -1;
+    rel_kink = -1;
+    for (Index i = 0; i < nd; ++i) {
+      const signed char v = var_state(i);
+      if (v == 0 || sb_lo_(i) == sb_hi_(i)) continue;
+      const Scalar e = v == 1 ? -sb_g_(i)
+                              : sb_g_(i);  // > 0: the multiplier -g_i has the wrong sign
+      if (e > worst) worst = e, rel_var = i, rel_kink = -1;
+    }
+    for (std::size_t j = 0; j < sb_kink_.size(); ++j) {
+      const Index r = sb_kink_[j];
+      const Scalar w = sb_w_(static_cast<Index>(j));
+      const Scalar e = std::max(w - soft_row_cap(r, true), soft_row_cap(r, false) - w);
+      if (e > worst) worst = e, rel_kink = static_cast<Index>(j), rel_var = -1;
+    }
+  };
   auto rebuild_kinks = [&]() {
     sb_kink_.clear();
     for (Index r = 0; r < m; ++r)
@@ -588,21 +608,8 @@ bool ConstrainedSolver<Scalar>::solve_soft_box(Index& iterations) {
       if (var_state(i) == 0 &&
           (sb_zs_(i) < sb_lo_(i) - tol_at(sb_lo_(i)) || sb_zs_(i) > sb_hi_(i) + tol_at(sb_hi_(i))))
         inside = false;
-    Scalar worst = tol_mult;
     Index rel_var = -1, rel_kink = -1;
-    for (Index i = 0; i < nd; ++i) {
-      const signed char v = var_state(i);
-      if (v == 0 || sb_lo_(i) == sb_hi_(i)) continue;
-      const Scalar e = v == 1 ? -sb_g_(i)
-                              : sb_g_(i);  // > 0: the multiplier -g_i has the wrong sign
-      if (e > worst) worst = e, rel_var = i, rel_kink = -1;
-    }
-    for (std::size_t j = 0; j < sb_kink_.size(); ++j) {
-      const Index r = sb_kink_[j];
-      const Scalar w = sb_w_(static_cast<Index>(j));
-      const Scalar e = std::max(w - soft_row_cap(r, true), soft_row_cap(r, false) - w);
-      if (e > worst) worst = e, rel_kink = static_cast<Index>(j), rel_var = -1;
-    }
+    most_wrong_multiplier(rel_var, rel_kink);
     if (rel_var >= 0) {
       last = kVar, last_index = rel_var, last_state = var_state(rel_var);
       var_state(rel_var) = 0;
@@ -760,20 +767,8 @@ bool ConstrainedSolver<Scalar>::solve_soft_box(Index& iterations) {
     }
     // Full step: z is the model's minimiser; release the most wrong multiplier, if any.
     sb_z_ = sb_zs_;
-    Scalar worst = tol_mult;
     Index rel_var = -1, rel_kink = -1;
-    for (Index i = 0; i < nd; ++i) {
-      const signed char v = var_state(i);
-      if (v == 0 || sb_lo_(i) == sb_hi_(i)) continue;
-      const Scalar e = v == 1 ? -sb_g_(i) : sb_g_(i);  // > 0: the wrong sign
-      if (e > worst) worst = e, rel_var = i, rel_kink = -1;
-    }
-    for (std::size_t j = 0; j < sb_kink_.size(); ++j) {
-      const Index r = sb_kink_[j];
-      const Scalar w = sb_w_(static_cast<Index>(j));
-      const Scalar e = std::max(w - soft_row_cap(r, true), soft_row_cap(r, false) - w);
-      if (e > worst) worst = e, rel_kink = static_cast<Index>(j), rel_var = -1;
-    }
+    most_wrong_multiplier(rel_var, rel_kink);
     if (rel_var >= 0) {
       var_state(rel_var) = 0;
     } else if (rel_kink >= 0) {
