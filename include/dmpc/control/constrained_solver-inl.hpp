@@ -540,6 +540,21 @@ bool ConstrainedSolver<Scalar>::solve_soft_box(Index& iterations) {
       if (e > worst) worst = e, rel_kink = static_cast<Index>(j), rel_var = -1;
     }
   };
+  // Releases kinked output j of sb_kink_ (its multiplier w has the wrong sign): the row leaves
+  // the band edge, to the violated side its multiplier points to or to free, and the kink list.
+  // Returns the row's state before the release.
+  auto release_kink = [&](Index j) -> signed char {
+    const Index r = sb_kink_[static_cast<std::size_t>(j)];
+    const Scalar w = sb_w_(j);
+    const Scalar hi = soft_row_cap(r, true), lo = soft_row_cap(r, false);
+    const signed char before = row_state(r);
+    signed char next = kFree;
+    if (w > hi) next = before == kAtHigh || hi > 0 ? kViolHigh : kFree;
+    if (w < lo) next = before == kAtLow || lo < 0 ? kViolLow : kFree;
+    soft_set_row(r, next);
+    sb_kink_.erase(sb_kink_.begin() + j);
+    return before;
+  };
   auto rebuild_kinks = [&]() {
     sb_kink_.clear();
     for (Index r = 0; r < m; ++r)
@@ -616,15 +631,8 @@ bool ConstrainedSolver<Scalar>::solve_soft_box(Index& iterations) {
       continue;
     }
     if (rel_kink >= 0) {
-      const Index r = sb_kink_[static_cast<std::size_t>(rel_kink)];
-      const Scalar w = sb_w_(rel_kink);
-      const Scalar hi = soft_row_cap(r, true), lo = soft_row_cap(r, false);
-      signed char next = kFree;
-      if (w > hi) next = row_state(r) == kAtHigh || hi > 0 ? kViolHigh : kFree;
-      if (w < lo) next = row_state(r) == kAtLow || lo < 0 ? kViolLow : kFree;
-      last = kRelease, last_index = r, last_state = row_state(r);
-      soft_set_row(r, next);
-      sb_kink_.erase(sb_kink_.begin() + rel_kink);
+      last = kRelease, last_index = sb_kink_[static_cast<std::size_t>(rel_kink)];
+      last_state = release_kink(rel_kink);
       continue;
     }
     sb_t_ = sb_y0_;
@@ -772,14 +780,7 @@ bool ConstrainedSolver<Scalar>::solve_soft_box(Index& iterations) {
     if (rel_var >= 0) {
       var_state(rel_var) = 0;
     } else if (rel_kink >= 0) {
-      const Index r = sb_kink_[static_cast<std::size_t>(rel_kink)];
-      const Scalar w = sb_w_(rel_kink);
-      const Scalar hi = soft_row_cap(r, true), lo = soft_row_cap(r, false);
-      signed char next = kFree;
-      if (w > hi) next = row_state(r) == kAtHigh || hi > 0 ? kViolHigh : kFree;
-      if (w < lo) next = row_state(r) == kAtLow || lo < 0 ? kViolLow : kFree;
-      soft_set_row(r, next);
-      sb_kink_.erase(sb_kink_.begin() + rel_kink);
+      release_kink(rel_kink);
     } else {
       sb_t_ = sb_y0_;
       sb_t_.noalias() += sb_A_ * sb_z_;
