@@ -220,6 +220,18 @@ TEST(Simulation, PlantCallbackEqualsAHandRolledLoop) {
                                         dmpc::constant_reference<double>(r));
   EXPECT_LT((a.x - b.x).norm(), 1e-12 * (1 + b.x.norm()));
   EXPECT_EQ(a.numbers_sent, b.numbers_sent);
+  // A plant model with other output matrices: its outputs are recorded, not the controller's.
+  std::vector<dmpc::Subsystem<double>> other;
+  for (Index i = 0; i < m.subsystems(); ++i) {
+    auto sub = m.subsystem(i);
+    sub.C *= 2.0;
+    other.push_back(sub);
+  }
+  const auto doubled = dmpc::make_model(std::move(other), 1.0);
+  const auto c = dmpc::simulate<double>(doubled, *ctl, x0, Vec::Zero(m.total_inputs()), K,
+                                        dmpc::constant_reference<double>(r));
+  for (Index k = 0; k <= K; ++k)
+    EXPECT_LT((c.y.col(k) - doubled.stacked_C() * c.x.col(k)).norm(), 1e-12 * (1 + c.x.norm()));
   // A plant that writes the wrong size or a NaN is named, with the sample.
   auto short_state = [](Index, const Vec&, const Vec&, Vec& x_next) { x_next = Vec::Zero(1); };
   auto nan_at_3 = [&](Index k, const Vec& x, const Vec& u, Vec& x_next) {

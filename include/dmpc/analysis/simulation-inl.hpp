@@ -12,10 +12,12 @@ namespace dmpc {
 
 namespace detail {
 
-// The closed loop of both simulate() overloads: `advance(k, x, u, x_next)` is the plant.
+// The closed loop of both simulate() overloads: `advance(k, x, u, x_next)` is the plant and
+// C its output matrix (the recorded y = C x).
 template <typename Scalar, typename Advance>
-SimulationLog<Scalar> simulate_loop(const Advance& advance, Controller<Scalar>& controller,
-                                    const Vector<Scalar>& x0, const Vector<Scalar>& u0, Index steps,
+SimulationLog<Scalar> simulate_loop(const Advance& advance, const SparseMatrix<Scalar>& C,
+                                    Controller<Scalar>& controller, const Vector<Scalar>& x0,
+                                    const Vector<Scalar>& u0, Index steps,
                                     const ReferenceFunction<Scalar>& reference,
                                     bool record_messages) {
   const auto& cm = controller.model();
@@ -23,7 +25,6 @@ SimulationLog<Scalar> simulate_loop(const Advance& advance, Controller<Scalar>& 
   detail::require_size(x0, cm.total_states(), 1, "x0");
   detail::require_size(u0, cm.total_inputs(), 1, "u0");
   if (!reference) throw InvalidArgument("reference", "is empty");
-  const SparseMatrix<Scalar> C = cm.sparse_C();
   SimulationLog<Scalar> log;
   log.x.resize(cm.total_states(), steps + 1);
   log.y.resize(C.rows(), steps + 1);
@@ -59,13 +60,13 @@ SimulationLog<Scalar> simulate(const CoupledModel<Scalar>& plant, Controller<Sca
   if (plant.total_states() != cm.total_states() || plant.total_inputs() != cm.total_inputs() ||
       plant.total_outputs() != cm.total_outputs())
     throw InvalidArgument("plant", "sizes differ from the controller's model");
-  const SparseMatrix<Scalar> A = plant.sparse_A(), B = plant.sparse_B();
+  const SparseMatrix<Scalar> A = plant.sparse_A(), B = plant.sparse_B(), C = plant.sparse_C();
   auto linear = [&A, &B](Index, const Vector<Scalar>& x, const Vector<Scalar>& u,
                          Vector<Scalar>& x_next) {
     x_next.noalias() = A * x;
     x_next.noalias() += B * u;
   };
-  return detail::simulate_loop(linear, controller, x0, u0, steps, reference, record_messages);
+  return detail::simulate_loop(linear, C, controller, x0, u0, steps, reference, record_messages);
 }
 
 template <typename Scalar>
@@ -86,7 +87,8 @@ SimulationLog<Scalar> simulate(const detail::NonDeduced<PlantFunction<Scalar>>& 
     if (!x_next.allFinite())
       throw InvalidArgument("plant", "wrote a non-finite state at sample " + std::to_string(k));
   };
-  return detail::simulate_loop(checked, controller, x0, u0, steps, reference, record_messages);
+  return detail::simulate_loop(checked, controller.model().sparse_C(), controller, x0, u0, steps,
+                               reference, record_messages);
 }
 
 template <typename Scalar>
@@ -104,8 +106,8 @@ ReferenceFunction<Scalar> schedule_reference(const std::vector<ReferenceStep<Sca
       throw InvalidArgument(field + ".r", "must have the size of schedule[0].r (>= 1)");
     if (!schedule[i].r.allFinite()) throw InvalidArgument(field + ".r", "must be finite");
   }
-  // r(k): the last step with from <= k (a linear scan from the step of r(k), since the preview
-  // and the samples only move forward).
+  // Column l: the last step with from <= its sample, found by one forward scan over the
+  // columns (their samples increase along the preview).
   return [schedule, preview, ny](Index k, Matrix<Scalar>& out) {
     if (out.rows() != ny) throw InvalidArgument("preview", "has the wrong number of rows");
     size_t step = 0;

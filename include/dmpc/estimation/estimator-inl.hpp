@@ -91,7 +91,6 @@ LocalEstimator<Scalar> LocalEstimator<Scalar>::centralized(
     const CoupledModel<Scalar>& model, const EstimatorSettings<Scalar>& settings,
     const std::string& field) {
   if (model.subsystems() < 1) throw InvalidArgument("model", "has no subsystems");
-  detail::require_discrete(model);
   const CoupledModel<Scalar> single = make_single_model(model.stacked_A(), model.stacked_B(),
                                                         model.stacked_C(), model.sample_time());
   return make(single, 0, settings, field);
