@@ -77,6 +77,16 @@ DMPC_FUNC Scheme parse_scheme(const std::string& name, const std::string& field)
   throw InvalidArgument(field, "'" + name + "' is not one of cmpc, dmpc, cpdmpc");
 }
 
+DMPC_FUNC const char* to_string(StateMessage m) {
+  return m == StateMessage::StatePlusPlan ? "state_plus_plan" : "trajectory";
+}
+
+DMPC_FUNC StateMessage parse_state_message(const std::string& name, const std::string& field) {
+  if (name == "trajectory") return StateMessage::Trajectory;
+  if (name == "state_plus_plan") return StateMessage::StatePlusPlan;
+  throw InvalidArgument(field, "'" + name + "' is not one of trajectory, state_plus_plan");
+}
+
 template <typename Scalar>
 Tuning<Scalar> Tuning<Scalar>::uniform(const CoupledModel<Scalar>& model,
                                        const UniformTuning<Scalar>& spec) {

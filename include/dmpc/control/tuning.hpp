@@ -60,6 +60,25 @@ enum class InteractionPrediction {
   PaperLiteral,  ///< eqs. (15)-(17), (24) as printed: du_j(k+l|k-1) = beta_j^l d_j(k-1)
 };
 
+/// What a controller tells the neighbours whose dynamics its state enters (a plant coupled
+/// through its states, issue 11 part 2). Either way the message starts with the plan (DMPC:
+/// the Nu n_u,i moves; CP-DMPC: d_i), as for input coupling; the variants differ in what
+/// follows it. A controller none of whose listeners is state-coupled to it sends the plan alone.
+enum class StateMessage {
+  /// (a) its predicted trajectory dx_m,i(k+1|k), ..., dx_m,i(k+Np|k) (Np n_x,i numbers more),
+  /// which a receiver shifts by the message's age: the classic noniterative DMPC message. It
+  /// carries the sender's own prediction of its neighbours' effect on it.
+  Trajectory,
+  /// (b) its current dx_m,i(k) (n_x,i numbers more); a receiver rolls the sender's own dynamics
+  /// dx_m,j(t+1) = A_m,jj dx_m,j(t) + B_m,jj du_j(t) out under the plan, so the sender's
+  /// neighbours' effect on it is left out of the receiver's prediction.
+  StatePlusPlan,
+};
+/// "trajectory" or "state_plus_plan".
+const char* to_string(StateMessage m);
+/// Parses "trajectory" or "state_plus_plan"; throws InvalidArgument naming `field` otherwise.
+StateMessage parse_state_message(const std::string& name, const std::string& field = "state_message");
+
 /// The move penalty of CP-DMPC's cost (conventions section 3).
 enum class MovePenalty {
   PlanningSet,   ///< default: (11a) on the planning set, d^T (E^T Rbar E) d
@@ -101,6 +120,9 @@ struct Tuning {
   InteractionPrediction interaction = InteractionPrediction::Shifted;
   /// CP-DMPC's move penalty (default: (11a) on the planning set).
   MovePenalty move_penalty = MovePenalty::PlanningSet;
+  /// What DMPC and CP-DMPC controllers send about their states when the plant is coupled
+  /// through its states (ignored for input coupling).
+  StateMessage state_message = StateMessage::Trajectory;
   /// The terminal cost (default: none, the paper's cost).
   TerminalCost terminal_cost = TerminalCost::None;
   std::vector<Bounds<Scalar>> bounds;  ///< empty: unconstrained; else one per subsystem
@@ -137,6 +159,7 @@ struct Tuning {
           detail::convert_scalar<NewScalar>(beta[i], detail::indexed("beta", Index(i))));
     t.interaction = interaction;
     t.move_penalty = move_penalty;
+    t.state_message = state_message;
     t.terminal_cost = terminal_cost;
     t.bounds.reserve(bounds.size());
     for (size_t i = 0; i < bounds.size(); ++i)

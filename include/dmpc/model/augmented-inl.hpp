@@ -36,6 +36,13 @@ AugmentedSubsystem<Scalar> augment(const CoupledModel<Scalar>& model, Index i) {
   }
   a.C = Matrix<Scalar>::Zero(q, n + q);
   a.C.rightCols(q).setIdentity();
+  for (const auto& c : s.state_couplings) {  // [[A_m,ij, 0], [C_m A_m,ij, 0]]
+    const Index nj = c.A.cols(), qj = model.outputs(c.from);
+    Matrix<Scalar> Aij = Matrix<Scalar>::Zero(n + q, nj + qj);
+    Aij.topLeftCorner(n, nj) = c.A;
+    Aij.bottomLeftCorner(q, nj).noalias() = s.C * c.A;
+    a.state_couplings.push_back(StateCoupling<Scalar>{c.from, std::move(Aij)});
+  }
   return a;
 }
 
@@ -55,8 +62,12 @@ AugmentedModel<Scalar> augment(const CoupledModel<Scalar>& model) {
 template <typename Scalar>
 SparseMatrix<Scalar> AugmentedModel<Scalar>::sparse_A() const {
   detail::Triplets<Scalar> t;
-  for (Index i = 0; i < subsystem_count(); ++i)
-    detail::add_block(t, state_offset(i), state_offset(i), subsystems[static_cast<size_t>(i)].A);
+  for (Index i = 0; i < subsystem_count(); ++i) {
+    const auto& a = subsystems[static_cast<size_t>(i)];
+    detail::add_block(t, state_offset(i), state_offset(i), a.A);
+    for (const auto& c : a.state_couplings)
+      detail::add_block(t, state_offset(i), state_offset(c.from), c.A);
+  }
   return detail::from_triplets(total_states(), total_states(), t);
 }
 template <typename Scalar>

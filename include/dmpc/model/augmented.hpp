@@ -10,6 +10,9 @@ namespace dmpc {
 /// Subsystem i in augmented coordinates x_i = [dx_m,i ; y_i], input du_j (eq. 7):
 ///   A_i = [[A_m, 0], [C_m A_m, I]],  B_ij = [B_m,ij ; C_m B_m,ij],  C_i = [0, I].
 /// `B` is the own block B_ii; `couplings` the B_ij of the neighbours (sorted by `from`).
+/// A neighbour state x_m,j entering through A_m,ij gives, in the same coordinates,
+///   dx_m,i(k+1) += A_m,ij dx_m,j(k),  y_i(k+1) += C_m A_m,ij dx_m,j(k),
+/// the block A_ij = [[A_m,ij, 0], [C_m A_m,ij, 0]] on x_j = [dx_m,j ; y_j] (`state_couplings`).
 template <typename Scalar>
 struct AugmentedSubsystem {
   /// A_i = [[A_m, 0], [C_m A_m, I]].
@@ -20,6 +23,9 @@ struct AugmentedSubsystem {
   std::vector<Coupling<Scalar>> couplings;
   /// C_i = [0, I].
   Matrix<Scalar> C;
+  /// A_ij = [[A_m,ij, 0], [C_m A_m,ij, 0]] of the neighbours j whose states act on i, sorted by
+  /// `from` (n_x,i + n_y,i by n_x,j + n_y,j; empty for an input-coupled model).
+  std::vector<StateCoupling<Scalar>> state_couplings;
 };
 
 /// The augmented model of every subsystem; the centralized stacked model (eqs. 8-9) on demand,
@@ -42,7 +48,7 @@ struct AugmentedModel {
   /// The length of the stacked move du of eq. (8).
   Index total_inputs() const { return input_offsets.back(); }
 
-  SparseMatrix<Scalar> sparse_A() const;  ///< blkdiag(A_i)   (eq. 8a)
+  SparseMatrix<Scalar> sparse_A() const;  ///< blkdiag(A_i) and the A_ij blocks (eq. 8a)
   SparseMatrix<Scalar> sparse_B() const;  ///< [B_ij] blocks  (eq. 8a)
   SparseMatrix<Scalar> sparse_C() const;  ///< blkdiag(C_i)   (eq. 8b)
   /// @{

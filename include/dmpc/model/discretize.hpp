@@ -20,19 +20,52 @@ template <typename Scalar>
 DiscreteSystem<Scalar> discretize_zoh(const Matrix<Scalar>& Ac, const Matrix<Scalar>& Bc,
                                       detail::NonDeduced<Scalar> Ts);
 
-/// ZOH of every subsystem of a continuous-time coupled model (the B_m,ij of one subsystem are
-/// discretised together, so the coupling blocks are exact too). C is unchanged.
+/// Which blocks the ZOH of a model coupled through its states keeps. The exact ZOH
+/// exp(A_c Ts) of a state-coupled plant couples every subsystem with every other one that a
+/// path of state couplings reaches (fill-in: a block of order Ts^d / d! for a path of length d).
+enum class ZohPattern {
+  /// Keep the continuous model's neighbour pattern (default): subsystem i's discrete blocks
+  /// A_d,ij, B_d,ij are kept for j = i and j in graph().in(i) only, each one computed from the
+  /// exact exponential of i's neighbourhood of `ZohOptions::hops` state-coupling steps (its
+  /// error against the exact ZOH is of order Ts^(2 hops + 1)); the blocks of longer paths are
+  /// dropped. Work and memory grow with the number of subsystems times a neighbourhood, so
+  /// any N; the dropped blocks are the approximation that check_stability against the
+  /// Exact model (small plants) covers.
+  Neighbours,
+  /// The exact ZOH of the whole plant: one dense exponential, every nonzero block kept (the
+  /// coupling graph fills in). For plants up to ZohOptions::max_exact_states states.
+  Exact,
+};
+
+/// Options of discretize_zoh for models coupled through their states (an input-coupled model
+/// is discretised exactly per subsystem whatever they say).
+struct ZohOptions {
+  /// Which blocks are kept (see ZohPattern).
+  ZohPattern pattern = ZohPattern::Neighbours;
+  /// Neighbours: the state-coupling steps around subsystem i in its local exponential (>= 1).
+  Index hops = 2;
+  /// Exact: the largest total state count accepted (the dense exponential needs
+  /// (n + m)^2 numbers); above it InvalidArgument("options.pattern").
+  Index max_exact_states = 4000;
+};
+
+/// ZOH of a continuous-time coupled model with sample time Ts; C is unchanged.
+/// Input coupling only (the paper's model): subsystem i is discretised from A_i and its own
+/// input blocks B_m,ij together, which is exact for every block (a zero block stays zero).
+/// Coupled through the states: as `options` says (ZohPattern).
 template <typename Scalar>
 CoupledModel<Scalar> discretize_zoh(const CoupledModel<Scalar>& continuous,
-                                    detail::NonDeduced<Scalar> Ts);
+                                    detail::NonDeduced<Scalar> Ts, const ZohOptions& options = {});
 
 #ifndef DMPC_HEADER_ONLY
 extern template DiscreteSystem<double> discretize_zoh(const Matrix<double>&, const Matrix<double>&,
                                                       double);
 extern template DiscreteSystem<float> discretize_zoh(const Matrix<float>&, const Matrix<float>&,
                                                      float);
-extern template CoupledModel<double> discretize_zoh(const CoupledModel<double>&, double);
-extern template CoupledModel<float> discretize_zoh(const CoupledModel<float>&, float);
+extern template CoupledModel<double> discretize_zoh(const CoupledModel<double>&, double,
+                                                    const ZohOptions&);
+extern template CoupledModel<float> discretize_zoh(const CoupledModel<float>&, float,
+                                                   const ZohOptions&);
 #endif
 
 }  // namespace dmpc

@@ -47,6 +47,14 @@ const Matrix<Scalar>* CoupledModel<Scalar>::input_block(Index i, Index j) const 
   return (it != c.end() && it->from == j) ? &it->B : nullptr;
 }
 
+template <typename Scalar>
+const Matrix<Scalar>* CoupledModel<Scalar>::state_block(Index i, Index j) const {
+  const auto& c = subsystem(i).state_couplings;
+  auto it = std::lower_bound(c.begin(), c.end(), j,
+                             [](const StateCoupling<Scalar>& a, Index v) { return a.from < v; });
+  return (it != c.end() && it->from == j) ? &it->A : nullptr;
+}
+
 namespace detail {
 // Also used by augmented-inl.hpp.
 template <typename Scalar>
@@ -70,8 +78,11 @@ SparseMatrix<Scalar> from_triplets(Index rows, Index cols, const Triplets<Scalar
 template <typename Scalar>
 SparseMatrix<Scalar> CoupledModel<Scalar>::sparse_A() const {
   detail::Triplets<Scalar> t;
-  for (Index i = 0; i < subsystems(); ++i)
+  for (Index i = 0; i < subsystems(); ++i) {
     detail::add_block(t, state_offset(i), state_offset(i), subsystem(i).A);
+    for (const auto& c : subsystem(i).state_couplings)
+      detail::add_block(t, state_offset(i), state_offset(c.from), c.A);
+  }
   return detail::from_triplets(total_states(), total_states(), t);
 }
 template <typename Scalar>
@@ -204,6 +215,41 @@ CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems,
         blocks.push_back(std::move(c));
       }
     }
+    // State coupling blocks A_m,ij: j != i, sized n_x,i x n_x,j, sorted, zeros dropped.
+    std::vector<size_t> sorder(s.state_couplings.size());
+    for (size_t k = 0; k < sorder.size(); ++k) {
+      auto& c = s.state_couplings[k];
+      const std::string fc = indexed(f + ".state_couplings", static_cast<Index>(k));
+      if (c.from < 0 || c.from >= N)
+        throw InvalidArgument(fc + ".from", "is " + std::to_string(c.from) +
+                                                ", not a subsystem (0.." + std::to_string(N - 1) +
+                                                ")");
+      if (c.from == i)
+        throw InvalidArgument(fc + ".from", "is the subsystem itself (" + std::to_string(i) +
+                                                "): its own dynamics are A");
+      detail::require_size(c.A, s.A.rows(), subsystems[static_cast<size_t>(c.from)].A.rows(),
+                           fc + ".A");
+      detail::require_finite(c.A, fc + ".A");
+      sorder[k] = k;
+    }
+    std::sort(sorder.begin(), sorder.end(), [&](size_t a, size_t b) {
+      return s.state_couplings[a].from < s.state_couplings[b].from;
+    });
+    for (size_t k = 1; k < sorder.size(); ++k)
+      if (s.state_couplings[sorder[k]].from == s.state_couplings[sorder[k - 1]].from) {
+        const size_t later = std::max(sorder[k], sorder[k - 1]),
+                     first = std::min(sorder[k], sorder[k - 1]);
+        throw InvalidArgument(indexed(f + ".state_couplings", static_cast<Index>(later)) + ".from",
+                              "duplicates state_couplings[" + std::to_string(first) + "] (from " +
+                                  std::to_string(s.state_couplings[later].from) + ")");
+      }
+    std::vector<StateCoupling<Scalar>> state_blocks;
+    for (size_t k : sorder) {
+      auto& c = s.state_couplings[k];
+      if ((c.A.array() == Scalar(0)).all()) continue;  // a zero block is no coupling
+      state_blocks.push_back(std::move(c));
+    }
+    // The in-list: every j whose input or state acts on i (sorted union).
     auto& in = in_lists[static_cast<size_t>(i)];
     for (size_t k = 0; k < blocks.size(); ++k) {
       if (blocks[k].from == i)
@@ -211,9 +257,26 @@ CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems,
       else
         in.push_back(blocks[k].from);
     }
+    if (!state_blocks.empty()) {
+      std::vector<Index> merged;
+      merged.reserve(in.size() + state_blocks.size());
+      size_t a = 0, b = 0;
+      while (a < in.size() || b < state_blocks.size()) {
+        const Index next = (b == state_blocks.size() ||
+                            (a < in.size() && in[a] <= state_blocks[b].from))
+                               ? in[a]
+                               : state_blocks[b].from;
+        if (a < in.size() && in[a] == next) ++a;
+        if (b < state_blocks.size() && state_blocks[b].from == next) ++b;
+        merged.push_back(next);
+      }
+      in.swap(merged);
+    }
+    m.state_blocks_ += static_cast<Index>(state_blocks.size());
     s.B.clear();
     s.B.shrink_to_fit();
     s.couplings = std::move(blocks);
+    s.state_couplings = std::move(state_blocks);
   }
   m.subs_ = std::move(subsystems);
   m.graph_ = CouplingGraph(std::move(in_lists));

@@ -1,4 +1,5 @@
-// Model layer: N input-coupled subsystems (paper eq. 1), validated, stored sparsely.
+// Model layer: N coupled subsystems (paper eq. 1, extended by coupling through the states),
+// validated, stored sparsely.
 #pragma once
 
 #include <dmpc/core/types.hpp>
@@ -33,8 +34,29 @@ struct Coupling {
   }
 };
 
-/// One subsystem's physical model, paper eq. (1):
-///   x_m,i(k+1) = A x_m,i(k) + sum_j B_m,ij u_j(k),   y_i(k) = C x_m,i(k).
+/// One neighbour state acting on a subsystem: x_m,from enters subsystem i through A (the
+/// A_m,ij of x_m,i(k+1) = A_m,ii x_m,i(k) + sum_{j != i} A_m,ij x_m,j(k) + ..., j = from):
+/// coupling through the states (heat through a shared wall, flow between reaches), beyond the
+/// paper's input coupling (issue 11).
+template <typename Scalar>
+struct StateCoupling {
+  /// j: the subsystem whose state x_m,j acts through this block (never i itself: that is A).
+  Index from = -1;
+  /// A_m,ij (states of i x states of j).
+  Matrix<Scalar> A;
+
+  /// The block in NewScalar (`from` copied, every entry of A converted); throws
+  /// InvalidArgument naming `field` + ".A" as Coupling::cast does.
+  template <typename NewScalar>
+  StateCoupling<NewScalar> cast(const std::string& field = "state_coupling") const {
+    return StateCoupling<NewScalar>{from, detail::convert_matrix<NewScalar>(A, field + ".A")};
+  }
+};
+
+/// One subsystem's physical model, paper eq. (1), with coupling through the states:
+///   x_m,i(k+1) = A x_m,i(k) + sum_{j != i} A_m,ij x_m,j(k) + sum_j B_m,ij u_j(k),
+///   y_i(k) = C x_m,i(k).
+/// Without `state_couplings` this is the paper's input-coupled eq. (1).
 /// Two ways to give the input blocks (use one):
 ///  * sparse: `couplings` lists the (j, B_m,ij) pairs that act on this subsystem, its own
 ///    input (j = i) included; nothing else is stored or visited;
@@ -52,10 +74,14 @@ struct Subsystem {
   Matrix<Scalar> C;
   /// Sparse form: the (j, B_m,ij) blocks that act on this subsystem, the own input included.
   std::vector<Coupling<Scalar>> couplings;
+  /// The (j, A_m,ij) blocks, j != i, of the neighbour states that act on this subsystem (empty:
+  /// input coupling only, the paper's case). make_model sorts them by `from` and drops zeros.
+  std::vector<StateCoupling<Scalar>> state_couplings;
 
   /// The subsystem in NewScalar, e.g. `s.cast<float>()`: A, every B[j], C and every coupling
   /// block converted entry by entry (as Eigen's cast), empty blocks and `from` copied. Throws
-  /// InvalidArgument naming the matrix (`field` + ".A", ".B[j]", ".C", ".couplings[k].B") when
+  /// InvalidArgument naming the matrix (`field` + ".A", ".B[j]", ".C", ".couplings[k].B",
+  /// ".state_couplings[k].A") when
   /// a finite entry overflows NewScalar (would become inf) or a nonzero one underflows to 0.
   template <typename NewScalar>
   Subsystem<NewScalar> cast(const std::string& field = "subsystem") const {
@@ -70,12 +96,16 @@ struct Subsystem {
     for (size_t k = 0; k < couplings.size(); ++k)
       s.couplings.push_back(
           couplings[k].template cast<NewScalar>(detail::indexed(field + ".couplings", Index(k))));
+    s.state_couplings.reserve(state_couplings.size());
+    for (size_t k = 0; k < state_couplings.size(); ++k)
+      s.state_couplings.push_back(state_couplings[k].template cast<NewScalar>(
+          detail::indexed(field + ".state_couplings", Index(k))));
     return s;
   }
 };
 
-/// Who influences whom. An edge j -> i means subsystem j acts on subsystem i (today: u_j enters
-/// subsystem i through B_m,ij; coupling through states would add edges of the same kind).
+/// Who influences whom. An edge j -> i means subsystem j acts on subsystem i: u_j enters
+/// subsystem i through B_m,ij, or x_m,j through A_m,ij, or both (one edge either way).
 /// in(i) are the j that act on i, out(j) the i that j acts on; both sorted, self excluded.
 class CouplingGraph {
  public:
@@ -98,7 +128,7 @@ class CouplingGraph {
   Index edges_ = 0;
 };
 
-/// N input-coupled subsystems with consistent sizes. Build with `make_model`, which validates.
+/// N coupled subsystems with consistent sizes. Build with `make_model`, which validates.
 /// Memory and every query grow with the number of couplings, never with N^2 (except the
 /// dense `stacked_*` helpers, which are meant for small plants and oracles).
 template <typename Scalar>
@@ -138,12 +168,19 @@ class CoupledModel {
     const Matrix<Scalar>* b = input_block(i, j);
     return b ? *b : Matrix<Scalar>::Zero(states(i), inputs(j));
   }
-  /// True when B_m,ij has a nonzero entry (i != j): u_j acts on subsystem i.
+  /// A_m,ij (i != j), or nullptr when x_m,j does not act on subsystem i.
+  const Matrix<Scalar>* state_block(Index i, Index j) const;
+  /// True when subsystem j acts on subsystem i (i != j) through its input, its state or both.
   bool coupled(Index i, Index j) const { return i != j && graph_.has_edge(j, i); }
-  /// The coupling graph: graph().in(i) are the subsystems whose inputs act on i.
+  /// The coupling graph: graph().in(i) are the subsystems whose inputs or states act on i.
   const CouplingGraph& graph() const { return graph_; }
-  /// The number of couplings i != j.
+  /// The number of couplings i != j (edges of graph(), input and state coupling together).
   Index couplings() const { return graph_.edges(); }
+  /// True when some subsystem has a state coupling block A_m,ij: the plant is coupled through
+  /// its states, not (only) through its inputs as in the paper.
+  bool state_coupled() const { return state_blocks_ > 0; }
+  /// The number of state coupling blocks A_m,ij in the model.
+  Index state_coupling_blocks() const { return state_blocks_; }
 
   /// The sample time of a discrete-time model (make_model(subsystems, Ts), discretize_zoh), in
   /// the unit the caller uses for time; empty for a model built without one, which is taken as
@@ -184,6 +221,7 @@ class CoupledModel {
     m.input_offsets_ = input_offsets_;
     m.output_offsets_ = output_offsets_;
     m.graph_ = graph_;
+    m.state_blocks_ = state_blocks_;
     if (sample_time_) m.sample_time_ = static_cast<NewScalar>(*sample_time_);
     return m;
   }
@@ -199,12 +237,14 @@ class CoupledModel {
   std::vector<Index> own_slot_;  // where the own block sits in subs_[i].couplings
   std::vector<Index> state_offsets_{0}, input_offsets_{0}, output_offsets_{0};
   CouplingGraph graph_;
+  Index state_blocks_ = 0;
   std::optional<Scalar> sample_time_;  // empty: continuous-time (or no sample time given)
 };
 
 /// Validates sizes and finiteness and stores the model sparsely (zero neighbour blocks are
 /// dropped: they are no coupling). Throws InvalidArgument naming the field, e.g.
-/// "subsystems[2].B[0]" (dense form) or "subsystems[2].couplings[1].from" (sparse form).
+/// "subsystems[2].B[0]" (dense form), "subsystems[2].couplings[1].from" (sparse form) or
+/// "subsystems[1].state_couplings[0].A".
 /// `sample_time`: the sample time of discrete-time matrices (finite, > 0, else
 /// InvalidArgument "sample_time"); without it the matrices are taken as continuous-time, for
 /// discretize_zoh, and no controller accepts the model.
@@ -230,6 +270,18 @@ void require_discrete(const CoupledModel<Scalar>& model, const std::string& fiel
                           "the model has no sample time: it is taken as continuous-time. "
                           "Discretise it (discretize_zoh(model, Ts)) or, if its matrices are "
                           "discrete-time, build it with make_model(subsystems, Ts)");
+}
+
+/// Throws InvalidArgument("<field>") when `model` is coupled through its states: for the parts
+/// of dmpc that handle the paper's input coupling only (named in the message), so that a
+/// state-coupled plant is refused rather than silently treated as input-coupled.
+template <typename Scalar>
+void require_input_coupled(const CoupledModel<Scalar>& model, const std::string& what,
+                           const std::string& field = "model") {
+  if (model.state_coupled())
+    throw InvalidArgument(field, what + " handles input coupling only; the model has " +
+                                     std::to_string(model.state_coupling_blocks()) +
+                                     " state coupling block(s) A_m,ij");
 }
 }  // namespace detail
 
