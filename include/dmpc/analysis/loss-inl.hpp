@@ -67,6 +67,7 @@ struct LossLoop {
 
 template <typename Scalar>
 LossLoop<Scalar> make_loss_loop(const DistributedMpc<Scalar>& c) {
+  detail::require_input_coupled(c.model(), "the message-loss analysis");
   LossLoop<Scalar> L;
   L.controller = &c;
   L.N = c.model().subsystems();

@@ -76,6 +76,7 @@ ComplexMatrix<Scalar> response(const CoupledModel<Scalar>& model, std::complex<S
   using C = std::complex<Scalar>;
   using CMatrix = ComplexMatrix<Scalar>;
   if (!entry_finite(z)) throw InvalidArgument("z", "is not finite");
+  detail::require_input_coupled(model, "the pairing analysis");
   CMatrix G = CMatrix::Zero(model.total_outputs(), model.total_inputs());
   for (Index i = 0; i < model.subsystems(); ++i) {
     const Subsystem<Scalar>& s = model.subsystem(i);

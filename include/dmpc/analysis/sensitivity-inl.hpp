@@ -352,6 +352,7 @@ std::vector<SensitivityLawDerivative<Scalar>> law_derivatives(const SensitivityS
 template <typename Scalar>
 void check_sensitivity_input(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning,
                              Scheme scheme, const SensitivityOptions& options) {
+  detail::require_input_coupled(model, "the certificate sensitivity");
   if (options.max_dimension < 1) throw InvalidArgument("options.max_dimension", "must be >= 1");
   if (!(std::isfinite(options.tie_tolerance) && options.tie_tolerance > 0 &&
         options.tie_tolerance < 1))

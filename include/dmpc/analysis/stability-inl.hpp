@@ -107,6 +107,7 @@ struct EstimatorPlacement {
 template <typename Scalar>
 EstimatorPlacement place_estimators(const CoupledModel<Scalar>& model,
                                     const std::vector<LocalEstimator<Scalar>>& estimators) {
+  detail::require_input_coupled(model, "the closed loop with estimators");
   const Index N = model.subsystems();
   const Index nq = static_cast<Index>(estimators.size());
   if (nq == 0)
@@ -376,6 +377,7 @@ Scalar estimation_error_radius(const std::vector<LocalEstimator<Scalar>>& estima
 template <typename Scalar>
 Matrix<Scalar> paper_form_closed_loop(const CoupledModel<Scalar>& model,
                                       const Tuning<Scalar>& tuning) {
+  detail::require_input_coupled(model, "paper_form_closed_loop (eq. 25)");
   validate(tuning, model, Scheme::PlanningSet);
   const auto aug = augment(model);
   const Index N = model.subsystems();

@@ -398,6 +398,10 @@ SparseMatrix<Scalar> DistributedMpc<Scalar>::closed_loop_sparse(
                             "names subsystem " + std::to_string(i) + " twice");
     dead[static_cast<size_t>(i)] = 1;
   }
+  if (!silent.empty() && model_.state_coupled())
+    throw InvalidArgument("silent",
+                          "silent controllers are modelled for input-coupled plants only: a "
+                          "silent subsystem's state still acts on its neighbours");
   auto alive = [&](Index i) { return dead[static_cast<size_t>(i)] == 0; };
   auto heard = [&](Index i) {  // the message of i has a living listener
     const auto& ls = locals_[static_cast<size_t>(i)].listeners();
@@ -423,6 +427,8 @@ SparseMatrix<Scalar> DistributedMpc<Scalar>::closed_loop_sparse(
     const auto& li = locals_[ui];
     const auto& a = li.augmented();
     add(xo[ui], xo[ui], a.A, Scalar(1));
+    for (const auto& sc : a.state_couplings)  // x_i(k+1) += A_ij x_j(k) (state coupling)
+      add(xo[ui], xo[static_cast<size_t>(sc.from)], sc.A, Scalar(1));
     // Inputs acting on x_i: its own (j = i) and its neighbours' moves (none from the dead).
     auto input_terms = [&](Index j, const Matrix<Scalar>& Bij) {
       if (!alive(j)) return;
@@ -439,11 +445,15 @@ SparseMatrix<Scalar> DistributedMpc<Scalar>::closed_loop_sparse(
     input_terms(i, a.B);
     for (const auto& c : a.couplings) input_terms(c.from, c.B);
     // The message row: m_i(k) = theta_i = -Kx_i x_i - sum_l K_il(1) m_l(k-1).
-    if (heard(i)) {
+    if (heard(i) && li.state_message_size() == 0) {
       add(nx + mo[ui], xo[ui], li.state_gain(), Scalar(-1));
       for (Index l : li.neighbours())
         if (alive(l))
           add(nx + mo[ui], nx + mo[static_cast<size_t>(l)], li.peer_gain(l, 1), Scalar(-1));
+    } else if (heard(i)) {  // m_i = [theta_i ; state part]: the message gains
+      add(nx + mo[ui], xo[ui], li.message_state_gain(), Scalar(-1));
+      for (Index l : li.neighbours())
+        add(nx + mo[ui], nx + mo[static_cast<size_t>(l)], li.message_peer_gain(l, 1), Scalar(-1));
     }
   }
   SparseMatrix<Scalar> M(n, n);

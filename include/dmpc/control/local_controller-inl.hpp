@@ -33,6 +33,10 @@ void validate_local(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& mo
   }
   validate_fallback(tuning, model, id);
   for (Index j : model.graph().in(id)) validate_fallback(tuning, model, j);
+  if (model.state_coupled() && !tuning.fallbacks.empty())
+    throw InvalidArgument("tuning.fallbacks",
+                          "dead-peer fallbacks are for input-coupled plants only: a dead peer's "
+                          "state still moves its neighbours, which a known input does not cover");
 }
 
 }  // namespace detail
@@ -132,29 +136,110 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   const bool free_output = c.constraints_->needs_free_output();
   if (free_output) c.free_state_ = Sz.topRows(Np * ny);
 
+  // The state part of a broadcast (state coupling, issue 11 part 2): what subsystem j sends
+  // after its plan when a listener's dynamics contain x_m,j.
+  const auto& graph = model.graph();
+  const bool trajectory = tuning.state_message == StateMessage::Trajectory;
+  auto extra_rows_of = [&](Index j) -> Index {
+    for (Index l : graph.out(j))
+      if (model.state_block(l, j) != nullptr)
+        return trajectory ? Np * model.states(j) : model.states(j);
+    return 0;
+  };
+  c.extra_rows_ = c.listeners_.empty() ? 0 : extra_rows_of(id);
+  if (c.extra_rows_ > 0) c.message_size_ += c.extra_rows_;
+  // The own predicted dx_m,i(k+1..k+Np|k) = Sdx x_aug + Tdx (B_ii G theta + known sequences)
+  // (eq. 14 with the output map [I 0] in place of C_i).
+  Matrix<Scalar> Cdx = Matrix<Scalar>::Zero(nxm, c.aug_.A.rows());
+  Cdx.leftCols(nxm).setIdentity();
+  const bool own_trajectory = c.extra_rows_ > 0 && trajectory;
+  if (own_trajectory) {
+    c.extra_per_decision_ = detail::plan_response<Scalar>(c.aug_.A, Cdx, c.aug_.B, Np, Nu, false) *
+                            c.plan_map_;
+    // Subtracted in the law, as K_x is: extra = -extra_state_ x_aug - ...
+    c.extra_state_ = c.extra_per_decision_ * c.k_state_ -
+                     detail::state_response<Scalar>(c.aug_.A, Cdx, Np, false);
+  } else if (c.extra_rows_ > 0) {  // StatePlusPlan: dx_m,i(k), the head of x_aug
+    c.extra_state_ = -Cdx;
+  }
+
   // Interaction prediction (eqs. 15-17, conventions section 3): a message of peer j that is
   // `age` samples old gives du_j(k+l) = [shift by (age - 1 + s)] * plan_map_j * m_j, with s = 1
-  // for the shifted reading and s = 0 for the paper-literal CP-DMPC variant.
+  // for the shifted reading and s = 0 for the paper-literal CP-DMPC variant. Its state part
+  // gives dx_m,j(k+l), l = 0..Np-1: the trajectory entries l + age - 1 (zero beyond Np), or the
+  // roll-out of j's own dynamics from dx_m,j(k-age) under its plan, shifted the same way.
   const Index s = (planning && tuning.interaction == InteractionPrediction::PaperLiteral) ? 0 : 1;
   c.links_.resize(c.neighbours_.size());
+  auto bit = c.aug_.couplings.begin();
+  auto ait = c.aug_.state_couplings.begin();
+  const Index zrows = Np * ny + (terminal ? c.aug_.A.rows() : 0);
   for (size_t k = 0; k < c.neighbours_.size(); ++k) {
     const Index j = c.neighbours_[k];
     auto& link = c.links_[k];
     link.peer = j;
+    link.inputs = model.inputs(j);
     const Matrix<Scalar> Gj = plan_map_of(j);
-    link.message_size = Gj.cols();
-    const Matrix<Scalar>& Bij = c.aug_.couplings[k].B;  // same order as neighbours_
-    const Matrix<Scalar> Zj = detail::plan_response<Scalar>(c.aug_.A, c.aug_.C, Bij, Np, Nu,
-                                                            terminal);
-    const Matrix<Scalar> KZ = K * Zj;
+    const Index plan_j = Gj.cols(), nxj = model.states(j);
+    const Index extra_j = extra_rows_of(j);
+    link.message_size = plan_j + extra_j;
+    // Both block lists are sorted by `from`, as neighbours_ is.
+    const Matrix<Scalar>* Bij = nullptr;
+    const Matrix<Scalar>* Aij = nullptr;
+    if (bit != c.aug_.couplings.end() && bit->from == j) Bij = &(bit++)->B;
+    if (ait != c.aug_.state_couplings.end() && ait->from == j) Aij = &(ait++)->A;
+    Matrix<Scalar> Zj, Dj, Zs, Ds, roll;
+    if (Bij) {
+      Zj = detail::plan_response<Scalar>(c.aug_.A, c.aug_.C, *Bij, Np, Nu, terminal);
+      if (own_trajectory) Dj = detail::plan_response<Scalar>(c.aug_.A, Cdx, *Bij, Np, Nu, false);
+    }
+    if (Aij) {  // v(k+l) = A_ij,dx dx_m,j(k+l), l = 0..Np-1: a known sequence of Np terms
+      const Matrix<Scalar> Adx = Aij->leftCols(nxj);
+      Zs = detail::plan_response<Scalar>(c.aug_.A, c.aug_.C, Adx, Np, Np, terminal);
+      if (own_trajectory) Ds = detail::plan_response<Scalar>(c.aug_.A, Cdx, Adx, Np, Np, false);
+      if (!trajectory) {  // [plan_j ; dx_m,j] -> dx_m,j(t+1..t+Np) under j's own A, B
+        const auto& sj = model.subsystem(j);
+        const Matrix<Scalar> I = Matrix<Scalar>::Identity(nxj, nxj);
+        roll.resize(Np * nxj, plan_j + nxj);
+        roll.leftCols(plan_j) =
+            detail::plan_response<Scalar>(sj.A, I, model.own_input(j), Np, Nu, false) * Gj;
+        roll.rightCols(nxj) = detail::state_response<Scalar>(sj.A, I, Np, false);
+      }
+    }
+    const Matrix<Scalar> KZ = Bij ? Matrix<Scalar>(K * Zj) : Matrix<Scalar>();
     for (Index age = 1; age <= Nu; ++age) {
-      const Matrix<Scalar> P = plan_shift<Scalar>(model.inputs(j), Nu, age - 1 + s) * Gj;
-      link.gain_by_age.push_back(KZ * P);
-      if (free_output) link.free_by_age.push_back(Zj.topRows(Np * ny) * P);
+      Matrix<Scalar> Mz = Matrix<Scalar>::Zero(zrows, link.message_size);
+      Matrix<Scalar> Md;
+      if (own_trajectory) Md.setZero(Np * nxm, link.message_size);
+      if (Bij) {
+        const Matrix<Scalar> P = plan_shift<Scalar>(model.inputs(j), Nu, age - 1 + s) * Gj;
+        Mz.leftCols(plan_j).noalias() += Zj * P;
+        if (own_trajectory) Md.leftCols(plan_j).noalias() += Dj * P;
+      }
+      if (Aij) {
+        const Matrix<Scalar> Sh = plan_shift<Scalar>(nxj, Np, age - 1);
+        if (trajectory) {
+          if (extra_j != Np * nxj)
+            throw NumericalError("state message of peer " + std::to_string(j) + " has " +
+                                 std::to_string(extra_j) + " numbers, not Np n_x");
+          Mz.rightCols(extra_j).noalias() += Zs * Sh;
+          if (own_trajectory) Md.rightCols(extra_j).noalias() += Ds * Sh;
+        } else {
+          const Matrix<Scalar> ShR = Sh * roll;
+          Mz.noalias() += Zs * ShR;
+          if (own_trajectory) Md.noalias() += Ds * ShR;
+        }
+      }
+      const Matrix<Scalar> gain = K * Mz;
+      if (own_trajectory) link.extra_by_age.push_back(c.extra_per_decision_ * gain - Md);
+      link.gain_by_age.push_back(gain);
+      if (free_output) link.free_by_age.push_back(Mz.topRows(Np * ny));
     }
     // A dead peer whose fallback moves is a known input du_j(k..k+Nu-1): the gain of its raw
     // moves, offline (issue 13, part 4).
     if (!tuning.fallbacks.empty() && !tuning.fallbacks[static_cast<size_t>(j)].holds()) {
+      if (!Bij)
+        throw NumericalError("peer " + std::to_string(j) + " has a moving fallback but no input " +
+                             "coupling to subsystem " + std::to_string(id));
       auto& d = c.dead_peers();
       d.fallback[k] = tuning.fallbacks[static_cast<size_t>(j)];
       d.gain[k] = KZ;
@@ -175,22 +260,34 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   c.state_offset_ = nref;
   c.cols_ = cols;
   c.theta_rows_ = c.k_ref_.rows();
+  const Index law_rows = c.theta_rows_ + c.extra_rows_;
   // Each part starts aligned as Eigen's own heap blocks do, packed, so that a step touches
   // few cache lines.
   auto& L = c.layout_;
   auto after = [](Index start, Index n) { return detail::online_round_up<Scalar>(start + n); };
   L.input = 0;
   L.fused = after(L.input, cols);
-  L.theta = after(L.fused, c.theta_rows_ * cols);
-  L.x_prev = after(L.theta, c.theta_rows_);
+  L.theta = after(L.fused, law_rows * cols);
+  L.x_prev = after(L.theta, law_rows);
   L.C = after(L.x_prev, c.nx_);
   L.u = after(L.C, c.ny_ * c.nx_);
   L.last = after(L.u, c.nu_);
   L.size = after(L.last, std::max(c.nu_, c.message_size_));
   c.online_ = detail::OnlineStorage<Scalar>(L.size);
-  Eigen::Map<RowMajorMatrix> fused(c.online_.data() + L.fused, c.theta_rows_, cols);
+  Eigen::Map<RowMajorMatrix> fused_all(c.online_.data() + L.fused, law_rows, cols);
+  auto fused = fused_all.topRows(c.theta_rows_);
   fused.leftCols(nref) = c.k_ref_;
   fused.middleCols(nref, nx_aug) = -c.k_state_;
+  if (c.extra_rows_ > 0) {  // the state part of the message: more rows of the same product
+    auto fx = fused_all.bottomRows(c.extra_rows_);
+    fx.setZero();
+    if (own_trajectory) fx.leftCols(nref).noalias() = c.extra_per_decision_ * c.k_ref_;
+    fx.middleCols(nref, nx_aug) = -c.extra_state_;
+    for (auto& link : c.links_)
+      if (!link.extra_by_age.empty())
+        fx.middleCols(link.offset, link.message_size) = -link.extra_by_age[0];
+    if (own_trajectory && c.constrained_) c.unconstrained_theta_.setZero(c.theta_rows_);
+  }
   if (free_output) {
     c.free_fused_.setZero(Np * ny, cols - nref);
     c.free_fused_.leftCols(nx_aug) = c.free_state_;
@@ -232,6 +329,28 @@ const Matrix<Scalar>& LocalController<Scalar>::peer_gain(Index j, Index age) con
   const Index k = slot_of(j);
   if (k < 0 || age < 1 || age > horizon_.control) return zero_gain_;
   return links_[static_cast<size_t>(k)].gain_by_age[static_cast<size_t>(age - 1)];
+}
+
+template <typename Scalar>
+Matrix<Scalar> LocalController<Scalar>::message_state_gain() const {
+  Matrix<Scalar> G(theta_rows_ + extra_rows_, k_state_.cols());
+  G.topRows(theta_rows_) = k_state_;
+  if (extra_rows_ > 0) G.bottomRows(extra_rows_) = extra_state_;
+  return G;
+}
+
+template <typename Scalar>
+Matrix<Scalar> LocalController<Scalar>::message_peer_gain(Index j, Index age) const {
+  const Index k = slot_of(j);
+  if (k < 0 || age < 1 || age > horizon_.control)
+    return Matrix<Scalar>::Zero(theta_rows_ + extra_rows_,
+                                 k < 0 ? 0 : links_[static_cast<size_t>(k)].message_size);
+  const auto& link = links_[static_cast<size_t>(k)];
+  Matrix<Scalar> G = Matrix<Scalar>::Zero(theta_rows_ + extra_rows_, link.message_size);
+  G.topRows(theta_rows_) = link.gain_by_age[static_cast<size_t>(age - 1)];
+  if (!link.extra_by_age.empty())
+    G.bottomRows(extra_rows_) = link.extra_by_age[static_cast<size_t>(age - 1)];
+  return G;
 }
 
 template <typename Scalar>
@@ -419,14 +538,18 @@ DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_from_input(bool exchang
   // broadcasts nothing (CMPC) needs only the applied move, unless bounds make the plan matter.
   const bool constrained = constrained_;
   rows_ = (message_size_ > 0 || full_plan_ || constrained) ? theta_rows_ : nu_;
+  // The state part of the message (state coupling) follows the decision rows; it exists only
+  // when somebody listens, and then rows_ is the whole decision.
+  const Index law_rows = rows_ + extra_rows_;
   Scalar* const block = online_.data();
   const Eigen::Map<const Vector<Scalar>> in(block + layout_.input, cols_);
-  const Eigen::Map<const RowMajorMatrix> K(block + layout_.fused, theta_rows_, cols_);
+  const Eigen::Map<const RowMajorMatrix> K(block + layout_.fused, theta_rows_ + extra_rows_,
+                                           cols_);
   Scalar* __restrict th = block + layout_.theta;
-  if (rows_ <= 8) {  // a few rows: one contiguous dot product each beats the GEMV dispatch
-    for (Index r = 0; r < rows_; ++r) th[r] = K.row(r).dot(in.transpose());
+  if (law_rows <= 8) {  // a few rows: one contiguous dot product each beats the GEMV dispatch
+    for (Index r = 0; r < law_rows; ++r) th[r] = K.row(r).dot(in.transpose());
   } else {
-    theta().head(rows_).noalias() = K.topRows(rows_) * in;
+    Eigen::Map<Vector<Scalar>>(th, law_rows).noalias() = K.topRows(law_rows) * in;
   }
   auto theta_rows = theta().head(rows_);
   if (exchange_path) {
@@ -438,6 +561,8 @@ DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_from_input(bool exchang
       if (age <= 1 || age > horizon_.control) continue;  // fresh (done) or expired
       theta_rows.noalias() -= link.gain_by_age[static_cast<size_t>(age - 1)].topRows(rows_) *
                               link.held.payload;
+      if (!link.extra_by_age.empty())
+        extra().noalias() -= link.extra_by_age[static_cast<size_t>(age - 1)] * link.held.payload;
     }
     // Dead peers whose fallback moves: their known moves (issue 13, part 4).
     if (dead_ && dead_->count > 0)
@@ -448,7 +573,7 @@ DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_from_input(bool exchang
   // Every input entry meets every decision entry in a product (even a zero gain: 0 * NaN and
   // 0 * inf are NaN), so a finite decision proves finite inputs.
   bool finite = true;
-  for (Index r = 0; r < rows_; ++r) finite &= std::isfinite(th[r]);
+  for (Index r = 0; r < law_rows; ++r) finite &= std::isfinite(th[r]);
   if (!finite) return false;
   if (constrained) {
     auto input_vector = input();
@@ -467,8 +592,15 @@ DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_from_input(bool exchang
           y_free_.noalias() += link.free_by_age[static_cast<size_t>(age - 1)] * link.held.payload;
         }
     }
+    const bool follow = extra_per_decision_.size() > 0;
+    if (follow) unconstrained_theta_ = theta();
     out_.report = constraints_->solve(theta(), applied(), y_free_);
     if (!theta().allFinite()) return false;
+    // The predicted trajectory sent follows the decision actually taken.
+    if (follow) {
+      unconstrained_theta_ = theta() - unconstrained_theta_;
+      extra().noalias() += extra_per_decision_ * unconstrained_theta_;
+    }
   }
   return true;
 }

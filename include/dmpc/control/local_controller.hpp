@@ -120,6 +120,14 @@ struct LocalStep {
 /// where theta_i is the decision (DMPC: the plan over Nu; CP-DMPC: d_i), x_i the augmented
 /// state (eq. 3), m_j the newest message of peer j and age_j = k - (its sample). The first
 /// n_ui entries of theta_i are the applied move in both schemes (E_i starts with I, eq. 14e).
+///
+/// A plant coupled through its states (issue 11): a neighbour j whose state enters through
+/// A_m,ij sends, after its plan, what Tuning::state_message says (its predicted trajectory
+/// dx_m,j(k+1..k+Np|k), or its dx_m,j(k) for the receiver to roll out under its plan); the
+/// receiver predicts dx_m,j(k+l), l = 0..Np-1, from it, shifted by the message's age, and the
+/// term A_ij x_j of its augmented model enters its prediction as a known sequence, exactly as
+/// the neighbours' moves do. The message m_i = [theta_i ; extra_i] is linear in the same
+/// inputs as theta_i: its extra rows are more rows of the one fused product (message gains).
 template <typename Scalar>
 class LocalController {
  public:
@@ -148,17 +156,21 @@ class LocalController {
   /// Np and Nu.
   const Horizon& horizon() const { return horizon_; }
   /// Numbers in each broadcast: Nu * n_ui (DMPC), n_ui (CP-DMPC); 0 when nobody listens.
+  /// With a state-coupled listener, state_message_size() more.
   Index message_size() const { return message_size_; }
-  /// The peers whose messages this controller uses: the j with u_j acting on subsystem i,
-  /// sorted. Slot k of an inbox belongs to neighbours()[k].
+  /// The numbers after the plan in each broadcast: Np n_x,i (StateMessage::Trajectory) or
+  /// n_x,i (StatePlusPlan) when a listener's dynamics contain this subsystem's state; else 0.
+  Index state_message_size() const { return extra_rows_; }
+  /// The peers whose messages this controller uses: the j whose input or state acts on
+  /// subsystem i, sorted. Slot k of an inbox belongs to neighbours()[k].
   const std::vector<Index>& neighbours() const { return neighbours_; }
   /// The peers that use this controller's messages (its out-neighbours), sorted.
   const std::vector<Index>& listeners() const { return listeners_; }
   /// n_uj of neighbours()[slot], the peer's input count.
   Index neighbour_inputs(Index slot) const {
-    return aug_.couplings[static_cast<size_t>(slot)].B.cols();
+    return links_[static_cast<size_t>(slot)].inputs;
   }
-  /// True when this controller needs the messages of peer j (u_j acts on this subsystem).
+  /// True when this controller needs the messages of peer j (u_j or x_j acts on it).
   bool listens_to(Index j) const { return slot_of(j) >= 0; }
   /// Slot of peer j in this controller's inbox, or -1 when it does not listen to j.
   Index slot_of(Index j) const;
@@ -272,6 +284,15 @@ class LocalController {
   const Matrix<Scalar>& state_gain() const { return k_state_; }
   /// K_ij(age), age >= 1; an empty matrix when j is not listened to; ages > Nu give zero.
   const Matrix<Scalar>& peer_gain(Index j, Index age) const;
+  /// @{
+  /// The whole broadcast m_i = [theta_i ; state part] as the law gives it (state coupling):
+  ///   m_i = K^m_r Y^d_i - K^m_x x_i(k) - sum_j K^m_ij(age_j) m_j.
+  /// Its first decision rows are reference_gain(), state_gain(), peer_gain(); the state part
+  /// follows (state_message_size() rows). For a controller without a state part these are
+  /// copies of the decision gains. Offline data (each call builds the matrix).
+  Matrix<Scalar> message_state_gain() const;
+  Matrix<Scalar> message_peer_gain(Index j, Index age) const;
+  /// @}
   /// The sample index the next step will carry.
   std::int64_t sample() const { return sample_; }
   /// The decision of the last compute (before truncation to the applied move). A controller
@@ -296,7 +317,9 @@ class LocalController {
   struct PeerLink {
     Index peer = -1;
     Index message_size = 0;
+    Index inputs = 0;                         // n_uj
     std::vector<Matrix<Scalar>> gain_by_age;  // index age-1, age = 1..Nu
+    std::vector<Matrix<Scalar>> extra_by_age;  // the state part's rows (empty: none or zero)
     Message<Scalar> held;                     // newest message received from this peer
     std::vector<Matrix<Scalar>> free_by_age;  // its share of the free output response
     Index offset = 0;                         // where its payload sits in the law's input
@@ -339,6 +362,9 @@ class LocalController {
   void refresh_last_step() const;
   Eigen::Map<Vector<Scalar>> input() { return {online_.data() + layout_.input, cols_}; }
   Eigen::Map<Vector<Scalar>> theta() { return {online_.data() + layout_.theta, theta_rows_}; }
+  Eigen::Map<Vector<Scalar>> extra() {
+    return {online_.data() + layout_.theta + theta_rows_, extra_rows_};
+  }
   Eigen::Map<const Matrix<Scalar>> output_matrix() const {
     return {online_.data() + layout_.C, ny_, nx_};
   }
@@ -355,6 +381,7 @@ class LocalController {
   Index state_offset_ = 0;  // where x_aug starts in the law's input (after Y^d)
   Index cols_ = 0;          // length of the law's input
   Index theta_rows_ = 0;    // rows of the decision
+  Index extra_rows_ = 0;    // rows of the state part of the message, after the decision
   Index rows_ = 0;          // decision rows computed by the last compute()
   Horizon horizon_;
   bool have_prev_ = false;
@@ -375,6 +402,10 @@ class LocalController {
   Vector<Scalar> y_free_;
   Matrix<Scalar> plan_map_, phi_, hessian_, k_ref_, k_state_;
   Matrix<Scalar> zero_gain_, terminal_, free_state_;
+  // The state part of the message: its state gain (extra_rows_ x n_aug), and its change per
+  // unit decision (Trajectory: the own plan's effect, to follow a constrained decision).
+  Matrix<Scalar> extra_state_, extra_per_decision_;
+  Vector<Scalar> unconstrained_theta_;  // the decision before the constrained solve
   // The free output response y_free = free_fused_ * [x; m_j...] (output bounds only).
   Matrix<Scalar> free_fused_;
   // About 1.3 KB, used only with bounds: boxed, so that a plant's controllers stay dense.

@@ -21,6 +21,7 @@ LocalEstimator<Scalar> LocalEstimator<Scalar>::make(const CoupledModel<Scalar>& 
     throw InvalidArgument("id", "is " + std::to_string(id) + ", not a subsystem in [0, " +
                                     std::to_string(model.subsystems()) + ")");
   detail::require_discrete(model);
+  detail::require_input_coupled(model, "LocalEstimator::make (neighbour inputs as known inputs)");
   auto name = [&field](const std::string& part) { return detail::estimation_field(field, part); };
   const Subsystem<Scalar>& s = model.subsystem(id);
   const Matrix<Scalar>& Bii = model.own_input(id);

@@ -15,6 +15,7 @@ NeighbourInputs<Scalar> NeighbourInputs<Scalar>::make(const CoupledModel<Scalar>
     throw InvalidArgument("id", "is not a subsystem of the model");
   if (scheme == Scheme::Centralized)
     throw InvalidArgument("scheme", "CMPC sends no messages: its inputs are its own");
+  detail::require_input_coupled(model, "NeighbourInputs");
   Horizon::make(tuning.horizon.prediction, tuning.horizon.control);  // names "horizon..."
   NeighbourInputs n;
   n.scheme_ = scheme;

@@ -43,6 +43,7 @@ AugmentedSubsystem<Scalar> augment(const CoupledModel<Scalar>& model, Index i) {
     Aij.bottomLeftCorner(q, nj).noalias() = s.C * c.A;
     a.state_couplings.push_back(StateCoupling<Scalar>{c.from, std::move(Aij)});
   }
+  a.F = detail::augment_input(s.F, s.C);  // [F_m ; C_m F_m], as an input block
   return a;
 }
 

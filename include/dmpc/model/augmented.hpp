@@ -26,6 +26,9 @@ struct AugmentedSubsystem {
   /// A_ij = [[A_m,ij, 0], [C_m A_m,ij, 0]] of the neighbours j whose states act on i, sorted by
   /// `from` (n_x,i + n_y,i by n_x,j + n_y,j; empty for an input-coupled model).
   std::vector<StateCoupling<Scalar>> state_couplings;
+  /// F_i = [F_m,i ; C_m F_m,i] on the disturbance's change dw_i(k) = w_i(k) - w_i(k-1)
+  /// (n_x,i + n_y,i by n_w,i; no columns without a measured disturbance).
+  Matrix<Scalar> F;
 };
 
 /// The augmented model of every subsystem; the centralized stacked model (eqs. 8-9) on demand,

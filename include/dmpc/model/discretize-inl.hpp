@@ -58,7 +58,10 @@ void zoh_on_nodes(const CoupledModel<Scalar>& c, const std::vector<Index>& nodes
     auto it = std::lower_bound(list.begin(), list.end(), j);
     return (it != list.end() && *it == j) ? static_cast<Index>(it - list.begin()) : Index(-1);
   };
-  const Index n = xoff.back(), m = uoff.back();
+  // The measured disturbances of the nodes follow the inputs, as inputs (w held over Ts).
+  std::vector<Index> woff(nodes.size() + 1, 0);
+  for (size_t a = 0; a < nodes.size(); ++a) woff[a + 1] = woff[a] + c.disturbances(nodes[a]);
+  const Index n = xoff.back(), m = uoff.back() + woff.back();
   Matrix<Scalar> Ac = Matrix<Scalar>::Zero(n, n), Bc = Matrix<Scalar>::Zero(n, m);
   for (size_t a = 0; a < nodes.size(); ++a) {
     const auto& s = c.subsystem(nodes[a]);
@@ -70,6 +73,7 @@ void zoh_on_nodes(const CoupledModel<Scalar>& c, const std::vector<Index>& nodes
     }
     for (const auto& bc : s.couplings)
       Bc.block(r0, uoff[static_cast<size_t>(local(owners, bc.from))], nr, bc.B.cols()) = bc.B;
+    if (s.F.cols() > 0) Bc.block(r0, uoff.back() + woff[a], nr, s.F.cols()) = s.F;
   }
   const auto d = discretize_zoh<Scalar>(Ac, Bc, Ts);
   for (Index i : rows) {
@@ -92,6 +96,9 @@ void zoh_on_nodes(const CoupledModel<Scalar>& c, const std::vector<Index>& nodes
       if (j == i || keep(i, j))
         sub.couplings.push_back(Coupling<Scalar>{j, d.B.block(r0, uoff[b], nr, c.inputs(j))});
     }
+    // Only the own disturbance is kept: w_j reaches x_i through x_j (order Ts^2), and
+    // controller i does not know w_j (see discretize.hpp).
+    sub.F = d.B.block(r0, uoff.back() + woff[a], nr, s.F.cols());
     out[static_cast<size_t>(i)] = std::move(sub);
   }
 }
@@ -158,12 +165,13 @@ CoupledModel<Scalar> discretize_zoh(const CoupledModel<Scalar>& continuous,
     const auto& s = continuous.subsystem(i);
     Index cols = 0;
     for (const auto& c : s.couplings) cols += c.B.cols();
-    Matrix<Scalar> Bc(s.A.rows(), cols);
+    Matrix<Scalar> Bc(s.A.rows(), cols + s.F.cols());  // [B_i,j1 .. B_i,jm, F_i]
     Index at = 0;
     for (const auto& c : s.couplings) {
       Bc.middleCols(at, c.B.cols()) = c.B;
       at += c.B.cols();
     }
+    Bc.rightCols(s.F.cols()) = s.F;
     const auto d = discretize_zoh<Scalar>(s.A, Bc, Ts);
     Subsystem<Scalar> out;
     out.A = d.A;
@@ -173,6 +181,7 @@ CoupledModel<Scalar> discretize_zoh(const CoupledModel<Scalar>& continuous,
       out.couplings.push_back(Coupling<Scalar>{c.from, d.B.middleCols(at, c.B.cols())});
       at += c.B.cols();
     }
+    out.F = d.B.rightCols(s.F.cols());  // a measured disturbance is held over Ts, as u is
     subs.push_back(std::move(out));
   }
   return make_model(std::move(subs), Ts);

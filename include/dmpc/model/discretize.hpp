@@ -49,7 +49,10 @@ struct ZohOptions {
   Index max_exact_states = 4000;
 };
 
-/// ZOH of a continuous-time coupled model with sample time Ts; C is unchanged.
+/// ZOH of a continuous-time coupled model with sample time Ts; C is unchanged. A measured
+/// disturbance is held over the sample as an input is (F_d = int_0^Ts exp(A_c t) dt F_c); in a
+/// state-coupled model only subsystem i's own F_d,ii is kept, since its controller does not
+/// know the neighbours' w_j (their effect on x_i, of order Ts^2, is dropped).
 /// Input coupling only (the paper's model): subsystem i is discretised from A_i and its own
 /// input blocks B_m,ij together, which is exact for every block (a zero block stays zero).
 /// Coupled through the states: as `options` says (ZohPattern).

@@ -101,6 +101,13 @@ SparseMatrix<Scalar> CoupledModel<Scalar>::sparse_C() const {
   return detail::from_triplets(total_outputs(), total_states(), t);
 }
 template <typename Scalar>
+SparseMatrix<Scalar> CoupledModel<Scalar>::sparse_F() const {
+  detail::Triplets<Scalar> t;
+  for (Index i = 0; i < subsystems(); ++i)
+    detail::add_block(t, state_offset(i), disturbance_offset(i), subsystem(i).F);
+  return detail::from_triplets(total_states(), total_disturbances(), t);
+}
+template <typename Scalar>
 Matrix<Scalar> CoupledModel<Scalar>::stacked_A() const {
   return Matrix<Scalar>(sparse_A());
 }
@@ -134,6 +141,10 @@ CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems,
     if (s.C.rows() < 1) throw InvalidArgument(f + ".C", "must have at least one output row");
     detail::require_size(s.C, s.C.rows(), s.A.rows(), f + ".C");
     detail::require_finite(s.C, f + ".C");
+    if (s.F.cols() > 0) {  // 0 columns: no measured disturbance
+      detail::require_size(s.F, s.A.rows(), s.F.cols(), f + ".F");
+      detail::require_finite(s.F, f + ".F");
+    }
     if (!s.B.empty() && !s.couplings.empty())
       throw InvalidArgument(f, "gives both B (dense form) and couplings (sparse form); use one");
     if (s.B.empty() && s.couplings.empty())
@@ -283,8 +294,11 @@ CoupledModel<Scalar> make_model(std::vector<Subsystem<Scalar>> subsystems,
   m.state_offsets_.assign(static_cast<size_t>(N) + 1, 0);
   m.input_offsets_.assign(static_cast<size_t>(N) + 1, 0);
   m.output_offsets_.assign(static_cast<size_t>(N) + 1, 0);
+  m.disturbance_offsets_.assign(static_cast<size_t>(N) + 1, 0);
   for (Index i = 0; i < N; ++i) {
     const auto ui = static_cast<size_t>(i);
+    if (m.subs_[ui].F.cols() == 0) m.subs_[ui].F.resize(m.subs_[ui].A.rows(), 0);
+    m.disturbance_offsets_[ui + 1] = m.disturbance_offsets_[ui] + m.subs_[ui].F.cols();
     m.state_offsets_[ui + 1] = m.state_offsets_[ui] + m.subs_[ui].A.rows();
     m.input_offsets_[ui + 1] = m.input_offsets_[ui] + nu[ui];
     m.output_offsets_[ui + 1] = m.output_offsets_[ui] + m.subs_[ui].C.rows();

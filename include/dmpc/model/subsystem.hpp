@@ -53,8 +53,9 @@ struct StateCoupling {
   }
 };
 
-/// One subsystem's physical model, paper eq. (1), with coupling through the states:
-///   x_m,i(k+1) = A x_m,i(k) + sum_{j != i} A_m,ij x_m,j(k) + sum_j B_m,ij u_j(k),
+/// One subsystem's physical model, paper eq. (1), with coupling through the states and a
+/// measured disturbance:
+///   x_m,i(k+1) = A x_m,i(k) + sum_{j != i} A_m,ij x_m,j(k) + sum_j B_m,ij u_j(k) + F w_i(k),
 ///   y_i(k) = C x_m,i(k).
 /// Without `state_couplings` this is the paper's input-coupled eq. (1).
 /// Two ways to give the input blocks (use one):
@@ -77,6 +78,10 @@ struct Subsystem {
   /// The (j, A_m,ij) blocks, j != i, of the neighbour states that act on this subsystem (empty:
   /// input coupling only, the paper's case). make_model sorts them by `from` and drops zeros.
   std::vector<StateCoupling<Scalar>> state_couplings;
+  /// F_m,i (n_x,i x n_w,i): the measured disturbance w_i (an outdoor temperature, a known
+  /// load) that subsystem i's controller knows now and may have a forecast of; empty (0
+  /// columns): none.
+  Matrix<Scalar> F;
 
   /// The subsystem in NewScalar, e.g. `s.cast<float>()`: A, every B[j], C and every coupling
   /// block converted entry by entry (as Eigen's cast), empty blocks and `from` copied. Throws
@@ -92,6 +97,7 @@ struct Subsystem {
       s.B.push_back(
           detail::convert_matrix<NewScalar>(B[j], detail::indexed(field + ".B", Index(j))));
     s.C = detail::convert_matrix<NewScalar>(C, field + ".C");
+    s.F = detail::convert_matrix<NewScalar>(F, field + ".F");
     s.couplings.reserve(couplings.size());
     for (size_t k = 0; k < couplings.size(); ++k)
       s.couplings.push_back(
@@ -152,6 +158,16 @@ class CoupledModel {
   Index total_inputs() const { return input_offsets_.back(); }
   /// The outputs of all subsystems together (length of the stacked y).
   Index total_outputs() const { return output_offsets_.back(); }
+  /// n_w,i: the measured disturbances of subsystem i (F.cols(), 0 without).
+  Index disturbances(Index i) const { return subsystem(i).F.cols(); }
+  /// The measured disturbances of all subsystems together (length of the stacked w).
+  Index total_disturbances() const { return disturbance_offsets_.back(); }
+  /// Where subsystem i's block starts in the stacked w.
+  Index disturbance_offset(Index i) const {
+    return disturbance_offsets_[static_cast<size_t>(i)];
+  }
+  /// True when some subsystem has a measured disturbance.
+  bool has_disturbances() const { return total_disturbances() > 0; }
   /// @{
   /// Offsets of subsystem i's block in stacked state, input and output vectors.
   Index state_offset(Index i) const { return state_offsets_[static_cast<size_t>(i)]; }
@@ -196,6 +212,8 @@ class CoupledModel {
   SparseMatrix<Scalar> sparse_A() const;
   SparseMatrix<Scalar> sparse_B() const;
   SparseMatrix<Scalar> sparse_C() const;
+  /// blkdiag(F_m,i): x_m(k+1) += F w(k) (total_states() x total_disturbances()).
+  SparseMatrix<Scalar> sparse_F() const;
   /// @}
   /// @{
   /// The same, dense (memory grows with N^2: for small plants and tests).
@@ -220,6 +238,7 @@ class CoupledModel {
     m.state_offsets_ = state_offsets_;
     m.input_offsets_ = input_offsets_;
     m.output_offsets_ = output_offsets_;
+    m.disturbance_offsets_ = disturbance_offsets_;
     m.graph_ = graph_;
     m.state_blocks_ = state_blocks_;
     if (sample_time_) m.sample_time_ = static_cast<NewScalar>(*sample_time_);
@@ -236,6 +255,7 @@ class CoupledModel {
   std::vector<Subsystem<Scalar>> subs_;
   std::vector<Index> own_slot_;  // where the own block sits in subs_[i].couplings
   std::vector<Index> state_offsets_{0}, input_offsets_{0}, output_offsets_{0};
+  std::vector<Index> disturbance_offsets_{0};
   CouplingGraph graph_;
   Index state_blocks_ = 0;
   std::optional<Scalar> sample_time_;  // empty: continuous-time (or no sample time given)
@@ -244,7 +264,7 @@ class CoupledModel {
 /// Validates sizes and finiteness and stores the model sparsely (zero neighbour blocks are
 /// dropped: they are no coupling). Throws InvalidArgument naming the field, e.g.
 /// "subsystems[2].B[0]" (dense form), "subsystems[2].couplings[1].from" (sparse form) or
-/// "subsystems[1].state_couplings[0].A".
+/// "subsystems[1].state_couplings[0].A" or "subsystems[0].F".
 /// `sample_time`: the sample time of discrete-time matrices (finite, > 0, else
 /// InvalidArgument "sample_time"); without it the matrices are taken as continuous-time, for
 /// discretize_zoh, and no controller accepts the model.
