@@ -34,6 +34,9 @@ namespace dmpc {
                                      const Vector<S>&, Index, const ReferenceFunction<S>&, bool); \
   template SimulationLog<S> simulate(const PlantFunction<S>&, Controller<S>&, const Vector<S>&,   \
                                      const Vector<S>&, Index, const ReferenceFunction<S>&, bool); \
+  template SimulationLog<S> simulate(const CoupledModel<S>&, Controller<S>&, const Vector<S>&,    \
+                                     const Vector<S>&, Index, const ReferenceFunction<S>&,        \
+                                     const DisturbanceFunction<S>&, Index, bool);                 \
   template ReferenceFunction<S> schedule_reference(const std::vector<ReferenceStep<S>>&, bool);   \
   template SteadyTarget<S> steady_state(const CoupledModel<S>&, const Vector<S>&);                \
   template RunMetrics<S> run_metrics(const SimulationLog<S>&, S, const Vector<S>&);               \

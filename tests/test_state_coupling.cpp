@@ -2,11 +2,13 @@
 // and the certificate, each against an oracle that does not use the code under test: explicit
 // rollouts, finite-difference optimality, a fine Runge-Kutta integration, a closed-loop
 // simulation.
+#include <dmpc/analysis/simulation.hpp>
 #include <dmpc/analysis/stability.hpp>
 #include <dmpc/control/controller.hpp>
 #include <dmpc/model/augmented.hpp>
 #include <dmpc/model/discretize.hpp>
 
+#include <Eigen/LU>
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -28,7 +30,9 @@ struct Chain {
   double zone_wall = 0.8, wall_loss = 0.3, through_wall = 0.25, gain = 1.5;
 };
 
-dmpc::CoupledModel<double> chain_continuous(Index N, const Chain& p = {}) {
+// With `outdoor`, the wall loses its heat to a measured outdoor temperature (F = [0 ;
+// wall_loss]) rather than to a fixed 0.
+dmpc::CoupledModel<double> chain_continuous(Index N, const Chain& p = {}, bool outdoor = false) {
   std::vector<dmpc::Subsystem<double>> subs;
   for (Index i = 0; i < N; ++i) {
     dmpc::Subsystem<double> s;
@@ -39,6 +43,7 @@ dmpc::CoupledModel<double> chain_continuous(Index N, const Chain& p = {}) {
     s.C = Mat::Zero(1, 2);
     s.C(0, 0) = 1;
     s.couplings.push_back({i, (Mat(2, 1) << p.gain, 0).finished()});
+    if (outdoor) s.F = (Mat(2, 1) << 0, p.wall_loss).finished();
     for (Index j : {i - 1, i + 1})
       if (j >= 0 && j < N) s.state_couplings.push_back({j, (Mat(2, 2) << 0, 0, p.through_wall, 0).finished()});
     subs.push_back(std::move(s));
@@ -46,8 +51,8 @@ dmpc::CoupledModel<double> chain_continuous(Index N, const Chain& p = {}) {
   return dmpc::make_model(std::move(subs));
 }
 
-dmpc::CoupledModel<double> chain(Index N, double Ts = 0.25) {
-  return dmpc::discretize_zoh(chain_continuous(N), Ts);
+dmpc::CoupledModel<double> chain(Index N, double Ts = 0.25, bool outdoor = false) {
+  return dmpc::discretize_zoh(chain_continuous(N, Chain{}, outdoor), Ts);
 }
 
 dmpc::Tuning<double> chain_tuning(const dmpc::CoupledModel<double>& m,
@@ -250,6 +255,8 @@ struct RolloutCost {
   Vec dx0, y0;  // x_aug of controller id
   Mat reference;
   std::vector<Vec> payload;  // per neighbour (model graph order)
+  Vec w_prev;                // w(k-1) (measured disturbance), empty without
+  Mat W;                     // column l = w(k+l), the last column held
 
   // du_j(k+l) for l = 0..Np-1 from a plan `theta` of subsystem j made at k - lag.
   std::vector<Vec> moves(Index j, const Vec& theta, Index lag) const {
@@ -308,6 +315,11 @@ struct RolloutCost {
     y.clear();
     for (Index l = 0; l < Np; ++l) {
       Vec next = s.A * v + model->own_input(id) * own[static_cast<size_t>(l)];
+      if (s.F.cols() > 0) {  // dw(k+l) = w(k+l) - w(k+l-1)
+        const Vec now = W.col(std::min<Index>(l, W.cols() - 1));
+        const Vec before = l == 0 ? w_prev : Vec(W.col(std::min<Index>(l - 1, W.cols() - 1)));
+        next += s.F * (now - before);
+      }
       for (size_t k = 0; k < nb.size(); ++k) {
         if (const Mat* B = model->input_block(id, nb[k])) next += *B * du_n[k][static_cast<size_t>(l)];
         if (const Mat* A = model->state_block(id, nb[k])) next += *A * dx_n[k][static_cast<size_t>(l)];
@@ -396,6 +408,91 @@ INSTANTIATE_TEST_SUITE_P(
                        ::testing::Values(dmpc::StateMessage::Trajectory,
                                          dmpc::StateMessage::StatePlusPlan)));
 
+TEST(MeasuredDisturbance, DecisionMinimisesTheRolledOutCostWithTheForecast) {
+  const auto m = chain(3, 0.25, true);
+  ASSERT_EQ(m.total_disturbances(), 3);
+  for (auto scheme : {dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+    const auto t = chain_tuning(m, dmpc::StateMessage::Trajectory);
+    const Index id = 1, Np = t.horizon.prediction;
+    auto c = dmpc::LocalController<double>::make(m, id, t, scheme);
+    EXPECT_EQ(c.disturbances(), 1);
+    std::mt19937 gen(9);
+    std::normal_distribution<double> n(0, 1);
+    RolloutCost cost{&m, &t, scheme, id, Vec(), Vec(), Mat(), {}, Vec(), Mat()};
+    cost.dx0 = Vec::NullaryExpr(2, [&] { return n(gen); });
+    cost.y0 = Vec::NullaryExpr(1, [&] { return n(gen); });
+    cost.reference = Mat::NullaryExpr(1, Np, [&] { return n(gen); });
+    Vec x_aug(3);
+    x_aug << cost.dx0, cost.y0;
+    auto inbox = c.make_inbox();
+    const Mat w0 = Mat::Constant(1, 1, 4.0);
+    EXPECT_THROW(c.step_augmented(x_aug, cost.reference, inbox), dmpc::InvalidArgument);
+    EXPECT_THROW(c.step_augmented(x_aug, cost.reference, Mat::Ones(1, 2), inbox),
+                 dmpc::InvalidArgument);
+    c.step_augmented(x_aug, cost.reference, w0, inbox);
+    for (size_t k = 0; k < inbox.size(); ++k) {
+      inbox[k].sample = 0;
+      inbox[k].payload = Vec::NullaryExpr(inbox[k].payload.size(), [&] { return n(gen); });
+      cost.payload.push_back(inbox[k].payload);
+    }
+    cost.w_prev = w0.col(0);
+    for (Index cols : {Index(1), Np}) {
+      cost.W = Mat::NullaryExpr(1, cols, [&] { return 5 + n(gen); });
+      auto probe = c;  // both forecasts from the same sample
+      const auto& step = probe.step_augmented(x_aug, cost.reference, cost.W, inbox);
+      const Vec theta = probe.decision();
+      const double h = 1e-4, J0 = cost(theta);
+      for (Index r = 0; r < theta.size(); ++r) {
+        Vec a = theta, b = theta;
+        a(r) += h;
+        b(r) -= h;
+        EXPECT_NEAR((cost(a) - cost(b)) / (2 * h), 0.0, 1e-6 * (1 + J0)) << "entry " << r;
+      }
+      std::vector<Vec> dx, y;
+      cost.rollout(theta, dx, y);
+      const Index plan = theta.size();
+      for (Index l = 0; l < Np; ++l)
+        EXPECT_LT((step.message.payload.segment(plan + 2 * l, 2) - dx[static_cast<size_t>(l)])
+                      .norm(),
+                  1e-10);
+    }
+  }
+}
+
+TEST(MeasuredDisturbance, ModelValidationAndZoh) {
+  auto subs = std::vector<dmpc::Subsystem<double>>(1);
+  subs[0].A = Mat::Identity(2, 2) * 0.5;
+  subs[0].C = Mat::Identity(1, 2);
+  subs[0].couplings.push_back({0, Mat::Ones(2, 1)});
+  subs[0].F = Mat::Ones(3, 1);
+  try {
+    dmpc::make_model(subs);
+    ADD_FAILURE() << "F of the wrong size accepted";
+  } catch (const dmpc::InvalidArgument& e) {
+    EXPECT_EQ(e.field(), "subsystems[0].F");
+  }
+  subs[0].F = Mat::Constant(2, 1, std::nan(""));
+  EXPECT_THROW(dmpc::make_model(subs), dmpc::InvalidArgument);
+  // ZOH: w held over the sample, as u is (against Runge-Kutta), for the input-coupled path and
+  // for the state-coupled one.
+  const double Ts = 0.4;
+  for (Index N : {Index(1), Index(3)}) {
+    const auto c = chain_continuous(N, Chain{}, true);
+    dmpc::ZohOptions exact;
+    exact.pattern = dmpc::ZohPattern::Exact;
+    const auto d = dmpc::discretize_zoh(c, Ts, exact);
+    Mat BF(c.total_states(), c.total_inputs() + c.total_disturbances());
+    BF << c.stacked_B(), Mat(c.sparse_F());
+    const Vec x0 = Vec::LinSpaced(c.total_states(), -1, 2);
+    const Vec uw = Vec::LinSpaced(BF.cols(), 0.5, 3);
+    const Vec expected = rk4(c.stacked_A(), BF, x0, uw, Ts, 2000);
+    const Vec got = d.stacked_A() * x0 + d.stacked_B() * uw.head(N) +
+                    Mat(d.sparse_F()) * uw.tail(N);
+    // Exact pattern: F_d keeps only the own block (the neighbours' w_j, order Ts^2, dropped).
+    EXPECT_LT((got - expected).norm(), N == 1 ? 1e-10 : 1e-2) << N;
+  }
+}
+
 // ------------------------------------------------------------------------------ closed loop
 
 // Closed loop of the plant = the controllers' model, every controller fed the true state.
@@ -464,6 +561,45 @@ TEST(StateCouplingClosedLoop, TracksASetPointWithoutOffset) {
     const auto xs = run(*c, m, Vec::Zero(6), r, 400);
     const Vec y = m.stacked_C() * xs.back();
     EXPECT_LT((y - r.col(0)).norm(), 1e-6) << dmpc::to_string(scheme);
+  }
+}
+
+TEST(MeasuredDisturbance, NoOffsetAfterAForecastDisturbanceStep) {
+  // The outdoor temperature drops by 10 K at sample 40; the controllers know it now (Np
+  // columns: the forecast) or only when it happens (1 column). Both end without offset (the
+  // velocity form's integrator).
+  const auto m = chain(3, 0.25, true);
+  const auto t = chain_tuning(m, dmpc::StateMessage::Trajectory);
+  const Index Np = t.horizon.prediction;
+  auto reference = [](Index, Mat& out) { out.setConstant(1.0); };
+  auto outdoor = [](Index k, Mat& out) {
+    for (Index l = 0; l < out.cols(); ++l) out.col(l).setConstant(k + l >= 40 ? -10.0 : 0.0);
+  };
+  for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed,
+                      dmpc::Scheme::PlanningSet}) {
+    double peak[2] = {0, 0};
+    for (int f = 0; f < 2; ++f) {
+      auto c = dmpc::make_controller(m, t, scheme);
+      // Start at the steady state of r = 1 with w = 0: x = (I - A)^-1 B u, u from C x = 1.
+      const Mat A = m.stacked_A(), B = m.stacked_B(), C = m.stacked_C();
+      const Mat G = C * (Mat::Identity(6, 6) - A).inverse() * B;
+      const Vec u0 = G.inverse() * Vec::Ones(3);
+      const Vec x0 = (Mat::Identity(6, 6) - A).inverse() * B * u0;
+      Vec u_probe = u0;
+      EXPECT_THROW(c->step(x0, Mat::Ones(3, Np), u_probe), dmpc::InvalidArgument);
+      const auto log = dmpc::simulate<double>(m, *c, x0, u0, 400, reference, outdoor,
+                                              f == 0 ? Index(1) : Np);
+      ASSERT_EQ(log.w.cols(), 400);
+      EXPECT_DOUBLE_EQ(log.w(0, 39), 0.0);
+      EXPECT_DOUBLE_EQ(log.w(0, 40), -10.0);
+      EXPECT_LT((log.y.col(400) - Vec::Ones(3)).norm(), 1e-6) << dmpc::to_string(scheme);
+      peak[f] = (log.y.array() - 1.0).abs().maxCoeff();
+    }
+    // Both see the drop (a forecast is no promise of a smaller peak: with Nu = 3 blocked
+    // moves the open-loop optimum moves the input the wrong way first, which a brute-force
+    // optimum of the same cost confirms).
+    EXPECT_GT(peak[0], 1e-3);
+    EXPECT_GT(peak[1], 1e-3);
   }
 }
 

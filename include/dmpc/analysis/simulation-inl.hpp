@@ -12,14 +12,16 @@ namespace dmpc {
 
 namespace detail {
 
-// The closed loop of both simulate() overloads: `advance(k, x, u, x_next)` is the plant and
-// C its output matrix (the recorded y = C x).
+// The closed loop of every simulate() overload: `advance(k, x, u, w, x_next)` is the plant
+// (w: the measured disturbance w(k), empty without) and C its output matrix (y = C x).
 template <typename Scalar, typename Advance>
 SimulationLog<Scalar> simulate_loop(const Advance& advance, const SparseMatrix<Scalar>& C,
                                     Controller<Scalar>& controller, const Vector<Scalar>& x0,
                                     const Vector<Scalar>& u0, Index steps,
                                     const ReferenceFunction<Scalar>& reference,
-                                    bool record_messages) {
+                                    bool record_messages,
+                                    const DisturbanceFunction<Scalar>* disturbance = nullptr,
+                                    Index forecast_columns = 1) {
   const auto& cm = controller.model();
   if (steps < 0) throw InvalidArgument("steps", "must be >= 0");
   detail::require_size(x0, cm.total_states(), 1, "x0");
@@ -30,18 +32,35 @@ SimulationLog<Scalar> simulate_loop(const Advance& advance, const SparseMatrix<S
   log.y.resize(C.rows(), steps + 1);
   log.u.resize(cm.total_inputs(), steps);
   log.r.resize(C.rows(), steps);
+  const Index Np = controller.tuning().horizon.prediction, nw = cm.total_disturbances();
+  if (disturbance) {
+    if (!*disturbance) throw InvalidArgument("disturbance", "is empty");
+    if (forecast_columns != 1 && forecast_columns != Np)
+      throw InvalidArgument("forecast_columns", "must be 1 or Np (" + std::to_string(Np) +
+                                                    "), is " + std::to_string(forecast_columns));
+  }
+  log.w.resize(disturbance ? nw : 0, steps);
   controller.reset(x0, u0);
-  Matrix<Scalar> preview(C.rows(), controller.tuning().horizon.prediction);
-  Vector<Scalar> x(cm.total_states()), u(cm.total_inputs()), x_next(cm.total_states());
+  Matrix<Scalar> preview(C.rows(), Np), w_preview(nw, disturbance ? forecast_columns : 0);
+  Vector<Scalar> x(cm.total_states()), u(cm.total_inputs()), x_next(cm.total_states()), w;
   log.x.col(0) = x0;
   for (Index k = 0; k < steps; ++k) {
     x = log.x.col(k);
     log.y.col(k).noalias() = C * x;
     reference(k, preview);
     log.r.col(k) = preview.col(0);
-    controller.step(x, preview, u);
+    if (disturbance) {
+      (*disturbance)(k, w_preview);
+      if (w_preview.rows() != nw || w_preview.cols() != forecast_columns)
+        throw InvalidArgument("disturbance", "resized its output at sample " + std::to_string(k));
+      w = w_preview.col(0);
+      log.w.col(k) = w;
+      controller.step(x, preview, w_preview, u);
+    } else {
+      controller.step(x, preview, u);
+    }
     log.u.col(k) = u;
-    advance(k, x, u, x_next);
+    advance(k, x, u, w, x_next);
     log.x.col(k + 1) = x_next;
     for (const auto& m : controller.last_messages()) log.numbers_sent += m.numbers();
     if (record_messages) log.messages.push_back(controller.last_messages());
@@ -62,11 +81,34 @@ SimulationLog<Scalar> simulate(const CoupledModel<Scalar>& plant, Controller<Sca
     throw InvalidArgument("plant", "sizes differ from the controller's model");
   const SparseMatrix<Scalar> A = plant.sparse_A(), B = plant.sparse_B(), C = plant.sparse_C();
   auto linear = [&A, &B](Index, const Vector<Scalar>& x, const Vector<Scalar>& u,
-                         Vector<Scalar>& x_next) {
+                         const Vector<Scalar>&, Vector<Scalar>& x_next) {
     x_next.noalias() = A * x;
     x_next.noalias() += B * u;
   };
   return detail::simulate_loop(linear, C, controller, x0, u0, steps, reference, record_messages);
+}
+
+template <typename Scalar>
+SimulationLog<Scalar> simulate(const CoupledModel<Scalar>& plant, Controller<Scalar>& controller,
+                               const Vector<Scalar>& x0, const Vector<Scalar>& u0, Index steps,
+                               const ReferenceFunction<Scalar>& reference,
+                               const DisturbanceFunction<Scalar>& disturbance,
+                               Index forecast_columns, bool record_messages) {
+  const auto& cm = controller.model();
+  if (plant.total_states() != cm.total_states() || plant.total_inputs() != cm.total_inputs() ||
+      plant.total_outputs() != cm.total_outputs() ||
+      plant.total_disturbances() != cm.total_disturbances())
+    throw InvalidArgument("plant", "sizes differ from the controller's model");
+  const SparseMatrix<Scalar> A = plant.sparse_A(), B = plant.sparse_B(), C = plant.sparse_C(),
+                             F = plant.sparse_F();
+  auto linear = [&A, &B, &F](Index, const Vector<Scalar>& x, const Vector<Scalar>& u,
+                             const Vector<Scalar>& w, Vector<Scalar>& x_next) {
+    x_next.noalias() = A * x;
+    x_next.noalias() += B * u;
+    if (w.size() > 0) x_next.noalias() += F * w;
+  };
+  return detail::simulate_loop(linear, C, controller, x0, u0, steps, reference, record_messages,
+                               &disturbance, forecast_columns);
 }
 
 template <typename Scalar>
@@ -78,7 +120,7 @@ SimulationLog<Scalar> simulate(const detail::NonDeduced<PlantFunction<Scalar>>& 
   if (!plant) throw InvalidArgument("plant", "is empty");
   const Index n = controller.model().total_states();
   auto checked = [&plant, n](Index k, const Vector<Scalar>& x, const Vector<Scalar>& u,
-                             Vector<Scalar>& x_next) {
+                             const Vector<Scalar>&, Vector<Scalar>& x_next) {
     plant(k, x, u, x_next);
     if (x_next.size() != n)
       throw InvalidArgument("plant", "wrote a state of size " + std::to_string(x_next.size()) +

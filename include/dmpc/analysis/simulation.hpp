@@ -52,6 +52,12 @@ template <typename Scalar>
 using PlantFunction = std::function<void(Index k, const Vector<Scalar>& x, const Vector<Scalar>& u,
                                          Vector<Scalar>& x_next)>;
 
+/// Fills the measured disturbances at sample k: `out` (n_w x its columns, 1 or Np) gets
+/// column l = w(k+l); column 0 is also what the plant sees at k. The controller takes the
+/// whole matrix (a forecast when it has Np columns).
+template <typename Scalar>
+using DisturbanceFunction = std::function<void(Index k, Matrix<Scalar>& out)>;
+
 /// What simulate() records: K = steps samples of the closed loop.
 template <typename Scalar>
 struct SimulationLog {
@@ -59,6 +65,7 @@ struct SimulationLog {
   Matrix<Scalar> y;  ///< outputs (n_y x K+1)
   Matrix<Scalar> u;  ///< applied inputs u(0..K-1), (n_u x K)
   Matrix<Scalar> r;  ///< the reference r(k+1) the controller held at k, (n_y x K)
+  Matrix<Scalar> w;  ///< the measured disturbances w(k) the plant saw (n_w x K; none: 0 rows)
   std::vector<std::vector<Message<Scalar>>> messages;  ///< per sample, if recorded
   Index numbers_sent = 0;                              ///< over the whole run
 };
@@ -71,6 +78,17 @@ SimulationLog<Scalar> simulate(const CoupledModel<Scalar>& plant, Controller<Sca
                                const Vector<Scalar>& x0, const Vector<Scalar>& u0, Index steps,
                                const ReferenceFunction<Scalar>& reference,
                                bool record_messages = true);
+
+/// The same with measured disturbances: the plant is x_m(k+1) = A x_m(k) + B u(k) + F w(k) with
+/// w(k) column 0 of what `disturbance` writes at k, and the controller is stepped with all
+/// `forecast_columns` columns (1: the measurement alone, held over its horizon; Np: a forecast).
+/// Throws InvalidArgument naming "disturbance" (empty) or "forecast_columns" (not 1 or Np).
+template <typename Scalar>
+SimulationLog<Scalar> simulate(const CoupledModel<Scalar>& plant, Controller<Scalar>& controller,
+                               const Vector<Scalar>& x0, const Vector<Scalar>& u0, Index steps,
+                               const ReferenceFunction<Scalar>& reference,
+                               const DisturbanceFunction<Scalar>& disturbance,
+                               Index forecast_columns, bool record_messages = true);
 
 /// The same loop with a plant the caller steps (a nonlinear model, a simulator, a rig), in the
 /// state coordinates of the controller's model (the controller is fed x(k) as its state).
@@ -123,6 +141,14 @@ extern template SimulationLog<double> simulate(const CoupledModel<double>&, Cont
 extern template SimulationLog<float> simulate(const CoupledModel<float>&, Controller<float>&,
                                               const Vector<float>&, const Vector<float>&, Index,
                                               const ReferenceFunction<float>&, bool);
+extern template SimulationLog<double> simulate(const CoupledModel<double>&, Controller<double>&,
+                                               const Vector<double>&, const Vector<double>&, Index,
+                                               const ReferenceFunction<double>&,
+                                               const DisturbanceFunction<double>&, Index, bool);
+extern template SimulationLog<float> simulate(const CoupledModel<float>&, Controller<float>&,
+                                              const Vector<float>&, const Vector<float>&, Index,
+                                              const ReferenceFunction<float>&,
+                                              const DisturbanceFunction<float>&, Index, bool);
 #define DMPC_SIMULATION_EXTERN(S)                                                               \
   extern template ReferenceFunction<S> schedule_reference(const std::vector<ReferenceStep<S>>&, \
                                                           bool);                                \

@@ -17,9 +17,40 @@ namespace dmpc {
 // ---------------------------------------------------------------------------- CMPC
 template <typename Scalar>
 CoupledModel<Scalar> merge_subsystems(const CoupledModel<Scalar>& model) {
-  return make_single_model<Scalar>(model.stacked_A(), model.stacked_B(), model.stacked_C(),
-                                   model.sample_time());
+  if (!model.has_disturbances())
+    return make_single_model<Scalar>(model.stacked_A(), model.stacked_B(), model.stacked_C(),
+                                     model.sample_time());
+  Subsystem<Scalar> s;  // with the stacked measured disturbances, blkdiag(F_m,i)
+  s.A = model.stacked_A();
+  s.C = model.stacked_C();
+  s.F = Matrix<Scalar>(model.sparse_F());
+  s.couplings.push_back(Coupling<Scalar>{0, model.stacked_B()});
+  return make_model<Scalar>({std::move(s)}, model.sample_time());
 }
+
+namespace detail {
+/// Checks a plant-wide disturbance argument: n_w rows, 1 or Np columns, finite.
+template <typename Scalar>
+void check_plant_disturbance(const CoupledModel<Scalar>& model, Index Np,
+                             const Eigen::Ref<const Matrix<Scalar>>& w) {
+  const Index nw = model.total_disturbances();
+  if (w.rows() != nw || (w.cols() != 1 && w.cols() != Np))
+    throw InvalidArgument("disturbance", "must be " + std::to_string(nw) +
+                                             " x 1 (the measurement) or " + std::to_string(nw) +
+                                             " x " + std::to_string(Np) +
+                                             " (a forecast over Np), is " +
+                                             dims(w.rows(), w.cols()));
+  require_finite(w, "disturbance");
+}
+/// Throws InvalidArgument("disturbance") for a step without disturbances on a model with.
+template <typename Scalar>
+void require_no_plant_disturbance(const CoupledModel<Scalar>& model) {
+  if (model.has_disturbances())
+    throw InvalidArgument("disturbance", "the model has " +
+                                             std::to_string(model.total_disturbances()) +
+                                             " measured disturbance(s): step with them");
+}
+}  // namespace detail
 
 template <typename Scalar>
 Tuning<Scalar> merge_tuning(const Tuning<Scalar>& tuning) {
@@ -104,10 +135,22 @@ template <typename Scalar>
 void CentralizedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
                                   const Eigen::Ref<const Matrix<Scalar>>& reference,
                                   Eigen::Ref<Vector<Scalar>> u) {
+  detail::require_no_plant_disturbance(model_);
+  step(x, reference, Matrix<Scalar>(), u);
+}
+
+template <typename Scalar>
+void CentralizedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
+                                  const Eigen::Ref<const Matrix<Scalar>>& reference,
+                                  const Eigen::Ref<const Matrix<Scalar>>& disturbance,
+                                  Eigen::Ref<Vector<Scalar>> u) {
   detail::require_length(u.size(), model_.total_inputs(), "u");
   detail::require_length(x.size(), law_.states(), "x");
   detail::require_size(reference, law_.outputs(), tuning_.horizon.prediction, "reference");
-  if (!law_.compute(x.data(), reference.data(), reference.outerStride()))
+  if (model_.has_disturbances())
+    detail::check_plant_disturbance(model_, tuning_.horizon.prediction, disturbance);
+  if (!law_.compute(x.data(), reference.data(), reference.outerStride(), disturbance.data(),
+                    disturbance.outerStride(), disturbance.cols()))
     law_.diagnose(x, reference, "x", "reference");
   law_.commit(x.data());
   const Scalar* applied = law_.online_.data() + law_.layout_.u;
@@ -236,19 +279,31 @@ template <typename Scalar>
 void DistributedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
                                   const Eigen::Ref<const Matrix<Scalar>>& reference,
                                   Eigen::Ref<Vector<Scalar>> u) {
+  detail::require_no_plant_disturbance(model_);
+  step(x, reference, Matrix<Scalar>(), u);
+}
+
+template <typename Scalar>
+void DistributedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
+                                  const Eigen::Ref<const Matrix<Scalar>>& reference,
+                                  const Eigen::Ref<const Matrix<Scalar>>& disturbance,
+                                  Eigen::Ref<Vector<Scalar>> u) {
   detail::require_length(x.size(), model_.total_states(), "x");
   detail::require_length(u.size(), model_.total_inputs(), "u");
   detail::require_size(reference, model_.total_outputs(), tuning_.horizon.prediction, "reference");
+  if (model_.has_disturbances())
+    detail::check_plant_disturbance(model_, tuning_.horizon.prediction, disturbance);
   if (exchange_)
-    step_exchange(x, reference, u);
+    step_exchange(x, reference, disturbance, u);
   else
-    step_in_process(x, reference, u);
+    step_in_process(x, reference, disturbance, u);
   ++sample_;
 }
 
 template <typename Scalar>
 void DistributedMpc<Scalar>::step_in_process(const Eigen::Ref<const Vector<Scalar>>& x,
                                              const Eigen::Ref<const Matrix<Scalar>>& reference,
+                                             const Eigen::Ref<const Matrix<Scalar>>& disturbance,
                                              Eigen::Ref<Vector<Scalar>> u) {
   const Index N = model_.subsystems();
   // 1. Every controller computes from what its neighbours delivered at k-1 (Algorithm 1,
@@ -256,16 +311,25 @@ void DistributedMpc<Scalar>::step_in_process(const Eigen::Ref<const Vector<Scala
   const Scalar* xd = x.data();
   const Scalar* rd = reference.data();
   const Index rstride = reference.outerStride();
+  const Scalar* wd = disturbance.data();
+  const Index wstride = disturbance.outerStride(), wcols = disturbance.cols();
   bool finite = true;
   for (Index i = 0; i < N; ++i)
-    finite &= locals_[static_cast<size_t>(i)].compute_in_place(xd + model_.state_offset(i),
-                                                               rd + model_.output_offset(i),
-                                                               rstride);
+    finite &= locals_[static_cast<size_t>(i)].compute_in_place(
+        xd + model_.state_offset(i), rd + model_.output_offset(i), rstride,
+        wd + model_.disturbance_offset(i), wstride, wcols);
   if (!finite) {
     for (Index i = 0; i < N; ++i) {
       const auto xi = x.segment(model_.state_offset(i), model_.states(i));
       const auto ri = reference.middleRows(model_.output_offset(i), model_.outputs(i));
-      if (!xi.allFinite() || !ri.allFinite() || !locals_[static_cast<size_t>(i)].compute(xi, ri)) {
+      const auto& li = locals_[static_cast<size_t>(i)];
+      const bool ok = li.disturbances() > 0
+                          ? locals_[static_cast<size_t>(i)].compute(
+                                xi, ri,
+                                disturbance.middleRows(model_.disturbance_offset(i),
+                                                       li.disturbances()))
+                          : locals_[static_cast<size_t>(i)].compute(xi, ri);
+      if (!xi.allFinite() || !ri.allFinite() || !ok) {
         const std::string xf = detail::indexed("x", i), rf = detail::indexed("reference", i);
         locals_[static_cast<size_t>(i)].diagnose(xi, ri, xf.c_str(), rf.c_str());
       }
@@ -342,6 +406,7 @@ DistributedMpc<Scalar>::DistributedMpc(const DistributedMpc& other)
 template <typename Scalar>
 void DistributedMpc<Scalar>::step_exchange(const Eigen::Ref<const Vector<Scalar>>& x,
                                            const Eigen::Ref<const Matrix<Scalar>>& reference,
+                                           const Eigen::Ref<const Matrix<Scalar>>& disturbance,
                                            Eigen::Ref<Vector<Scalar>> u) {
   const Index N = model_.subsystems();
   // Every controller first collects what was broadcast at k-1, then all step, then all
@@ -351,9 +416,11 @@ void DistributedMpc<Scalar>::step_exchange(const Eigen::Ref<const Vector<Scalar>
     const auto ui = static_cast<size_t>(i);
     const LocalStep<Scalar>* step = nullptr;
     try {
-      step = &locals_[ui].step(x.segment(model_.state_offset(i), model_.states(i)),
-                               reference.middleRows(model_.output_offset(i), model_.outputs(i)),
-                               inboxes_[ui]);
+      step = &locals_[ui].step(
+          x.segment(model_.state_offset(i), model_.states(i)),
+          reference.middleRows(model_.output_offset(i), model_.outputs(i)),
+          disturbance.middleRows(model_.disturbance_offset(i), model_.disturbances(i)),
+          inboxes_[ui]);
     } catch (const InvalidArgument& e) {  // name the subsystem, as the in-process path does
       if (e.field() != "x" && e.field() != "reference") throw;
       const std::string what = e.what();

@@ -31,8 +31,18 @@ class Controller {
 
   /// One sample, allocation-free: measured physical state x_m(k) (stacked), reference preview
   /// (n_y x Np, column l = r(k+l+1), rows stacked by subsystem), writes u(k) into `u`.
+  /// A model with measured disturbances throws InvalidArgument("disturbance"): use the step
+  /// that takes them.
   virtual void step(const Eigen::Ref<const Vector<Scalar>>& x,
                     const Eigen::Ref<const Matrix<Scalar>>& reference,
+                    Eigen::Ref<Vector<Scalar>> u) = 0;
+  /// The same with the measured disturbances w (rows stacked by subsystem,
+  /// model().total_disturbances() of them): (n_w x 1), the measurement w(k) held over the
+  /// horizon, or (n_w x Np), column l = w(k+l), a forecast whose column 0 is the measurement.
+  /// A wrong size or a non-finite entry throws InvalidArgument("disturbance").
+  virtual void step(const Eigen::Ref<const Vector<Scalar>>& x,
+                    const Eigen::Ref<const Matrix<Scalar>>& reference,
+                    const Eigen::Ref<const Matrix<Scalar>>& disturbance,
                     Eigen::Ref<Vector<Scalar>> u) = 0;
 
   /// The messages broadcast in the last step, one per local controller (empty for CMPC).
@@ -85,6 +95,10 @@ class CentralizedMpc final : public Controller<Scalar> {
   void step(const Eigen::Ref<const Vector<Scalar>>& x,
             const Eigen::Ref<const Matrix<Scalar>>& reference,
             Eigen::Ref<Vector<Scalar>> u) override;
+  void step(const Eigen::Ref<const Vector<Scalar>>& x,
+            const Eigen::Ref<const Matrix<Scalar>>& reference,
+            const Eigen::Ref<const Matrix<Scalar>>& disturbance,
+            Eigen::Ref<Vector<Scalar>> u) override;
   const std::vector<Message<Scalar>>& last_messages() const override { return none_; }
   Index numbers_sent_per_sample() const override { return 0; }
   Matrix<Scalar> closed_loop_matrix() const override;
@@ -136,6 +150,11 @@ class DistributedMpc final : public Controller<Scalar> {
   void step(const Eigen::Ref<const Vector<Scalar>>& x,
             const Eigen::Ref<const Matrix<Scalar>>& reference,
             Eigen::Ref<Vector<Scalar>> u) override;
+  /// The same with the measured disturbances (see Controller::step).
+  void step(const Eigen::Ref<const Vector<Scalar>>& x,
+            const Eigen::Ref<const Matrix<Scalar>>& reference,
+            const Eigen::Ref<const Matrix<Scalar>>& disturbance,
+            Eigen::Ref<Vector<Scalar>> u) override;
   const std::vector<Message<Scalar>>& last_messages() const override;
   Index numbers_sent_per_sample() const override;
   Matrix<Scalar> closed_loop_matrix() const override;
@@ -165,9 +184,11 @@ class DistributedMpc final : public Controller<Scalar> {
  private:
   void step_in_process(const Eigen::Ref<const Vector<Scalar>>& x,
                        const Eigen::Ref<const Matrix<Scalar>>& reference,
+                       const Eigen::Ref<const Matrix<Scalar>>& disturbance,
                        Eigen::Ref<Vector<Scalar>> u);
   void step_exchange(const Eigen::Ref<const Vector<Scalar>>& x,
                      const Eigen::Ref<const Matrix<Scalar>>& reference,
+                     const Eigen::Ref<const Matrix<Scalar>>& disturbance,
                      Eigen::Ref<Vector<Scalar>> u);
 
   void place_online_storage();

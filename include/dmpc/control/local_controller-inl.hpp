@@ -249,10 +249,33 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
     link.held.payload.setZero(link.message_size);
   }
 
-  // Fuse the law into one matrix over [Y^d; x_aug; fresh messages] (one product online), and
-  // lay out everything the online step touches in one block.
+  // The measured disturbance (issue 11): the law's input holds [w(k-1); w(k); ...;
+  // w(k+Np-1)], whose differences dw(k+l) = w(k+l) - w(k+l-1) enter the augmented model
+  // through F_i = [F_m ; C_m F_m], a known sequence as the neighbours' moves are.
+  c.nw_ = model.disturbances(id);
+  Matrix<Scalar> k_dist, extra_dist, free_dist;
+  if (c.nw_ > 0) {
+    const Index nw = c.nw_;
+    Matrix<Scalar> D = Matrix<Scalar>::Zero(Np * nw, (Np + 1) * nw);  // differences
+    for (Index l = 0; l < Np; ++l) {
+      D.block(l * nw, l * nw, nw, nw) = -Matrix<Scalar>::Identity(nw, nw);
+      D.block(l * nw, (l + 1) * nw, nw, nw).setIdentity();
+    }
+    const Matrix<Scalar> Zw =
+        detail::plan_response<Scalar>(c.aug_.A, c.aug_.C, c.aug_.F, Np, Np, terminal) * D;
+    k_dist = K * Zw;  // subtracted, as K_x is
+    if (own_trajectory)
+      extra_dist = c.extra_per_decision_ * k_dist -
+                   detail::plan_response<Scalar>(c.aug_.A, Cdx, c.aug_.F, Np, Np, false) * D;
+    if (free_output) free_dist = Zw.topRows(Np * ny);
+  }
+  const Index nwseg = c.nw_ > 0 ? (Np + 1) * c.nw_ : 0;
+
+  // Fuse the law into one matrix over [Y^d; x_aug; W; fresh messages] (one product online),
+  // and lay out everything the online step touches in one block.
   const Index nref = c.k_ref_.cols(), nx_aug = c.k_state_.cols();
-  Index cols = nref + nx_aug;
+  c.dist_offset_ = nref + nx_aug;
+  Index cols = nref + nx_aug + nwseg;
   for (auto& link : c.links_) {
     link.offset = cols;
     cols += link.message_size;
@@ -272,17 +295,20 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   L.C = after(L.x_prev, c.nx_);
   L.u = after(L.C, c.ny_ * c.nx_);
   L.last = after(L.u, c.nu_);
-  L.size = after(L.last, std::max(c.nu_, c.message_size_));
+  L.w_prev = after(L.last, std::max(c.nu_, c.message_size_));
+  L.size = after(L.w_prev, c.nw_);
   c.online_ = detail::OnlineStorage<Scalar>(L.size);
   Eigen::Map<RowMajorMatrix> fused_all(c.online_.data() + L.fused, law_rows, cols);
   auto fused = fused_all.topRows(c.theta_rows_);
   fused.leftCols(nref) = c.k_ref_;
   fused.middleCols(nref, nx_aug) = -c.k_state_;
+  if (nwseg > 0) fused.middleCols(c.dist_offset_, nwseg) = -k_dist;
   if (c.extra_rows_ > 0) {  // the state part of the message: more rows of the same product
     auto fx = fused_all.bottomRows(c.extra_rows_);
     fx.setZero();
     if (own_trajectory) fx.leftCols(nref).noalias() = c.extra_per_decision_ * c.k_ref_;
     fx.middleCols(nref, nx_aug) = -c.extra_state_;
+    if (nwseg > 0 && own_trajectory) fx.middleCols(c.dist_offset_, nwseg) = -extra_dist;
     for (auto& link : c.links_)
       if (!link.extra_by_age.empty())
         fx.middleCols(link.offset, link.message_size) = -link.extra_by_age[0];
@@ -291,6 +317,7 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   if (free_output) {
     c.free_fused_.setZero(Np * ny, cols - nref);
     c.free_fused_.leftCols(nx_aug) = c.free_state_;
+    if (nwseg > 0) c.free_fused_.middleCols(nx_aug, nwseg) = free_dist;
   }
   for (auto& link : c.links_) {
     fused.middleCols(link.offset, link.message_size) = -link.gain_by_age[0];
@@ -366,12 +393,23 @@ void LocalController<Scalar>::reset(const Vector<Scalar>& x_prev, const Vector<S
   have_prev_ = true;
   // The sample counter keeps running, so messages from before the reset are never used.
   reset_sample_ = sample_;
+  have_w_prev_ = false;
   constraints_->reset();  // no warm start from before the reset
   for (auto& link : links_) {
     link.held.sample = -1;
     link.held.payload.setZero();
     input().segment(link.offset, link.message_size).setZero();
   }
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::reset(const Vector<Scalar>& x_prev, const Vector<Scalar>& u_prev,
+                                    const Vector<Scalar>& w_prev) {
+  detail::require_size(w_prev, nw_, 1, "w_prev");
+  detail::require_finite(w_prev, "w_prev");
+  reset(x_prev, u_prev);
+  Eigen::Map<Vector<Scalar>>(online_.data() + layout_.w_prev, nw_) = w_prev;
+  have_w_prev_ = nw_ > 0;
 }
 
 template <typename Scalar>
@@ -489,21 +527,68 @@ void LocalController<Scalar>::load_held_messages() {
 template <typename Scalar>
 bool LocalController<Scalar>::compute(const Eigen::Ref<const Vector<Scalar>>& x,
                                       const Eigen::Ref<const Matrix<Scalar>>& reference) {
+  require_no_disturbance();
   detail::require_length(x.size(), states(), "x");
   detail::require_size(reference, outputs(), horizon_.prediction, "reference");
   return compute(x.data(), reference.data(), reference.outerStride());
 }
 
 template <typename Scalar>
-bool LocalController<Scalar>::compute(const Scalar* x, const Scalar* reference,
-                                      Index reference_stride) {
-  return compute_in_place(x, reference, reference_stride);
+bool LocalController<Scalar>::compute(const Eigen::Ref<const Vector<Scalar>>& x,
+                                      const Eigen::Ref<const Matrix<Scalar>>& reference,
+                                      const Eigen::Ref<const Matrix<Scalar>>& disturbance) {
+  detail::require_length(x.size(), states(), "x");
+  detail::require_size(reference, outputs(), horizon_.prediction, "reference");
+  check_disturbance(disturbance);
+  return compute(x.data(), reference.data(), reference.outerStride(), disturbance.data(),
+                 disturbance.outerStride(), disturbance.cols());
 }
 
 template <typename Scalar>
-DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_in_place(const Scalar* x,
-                                                                  const Scalar* reference,
-                                                                  Index reference_stride) {
+bool LocalController<Scalar>::compute(const Scalar* x, const Scalar* reference,
+                                      Index reference_stride, const Scalar* disturbance,
+                                      Index disturbance_stride, Index disturbance_cols) {
+  return compute_in_place(x, reference, reference_stride, disturbance, disturbance_stride,
+                          disturbance_cols);
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::check_disturbance(
+    const Eigen::Ref<const Matrix<Scalar>>& w) const {
+  if (w.rows() != nw_ || (w.cols() != 1 && w.cols() != horizon_.prediction))
+    throw InvalidArgument("disturbance", "must be " + std::to_string(nw_) + " x 1 (the measurement) "
+                                         "or " + std::to_string(nw_) + " x " +
+                                         std::to_string(horizon_.prediction) +
+                                         " (a forecast over Np), is " +
+                                         detail::dims(w.rows(), w.cols()));
+  detail::require_finite(w, "disturbance");
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::require_no_disturbance() const {
+  if (nw_ > 0)
+    throw InvalidArgument("disturbance", "subsystem " + std::to_string(id_) + " has " +
+                                             std::to_string(nw_) +
+                                             " measured disturbance(s): step with them");
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::load_disturbance(const Scalar* w, Index stride, Index cols) {
+  // [w(k-1); w(k); w(k+1); ...; w(k+Np-1)]: a measurement alone is held over the horizon.
+  Scalar* in = online_.data() + layout_.input + dist_offset_;
+  const Scalar* prev = online_.data() + layout_.w_prev;
+  const Index nw = nw_, Np = horizon_.prediction;
+  for (Index r = 0; r < nw; ++r) in[r] = have_w_prev_ ? prev[r] : w[r];
+  for (Index l = 0; l < Np; ++l) {
+    const Scalar* col = w + std::min(l, cols - 1) * stride;
+    for (Index r = 0; r < nw; ++r) in[(l + 1) * nw + r] = col[r];
+  }
+}
+
+template <typename Scalar>
+DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_in_place(
+    const Scalar* x, const Scalar* reference, Index reference_stride, const Scalar* disturbance,
+    Index disturbance_stride, Index disturbance_cols) {
   // Plain loops over contiguous storage: at these sizes (a few states, one output, a few
   // dozen gains) Eigen's dynamic-size kernels cost more in dispatch than in arithmetic.
   const Index n = nx_, ny = ny_, Np = horizon_.prediction;
@@ -529,6 +614,7 @@ DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_in_place(const Scalar* 
     for (Index c = 0; c < n; ++c) y += Cm[c * ny + r] * x[c];
     xa[n + r] = y;
   }
+  if (nw_ > 0) load_disturbance(disturbance, disturbance_stride, disturbance_cols);
   return compute_from_input(false);
 }
 
@@ -638,6 +724,15 @@ template <typename Scalar>
 const LocalStep<Scalar>& LocalController<Scalar>::step(
     const Eigen::Ref<const Vector<Scalar>>& x, const Eigen::Ref<const Matrix<Scalar>>& reference,
     const Inbox<Scalar>& inbox) {
+  require_no_disturbance();
+  return step(x, reference, Matrix<Scalar>(), inbox);
+}
+
+template <typename Scalar>
+const LocalStep<Scalar>& LocalController<Scalar>::step(
+    const Eigen::Ref<const Vector<Scalar>>& x, const Eigen::Ref<const Matrix<Scalar>>& reference,
+    const Eigen::Ref<const Matrix<Scalar>>& disturbance, const Inbox<Scalar>& inbox) {
+  if (nw_ > 0) check_disturbance(disturbance);
   detail::require_length(x.size(), states(), "x");
   detail::require_size(reference, outputs(), horizon_.prediction, "reference");
   absorb(inbox);
@@ -649,6 +744,8 @@ const LocalStep<Scalar>& LocalController<Scalar>::step(
     in.segment(state_offset_, nx_).setZero();
   in.segment(state_offset_ + nx_, ny_).noalias() = output_matrix() * x;
   Eigen::Map<Matrix<Scalar>>(in.data(), ny_, horizon_.prediction) = reference;
+  if (nw_ > 0)
+    load_disturbance(disturbance.data(), disturbance.outerStride(), disturbance.cols());
   if (!compute_from_input(true)) diagnose(x, reference, "x", "reference");
   commit(x.data());
   return last_step();
@@ -658,6 +755,16 @@ template <typename Scalar>
 const LocalStep<Scalar>& LocalController<Scalar>::step_augmented(
     const Eigen::Ref<const Vector<Scalar>>& x_aug,
     const Eigen::Ref<const Matrix<Scalar>>& reference, const Inbox<Scalar>& inbox) {
+  require_no_disturbance();
+  return step_augmented(x_aug, reference, Matrix<Scalar>(), inbox);
+}
+
+template <typename Scalar>
+const LocalStep<Scalar>& LocalController<Scalar>::step_augmented(
+    const Eigen::Ref<const Vector<Scalar>>& x_aug,
+    const Eigen::Ref<const Matrix<Scalar>>& reference,
+    const Eigen::Ref<const Matrix<Scalar>>& disturbance, const Inbox<Scalar>& inbox) {
+  if (nw_ > 0) check_disturbance(disturbance);
   detail::require_length(x_aug.size(), aug_.A.rows(), "x_aug");
   detail::require_size(reference, outputs(), horizon_.prediction, "reference");
   absorb(inbox);
@@ -665,6 +772,8 @@ const LocalStep<Scalar>& LocalController<Scalar>::step_augmented(
   auto in = input();
   in.segment(state_offset_, x_aug.size()) = x_aug;
   Eigen::Map<Matrix<Scalar>>(in.data(), outputs(), horizon_.prediction) = reference;
+  if (nw_ > 0)
+    load_disturbance(disturbance.data(), disturbance.outerStride(), disturbance.cols());
   if (!compute_from_input(true)) diagnose(x_aug, reference, "x_aug", "reference");
   finish();
   return last_step();
@@ -680,6 +789,12 @@ void LocalController<Scalar>::finish() {
   for (Index r = 0; r < nu_; ++r) u[r] += th[r];  // eq. (4)
   const Index kept = std::max(nu_, message_size_);
   for (Index r = 0; r < kept; ++r) last[r] = th[r];
+  if (nw_ > 0) {  // w_i(k) is w_i(k-1) of the next step
+    const Scalar* wk = block + layout_.input + dist_offset_ + nw_;
+    Scalar* wp = block + layout_.w_prev;
+    for (Index r = 0; r < nw_; ++r) wp[r] = wk[r];
+    have_w_prev_ = true;
+  }
   out_stale_ = true;
   ++sample_;
 }

@@ -155,6 +155,8 @@ class LocalController {
   Index outputs() const { return ny_; }
   /// Np and Nu.
   const Horizon& horizon() const { return horizon_; }
+  /// n_wi: the measured disturbances its step takes (0: none).
+  Index disturbances() const { return nw_; }
   /// Numbers in each broadcast: Nu * n_ui (DMPC), n_ui (CP-DMPC); 0 when nobody listens.
   /// With a state-coupled listener, state_message_size() more.
   Index message_size() const { return message_size_; }
@@ -179,8 +181,12 @@ class LocalController {
 
   /// Sets x_m,i(k-1) and u_i(k-1) and forgets every message received. Sample indices keep
   /// counting, so messages from before the reset are ignored. Without a reset, the first step
-  /// takes x_m,i(k-1) = x_m,i(k) and u_i(k-1) = 0.
+  /// takes x_m,i(k-1) = x_m,i(k) and u_i(k-1) = 0; after one, the first step takes
+  /// w_i(k-1) = w_i(k) (no disturbance change) unless it is given here.
   void reset(const Vector<Scalar>& x_prev, const Vector<Scalar>& u_prev);
+  /// The same with the measured disturbance w_i(k-1) (n_wi entries).
+  void reset(const Vector<Scalar>& x_prev, const Vector<Scalar>& u_prev,
+             const Vector<Scalar>& w_prev);
 
   /// One sample, allocation-free: `x` is the measured physical state x_m,i(k), `reference` is
   /// (n_yi x Np) with column l = r_i(k+l+1), `inbox` what arrived from the peers (slot k from
@@ -192,10 +198,23 @@ class LocalController {
   const LocalStep<Scalar>& step(const Eigen::Ref<const Vector<Scalar>>& x,
                                 const Eigen::Ref<const Matrix<Scalar>>& reference,
                                 const Inbox<Scalar>& inbox);
+  /// The same for a subsystem with measured disturbances: `disturbance` is (n_wi x 1), the
+  /// measurement w_i(k) held over the horizon, or (n_wi x Np), column l = w_i(k+l) (a
+  /// forecast whose column 0 is the measurement). The step without it throws
+  /// InvalidArgument("disturbance") when n_wi > 0; a wrong size or a non-finite entry too.
+  const LocalStep<Scalar>& step(const Eigen::Ref<const Vector<Scalar>>& x,
+                                const Eigen::Ref<const Matrix<Scalar>>& reference,
+                                const Eigen::Ref<const Matrix<Scalar>>& disturbance,
+                                const Inbox<Scalar>& inbox);
 
   /// The same law on a given augmented state x_i(k) = [dx_m,i ; y_i] (eq. 3).
   const LocalStep<Scalar>& step_augmented(const Eigen::Ref<const Vector<Scalar>>& x_aug,
                                           const Eigen::Ref<const Matrix<Scalar>>& reference,
+                                          const Inbox<Scalar>& inbox);
+  /// The same with the measured disturbance, as in step(x, reference, disturbance, inbox).
+  const LocalStep<Scalar>& step_augmented(const Eigen::Ref<const Vector<Scalar>>& x_aug,
+                                          const Eigen::Ref<const Matrix<Scalar>>& reference,
+                                          const Eigen::Ref<const Matrix<Scalar>>& disturbance,
                                           const Inbox<Scalar>& inbox);
 
   // -- in-process pieces (a caller that runs its own exchange in one process) --------------
@@ -218,9 +237,16 @@ class LocalController {
   /// when the decision is not finite (then diagnose() names the bad input).
   bool compute(const Eigen::Ref<const Vector<Scalar>>& x,
                const Eigen::Ref<const Matrix<Scalar>>& reference);
+  /// The same with the measured disturbance (checked as step() checks it).
+  bool compute(const Eigen::Ref<const Vector<Scalar>>& x,
+               const Eigen::Ref<const Matrix<Scalar>>& reference,
+               const Eigen::Ref<const Matrix<Scalar>>& disturbance);
   /// The same on raw storage, unchecked (the caller guarantees the sizes): x (n_xi numbers),
-  /// reference column l at reference + l * stride.
-  bool compute(const Scalar* x, const Scalar* reference, Index reference_stride);
+  /// reference column l at reference + l * stride; with n_wi > 0, disturbance column l (of
+  /// disturbance_cols, 1 or Np) at disturbance + l * disturbance_stride.
+  bool compute(const Scalar* x, const Scalar* reference, Index reference_stride,
+               const Scalar* disturbance = nullptr, Index disturbance_stride = 0,
+               Index disturbance_cols = 0);
   /// Applies what compute() found: x_m,i(k-1) <- x, u_i(k) = u_i(k-1) + du, sample + 1.
   const LocalStep<Scalar>& commit(const Eigen::Ref<const Vector<Scalar>>& x) {
     detail::require_length(x.size(), states(), "x");
@@ -334,6 +360,7 @@ class LocalController {
     Index C = 0;       // C_m,i, ny_ x nx_ column-major
     Index u = 0;       // u_i(k-1), nu_
     Index last = 0;    // the committed decision's head: du_i(k|k), then the message
+    Index w_prev = 0;  // w_i(k-1), nw_
     Index size = 0;
   };
 
@@ -355,7 +382,16 @@ class LocalController {
   void load_held_messages();
   // The step's pieces, inlined into the in-process loop of DistributedMpc (controller-inl.hpp).
   DMPC_ALWAYS_INLINE bool compute_in_place(const Scalar* x, const Scalar* reference,
-                                           Index reference_stride);
+                                           Index reference_stride,
+                                           const Scalar* disturbance = nullptr,
+                                           Index disturbance_stride = 0,
+                                           Index disturbance_cols = 0);
+  // Writes [w(k-1); w(k); ...; w(k+Np-1)] into the law's input (n_wi > 0).
+  void load_disturbance(const Scalar* w, Index stride, Index cols);
+  // Checks a disturbance argument: n_wi rows, 1 or Np columns, finite.
+  void check_disturbance(const Eigen::Ref<const Matrix<Scalar>>& w) const;
+  // Throws InvalidArgument("disturbance") when n_wi > 0 (a step without one).
+  void require_no_disturbance() const;
   DMPC_ALWAYS_INLINE bool compute_from_input(bool exchange_path);
   DMPC_ALWAYS_INLINE void commit_in_place(const Scalar* x);
   DMPC_ALWAYS_INLINE void finish();  // u_i += du, keeps the committed decision, sample + 1
@@ -382,9 +418,12 @@ class LocalController {
   Index cols_ = 0;          // length of the law's input
   Index theta_rows_ = 0;    // rows of the decision
   Index extra_rows_ = 0;    // rows of the state part of the message, after the decision
+  Index nw_ = 0;            // measured disturbances
+  Index dist_offset_ = 0;   // where [w(k-1); w(k); ...] starts in the law's input
   Index rows_ = 0;          // decision rows computed by the last compute()
   Horizon horizon_;
   bool have_prev_ = false;
+  bool have_w_prev_ = false;
   bool full_plan_ = false;
   bool constrained_ = false;  // constraints_->active(), cached
   mutable bool out_stale_ = false;
