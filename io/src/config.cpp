@@ -170,6 +170,16 @@ Matrix<Scalar> read_weight(const json& j, const std::string& path, Index n) {
   return read_matrix<Scalar>(j, path);
 }
 
+// The key of a B or keyed A object: the canonical decimal index of a subsystem ("0", "1", ...,
+// no sign, no leading zeros, < N); anything else fails at `kp`, the key's path.
+Index subsystem_key(const std::string& key, const std::string& kp, std::size_t N) {
+  bool digits = !key.empty() && key.size() <= 9 && (key.size() == 1 || key[0] != '0');
+  for (char ch : key) digits = digits && ch >= '0' && ch <= '9';
+  if (!digits || std::stoul(key) >= N)
+    fail(kp, "is not a subsystem index (0.." + std::to_string(N - 1) + ")");
+  return static_cast<Index>(std::stoul(key));
+}
+
 // B is keyed by the canonical decimal index of the subsystem whose input acts ("0", "1", ...).
 // The B object {"j": B_ij, ...} as the sparse couplings of the core, sorted by j (a missing
 // key: u_j does not act on this subsystem). Work grows with the keys present, never with N.
@@ -179,58 +189,128 @@ std::vector<Coupling<Scalar>> read_coupling(const json& j, const std::string& pa
     fail(path, "must be an object keyed by subsystem index (\"0\", \"1\", ...), is " + type_of(j));
   std::vector<Coupling<Scalar>> couplings;
   for (const auto& item : j.items()) {
-    const std::string& key = item.key();
-    const std::string kp = key_path(path, key);
-    bool digits = !key.empty() && key.size() <= 9 && (key.size() == 1 || key[0] != '0');
-    for (char ch : key) digits = digits && ch >= '0' && ch <= '9';
-    if (!digits || std::stoul(key) >= N)
-      fail(kp, "is not a subsystem index (0.." + std::to_string(N - 1) + ")");
-    couplings.push_back(Coupling<Scalar>{static_cast<Index>(std::stoul(key)),
-                                         read_matrix<Scalar>(item.value(), kp)});
+    const std::string kp = key_path(path, item.key());
+    couplings.push_back(
+        Coupling<Scalar>{subsystem_key(item.key(), kp, N), read_matrix<Scalar>(item.value(), kp)});
   }
   std::sort(couplings.begin(), couplings.end(),
             [](const Coupling<Scalar>& a, const Coupling<Scalar>& b) { return a.from < b.from; });
   return couplings;
 }
 
-// Core field "subsystems[i].couplings[k]..." is the JSON node "model.subsystems[i].B.j", with j
-// the k-th key of that subsystem's B object in increasing order (`froms`).
-std::string model_path(std::string field, const std::vector<std::vector<Index>>& froms = {}) {
-  const std::string marker = ".couplings[";
-  const auto p = field.find(marker);
-  if (p != std::string::npos) {
-    const auto close = field.find(']', p);
-    const auto open_i = field.rfind('[', p);
-    const std::size_t i = std::stoul(field.substr(open_i + 1, p - open_i - 2));
-    const std::size_t k = std::stoul(field.substr(p + marker.size(), close - p - marker.size()));
-    std::string rest = field.substr(close + 1);
-    if (rest == ".B" || rest == ".from") rest.clear();
-    if (i < froms.size() && k < froms[i].size())
-      field = field.substr(0, p) + ".B." + std::to_string(froms[i][k]) + rest;
-    else
-      field = field.substr(0, p) + ".B";
-  } else if (field.size() > 10 && field.compare(field.size() - 10, 10, ".couplings") == 0) {
-    // Only a missing own input names the whole list: the absent key "i" of that B object.
-    const std::string sub = field.substr(0, field.size() - 10);  // "subsystems[i]"
-    const auto open_i = sub.rfind('[');
-    field = sub + ".B";
-    if (open_i != std::string::npos) field += "." + sub.substr(open_i + 1, sub.size() - open_i - 2);
+// "A" of subsystem i: a matrix (its own A_m,ii, the paper's input-coupled model) or, coupled
+// through the states, an object keyed like B by the subsystem whose state acts: the own key
+// "i" is A_m,ii (required), every other key j the block A_m,ij, returned in `state_couplings`
+// sorted by j (a missing key: x_m,j does not act on i). Returns A_m,ii; `keyed` tells which
+// form the file used (for the error paths).
+template <typename Scalar>
+Matrix<Scalar> read_state_matrix(const json& j, const std::string& path, std::size_t i,
+                                 std::size_t N, std::vector<StateCoupling<Scalar>>& state_couplings,
+                                 bool& keyed) {
+  keyed = j.is_object();
+  if (j.is_array()) return read_matrix<Scalar>(j, path);
+  if (!keyed)
+    fail(path,
+         "must be a matrix (an array of rows) or an object of blocks keyed by subsystem index "
+         "(\"0\", \"1\", ...), is " +
+             type_of(j));
+  Matrix<Scalar> own;
+  bool has_own = false;
+  for (const auto& item : j.items()) {
+    const std::string kp = key_path(path, item.key());
+    const Index from = subsystem_key(item.key(), kp, N);
+    Matrix<Scalar> block = read_matrix<Scalar>(item.value(), kp);
+    if (from == static_cast<Index>(i)) {
+      own = std::move(block);
+      has_own = true;
+    } else {
+      state_couplings.push_back(StateCoupling<Scalar>{from, std::move(block)});
+    }
   }
+  if (!has_own)
+    fail(key_path(path, std::to_string(i)),
+         "is missing: the own block A_m,ii is required when A is given as an object of blocks");
+  std::sort(state_couplings.begin(), state_couplings.end(),
+            [](const StateCoupling<Scalar>& a, const StateCoupling<Scalar>& b) {
+              return a.from < b.from;
+            });
+  return own;
+}
+
+// How the file keyed each subsystem's blocks, to name a core field by its JSON path: the keys
+// of B (`inputs[i]`, increasing: the order of the core's couplings), the neighbour keys of a
+// keyed A (`states[i]`, increasing: the order of its state_couplings) and whether A was keyed
+// at all (`keyed_A[i]`: its own block is then the node "A.i"). `exact` false: the blocks are
+// not the file's (the ZOH of a state-coupled model has blocks of its own), so a field names the
+// whole B or A of its subsystem.
+struct ModelKeys {
+  std::vector<std::vector<Index>> inputs, states;
+  std::vector<char> keyed_A;
+  bool exact = true;
+
+  // Appends the keys of the next subsystem (its blocks sorted by `from`, as the reader and
+  // make_model keep them).
+  template <typename Scalar>
+  void add(const Subsystem<Scalar>& sub) {
+    inputs.emplace_back();
+    for (const auto& c : sub.couplings) inputs.back().push_back(c.from);
+    states.emplace_back();
+    for (const auto& c : sub.state_couplings) states.back().push_back(c.from);
+  }
+};
+
+// Core field "subsystems[i].couplings[k]..." is the JSON node "model.subsystems[i].B.j", with j
+// the k-th key of that subsystem's B object in increasing order; "subsystems[i].
+// state_couplings[k]..." is "model.subsystems[i].A.j", j the k-th neighbour key of its keyed A;
+// "subsystems[i].A" is "model.subsystems[i].A.i" when A is keyed.
+std::string model_path(const std::string& field, const ModelKeys& keys = {}) {
   if (field == "Ts") return "model.sample_time";
   if (field == "Ac" || field == "Bc") return "model.subsystems";  // unreachable after make_model
+  const std::string head = "subsystems[";
+  const auto close_i = field.find(']');
+  if (field.compare(0, head.size(), head) != 0 || close_i == std::string::npos ||
+      close_i == head.size())
+    return "model." + field;
+  const std::string sub = field.substr(0, close_i + 1);  // "subsystems[i]"
+  const std::string index = field.substr(head.size(), close_i - head.size());
+  const std::size_t i = std::stoul(index);
+  const std::string rest = field.substr(close_i + 1);
+  // "<list>[k]<tail>" of subsystem i -> "model.subsystems[i].<key>.j<tail>", j = froms[i][k];
+  // the tails ".B"/".A" (the block itself) and ".from" name the key.
+  const auto block = [&](const std::string& list, const char* block_tail, const char* key,
+                         const std::vector<std::vector<Index>>& froms) -> std::string {
+    const std::string marker = "." + list + "[";
+    const auto close = rest.find(']');
+    const std::size_t k = std::stoul(rest.substr(marker.size(), close - marker.size()));
+    std::string tail = rest.substr(close + 1);
+    if (tail == block_tail || tail == ".from") tail.clear();
+    const std::string node = "model." + sub + "." + key;
+    if (keys.exact && i < froms.size() && k < froms[i].size())
+      return node + "." + std::to_string(froms[i][k]) + tail;
+    return node;
+  };
+  if (rest.compare(0, 11, ".couplings[") == 0) return block("couplings", ".B", "B", keys.inputs);
+  if (rest.compare(0, 17, ".state_couplings[") == 0)
+    return block("state_couplings", ".A", "A", keys.states);
+  // Only a missing own input names the whole list: the absent key "i" of that B object.
+  if (rest == ".couplings") return "model." + sub + ".B." + index;
+  if (rest == ".state_couplings") return "model." + sub + ".A";
+  if (rest == ".A" && keys.exact && i < keys.keyed_A.size() && keys.keyed_A[i])
+    return "model." + sub + ".A." + index;
   return "model." + field;
 }
 
 template <typename Scalar>
 CoupledModel<Scalar> make_model_at_paths(std::vector<Subsystem<Scalar>> subs,
-                                         std::optional<Scalar> sample_time) {
-  std::vector<std::vector<Index>> froms(subs.size());
-  for (std::size_t i = 0; i < subs.size(); ++i)
-    for (const auto& c : subs[i].couplings) froms[i].push_back(c.from);
+                                         std::optional<Scalar> sample_time,
+                                         const std::vector<char>& keyed_A) {
+  ModelKeys keys;
+  for (const auto& sub : subs) keys.add(sub);
+  keys.keyed_A = keyed_A;
   try {
     return make_model(std::move(subs), sample_time);
   } catch (const InvalidArgument& e) {
-    throw InvalidArgument(model_path(e.field(), froms), problem_of(e));
+    throw InvalidArgument(model_path(e.field(), keys), problem_of(e));
   }
 }
 
@@ -263,32 +343,40 @@ Config<Scalar> read_model(const json& j, Config<Scalar> config) {
   const json& list = member(j, path, "subsystems");
   if (!list.is_array()) fail(ssp, "must be an array of subsystems, is " + type_of(list));
   std::vector<Subsystem<Scalar>> subs;
+  std::vector<char> keyed_A;  // per subsystem: A given as an object of blocks
   for (std::size_t i = 0; i < list.size(); ++i) {
     const std::string ip = index_path(ssp, i);
     const json& s = list[i];
     require_object(s, ip, {"A", "B", "C"});
     Subsystem<Scalar> sub;
-    sub.A = read_matrix<Scalar>(member(s, ip, "A"), key_path(ip, "A"));
+    bool keyed = false;
+    sub.A = read_state_matrix<Scalar>(member(s, ip, "A"), key_path(ip, "A"), i, list.size(),
+                                      sub.state_couplings, keyed);
+    keyed_A.push_back(keyed ? 1 : 0);
     sub.couplings = read_coupling<Scalar>(member(s, ip, "B"), key_path(ip, "B"), list.size());
     sub.C = read_matrix<Scalar>(member(s, ip, "C"), key_path(ip, "C"));
     subs.push_back(std::move(sub));
   }
   // A discrete model carries its sample time; a continuous one gets it from discretize_zoh.
-  config.model = make_model_at_paths(std::move(subs), config.time == TimeDomain::Discrete
-                                                          ? config.sample_time
-                                                          : std::optional<Scalar>());
+  config.model = make_model_at_paths(std::move(subs),
+                                     config.time == TimeDomain::Discrete ? config.sample_time
+                                                                         : std::optional<Scalar>(),
+                                     keyed_A);
 
   if (config.time == TimeDomain::Continuous) {
-    std::vector<std::vector<Index>> froms(static_cast<std::size_t>(config.model.subsystems()));
-    for (Index i = 0; i < config.model.subsystems(); ++i)
-      for (const auto& c : config.model.subsystem(i).couplings)
-        froms[static_cast<std::size_t>(i)].push_back(c.from);
+    // Input coupling: the discrete model has the continuous one's blocks, so its fields are the
+    // file's keys. Coupled through the states (ZohPattern::Neighbours, the default), its blocks
+    // are its own: a field names the subsystem's whole A or B.
+    ModelKeys keys;
+    for (Index i = 0; i < config.model.subsystems(); ++i) keys.add(config.model.subsystem(i));
+    keys.keyed_A = keyed_A;
+    keys.exact = !config.model.state_coupled();
     try {
       config.model = discretize_zoh(config.model, *config.sample_time);
     } catch (const InvalidArgument& e) {
       // The input was validated above, so a failure here is the discretised model's (overflow).
       const bool input = e.field() == "Ts";
-      throw InvalidArgument(model_path(e.field(), froms),
+      throw InvalidArgument(model_path(e.field(), keys),
                             problem_of(e) + (input ? "" : " (after ZOH discretisation)"));
     }
   }
@@ -459,8 +547,8 @@ Tuning<Scalar> read_tuning(const json& j, const CoupledModel<Scalar>& model,
   const std::string path = "tuning";
   require_object(j, path,
                  {"prediction_horizon", "control_horizon", "weights", "beta",
-                  "interaction_prediction", "move_penalty", "terminal_cost", "bounds",
-                  "constraint_handling", "fallbacks"});
+                  "interaction_prediction", "move_penalty", "state_message", "terminal_cost",
+                  "bounds", "constraint_handling", "fallbacks"});
   Tuning<Scalar> t;
   const std::string pp = key_path(path, "prediction_horizon");
   const std::string cp = key_path(path, "control_horizon");
@@ -502,6 +590,10 @@ Tuning<Scalar> read_tuning(const json& j, const CoupledModel<Scalar>& model,
     t.interaction = read_interaction(*ip, key_path(path, "interaction_prediction"));
   if (const json* mp = optional_member(j, "move_penalty"))
     t.move_penalty = read_move_penalty(*mp, key_path(path, "move_penalty"));
+  if (const json* sm = optional_member(j, "state_message")) {
+    const std::string smp = key_path(path, "state_message");
+    t.state_message = parse_state_message(read_string(*sm, smp), smp);
+  }
   if (const json* tc = optional_member(j, "terminal_cost"))
     t.terminal_cost = read_terminal_cost(*tc, key_path(path, "terminal_cost"));
 
@@ -932,8 +1024,16 @@ json model_json(const CoupledModel<Scalar>& model, std::optional<Scalar> sample_
     const auto& sub = model.subsystem(i);
     json b = json::object();
     for (const auto& c : sub.couplings) b[std::to_string(c.from)] = matrix_json(c.B);
-    subsystems.push_back(
-        {{"A", matrix_json(sub.A)}, {"B", std::move(b)}, {"C", matrix_json(sub.C)}});
+    // Input coupling only: A is the plain matrix (as before state coupling existed); coupled
+    // through the states: the object of blocks keyed like B, the own one under "i".
+    json a = json::object();
+    if (sub.state_couplings.empty()) {
+      a = matrix_json(sub.A);
+    } else {
+      a[std::to_string(i)] = matrix_json(sub.A);
+      for (const auto& c : sub.state_couplings) a[std::to_string(c.from)] = matrix_json(c.A);
+    }
+    subsystems.push_back({{"A", std::move(a)}, {"B", std::move(b)}, {"C", matrix_json(sub.C)}});
   }
   json m = {{"time", "discrete"}};
   // The model's own sample time unless the caller gives one (a reader requires it).
@@ -985,6 +1085,10 @@ json tuning_to_json(const Tuning<Scalar>& tuning) {
   j["beta"] = std::move(beta);
   j["interaction_prediction"] = interaction_name(tuning.interaction);
   j["move_penalty"] = move_penalty_name(tuning.move_penalty);
+  // Only when not the default: the tuning of an input-coupled plant (which ignores it) is
+  // written as before; config_to_json writes it for a state-coupled model whatever it is.
+  if (tuning.state_message != StateMessage::Trajectory)
+    j["state_message"] = to_string(tuning.state_message);
   j["terminal_cost"] = tuning.terminal_cost == TerminalCost::Riccati ? "riccati" : "none";
   j["constraint_handling"] = to_string(tuning.constraint_handling);
   if (!tuning.bounds.empty()) {
@@ -1000,6 +1104,17 @@ json tuning_to_json(const Tuning<Scalar>& tuning) {
   return j;
 }
 
+namespace {
+// The tuning of a whole configuration: tuning_to_json, plus "state_message" (even the default)
+// when the model is coupled through its states, where it matters.
+template <typename Scalar>
+json tuning_json(const Tuning<Scalar>& tuning, const CoupledModel<Scalar>& model) {
+  json j = tuning_to_json(tuning);
+  if (model.state_coupled()) j["state_message"] = to_string(tuning.state_message);
+  return j;
+}
+}  // namespace
+
 template <typename Scalar>
 json solver_to_json(const SolverOptions<Scalar>& solver) {
   return {{"max_iterations", solver.max_iterations},
@@ -1012,7 +1127,7 @@ json config_to_json(const CoupledModel<double>& model, const Tuning<double>& tun
   json config;
   if (!description.empty()) config["description"] = description;
   config["model"] = model_json(model, sample_time);
-  config["tuning"] = tuning_to_json(tuning);
+  config["tuning"] = tuning_json(tuning, model);
   return config;
 }
 
@@ -1021,7 +1136,7 @@ json config_to_json(const Config<Scalar>& c) {
   json config;
   if (!c.description.empty()) config["description"] = c.description;
   config["model"] = model_json(c.model, c.sample_time);
-  config["tuning"] = tuning_to_json(c.tuning);
+  config["tuning"] = tuning_json(c.tuning, c.model);
   config["solver"] = solver_to_json(c.solver);
   if (!c.estimators.empty()) config["estimator"] = estimator_json(c.estimators);
   return config;

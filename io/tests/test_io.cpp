@@ -1083,3 +1083,347 @@ TEST(ConfigBounds, ControllersEnforceTheBoundsReadFromJson) {
 }
 
 }  // namespace
+
+// Coupling through the states in the format: "A" as an object of blocks keyed like "B"
+// (docs/config_format.md, "model"), tuning.state_message, written back exactly.
+namespace {
+
+// Three discrete subsystems (2, 1, 1 states; one input each). x_1 acts on subsystem 0 (A_01,
+// 2x1); x_0 and x_2 act on subsystem 1 (A_10 1x2, A_12 1x1, keys out of order in the file);
+// subsystem 2 has a keyed A with a zero neighbour block only (no coupling: dropped); u_2
+// acts on subsystem 1. Numbers that print long (1/3) and a tiny one (1e-300).
+const char* const kStateCoupled = R"({
+  "model": {
+    "time": "discrete",
+    "sample_time": 0.5,
+    "subsystems": [
+      {"A": {"0": [[0.9, 0.1], [0.0, 0.8]], "1": [[0.1], [0.3333333333333333]]},
+       "B": {"0": [[0.0], [1.0]]}, "C": [[1.0, 0.0]]},
+      {"A": {"2": [[1e-300]], "1": [[0.7]], "0": [[0.05, -0.02]]},
+       "B": {"1": [[0.5]], "2": [[0.2]]}, "C": [[2.0]]},
+      {"A": {"2": [[0.6]], "0": [[0.0, 0.0]]}, "B": {"2": [[1.0]]}, "C": [[1.0]]}
+    ]
+  },
+  "tuning": {
+    "prediction_horizon": 8, "control_horizon": 3,
+    "weights": {"Q": 1.0, "R": 0.1},
+    "beta": 0.5,
+    "state_message": "state_plus_plan"
+  }
+})";
+
+// The same model built with the core API (make_model), not by the reader.
+dmpc::CoupledModel<double> state_coupled_by_hand() {
+  std::vector<dmpc::Subsystem<double>> subs(3);
+  subs[0].A = mat(2, 2, {0.9, 0.1, 0.0, 0.8});
+  subs[0].couplings = {{0, mat(2, 1, {0.0, 1.0})}};
+  subs[0].C = mat(1, 2, {1.0, 0.0});
+  subs[0].state_couplings = {{1, mat(2, 1, {0.1, 1.0 / 3.0})}};
+  subs[1].A = mat(1, 1, {0.7});
+  subs[1].couplings = {{1, mat(1, 1, {0.5})}, {2, mat(1, 1, {0.2})}};
+  subs[1].C = mat(1, 1, {2.0});
+  subs[1].state_couplings = {{0, mat(1, 2, {0.05, -0.02})}, {2, mat(1, 1, {1e-300})}};
+  subs[2].A = mat(1, 1, {0.6});
+  subs[2].couplings = {{2, mat(1, 1, {1.0})}};
+  subs[2].C = mat(1, 1, {1.0});
+  return dmpc::make_model(subs, 0.5);
+}
+
+json state_coupled_with(const std::function<void(json&)>& edit) {
+  json j = json::parse(kStateCoupled);
+  edit(j);
+  return j;
+}
+
+// Every block of two models, bit for bit: A, C, every B_ij and A_ij (present or absent alike),
+// the sample time and the coupling graph.
+template <typename S>
+void expect_same_model(const dmpc::CoupledModel<S>& a, const dmpc::CoupledModel<S>& b) {
+  ASSERT_EQ(a.subsystems(), b.subsystems());
+  EXPECT_EQ(a.state_coupled(), b.state_coupled());
+  EXPECT_EQ(a.state_coupling_blocks(), b.state_coupling_blocks());
+  ASSERT_EQ(a.sample_time().has_value(), b.sample_time().has_value());
+  if (a.sample_time()) {
+    EXPECT_TRUE(same_bits(*a.sample_time(), *b.sample_time()));
+  }
+  const auto same_matrix = [](const dmpc::Matrix<S>& x, const dmpc::Matrix<S>& y) {
+    if (!Same(x, y)) return false;
+    for (Index r = 0; r < x.rows(); ++r)
+      for (Index c = 0; c < x.cols(); ++c)
+        if (!same_bits(x(r, c), y(r, c))) return false;
+    return true;
+  };
+  for (Index i = 0; i < a.subsystems(); ++i) {
+    SCOPED_TRACE("subsystem " + std::to_string(i));
+    EXPECT_TRUE(same_matrix(a.subsystem(i).A, b.subsystem(i).A));
+    EXPECT_TRUE(same_matrix(a.subsystem(i).C, b.subsystem(i).C));
+    EXPECT_EQ(a.graph().in(i), b.graph().in(i));
+    for (Index j = 0; j < a.subsystems(); ++j) {
+      SCOPED_TRACE("block " + std::to_string(j));
+      const auto* ba = a.input_block(i, j);
+      const auto* bb = b.input_block(i, j);
+      ASSERT_EQ(ba == nullptr, bb == nullptr);
+      if (ba) {
+        EXPECT_TRUE(same_matrix(*ba, *bb));
+      }
+      const auto* sa = a.state_block(i, j);
+      const auto* sb = b.state_block(i, j);
+      ASSERT_EQ(sa == nullptr, sb == nullptr);
+      if (sa) {
+        EXPECT_TRUE(same_matrix(*sa, *sb));
+      }
+    }
+  }
+}
+
+TEST(ConfigStateCoupling, KeyedAGivesTheModelBuiltWithMakeModel) {
+  const auto c = dmpc::io::parse_config(J(kStateCoupled));
+  const auto expected = state_coupled_by_hand();
+  expect_same_model(c.model, expected);
+  // What the file says, entry by entry (not only "equal to make_model").
+  ASSERT_TRUE(c.model.state_coupled());
+  EXPECT_EQ(c.model.state_coupling_blocks(), 3);  // the zero block of subsystem 2 is dropped
+  ASSERT_NE(c.model.state_block(0, 1), nullptr);
+  EXPECT_EQ((*c.model.state_block(0, 1))(1, 0), 1.0 / 3.0);
+  ASSERT_NE(c.model.state_block(1, 0), nullptr);
+  EXPECT_TRUE(Same(*c.model.state_block(1, 0), mat(1, 2, {0.05, -0.02})));
+  ASSERT_NE(c.model.state_block(1, 2), nullptr);
+  EXPECT_EQ((*c.model.state_block(1, 2))(0, 0), 1e-300);
+  EXPECT_EQ(c.model.state_block(2, 0), nullptr);
+  EXPECT_EQ(c.model.state_block(0, 2), nullptr);
+  EXPECT_TRUE(Same(c.model.subsystem(1).A, mat(1, 1, {0.7})));
+  EXPECT_EQ(c.model.graph().in(1), (std::vector<Index>{0, 2}));
+  EXPECT_EQ(c.model.graph().in(2), std::vector<Index>{});
+  EXPECT_TRUE(Same(Mat(c.model.sparse_A()), Mat(expected.sparse_A())));
+  EXPECT_EQ(c.tuning.state_message, dmpc::StateMessage::StatePlusPlan);
+  // Optional: the default is the trajectory message.
+  const auto d = dmpc::io::parse_config(
+      state_coupled_with([](json& j) { j["tuning"].erase("state_message"); }));
+  EXPECT_EQ(d.tuning.state_message, dmpc::StateMessage::Trajectory);
+  EXPECT_EQ(dmpc::io::parse_config(state_coupled_with([](json& j) {
+              j["tuning"]["state_message"] = "trajectory";
+            })).tuning.state_message,
+            dmpc::StateMessage::Trajectory);
+  // A keyed A with the own block alone is the plain matrix: no state coupling.
+  const auto own_only = dmpc::io::parse_config(two_with([](json& j) {
+    const json a = j["model"]["subsystems"][0]["A"];
+    j["model"]["subsystems"][0]["A"] = {{"0", a}};
+  }));
+  EXPECT_FALSE(own_only.model.state_coupled());
+  expect_same_model(own_only.model, two_by_hand());
+  // The text reader gives the same model as the document reader.
+  expect_same_model(dmpc::io::parse_config_text(kStateCoupled).model, expected);
+}
+
+TEST(ConfigStateCoupling, ParseWriteParseIsExact) {
+  const auto first = dmpc::io::parse_config(J(kStateCoupled));
+  const json written = dmpc::io::config_to_json(first);
+  // A is keyed exactly where the model is state-coupled, the own block under the own index.
+  const json& subs = written["model"]["subsystems"];
+  ASSERT_TRUE(subs[0]["A"].is_object());
+  EXPECT_EQ(subs[0]["A"].size(), 2u);
+  EXPECT_EQ(subs[0]["A"]["0"], J("[[0.9, 0.1], [0.0, 0.8]]"));
+  EXPECT_EQ(subs[0]["A"]["1"], J("[[0.1], [0.3333333333333333]]"));
+  ASSERT_TRUE(subs[1]["A"].is_object());
+  EXPECT_EQ(subs[1]["A"], J(R"({"0": [[0.05, -0.02]], "1": [[0.7]], "2": [[1e-300]]})"));
+  EXPECT_EQ(subs[2]["A"], J("[[0.6]]"));  // its only neighbour block was zero
+  EXPECT_EQ(written["tuning"]["state_message"], "state_plus_plan");
+  for (const auto& back :
+       {dmpc::io::parse_config_text(written.dump()), dmpc::io::parse_config_text(written.dump(2)),
+        dmpc::io::parse_config(written)}) {
+    expect_same_model(back.model, first.model);
+    expect_same_tuning(back.tuning, first.tuning);
+    EXPECT_EQ(back.tuning.state_message, dmpc::StateMessage::StatePlusPlan);
+  }
+  EXPECT_EQ(dmpc::io::config_to_json(dmpc::io::parse_config(written)), written);
+  // The model-and-tuning writer does the same.
+  const json plain = dmpc::io::config_to_json(first.model, first.tuning);
+  EXPECT_EQ(plain["model"], written["model"]);
+  expect_same_model(dmpc::io::parse_config(plain).model, first.model);
+  // A state-coupled model writes the state message even when it is the default ...
+  const auto traj = dmpc::io::parse_config(
+      state_coupled_with([](json& j) { j["tuning"].erase("state_message"); }));
+  const json traj_written = dmpc::io::config_to_json(traj);
+  EXPECT_EQ(traj_written["tuning"]["state_message"], "trajectory");
+  EXPECT_EQ(dmpc::io::parse_config(traj_written).tuning.state_message,
+            dmpc::StateMessage::Trajectory);
+  // ... an input-coupled one only when it is not (so the files written before are unchanged),
+  // and its A stays a plain matrix.
+  const auto two = dmpc::io::parse_config(J(kTwo));
+  const json two_written = dmpc::io::config_to_json(two);
+  EXPECT_EQ(two_written["tuning"].count("state_message"), 0u);
+  EXPECT_EQ(dmpc::io::tuning_to_json(two.tuning).count("state_message"), 0u);
+  for (const auto& s : two_written["model"]["subsystems"]) EXPECT_TRUE(s["A"].is_array());
+  auto two_spp = two;
+  two_spp.tuning.state_message = dmpc::StateMessage::StatePlusPlan;
+  EXPECT_EQ(dmpc::io::tuning_to_json(two_spp.tuning)["state_message"], "state_plus_plan");
+  EXPECT_EQ(dmpc::io::parse_config(dmpc::io::config_to_json(two_spp)).tuning.state_message,
+            dmpc::StateMessage::StatePlusPlan);
+  // The tuning written alone, under the state-coupled model.
+  const auto t_back = dmpc::io::parse_config(
+      state_coupled_with([&](json& j) { j["tuning"] = dmpc::io::tuning_to_json(first.tuning); }));
+  expect_same_tuning(t_back.tuning, first.tuning);
+  EXPECT_EQ(t_back.tuning.state_message, dmpc::StateMessage::StatePlusPlan);
+}
+
+TEST(ConfigStateCoupling, FloatReaderAndWriter) {
+  // 1e-300 is not a float: named at its path, inside the block.
+  EXPECT_EQ(field_of([] { (void)dmpc::io::parse_config<float>(J(kStateCoupled)); }),
+            "model.subsystems[1].A.2[0][0]");
+  const json j =
+      state_coupled_with([](json& c) { c["model"]["subsystems"][1]["A"]["2"] = J("[[1e-30]]"); });
+  const auto d = dmpc::io::parse_config(j);
+  const auto f = dmpc::io::parse_config<float>(j);
+  // The double model cast element-wise (the core's cast, its blocks and graph included).
+  expect_same_model(f.model, d.model.cast<float>());
+  ASSERT_NE(f.model.state_block(1, 2), nullptr);
+  EXPECT_EQ((*f.model.state_block(1, 2))(0, 0), 1e-30f);
+  EXPECT_EQ((*f.model.state_block(0, 1))(1, 0), static_cast<float>(1.0 / 3.0));
+  EXPECT_EQ(f.tuning.state_message, dmpc::StateMessage::StatePlusPlan);
+  // Written and read back in float: the same bits.
+  const json written = dmpc::io::config_to_json(f);
+  EXPECT_TRUE(written["model"]["subsystems"][1]["A"].is_object());
+  const auto back = dmpc::io::parse_config_text<float>(written.dump());
+  expect_same_model(back.model, f.model);
+  EXPECT_EQ(back.tuning.state_message, dmpc::StateMessage::StatePlusPlan);
+}
+
+TEST(ConfigStateCoupling, ContinuousModelIsDiscretisedWithTheNeighbourPattern) {
+  json cont = state_coupled_with([](json& j) {
+    j["model"]["time"] = "continuous";
+    j["model"]["subsystems"][0]["A"]["0"] = J("[[-1.0, 0.5], [0.0, -0.2]]");
+    j["model"]["subsystems"][1]["A"]["1"] = J("[[-0.4]]");
+    j["model"]["subsystems"][1]["A"]["2"] = J("[[0.3]]");
+    j["model"]["subsystems"][2]["A"]["2"] = J("[[-0.6]]");
+  });
+  const auto c = dmpc::io::parse_config(cont);
+  // The same continuous blocks built with the core API, discretised with the default options
+  // (ZohPattern::Neighbours).
+  std::vector<dmpc::Subsystem<double>> subs(3);
+  subs[0].A = mat(2, 2, {-1.0, 0.5, 0.0, -0.2});
+  subs[0].couplings = {{0, mat(2, 1, {0.0, 1.0})}};
+  subs[0].C = mat(1, 2, {1.0, 0.0});
+  subs[0].state_couplings = {{1, mat(2, 1, {0.1, 1.0 / 3.0})}};
+  subs[1].A = mat(1, 1, {-0.4});
+  subs[1].couplings = {{1, mat(1, 1, {0.5})}, {2, mat(1, 1, {0.2})}};
+  subs[1].C = mat(1, 1, {2.0});
+  subs[1].state_couplings = {{0, mat(1, 2, {0.05, -0.02})}, {2, mat(1, 1, {0.3})}};
+  subs[2].A = mat(1, 1, {-0.6});
+  subs[2].couplings = {{2, mat(1, 1, {1.0})}};
+  subs[2].C = mat(1, 1, {1.0});
+  const auto expected = dmpc::discretize_zoh(dmpc::make_model(subs), 0.5);
+  EXPECT_EQ(c.time, dmpc::io::TimeDomain::Continuous);
+  ASSERT_TRUE(c.model.state_coupled());
+  expect_same_model(c.model, expected);
+  // Neighbour pattern: no block for a pair the continuous model does not couple (0 <- 2).
+  EXPECT_EQ(c.model.state_block(0, 2), nullptr);
+  EXPECT_EQ(c.model.input_block(0, 2), nullptr);
+  EXPECT_NE(c.model.state_block(1, 2), nullptr);
+  // Written as the discrete model: keyed A, read back the same.
+  const json written = dmpc::io::config_to_json(c);
+  EXPECT_EQ(written["model"]["time"], "discrete");
+  expect_same_model(dmpc::io::parse_config(written).model, c.model);
+  // A discretisation that overflows names the subsystem's A (its blocks are the ZOH's own).
+  json big = cont;
+  big["model"]["subsystems"][0]["A"]["0"] = J("[[2000.0, 0.0], [0.0, -0.2]]");
+  try {
+    (void)dmpc::io::parse_config(big);
+    ADD_FAILURE() << "no exception";
+  } catch (const dmpc::InvalidArgument& e) {
+    EXPECT_EQ(e.field(), "model.subsystems[0].A");
+    EXPECT_NE(std::string(e.what()).find("(after ZOH discretisation)"), std::string::npos)
+        << e.what();
+  }
+}
+
+TEST(ConfigStateCoupling, BadBlocksAreNamedByTheirJsonPath) {
+  struct Case {
+    const char* what;
+    std::function<void(json&)> edit;
+    const char* field;
+  };
+  const auto sub = [](json& j, int i) -> json& { return j["model"]["subsystems"][i]; };
+  const std::vector<Case> cases = {
+      {"neighbour block of the wrong width (A_10 is 1x2)",
+       [&](json& j) { sub(j, 1)["A"]["0"] = J("[[0.05]]"); }, "model.subsystems[1].A.0"},
+      {"the second neighbour block of the wrong size (A_12 is 1x1)",
+       [&](json& j) { sub(j, 1)["A"]["2"] = J("[[0.1, 0.2]]"); }, "model.subsystems[1].A.2"},
+      {"neighbour block of the wrong height (A_01 is 2x1)",
+       [&](json& j) { sub(j, 0)["A"]["1"] = J("[[0.1]]"); }, "model.subsystems[0].A.1"},
+      {"a zero block must still have its size",
+       [&](json& j) { sub(j, 2)["A"]["0"] = J("[[0.0]]"); }, "model.subsystems[2].A.0"},
+      {"own block not square, keyed form",
+       [&](json& j) { sub(j, 0)["A"]["0"] = J("[[0.9, 0.1]]"); }, "model.subsystems[0].A.0"},
+      {"key not a subsystem", [&](json& j) { sub(j, 1)["A"]["3"] = J("[[0.1]]"); },
+       "model.subsystems[1].A.3"},
+      {"key not canonical", [&](json& j) { sub(j, 1)["A"]["01"] = J("[[0.1]]"); },
+       "model.subsystems[1].A.01"},
+      {"key not a number", [&](json& j) { sub(j, 1)["A"]["x"] = J("[[0.1]]"); },
+       "model.subsystems[1].A.x"},
+      {"negative key", [&](json& j) { sub(j, 1)["A"]["-1"] = J("[[0.1]]"); },
+       "model.subsystems[1].A.-1"},
+      {"missing own block", [&](json& j) { sub(j, 1)["A"].erase("1"); }, "model.subsystems[1].A.1"},
+      {"empty object: the own block is missing", [&](json& j) { sub(j, 0)["A"] = json::object(); },
+       "model.subsystems[0].A.0"},
+      {"entry not a number", [&](json& j) { sub(j, 0)["A"]["1"][1][0] = "0.3"; },
+       "model.subsystems[0].A.1[1][0]"},
+      {"ragged block", [&](json& j) { sub(j, 1)["A"]["0"] = J("[[0.05, -0.02], [1.0]]"); },
+       "model.subsystems[1].A.0[1]"},
+      {"block not a matrix", [&](json& j) { sub(j, 1)["A"]["0"] = 0.05; },
+       "model.subsystems[1].A.0"},
+      {"A neither matrix nor object", [&](json& j) { sub(j, 1)["A"] = "0.7"; },
+       "model.subsystems[1].A"},
+      {"B still named next to a keyed A", [&](json& j) { sub(j, 1)["B"]["2"] = J("[[0.2, 0.1]]"); },
+       "model.subsystems[1].B.2"},
+      {"B's own input still required", [&](json& j) { sub(j, 1)["B"].erase("1"); },
+       "model.subsystems[1].B.1"},
+      {"unknown state message", [](json& j) { j["tuning"]["state_message"] = "trajectories"; },
+       "tuning.state_message"},
+      {"state message not a string", [](json& j) { j["tuning"]["state_message"] = 1; },
+       "tuning.state_message"},
+  };
+  for (const auto& c : cases) {
+    SCOPED_TRACE(c.what);
+    EXPECT_EQ(field_of(state_coupled_with(c.edit)), c.field);
+    // The float reader names the same node (on the file without its one non-float, 1e-300).
+    json f =
+        state_coupled_with([](json& j) { j["model"]["subsystems"][1]["A"]["2"] = J("[[1e-30]]"); });
+    c.edit(f);
+    EXPECT_EQ(field_of([&] { (void)dmpc::io::parse_config<float>(f); }), c.field);
+  }
+  // The unknown state message in an input-coupled configuration too.
+  EXPECT_EQ(field_of(two_with([](json& j) { j["tuning"]["state_message"] = "plan"; })),
+            "tuning.state_message");
+  // A missing own block is reported as missing, not as a size error.
+  try {
+    (void)dmpc::io::parse_config(state_coupled_with([&](json& j) { sub(j, 1)["A"].erase("1"); }));
+    ADD_FAILURE() << "no exception";
+  } catch (const dmpc::InvalidArgument& e) {
+    EXPECT_EQ(std::string(e.what()).rfind("dmpc: model.subsystems[1].A.1: is missing", 0), 0u)
+        << e.what();
+  }
+  // The core's reason survives the path rewrite.
+  try {
+    (void)dmpc::io::parse_config(
+        state_coupled_with([&](json& j) { sub(j, 1)["A"]["2"] = J("[[0.1, 0.2]]"); }));
+    ADD_FAILURE() << "no exception";
+  } catch (const dmpc::InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("1x2"), std::string::npos) << e.what();
+  }
+  // The own key (or any key) twice in the text: a duplicate key, named (a parsed document has
+  // kept one of them and cannot tell).
+  std::string text = kStateCoupled;
+  const std::string own = R"("1": [[0.7]],)";
+  const auto at = text.find(own);
+  ASSERT_NE(at, std::string::npos);
+  EXPECT_EQ(text_field_of(std::string(text).insert(at, own)), "model.subsystems[1].A.1");
+  const std::string neighbour = R"("0": [[0.05, -0.02]])";
+  const auto at2 = text.find(neighbour);
+  ASSERT_NE(at2, std::string::npos);
+  EXPECT_EQ(text_field_of(std::string(text).insert(at2, neighbour + ", ")),
+            "model.subsystems[1].A.0");
+  // The unchanged text reads (the edits above are what fail).
+  EXPECT_EQ(text_field_of(text), "<no exception>");
+}
+
+}  // namespace

@@ -57,7 +57,8 @@ struct ReadLimits {
 
 /// Builds a Config from a parsed JSON document. Every malformed or invalid input throws
 /// dmpc::InvalidArgument whose field() is the JSON path of the offending node, e.g.
-/// "model.subsystems[1].A[0][2]", "model.subsystems[0].B.1", "tuning.weights[0].R",
+/// "model.subsystems[1].A[0][2]", "model.subsystems[0].B.1", "model.subsystems[0].A.1" (a
+/// state coupling block, when A is given as an object of blocks), "tuning.weights[0].R",
 /// "tuning.bounds[1].u_max[0]", "tuning.fallbacks[0].rate[0]", "solver.tolerance",
 /// "estimator.subsystems[0].W", "estimator.disturbance";
 /// "config" for the document as a whole. A tuning whose controllers would exceed
@@ -110,11 +111,12 @@ nlohmann::json mean_square_to_json(const MeanSquareReport<double>& report,
 
 /// The sizes of the model: {"time", "sample_time" (if any), "subsystems", "states", "inputs",
 /// "outputs" (one entry per subsystem, physical model), "coupled_from" (for each i, the j != i
-/// whose input acts on i)}.
+/// whose input or state acts on i)}.
 nlohmann::json model_summary_to_json(const Config<double>& config);
 
 /// The tuning in the input format, fully expanded (matrices, one beta per subsystem, the
-/// enum defaults, "constraint_handling"; "bounds" and "fallbacks" when not empty), so that
+/// enum defaults, "constraint_handling"; "bounds" and "fallbacks" when not empty;
+/// "state_message" when it is not the default, trajectory), so that
 /// parse_config accepts it back as the same tuning, bit for bit (the JSON numbers are written
 /// with the shortest text that reads back as the same double; an infinite bound is null).
 /// Scalar: double or float.
@@ -127,9 +129,11 @@ nlohmann::json solver_to_json(const SolverOptions<Scalar>& solver);
 
 /// A whole configuration in the input format, which parse_config reads back as the same model
 /// and tuning: "description" (when not empty), the model as discrete-time matrices (A, B by
-/// owner of the input, C per subsystem; "sample_time": the argument, else the model's) and the
-/// tuning by tuning_to_json. No "solver" section: a reader takes the defaults. What four_tank
-/// --write-config writes.
+/// owner of the input, C per subsystem; A a plain matrix without state coupling, else the
+/// object of blocks keyed by the subsystem whose state acts; "sample_time": the argument, else
+/// the model's) and the tuning by tuning_to_json, plus "state_message" (even the default) when
+/// the model is coupled through its states. No "solver" section: a reader takes the defaults.
+/// What four_tank --write-config writes.
 nlohmann::json config_to_json(const CoupledModel<double>& model, const Tuning<double>& tuning,
                               std::optional<double> sample_time = std::nullopt,
                               const std::string& description = "");
