@@ -71,6 +71,7 @@ namespace dmpc {
                                                           const ControllerOptions<S>&);            \
   template CoupledModel<S> merge_subsystems(const CoupledModel<S>&);                               \
   template Tuning<S> merge_tuning(const Tuning<S>&);                                               \
+  template Bounds<S> merge_bounds(const std::vector<Bounds<S>>&, const std::vector<Weights<S>>&); \
   /* solvers/active_set (issue 12) */                                                              \
   template class ActiveSetBoxQpSolver<S>;
 // NOLINTEND(bugprone-macro-parentheses)

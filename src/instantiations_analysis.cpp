@@ -29,6 +29,8 @@ namespace dmpc {
   template SpectralResult<S> spectral_radius(const SparseMatrix<S>&, const SpectralOptions&);     \
   template SpectralResult<S> dense_spectral_radius(const Matrix<S>&);                             \
   template StabilityReport<S> check_stability(const Controller<S>&, const SpectralOptions&);      \
+  template StabilityReport<S> check_stability(const Controller<S>&, const CoupledModel<S>&,       \
+                                              const SpectralOptions&);                            \
   template Matrix<S> paper_form_closed_loop(const CoupledModel<S>&, const Tuning<S>&);            \
   template SimulationLog<S> simulate(const CoupledModel<S>&, Controller<S>&, const Vector<S>&,    \
                                      const Vector<S>&, Index, const ReferenceFunction<S>&, bool); \
@@ -37,6 +39,8 @@ namespace dmpc {
   template SimulationLog<S> simulate(const CoupledModel<S>&, Controller<S>&, const Vector<S>&,    \
                                      const Vector<S>&, Index, const ReferenceFunction<S>&,        \
                                      const DisturbanceFunction<S>&, Index, bool);                 \
+  template SimulationLog<S> simulate(const CoupledModel<S>&, Controller<S>&, const Vector<S>&,    \
+                                     const Vector<S>&, Index, const SimulationInputs<S>&);        \
   template ReferenceFunction<S> schedule_reference(const std::vector<ReferenceStep<S>>&, bool);   \
   template SteadyTarget<S> steady_state(const CoupledModel<S>&, const Vector<S>&);                \
   template RunMetrics<S> run_metrics(const SimulationLog<S>&, S, const Vector<S>&);               \

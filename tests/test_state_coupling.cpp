@@ -548,6 +548,57 @@ TEST(StateCouplingClosedLoop, CertificateMatchesTheSimulatedDecay) {
     }
 }
 
+TEST(StateCouplingClosedLoop, CertificateAgainstTheExactPlantMatchesItsSimulation) {
+  // Controllers built on the neighbour pattern (ZOH with one hop: the largest dropped blocks),
+  // the plant the exact ZOH with its fill-in: the certificate with the plant in the loop
+  // against a simulation of that plant.
+  const Index N = 5;
+  const double Ts = 1.0;
+  const auto c = chain_continuous(N);
+  dmpc::ZohOptions near;
+  near.hops = 1;
+  const auto m = dmpc::discretize_zoh(c, Ts, near);
+  dmpc::ZohOptions exact;
+  exact.pattern = dmpc::ZohPattern::Exact;
+  const auto plant = dmpc::discretize_zoh(c, Ts, exact);
+  ASSERT_GT(plant.couplings(), m.couplings());
+  for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed,
+                      dmpc::Scheme::PlanningSet}) {
+    const auto t = chain_tuning(m, dmpc::StateMessage::Trajectory);
+    auto ctl = dmpc::make_controller(m, t, scheme);
+    const auto own = dmpc::check_stability(*ctl);
+    const auto same = dmpc::check_stability(*ctl, m);
+    EXPECT_NEAR(same.spectral_radius, own.spectral_radius, 1e-12);
+    const auto on_exact = dmpc::check_stability(*ctl, plant);
+    ASSERT_TRUE(on_exact.converged);
+    std::mt19937 gen(4);
+    std::normal_distribution<double> n(0, 1);
+    const Vec x0 = Vec::NullaryExpr(plant.total_states(), [&] { return n(gen); });
+    const Mat r = Mat::Zero(plant.total_outputs(), t.horizon.prediction);
+    const Index K1 = 100, K2 = 200;
+    const auto xs = run(*ctl, plant, x0, r, K2 + 1);
+    auto size = [&](Index k) {
+      return (xs[static_cast<size_t>(k)] - xs[static_cast<size_t>(k - 1)]).norm() +
+             xs[static_cast<size_t>(k)].norm();
+    };
+    double a = 0, b = 0;
+    for (Index k = 0; k < 10; ++k) {
+      a += size(K1 + k);
+      b += size(K2 - 10 + k + 1);
+    }
+    EXPECT_NEAR(std::pow(b / a, 1.0 / double(K2 - K1 - 9)), on_exact.spectral_radius,
+                0.01 * on_exact.spectral_radius)
+        << dmpc::to_string(scheme);
+    // A plant of other sizes is refused by name.
+    try {
+      dmpc::check_stability(*ctl, chain(4));
+      ADD_FAILURE() << "a plant of another size was accepted";
+    } catch (const dmpc::InvalidArgument& e) {
+      EXPECT_EQ(e.field(), "plant");
+    }
+  }
+}
+
 TEST(StateCouplingClosedLoop, TracksASetPointWithoutOffset) {
   const auto m = chain(3);
   for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed,
@@ -600,6 +651,56 @@ TEST(MeasuredDisturbance, NoOffsetAfterAForecastDisturbanceStep) {
     // optimum of the same cost confirms).
     EXPECT_GT(peak[0], 1e-3);
     EXPECT_GT(peak[1], 1e-3);
+  }
+}
+
+TEST(BoundSchedule, NewValuesHoldFromTheNextStepAndBadOnesChangeNothing) {
+  // Heating power 0..2 by night, 0..0.3 from sample 60 on (a tighter budget); the reference
+  // asks for more than 0.3 gives, so the bound is active and every applied input must sit
+  // within the bounds in force.
+  const auto m = chain(3);
+  auto t = chain_tuning(m, dmpc::StateMessage::Trajectory);
+  dmpc::Bounds<double> wide, tight;
+  wide.u_min = Vec::Zero(1);
+  wide.u_max = Vec::Constant(1, 2.0);
+  tight.u_min = Vec::Zero(1);
+  tight.u_max = Vec::Constant(1, 0.3);
+  t.bounds.assign(3, wide);
+  for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed,
+                      dmpc::Scheme::PlanningSet}) {
+    auto c = dmpc::make_controller(m, t, scheme);
+    // Bad schedules, each refused by name, and the controller unchanged.
+    try {
+      dmpc::Bounds<double> soft = wide;
+      soft.y_max = Vec::Constant(1, 5.0);
+      c->set_bounds({wide, soft, wide});
+      ADD_FAILURE() << "a new kind of bound was accepted";
+    } catch (const dmpc::InvalidArgument& e) {
+      EXPECT_EQ(e.field(), "bounds[1]");
+    }
+    try {
+      dmpc::Bounds<double> inverted = wide;
+      inverted.u_min = Vec::Constant(1, 3.0);
+      c->set_bounds({wide, wide, inverted});
+      ADD_FAILURE() << "inverted bounds were accepted";
+    } catch (const dmpc::InvalidArgument& e) {
+      EXPECT_EQ(e.field().rfind("bounds[2]", 0), 0u) << e.field();
+    }
+    EXPECT_THROW(c->set_bounds({wide, wide}), dmpc::InvalidArgument);
+    EXPECT_EQ(c->tuning().bounds[2].u_max(0), 2.0);
+    dmpc::SimulationInputs<double> in;
+    in.reference = [](Index, Mat& out) { out.setConstant(3.0); };
+    in.before_step = [&](Index k, dmpc::Controller<double>& ctl) {
+      if (k == 60) ctl.set_bounds({tight, tight, tight});
+    };
+    const auto log = dmpc::simulate<double>(m, *c, Vec::Zero(6), Vec::Zero(3), 120, in);
+    const double eps = 1e-9;
+    EXPECT_GT(log.u.leftCols(60).maxCoeff(), 0.3 + 1e-3) << dmpc::to_string(scheme);
+    EXPECT_LE(log.u.leftCols(60).maxCoeff(), 2.0 + eps);
+    EXPECT_LE(log.u.rightCols(60).maxCoeff(), 0.3 + eps) << dmpc::to_string(scheme);
+    EXPECT_GE(log.u.minCoeff(), -eps);
+    EXPECT_NEAR(log.u.rightCols(1).maxCoeff(), 0.3, 1e-6);  // the bound is active
+    EXPECT_EQ(c->tuning().bounds[0].u_max(0), 0.3);
   }
 }
 

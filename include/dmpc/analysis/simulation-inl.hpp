@@ -21,7 +21,9 @@ SimulationLog<Scalar> simulate_loop(const Advance& advance, const SparseMatrix<S
                                     const ReferenceFunction<Scalar>& reference,
                                     bool record_messages,
                                     const DisturbanceFunction<Scalar>* disturbance = nullptr,
-                                    Index forecast_columns = 1) {
+                                    Index forecast_columns = 1,
+                                    const std::function<void(Index, Controller<Scalar>&)>*
+                                        before_step = nullptr) {
   const auto& cm = controller.model();
   if (steps < 0) throw InvalidArgument("steps", "must be >= 0");
   detail::require_size(x0, cm.total_states(), 1, "x0");
@@ -49,6 +51,7 @@ SimulationLog<Scalar> simulate_loop(const Advance& advance, const SparseMatrix<S
     log.y.col(k).noalias() = C * x;
     reference(k, preview);
     log.r.col(k) = preview.col(0);
+    if (before_step && *before_step) (*before_step)(k, controller);
     if (disturbance) {
       (*disturbance)(k, w_preview);
       if (w_preview.rows() != nw || w_preview.cols() != forecast_columns)
@@ -94,6 +97,18 @@ SimulationLog<Scalar> simulate(const CoupledModel<Scalar>& plant, Controller<Sca
                                const ReferenceFunction<Scalar>& reference,
                                const DisturbanceFunction<Scalar>& disturbance,
                                Index forecast_columns, bool record_messages) {
+  SimulationInputs<Scalar> in;
+  in.reference = reference;
+  in.disturbance = disturbance;
+  in.forecast_columns = forecast_columns;
+  in.record_messages = record_messages;
+  return simulate(plant, controller, x0, u0, steps, in);
+}
+
+template <typename Scalar>
+SimulationLog<Scalar> simulate(const CoupledModel<Scalar>& plant, Controller<Scalar>& controller,
+                               const Vector<Scalar>& x0, const Vector<Scalar>& u0, Index steps,
+                               const SimulationInputs<Scalar>& inputs) {
   const auto& cm = controller.model();
   if (plant.total_states() != cm.total_states() || plant.total_inputs() != cm.total_inputs() ||
       plant.total_outputs() != cm.total_outputs() ||
@@ -107,8 +122,14 @@ SimulationLog<Scalar> simulate(const CoupledModel<Scalar>& plant, Controller<Sca
     x_next.noalias() += B * u;
     if (w.size() > 0) x_next.noalias() += F * w;
   };
-  return detail::simulate_loop(linear, C, controller, x0, u0, steps, reference, record_messages,
-                               &disturbance, forecast_columns);
+  if (plant.has_disturbances() && !inputs.disturbance)
+    throw InvalidArgument("disturbance", "the plant has " +
+                                             std::to_string(plant.total_disturbances()) +
+                                             " measured disturbance(s): give them");
+  return detail::simulate_loop(linear, C, controller, x0, u0, steps, inputs.reference,
+                               inputs.record_messages,
+                               inputs.disturbance ? &inputs.disturbance : nullptr,
+                               inputs.forecast_columns, &inputs.before_step);
 }
 
 template <typename Scalar>

@@ -58,6 +58,22 @@ using PlantFunction = std::function<void(Index k, const Vector<Scalar>& x, const
 template <typename Scalar>
 using DisturbanceFunction = std::function<void(Index k, Matrix<Scalar>& out)>;
 
+/// Everything a run feeds the controller besides the plant, by name (simulate's fullest form).
+template <typename Scalar>
+struct SimulationInputs {
+  /// The reference preview at each sample (required).
+  ReferenceFunction<Scalar> reference;
+  /// The measured disturbances (empty: none; required when the model has them).
+  DisturbanceFunction<Scalar> disturbance;
+  /// Columns of the disturbance given to the controller: 1 (the measurement) or Np (forecast).
+  Index forecast_columns = 1;
+  /// Called before the controller's step at sample k, e.g. a bound schedule:
+  /// `[&](Index k, Controller<double>& c) { if (k % 144 == 42) c.set_bounds(day); }`.
+  std::function<void(Index k, Controller<Scalar>& controller)> before_step;
+  /// Keep every sample's messages in the log.
+  bool record_messages = true;
+};
+
 /// What simulate() records: K = steps samples of the closed loop.
 template <typename Scalar>
 struct SimulationLog {
@@ -89,6 +105,13 @@ SimulationLog<Scalar> simulate(const CoupledModel<Scalar>& plant, Controller<Sca
                                const ReferenceFunction<Scalar>& reference,
                                const DisturbanceFunction<Scalar>& disturbance,
                                Index forecast_columns, bool record_messages = true);
+
+/// The fullest form: the plant model as above (with F w(k) when it has measured
+/// disturbances), the reference, disturbances and step hook of `inputs`.
+template <typename Scalar>
+SimulationLog<Scalar> simulate(const CoupledModel<Scalar>& plant, Controller<Scalar>& controller,
+                               const Vector<Scalar>& x0, const Vector<Scalar>& u0, Index steps,
+                               const SimulationInputs<Scalar>& inputs);
 
 /// The same loop with a plant the caller steps (a nonlinear model, a simulator, a rig), in the
 /// state coordinates of the controller's model (the controller is fed x(k) as its state).
@@ -145,6 +168,12 @@ extern template SimulationLog<double> simulate(const CoupledModel<double>&, Cont
                                                const Vector<double>&, const Vector<double>&, Index,
                                                const ReferenceFunction<double>&,
                                                const DisturbanceFunction<double>&, Index, bool);
+extern template SimulationLog<double> simulate(const CoupledModel<double>&, Controller<double>&,
+                                               const Vector<double>&, const Vector<double>&, Index,
+                                               const SimulationInputs<double>&);
+extern template SimulationLog<float> simulate(const CoupledModel<float>&, Controller<float>&,
+                                              const Vector<float>&, const Vector<float>&, Index,
+                                              const SimulationInputs<float>&);
 extern template SimulationLog<float> simulate(const CoupledModel<float>&, Controller<float>&,
                                               const Vector<float>&, const Vector<float>&, Index,
                                               const ReferenceFunction<float>&,

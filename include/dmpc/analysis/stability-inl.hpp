@@ -37,12 +37,37 @@ void fill_report(SpectralResult<Scalar>&& s, const SparseMatrix<Scalar>& sparse,
 }
 }  // namespace detail
 
+namespace detail {
+// check_stability on the closed loop `sparse` of `controller`; `dense()` gives its dense form.
+template <typename Scalar, typename Dense>
+StabilityReport<Scalar> certify(const Controller<Scalar>& controller,
+                                const SparseMatrix<Scalar>& sparse, const Dense& dense,
+                                const SpectralOptions& options);
+}  // namespace detail
+
 template <typename Scalar>
 StabilityReport<Scalar> check_stability(const Controller<Scalar>& controller,
                                         const SpectralOptions& options) {
+  return detail::certify(
+      controller, controller.closed_loop_sparse(),
+      [&controller] { return controller.closed_loop_matrix(); }, options);
+}
+
+template <typename Scalar>
+StabilityReport<Scalar> check_stability(const Controller<Scalar>& controller,
+                                        const CoupledModel<Scalar>& plant,
+                                        const SpectralOptions& options) {
+  const SparseMatrix<Scalar> sparse = controller.closed_loop_sparse_on(plant);
+  return detail::certify(
+      controller, sparse, [&sparse] { return Matrix<Scalar>(sparse); }, options);
+}
+
+template <typename Scalar, typename Dense>
+StabilityReport<Scalar> detail::certify(const Controller<Scalar>& controller,
+                                        const SparseMatrix<Scalar>& sparse, const Dense& dense,
+                                        const SpectralOptions& options) {
   StabilityReport<Scalar> r;
   r.scheme = controller.scheme();
-  const SparseMatrix<Scalar> sparse = controller.closed_loop_sparse();
   if (sparse.rows() != sparse.cols())
     throw NumericalError("closed_loop_sparse() is " + detail::dims(sparse.rows(), sparse.cols()) +
                          ", not square");
@@ -51,7 +76,7 @@ StabilityReport<Scalar> check_stability(const Controller<Scalar>& controller,
   const MethodChoice choice = choose_method(sparse.rows(), sizeof(Scalar), options);
   SpectralResult<Scalar> s;
   if (choice.method == EigenMethod::Dense) {
-    r.closed_loop = controller.closed_loop_matrix();
+    r.closed_loop = dense();
     if (r.closed_loop.rows() != sparse.rows() || r.closed_loop.cols() != sparse.cols())
       throw NumericalError("closed_loop_matrix() is " +
                            detail::dims(r.closed_loop.rows(), r.closed_loop.cols()) +

@@ -55,6 +55,16 @@ template <typename Scalar>
 StabilityReport<Scalar> check_stability(const Controller<Scalar>& controller,
                                         const SpectralOptions& options = {});
 
+/// The check of the controller with another plant in its loop (Controller::closed_loop_sparse_on):
+/// for example the exact ZOH of a state-coupled plant (ZohPattern::Exact, with its fill-in)
+/// against controllers built on the neighbour pattern, so that the pattern's approximation is
+/// covered by the certificate. The method follows `options` as above; the dense path builds the
+/// dense matrix from the sparse one.
+template <typename Scalar>
+StabilityReport<Scalar> check_stability(const Controller<Scalar>& controller,
+                                        const CoupledModel<Scalar>& plant,
+                                        const SpectralOptions& options = {});
+
 /// The CP-DMPC closed-loop matrix in the paper's own form (25), state
 /// [x(k); X(k,Np|k-1); dU(k|k); dU(k-1|k-1)], built from the stacked matrices of eq. (14)
 /// (S, T, Cbar, Bbar, B<-, E), independently of the local controllers. The interaction term
@@ -124,6 +134,12 @@ Scalar estimation_error_radius(const std::vector<LocalEstimator<Scalar>>& estima
 extern template StabilityReport<double> check_stability(const Controller<double>&,
                                                         const SpectralOptions&);
 extern template StabilityReport<float> check_stability(const Controller<float>&,
+                                                       const SpectralOptions&);
+extern template StabilityReport<double> check_stability(const Controller<double>&,
+                                                        const CoupledModel<double>&,
+                                                        const SpectralOptions&);
+extern template StabilityReport<float> check_stability(const Controller<float>&,
+                                                       const CoupledModel<float>&,
                                                        const SpectralOptions&);
 extern template Matrix<double> paper_form_closed_loop(const CoupledModel<double>&,
                                                       const Tuning<double>&);

@@ -93,6 +93,20 @@ struct StepReport {
   Scalar max_output_violation = 0;  ///< largest predicted soft-bound violation
 };
 
+namespace detail {
+/// Throws InvalidArgument("bounds[i]") unless `now` has the kinds of bounds (input, move,
+/// output) that `was` has: a bound schedule changes values, not which bounds exist.
+template <typename Scalar>
+void require_same_kinds(const Bounds<Scalar>& was, const Bounds<Scalar>& now, Index i) {
+  if (was.has_input_bounds() != now.has_input_bounds() ||
+      was.has_move_bounds() != now.has_move_bounds() ||
+      was.has_output_bounds() != now.has_output_bounds())
+    throw InvalidArgument(indexed("bounds", i),
+                          "a bound schedule changes the values of the bounds the controller was "
+                          "built with, not which kinds exist (input, move, output bounds)");
+}
+}  // namespace detail
+
 }  // namespace dmpc
 
 #ifdef DMPC_HEADER_ONLY

@@ -73,41 +73,44 @@ Tuning<Scalar> merge_tuning(const Tuning<Scalar>& tuning) {
   t.beta.push_back(Scalar(1));
   t.terminal_cost = tuning.terminal_cost;
   t.constraint_handling = tuning.constraint_handling;
-  if (!tuning.bounds.empty()) {
-    // Stack the bounds; a missing kind becomes -inf/+inf for that subsystem; the strictest
-    // output penalty of the subsystems applies to all.
-    const Scalar inf = std::numeric_limits<Scalar>::infinity();
-    Bounds<Scalar> b;
-    b.output_penalty = 0;
-    b.output_penalty_quadratic = 0;
-    auto stack = [&](auto member, Index n_of, Scalar fill, bool any, Vector<Scalar>& out) {
-      if (!any) return;
-      std::vector<Scalar> v;
-      for (size_t i = 0; i < tuning.bounds.size(); ++i) {
-        const Vector<Scalar>& src = tuning.bounds[i].*member;
-        const Index n = n_of == 0 ? tuning.weights[i].R.rows() : tuning.weights[i].Q.rows();
-        for (Index k = 0; k < n; ++k) v.push_back(src.size() ? src(k) : fill);
-      }
-      out = Eigen::Map<Vector<Scalar>>(v.data(), static_cast<Index>(v.size()));
-    };
-    bool u = false, du = false, y = false;
-    for (const auto& bi : tuning.bounds) {
-      u = u || bi.has_input_bounds();
-      du = du || bi.has_move_bounds();
-      y = y || bi.has_output_bounds();
-      b.output_penalty = std::max(b.output_penalty, bi.output_penalty);
-      b.output_penalty_quadratic = std::max(b.output_penalty_quadratic,
-                                            bi.output_penalty_quadratic);
-    }
-    stack(&Bounds<Scalar>::u_min, 0, -inf, u, b.u_min);
-    stack(&Bounds<Scalar>::u_max, 0, inf, u, b.u_max);
-    stack(&Bounds<Scalar>::du_min, 0, -inf, du, b.du_min);
-    stack(&Bounds<Scalar>::du_max, 0, inf, du, b.du_max);
-    stack(&Bounds<Scalar>::y_min, 1, -inf, y, b.y_min);
-    stack(&Bounds<Scalar>::y_max, 1, inf, y, b.y_max);
-    t.bounds.push_back(std::move(b));
-  }
+  if (!tuning.bounds.empty()) t.bounds.push_back(merge_bounds(tuning.bounds, tuning.weights));
   return t;
+}
+
+template <typename Scalar>
+Bounds<Scalar> merge_bounds(const std::vector<Bounds<Scalar>>& bounds,
+                            const std::vector<Weights<Scalar>>& weights) {
+  // Stack the bounds; a missing kind becomes -inf/+inf for that subsystem; the strictest
+  // output penalty of the subsystems applies to all.
+  const Scalar inf = std::numeric_limits<Scalar>::infinity();
+  Bounds<Scalar> b;
+  b.output_penalty = 0;
+  b.output_penalty_quadratic = 0;
+  auto stack = [&](auto member, Index n_of, Scalar fill, bool any, Vector<Scalar>& out) {
+    if (!any) return;
+    std::vector<Scalar> v;
+    for (size_t i = 0; i < bounds.size(); ++i) {
+      const Vector<Scalar>& src = bounds[i].*member;
+      const Index n = n_of == 0 ? weights[i].R.rows() : weights[i].Q.rows();
+      for (Index k = 0; k < n; ++k) v.push_back(src.size() ? src(k) : fill);
+    }
+    out = Eigen::Map<Vector<Scalar>>(v.data(), static_cast<Index>(v.size()));
+  };
+  bool u = false, du = false, y = false;
+  for (const auto& bi : bounds) {
+    u = u || bi.has_input_bounds();
+    du = du || bi.has_move_bounds();
+    y = y || bi.has_output_bounds();
+    b.output_penalty = std::max(b.output_penalty, bi.output_penalty);
+    b.output_penalty_quadratic = std::max(b.output_penalty_quadratic, bi.output_penalty_quadratic);
+  }
+  stack(&Bounds<Scalar>::u_min, 0, -inf, u, b.u_min);
+  stack(&Bounds<Scalar>::u_max, 0, inf, u, b.u_max);
+  stack(&Bounds<Scalar>::du_min, 0, -inf, du, b.du_min);
+  stack(&Bounds<Scalar>::du_max, 0, inf, du, b.du_max);
+  stack(&Bounds<Scalar>::y_min, 1, -inf, y, b.y_min);
+  stack(&Bounds<Scalar>::y_max, 1, inf, y, b.y_max);
+  return b;
 }
 
 template <typename Scalar>
@@ -159,6 +162,35 @@ void CentralizedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
   this->reports_[0] = law_.out_.report;
 }
 
+namespace detail {
+/// The checks of a bound schedule for the whole plant: one Bounds per subsystem, each valid
+/// for its sizes (named "bounds[i]..."), and the tuning built with bounds.
+template <typename Scalar>
+void check_bound_schedule(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning,
+                          const std::vector<Bounds<Scalar>>& bounds) {
+  if (tuning.bounds.empty())
+    throw InvalidArgument("bounds", "the controller was built without bounds: a schedule can "
+                                    "only change their values");
+  if (static_cast<Index>(bounds.size()) != model.subsystems())
+    throw InvalidArgument("bounds", "must have one entry per subsystem (" +
+                                        std::to_string(model.subsystems()) + "), has " +
+                                        std::to_string(bounds.size()));
+  for (Index i = 0; i < model.subsystems(); ++i)
+    check_bounds(bounds[static_cast<size_t>(i)], model.inputs(i), model.outputs(i),
+                 indexed("bounds", i));
+}
+
+}  // namespace detail
+
+template <typename Scalar>
+void CentralizedMpc<Scalar>::set_bounds(const std::vector<Bounds<Scalar>>& bounds) {
+  detail::check_bound_schedule(model_, tuning_, bounds);
+  for (size_t i = 0; i < bounds.size(); ++i)
+    detail::require_same_kinds(tuning_.bounds[i], bounds[i], static_cast<Index>(i));
+  law_.set_bounds(merge_bounds(bounds, tuning_.weights));
+  tuning_.bounds = bounds;
+}
+
 template <typename Scalar>
 Matrix<Scalar> CentralizedMpc<Scalar>::closed_loop_matrix() const {
   // z = x (merged augmented state): x(k+1) = (A - B [I 0] K_x) x(k)
@@ -169,6 +201,31 @@ Matrix<Scalar> CentralizedMpc<Scalar>::closed_loop_matrix() const {
 template <typename Scalar>
 SparseMatrix<Scalar> CentralizedMpc<Scalar>::closed_loop_sparse() const {
   return closed_loop_matrix().sparseView();
+}
+
+namespace detail {
+/// Throws InvalidArgument("plant") unless `plant` has `model`'s subsystem sizes.
+template <typename Scalar>
+void require_same_sizes(const CoupledModel<Scalar>& plant, const CoupledModel<Scalar>& model) {
+  if (plant.subsystems() != model.subsystems())
+    throw InvalidArgument("plant", "has " + std::to_string(plant.subsystems()) +
+                                       " subsystems, the controller's model " +
+                                       std::to_string(model.subsystems()));
+  for (Index i = 0; i < model.subsystems(); ++i)
+    if (plant.states(i) != model.states(i) || plant.inputs(i) != model.inputs(i) ||
+        plant.outputs(i) != model.outputs(i))
+      throw InvalidArgument("plant", "subsystem " + std::to_string(i) +
+                                         " differs in size from the controller's model");
+}
+}  // namespace detail
+
+template <typename Scalar>
+SparseMatrix<Scalar> CentralizedMpc<Scalar>::closed_loop_sparse_on(
+    const CoupledModel<Scalar>& plant) const {
+  detail::require_same_sizes(plant, model_);
+  const auto a = augment(merge_subsystems(plant), 0);  // the plant's merged [dx_m ; y]
+  const Matrix<Scalar> M = a.A - a.B * law_.state_gain().topRows(law_.inputs());
+  return M.sparseView();
 }
 
 template <typename Scalar>
@@ -236,6 +293,16 @@ DistributedMpc<Scalar>::DistributedMpc(const CoupledModel<Scalar>& model,
     inboxes_.reserve(static_cast<size_t>(N));
     for (const auto& l : locals_) inboxes_.push_back(l.make_inbox());
   }
+}
+
+template <typename Scalar>
+void DistributedMpc<Scalar>::set_bounds(const std::vector<Bounds<Scalar>>& bounds) {
+  detail::check_bound_schedule(model_, tuning_, bounds);
+  // Values and kinds checked for every subsystem first, so that a bad entry changes nothing.
+  for (size_t i = 0; i < bounds.size(); ++i)
+    detail::require_same_kinds(tuning_.bounds[i], bounds[i], static_cast<Index>(i));
+  for (size_t i = 0; i < locals_.size(); ++i) locals_[i].set_bounds(bounds[i]);
+  tuning_.bounds = bounds;
 }
 
 template <typename Scalar>
@@ -443,6 +510,20 @@ SparseMatrix<Scalar> DistributedMpc<Scalar>::closed_loop_sparse() const {
 template <typename Scalar>
 SparseMatrix<Scalar> DistributedMpc<Scalar>::closed_loop_sparse(
     const std::vector<Index>& silent) const {
+  return closed_loop_impl(silent, nullptr);
+}
+
+template <typename Scalar>
+SparseMatrix<Scalar> DistributedMpc<Scalar>::closed_loop_sparse_on(
+    const CoupledModel<Scalar>& plant) const {
+  detail::require_same_sizes(plant, model_);
+  const auto a = augment(plant);
+  return closed_loop_impl(std::vector<Index>{}, &a);
+}
+
+template <typename Scalar>
+SparseMatrix<Scalar> DistributedMpc<Scalar>::closed_loop_impl(
+    const std::vector<Index>& silent, const AugmentedModel<Scalar>* plant) const {
   // z = [x ; m_1(k-1) ; ... ; m_N(k-1)] with x the stacked augmented state (eq. 8).
   //   m(k) = Theta x(k) + Psi m(k-1),  du(k) = F m(k),  x(k+1) = A x(k) + B du(k)
   //   => z(k+1) = [[A + B F Theta, B F Psi], [Theta, Psi]] z(k)      (conventions section 4)
@@ -492,7 +573,7 @@ SparseMatrix<Scalar> DistributedMpc<Scalar>::closed_loop_sparse(
     if (!alive(i)) continue;
     const auto ui = static_cast<size_t>(i);
     const auto& li = locals_[ui];
-    const auto& a = li.augmented();
+    const auto& a = plant ? plant->subsystems[ui] : li.augmented();
     add(xo[ui], xo[ui], a.A, Scalar(1));
     for (const auto& sc : a.state_couplings)  // x_i(k+1) += A_ij x_j(k) (state coupling)
       add(xo[ui], xo[static_cast<size_t>(sc.from)], sc.A, Scalar(1));

@@ -45,6 +45,11 @@ class Controller {
                     const Eigen::Ref<const Matrix<Scalar>>& disturbance,
                     Eigen::Ref<Vector<Scalar>> u) = 0;
 
+  /// A bound schedule: one Bounds per subsystem, new values for the kinds of bounds the
+  /// tuning was built with, from the next step on (LocalController::set_bounds; CMPC stacks
+  /// them as at construction). Offline work between steps (allocates). tuning() reports them.
+  virtual void set_bounds(const std::vector<Bounds<Scalar>>& bounds) = 0;
+
   /// The messages broadcast in the last step, one per local controller (empty for CMPC).
   virtual const std::vector<Message<Scalar>>& last_messages() const = 0;
   /// How each local problem met its bounds in the last step (one entry for CMPC).
@@ -60,6 +65,12 @@ class Controller {
   /// The same matrix, sparse: for DMPC and CP-DMPC its nonzeros grow with the number of
   /// couplings (each block row holds a subsystem, its neighbours and their messages).
   virtual SparseMatrix<Scalar> closed_loop_sparse() const = 0;
+  /// The same loop with another plant in it: the controller's rows are unchanged, the plant's
+  /// are the augmented model (eq. 7) of `plant`, which must have the controller's model's
+  /// sizes (states, inputs and outputs of each subsystem; else InvalidArgument("plant")) but
+  /// may have other blocks: the exact ZOH of a state-coupled plant with its fill-in
+  /// (ZohPattern::Exact) against controllers built on the neighbour pattern, a perturbed model.
+  virtual SparseMatrix<Scalar> closed_loop_sparse_on(const CoupledModel<Scalar>& plant) const = 0;
   /// Which entries of z are whose: dx_m,i(k), y_i(k) per subsystem and each sender's message
   /// m_j(k-1) (ClosedLoopLayout; DMPC and CP-DMPC [dx_0 ; y_0 ; ... ; m_0 ; m_1 ; ...], CMPC
   /// the merged [dx_0 ; dx_1 ; ... ; y_0 ; y_1 ; ...]). Its size() is closed_loop_matrix().rows();
@@ -99,10 +110,12 @@ class CentralizedMpc final : public Controller<Scalar> {
             const Eigen::Ref<const Matrix<Scalar>>& reference,
             const Eigen::Ref<const Matrix<Scalar>>& disturbance,
             Eigen::Ref<Vector<Scalar>> u) override;
+  void set_bounds(const std::vector<Bounds<Scalar>>& bounds) override;
   const std::vector<Message<Scalar>>& last_messages() const override { return none_; }
   Index numbers_sent_per_sample() const override { return 0; }
   Matrix<Scalar> closed_loop_matrix() const override;
   SparseMatrix<Scalar> closed_loop_sparse() const override;
+  SparseMatrix<Scalar> closed_loop_sparse_on(const CoupledModel<Scalar>& plant) const override;
   /// z = [dx_m ; y] of the merged model: dx(i) at model().state_offset(i), y(i) at
   /// model().total_states() + model().output_offset(i); no messages.
   ClosedLoopLayout closed_loop_layout() const override;
@@ -155,10 +168,12 @@ class DistributedMpc final : public Controller<Scalar> {
             const Eigen::Ref<const Matrix<Scalar>>& reference,
             const Eigen::Ref<const Matrix<Scalar>>& disturbance,
             Eigen::Ref<Vector<Scalar>> u) override;
+  void set_bounds(const std::vector<Bounds<Scalar>>& bounds) override;
   const std::vector<Message<Scalar>>& last_messages() const override;
   Index numbers_sent_per_sample() const override;
   Matrix<Scalar> closed_loop_matrix() const override;
   SparseMatrix<Scalar> closed_loop_sparse() const override;
+  SparseMatrix<Scalar> closed_loop_sparse_on(const CoupledModel<Scalar>& plant) const override;
   /// z = [dx_0 ; y_0 ; ... ; dx_N-1 ; y_N-1 ; m_0 ; ... ; m_N-1]: each subsystem's augmented
   /// state (eq. 3), then each controller's last message (message_size() numbers: DMPC the plan
   /// over Nu, CP-DMPC d_j; none when nobody listens), with its listeners.
@@ -192,6 +207,9 @@ class DistributedMpc final : public Controller<Scalar> {
                      Eigen::Ref<Vector<Scalar>> u);
 
   void place_online_storage();
+  // closed_loop_sparse(silent) with the plant rows of `plant` (null: the controllers' model).
+  SparseMatrix<Scalar> closed_loop_impl(const std::vector<Index>& silent,
+                                        const AugmentedModel<Scalar>* plant) const;
 
   // One in-process delivery: arena[to + r] = arena[from + r], r < size (a sender's decision
   // head into a listener's law input).
@@ -223,6 +241,11 @@ std::unique_ptr<Controller<Scalar>> make_controller(const CoupledModel<Scalar>& 
 /// The merged one-subsystem model and tuning that CMPC solves (Q, R block-diagonal).
 template <typename Scalar>
 CoupledModel<Scalar> merge_subsystems(const CoupledModel<Scalar>& model);
+/// The bounds of merge_subsystems' model: the subsystems' bounds stacked, a kind missing in one
+/// subsystem -inf/+inf there, the strictest output penalties for all (`weights` give the sizes).
+template <typename Scalar>
+Bounds<Scalar> merge_bounds(const std::vector<Bounds<Scalar>>& bounds,
+                            const std::vector<Weights<Scalar>>& weights);
 /// The tuning of merge_subsystems' model: Q and R block-diagonal over the subsystems, the
 /// bounds stacked.
 template <typename Scalar>
@@ -240,6 +263,10 @@ extern template std::unique_ptr<Controller<float>> make_controller(const Coupled
                                                                    const ControllerOptions<float>&);
 extern template CoupledModel<double> merge_subsystems(const CoupledModel<double>&);
 extern template CoupledModel<float> merge_subsystems(const CoupledModel<float>&);
+extern template Bounds<double> merge_bounds(const std::vector<Bounds<double>>&,
+                                            const std::vector<Weights<double>>&);
+extern template Bounds<float> merge_bounds(const std::vector<Bounds<float>>&,
+                                           const std::vector<Weights<float>>&);
 extern template Tuning<double> merge_tuning(const Tuning<double>&);
 extern template Tuning<float> merge_tuning(const Tuning<float>&);
 #endif

@@ -132,6 +132,10 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   cd.handling = tuning.constraint_handling;
   cd.solver = solver;
   c.constraints_->setup(cd, detail::indexed("bounds", id));
+  c.bounds_ = cd.bounds;  // what set_bounds() may change the values of
+  c.beta_ = cd.beta;
+  c.handling_ = cd.handling;
+  c.solver_ = solver;
   c.constrained_ = c.constraints_->active();
   const bool free_output = c.constraints_->needs_free_output();
   if (free_output) c.free_state_ = Sz.topRows(Np * ny);
@@ -333,6 +337,34 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   c.out_.message.sender = id;
   c.out_.message.payload.setZero(c.message_size_);
   return c;
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::set_bounds(const Bounds<Scalar>& bounds) {
+  const std::string field = detail::indexed("bounds", id_);
+  detail::require_same_kinds(bounds_, bounds, id_);
+  detail::ConstraintData<Scalar> cd;
+  cd.planning_set = scheme_ == Scheme::PlanningSet;
+  cd.nu = nu_;
+  cd.ny = ny_;
+  cd.Np = horizon_.prediction;
+  cd.Nu = horizon_.control;
+  cd.beta = beta_;
+  cd.plan_map = plan_map_;
+  cd.output_map = phi_;
+  cd.hessian = hessian_;
+  cd.bounds = bounds;
+  cd.handling = handling_;
+  cd.solver = solver_;
+  // A new solver, set up as at construction (checked first: a bad schedule changes nothing).
+  detail::Boxed<detail::ConstrainedSolver<Scalar>> next;
+  next->setup(cd, field);
+  if (next->path() != constraints_->path())
+    throw NumericalError("set_bounds: the constrained path changed from " +
+                         std::string(detail::to_string(constraints_->path())) + " to " +
+                         detail::to_string(next->path()));
+  constraints_ = std::move(next);
+  bounds_ = bounds;
 }
 
 template <typename Scalar>

@@ -327,6 +327,15 @@ class LocalController {
   Eigen::Map<const Vector<Scalar>> decision() const {
     return Eigen::Map<const Vector<Scalar>>(online_.data() + layout_.theta, theta_rows_);
   }
+  /// A bound schedule (a comfort band by day and by night): new values for the bounds the
+  /// controller was built with, from the next step on. The kinds must be those of
+  /// construction (input, move, output bounds present or not; else InvalidArgument naming
+  /// "bounds[i]"), and the values are checked as at construction. Offline work: sets the
+  /// constrained step up again (allocates; call it between steps, not in a hard real-time
+  /// loop) and forgets its warm start.
+  void set_bounds(const Bounds<Scalar>& bounds);
+  /// The bounds in force (those of construction or of the last set_bounds()).
+  const Bounds<Scalar>& bounds() const { return bounds_; }
   /// Compute the whole plan at every step even when nobody receives it (for logging, tests).
   void set_full_plan(bool on) { full_plan_ = on; }
   /// How the bounds are met (ConstraintPath::None without bounds).
@@ -449,6 +458,11 @@ class LocalController {
   Matrix<Scalar> free_fused_;
   // About 1.3 KB, used only with bounds: boxed, so that a plant's controllers stay dense.
   detail::Boxed<detail::ConstrainedSolver<Scalar>> constraints_;
+  // What set_bounds() sets the constrained step up with again.
+  Bounds<Scalar> bounds_;
+  Scalar beta_ = Scalar(1);
+  ConstraintHandling handling_ = ConstraintHandling::Exact;
+  SolverOptions<Scalar> solver_;
   detail::OptionalBox<DeadPeers> dead_;
 };
 
