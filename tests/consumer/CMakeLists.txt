@@ -21,9 +21,11 @@ if(DMPC_CONSUMER_CORE_ONLY)
       message(FATAL_ERROR "${t} was loaded although its dependency is hidden")
     endif()
   endforeach()
-  if(NOT TARGET dmpc::robots)
-    message(FATAL_ERROR "dmpc::robots (no dependency) was not loaded")
-  endif()
+  foreach(t dmpc::robots dmpc::building)
+    if(NOT TARGET ${t})
+      message(FATAL_ERROR "${t} (no dependency) was not loaded")
+    endif()
+  endforeach()
 endif()
 
 add_executable(consumer main.cpp)
@@ -41,9 +43,9 @@ if(DMPC_CONSUMER_HEADER_ONLY)
 endif()
 
 # The plant modules, when the package has them (headers under dmpc/plants/).
-if(TARGET dmpc::plants AND TARGET dmpc::robots)
+if(TARGET dmpc::plants AND TARGET dmpc::robots AND TARGET dmpc::building)
   add_executable(consumer_plants main_plants.cpp)
-  target_link_libraries(consumer_plants PRIVATE dmpc::plants dmpc::robots)
+  target_link_libraries(consumer_plants PRIVATE dmpc::plants dmpc::robots dmpc::building)
 endif()
 
 # The ZeroMQ transport, when the package has it (headers under dmpc/transport/).

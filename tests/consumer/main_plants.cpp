@@ -1,5 +1,6 @@
-// Links the plant modules dmpc::plants and dmpc::robots like a user would, through their part
-// headers and their umbrella headers, and checks results known without dmpc.
+// Links the plant modules dmpc::plants, dmpc::robots and dmpc::building like a user would,
+// through their part headers and their umbrella headers, and checks results known without dmpc.
+#include <dmpc/plants/building.hpp>
 #include <dmpc/plants/four_tank.hpp>
 #include <dmpc/plants/four_tank/closed_loop.hpp>
 #include <dmpc/plants/four_tank/plant.hpp>
@@ -37,5 +38,16 @@ int main() {
   // Eq. (35): P(k+1) = P(k) + Ts v(k).
   check(rb::robot_step(rb::Vec2(1, 2), rb::Vec2(3, 4), 0.5) == rb::Vec2(2.5, 4.0), "robot step");
   rb::validate_scheme(dmpc::Scheme::PlanningSet);
+
+  // One zone heated by q: at rest q flows out through K_zo and through K_zw, K_wo in series.
+  namespace bd = dmpc::plants::building;
+  const bd::Parameters bp;
+  const bd::Layout one = bd::Layout::line(1);  // four facade sides
+  const double Kzo = bp.ventilation_conductance + 4 * bp.window_conductance;
+  const double Kwo = bp.roof_floor_conductance + 4 * bp.facade_conductance;
+  const double UA = Kzo + bp.zone_wall_conductance * Kwo / (bp.zone_wall_conductance + Kwo);
+  const Eigen::VectorXd x = bd::steady_state(one, bp, 0.0, Eigen::VectorXd::Constant(1, 2.0));
+  check(std::abs(x(0) - 2.0 / UA) < 1e-9, "building steady state");
+  check(bd::model(bd::Layout::grid(2, 2), bp).subsystems() == 4, "building model");
   return failures == 0 ? 0 : 1;
 }
