@@ -54,8 +54,9 @@ struct Layout {
 /// facade sides on a line). Every zone has the same ones; what differs between zones is the
 /// number of facade sides, e_i = 4 - (number of grid neighbours of zone i). The defaults give
 /// a zone-air time constant C_z / (K_zw + K_zo,i + n_i K_zz) of about 1.2 h, an envelope one
-/// C_w / (K_zw + K_wo,i) of about 12 h, and the modes of a zone of a line at 1.3 h and 58 h
-/// (the slow one: both capacities against the losses; docs/building_plant.md).
+/// C_w / (K_zw + K_wo,i) of about 12 h; the twelve modes of the default line of six have time
+/// constants of 1.0-1.3 h and 26-54 h (the slow ones: both capacities against the losses;
+/// docs/building_plant.md).
 struct Parameters {
   /// C_z: heat capacity of the zone air with furniture and light interior surfaces [kWh/K]
   /// (0.5 kWh/K = 1.8 MJ/K; the air alone is about 0.03 kWh/K). > 0.
@@ -159,9 +160,11 @@ CoupledModel<double> continuous_model(const Layout& layout, const Parameters& pa
 ///     pattern neither loses nor creates heat, a building at T_out without heating stays
 ///     there, and A_d >= 0 entrywise with row sums 1 - F_d < 1 (so it is stable). The input
 ///     fill-in B_d,ij (order Ts^3) is dropped as discretize_zoh drops it.
-/// With the Exact pattern the discrete fixed point is the continuous steady state; with the
-/// neighbour pattern it is within 0.05 K of it on a 3 x 4 grid with 0.5-1.7 kW heaters at
-/// -4 deg C (0.5 K without change 2; test DiscreteFixedPointOfGrid). Throws
+/// The kept blocks then differ from the exact ZOH's by the fill-in added to them (order Ts^2),
+/// the price of conservation; discretize_zoh(continuous_model(...), Ts_seconds / 3600) gives
+/// the core's pattern unchanged. With the Exact pattern the discrete fixed point is the continuous
+/// steady state; with the neighbour pattern it is within 0.05 K of it on a 3 x 4 grid with 0.5-1.7
+/// kW heaters at -4 deg C (0.5 K without change 2; test DiscreteFixedPointOfGrid). Throws
 /// InvalidArgument("Ts_seconds") unless Ts_seconds is finite and > 0.
 CoupledModel<double> model(const Layout& layout, const Parameters& params,
                            double Ts_seconds = 600.0, const ZohOptions& zoh = {});
