@@ -2,6 +2,7 @@
 // arithmetic: the conductance network written out by hand, the neighbours of a grid cell
 // counted here, the exact ZOH of the stacked plant by a dense matrix exponential, and metrics
 // on inputs small enough to integrate by hand.
+#include <dmpc/control/controller.hpp>
 #include <dmpc/plants/building.hpp>
 
 #include <gtest/gtest.h>
@@ -391,6 +392,44 @@ TEST(Building, ComfortBandAndBounds) {
   const auto night = bd::bounds(layout, p, 2.0);
   EXPECT_EQ(night[3].y_min(0), 18.0);
   EXPECT_EQ(night[3].y_max(0), 26.0);
+}
+
+// The core's controllers take the discrete model with the bounds (one per zone): a closed
+// loop on the model itself, the outdoor temperature held at -2 deg C (the controllers do not
+// see it: their velocity form rejects it as a constant disturbance), from the steady state
+// with 1 kW per zone (about 11 deg C) to 22 deg C in every zone. The heaters stay in [0, 5] kW.
+TEST(Building, CoreControllersTakeModelAndBounds) {
+  const bd::Parameters p;
+  const bd::Layout layout = bd::Layout::line(3);
+  const auto m = bd::model(layout, p);
+  dmpc::UniformTuning<double> spec;
+  spec.horizon = dmpc::Horizon::make(24, 4);
+  spec.move_weight = 0.1;
+  auto t = dmpc::Tuning<double>::uniform(m, spec);
+  t.bounds = bd::bounds(layout, p);
+  const double To = -2.0;
+  const VectorXd u0 = VectorXd::Constant(3, 1.0), w = VectorXd::Constant(3, To);
+  const VectorXd x0 = bd::steady_state(layout, p, To, u0);
+  const MatrixXd A = m.stacked_A(), B = m.stacked_B(), F = dense_F(m), C = m.stacked_C();
+  const MatrixXd r = MatrixXd::Constant(3, t.horizon.prediction, 22.0);
+  for (auto scheme :
+       {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+    SCOPED_TRACE(dmpc::to_string(scheme));
+    auto c = dmpc::make_controller(m, t, scheme);
+    VectorXd x = x0, u = u0;
+    c->reset(x, u);
+    double umin = 1e300, umax = -1e300;
+    for (int k = 0; k < 6 * 48; ++k) {  // two days
+      c->step(x, r, u);
+      umin = std::min(umin, u.minCoeff());
+      umax = std::max(umax, u.maxCoeff());
+      x = A * x + B * u + F * w;
+    }
+    EXPECT_GE(umin, -1e-9);
+    EXPECT_LE(umax, 5.0 + 1e-9);
+    EXPECT_GT(umax, 4.99);  // the heaters start at (CP-DMPC: close to) full power
+    EXPECT_LT(((C * x).array() - 22.0).abs().maxCoeff(), 0.05) << (C * x).transpose();
+  }
 }
 
 // ---------------------------------------------------------------------------------------------
