@@ -82,3 +82,11 @@ if(TARGET dmpc::plants)
     add_dependencies(figures figures_four_tank)
   endif()
 endif()
+
+# A building heated by distributed MPC (issue 11): needs the building plant module.
+if(TARGET dmpc::building)
+  find_package(CLI11 REQUIRED)
+  find_package(nlohmann_json 3 REQUIRED)
+  add_executable(building building.cpp)
+  target_link_libraries(building PRIVATE dmpc::building CLI11::CLI11 nlohmann_json::nlohmann_json)
+endif()
