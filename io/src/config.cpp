@@ -347,7 +347,7 @@ Config<Scalar> read_model(const json& j, Config<Scalar> config) {
   for (std::size_t i = 0; i < list.size(); ++i) {
     const std::string ip = index_path(ssp, i);
     const json& s = list[i];
-    require_object(s, ip, {"A", "B", "C"});
+    require_object(s, ip, {"A", "B", "C", "F"});
     Subsystem<Scalar> sub;
     bool keyed = false;
     sub.A = read_state_matrix<Scalar>(member(s, ip, "A"), key_path(ip, "A"), i, list.size(),
@@ -355,6 +355,9 @@ Config<Scalar> read_model(const json& j, Config<Scalar> config) {
     keyed_A.push_back(keyed ? 1 : 0);
     sub.couplings = read_coupling<Scalar>(member(s, ip, "B"), key_path(ip, "B"), list.size());
     sub.C = read_matrix<Scalar>(member(s, ip, "C"), key_path(ip, "C"));
+    // The measured disturbance: optional (absent: none); make_model checks its n_x,i rows,
+    // field "subsystems[i].F", which model_path names "model.subsystems[i].F".
+    if (const json* f = optional_member(s, "F")) sub.F = read_matrix<Scalar>(*f, key_path(ip, "F"));
     subs.push_back(std::move(sub));
   }
   // A discrete model carries its sample time; a continuous one gets it from discretize_zoh.
@@ -955,6 +958,12 @@ json model_summary_to_json(const Config<double>& config) {
   j["inputs"] = std::move(inputs);
   j["outputs"] = std::move(outputs);
   j["coupled_from"] = std::move(coupled);
+  // Only for a model with measured disturbances (the summaries of the others are unchanged).
+  if (m.has_disturbances()) {
+    json disturbances = json::array();
+    for (Index i = 0; i < m.subsystems(); ++i) disturbances.push_back(m.disturbances(i));
+    j["disturbances"] = std::move(disturbances);
+  }
   return j;
 }
 
@@ -1033,7 +1042,11 @@ json model_json(const CoupledModel<Scalar>& model, std::optional<Scalar> sample_
       a[std::to_string(i)] = matrix_json(sub.A);
       for (const auto& c : sub.state_couplings) a[std::to_string(c.from)] = matrix_json(c.A);
     }
-    subsystems.push_back({{"A", std::move(a)}, {"B", std::move(b)}, {"C", matrix_json(sub.C)}});
+    json entry = {{"A", std::move(a)}, {"B", std::move(b)}, {"C", matrix_json(sub.C)}};
+    // F only for a subsystem with a measured disturbance (0 columns: none), so the files of a
+    // model without are what they were before F existed.
+    if (sub.F.cols() > 0) entry["F"] = matrix_json(sub.F);
+    subsystems.push_back(std::move(entry));
   }
   json m = {{"time", "discrete"}};
   // The model's own sample time unless the caller gives one (a reader requires it).

@@ -1135,13 +1135,14 @@ json state_coupled_with(const std::function<void(json&)>& edit) {
   return j;
 }
 
-// Every block of two models, bit for bit: A, C, every B_ij and A_ij (present or absent alike),
-// the sample time and the coupling graph.
+// Every block of two models, bit for bit: A, C, F, every B_ij and A_ij (present or absent
+// alike), the sample time and the coupling graph.
 template <typename S>
 void expect_same_model(const dmpc::CoupledModel<S>& a, const dmpc::CoupledModel<S>& b) {
   ASSERT_EQ(a.subsystems(), b.subsystems());
   EXPECT_EQ(a.state_coupled(), b.state_coupled());
   EXPECT_EQ(a.state_coupling_blocks(), b.state_coupling_blocks());
+  EXPECT_EQ(a.total_disturbances(), b.total_disturbances());
   ASSERT_EQ(a.sample_time().has_value(), b.sample_time().has_value());
   if (a.sample_time()) {
     EXPECT_TRUE(same_bits(*a.sample_time(), *b.sample_time()));
@@ -1157,6 +1158,8 @@ void expect_same_model(const dmpc::CoupledModel<S>& a, const dmpc::CoupledModel<
     SCOPED_TRACE("subsystem " + std::to_string(i));
     EXPECT_TRUE(same_matrix(a.subsystem(i).A, b.subsystem(i).A));
     EXPECT_TRUE(same_matrix(a.subsystem(i).C, b.subsystem(i).C));
+    EXPECT_EQ(a.disturbances(i), b.disturbances(i));
+    EXPECT_TRUE(same_matrix(a.subsystem(i).F, b.subsystem(i).F));
     EXPECT_EQ(a.graph().in(i), b.graph().in(i));
     for (Index j = 0; j < a.subsystems(); ++j) {
       SCOPED_TRACE("block " + std::to_string(j));
@@ -1424,6 +1427,333 @@ TEST(ConfigStateCoupling, BadBlocksAreNamedByTheirJsonPath) {
             "model.subsystems[1].A.0");
   // The unchanged text reads (the edits above are what fail).
   EXPECT_EQ(text_field_of(text), "<no exception>");
+}
+
+}  // namespace
+
+// Measured disturbances in the format: an optional "F" per subsystem (docs/config_format.md,
+// "model"), written only where a subsystem has one, discretised with a continuous model.
+namespace {
+
+// kTwo with a measured disturbance on subsystem 0 only: F_0 is 2x2 (n_w,0 = 2), with a number
+// that prints long (1/3) and a tiny one (-1e-300); subsystem 1 has none.
+json disturbed_with(const std::function<void(json&)>& edit = {}) {
+  json j = json::parse(kTwo);
+  j["model"]["subsystems"][0]["F"] = J("[[0.5, 0.3333333333333333], [-1e-300, 2.0]]");
+  if (edit) edit(j);
+  return j;
+}
+
+// The same with -1e-30 for -1e-300 (a float), for the float reader.
+json float_disturbed_with(const std::function<void(json&)>& edit = {}) {
+  json j = disturbed_with();
+  j["model"]["subsystems"][0]["F"][1][0] = -1e-30;
+  if (edit) edit(j);
+  return j;
+}
+
+// The model of disturbed_with() built with the core API (make_model), not by the reader.
+dmpc::CoupledModel<double> disturbed_by_hand() {
+  std::vector<dmpc::Subsystem<double>> subs(2);
+  subs[0].A = mat(2, 2, {0.9, 0.1, 0.0, 0.8});
+  subs[0].B = {mat(2, 1, {0.0, 1.0}), mat(2, 1, {0.2, 0.0})};
+  subs[0].C = mat(1, 2, {1.0, 0.0});
+  subs[0].F = mat(2, 2, {0.5, 1.0 / 3.0, -1e-300, 2.0});
+  subs[1].A = mat(1, 1, {0.7});
+  subs[1].B = {Mat(), mat(1, 1, {0.5})};
+  subs[1].C = mat(1, 1, {2.0});
+  return dmpc::make_model(subs, 5.0);
+}
+
+TEST(ConfigDisturbance, FGivesTheModelBuiltWithMakeModel) {
+  const auto c = dmpc::io::parse_config(disturbed_with());
+  const auto expected = disturbed_by_hand();
+  expect_same_model(c.model, expected);
+  // What the file says, entry by entry (not only "equal to make_model").
+  ASSERT_TRUE(c.model.has_disturbances());
+  EXPECT_EQ(c.model.total_disturbances(), 2);
+  EXPECT_EQ(c.model.disturbances(0), 2);
+  EXPECT_EQ(c.model.disturbances(1), 0);
+  const Mat& F0 = c.model.subsystem(0).F;
+  ASSERT_EQ(F0.rows(), 2);
+  ASSERT_EQ(F0.cols(), 2);
+  EXPECT_EQ(F0(0, 0), 0.5);
+  EXPECT_EQ(F0(0, 1), 1.0 / 3.0);
+  EXPECT_EQ(F0(1, 0), -1e-300);
+  EXPECT_EQ(F0(1, 1), 2.0);
+  EXPECT_EQ(c.model.subsystem(1).F.cols(), 0);
+  EXPECT_TRUE(Same(Mat(c.model.sparse_F()), mat(3, 2, {0.5, 1.0 / 3.0, -1e-300, 2.0, 0.0, 0.0})));
+  // F changes neither A, B, C nor the coupling graph.
+  expect_same_model(dmpc::io::parse_config(disturbed_with([](json& j) {
+                      j["model"]["subsystems"][0].erase("F");
+                    })).model,
+                    two_by_hand());
+  EXPECT_FALSE(dmpc::io::parse_config(J(kTwo)).model.has_disturbances());
+  // On subsystem 1 only: its w is the first (and only) entry of the stacked w.
+  const auto one = dmpc::io::parse_config(
+      two_with([](json& j) { j["model"]["subsystems"][1]["F"] = J("[[0.25, -4.0]]"); }));
+  EXPECT_EQ(one.model.disturbances(0), 0);
+  EXPECT_EQ(one.model.disturbances(1), 2);
+  EXPECT_EQ(one.model.disturbance_offset(1), 0);
+  EXPECT_TRUE(Same(one.model.subsystem(1).F, mat(1, 2, {0.25, -4.0})));
+  EXPECT_TRUE(Same(Mat(one.model.sparse_F()), mat(3, 2, {0.0, 0.0, 0.0, 0.0, 0.25, -4.0})));
+  // The text reader gives the same model as the document reader.
+  expect_same_model(dmpc::io::parse_config_text(disturbed_with().dump()).model, expected);
+}
+
+TEST(ConfigDisturbance, ControllersOfTheConfigNeedTheDisturbanceAndCertifyAsWithout) {
+  const auto c = dmpc::io::parse_config(disturbed_with());
+  const auto plain = dmpc::io::parse_config(J(kTwo));
+  for (const auto scheme :
+       {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+    SCOPED_TRACE(dmpc::to_string(scheme));
+    const auto controller = dmpc::make_controller(c.model, c.tuning, scheme);
+    ASSERT_EQ(controller->model().total_disturbances(), 2);
+    controller->reset(dmpc::Vector<double>::Zero(3), dmpc::Vector<double>::Zero(2));
+    const dmpc::Vector<double> x = dmpc::Vector<double>::Zero(3);
+    const Mat r = Mat::Ones(2, 8);
+    dmpc::Vector<double> u(2);
+    // The step without the disturbance refuses this model by name ...
+    EXPECT_EQ(field_of([&] { controller->step(x, r, u); }), "disturbance");
+    // ... the step with the measurement (n_w x 1) or a forecast (n_w x Np) works.
+    controller->step(x, r, Mat::Ones(2, 1), u);
+    EXPECT_TRUE(u.allFinite());
+    controller->step(x, r, Mat::Ones(2, 8), u);
+    EXPECT_TRUE(u.allFinite());
+    EXPECT_EQ(field_of([&] { controller->step(x, r, Mat::Ones(1, 1), u); }), "disturbance");
+    // The certificate does not depend on w: the one of the same model without F.
+    const auto with = dmpc::check_stability(*controller);
+    const auto without =
+        dmpc::check_stability(*dmpc::make_controller(plain.model, plain.tuning, scheme));
+    EXPECT_EQ(with.dimension, without.dimension);
+    EXPECT_NEAR(with.spectral_radius, without.spectral_radius, 1e-12);
+  }
+}
+
+TEST(ConfigDisturbance, ParseWriteParseIsExact) {
+  const auto first = dmpc::io::parse_config(disturbed_with());
+  const json written = dmpc::io::config_to_json(first);
+  // F exactly where a subsystem has one, as the file wrote it.
+  const json& subs = written["model"]["subsystems"];
+  ASSERT_EQ(subs[0].count("F"), 1u);
+  EXPECT_EQ(subs[0]["F"], J("[[0.5, 0.3333333333333333], [-1e-300, 2.0]]"));
+  EXPECT_EQ(subs[1].count("F"), 0u);
+  for (const auto& back :
+       {dmpc::io::parse_config_text(written.dump()), dmpc::io::parse_config_text(written.dump(2)),
+        dmpc::io::parse_config(written)}) {
+    expect_same_model(back.model, first.model);
+    expect_same_tuning(back.tuning, first.tuning);
+  }
+  EXPECT_EQ(dmpc::io::config_to_json(dmpc::io::parse_config(written)), written);
+  // The model-and-tuning writer does the same.
+  const json plain = dmpc::io::config_to_json(first.model, first.tuning);
+  EXPECT_EQ(plain["model"], written["model"]);
+  expect_same_model(dmpc::io::parse_config(plain).model, first.model);
+  // Without F the written file is the one written before F existed: no "F" key anywhere, and
+  // the same text as the configuration with F taken out of the model.
+  const auto two = dmpc::io::parse_config(J(kTwo));
+  const json two_written = dmpc::io::config_to_json(two);
+  for (const auto& s : two_written["model"]["subsystems"]) EXPECT_EQ(s.count("F"), 0u);
+  json stripped = written;
+  stripped["model"]["subsystems"][0].erase("F");
+  EXPECT_EQ(two_written.dump(), stripped.dump());
+  // The tool's model summary names the disturbances only for a model that has them.
+  EXPECT_EQ(dmpc::io::model_summary_to_json(first)["disturbances"], J("[2, 0]"));
+  EXPECT_EQ(dmpc::io::model_summary_to_json(two).count("disturbances"), 0u);
+}
+
+TEST(ConfigDisturbance, FloatReaderAndWriter) {
+  // -1e-300 is not a float: named at its path, inside F.
+  EXPECT_EQ(field_of([] { (void)dmpc::io::parse_config<float>(disturbed_with()); }),
+            "model.subsystems[0].F[1][0]");
+  EXPECT_EQ(field_of([] {
+              (void)dmpc::io::parse_config<float>(float_disturbed_with(
+                  [](json& j) { j["model"]["subsystems"][0]["F"][0][1] = 1e39; }));
+            }),
+            "model.subsystems[0].F[0][1]");
+  const json j = float_disturbed_with();
+  const auto d = dmpc::io::parse_config(j);
+  const auto f = dmpc::io::parse_config<float>(j);
+  // The double model cast element-wise (the core's cast, F included).
+  expect_same_model(f.model, d.model.cast<float>());
+  ASSERT_EQ(f.model.disturbances(0), 2);
+  EXPECT_EQ(f.model.disturbances(1), 0);
+  EXPECT_EQ(f.model.subsystem(0).F(1, 0), -1e-30f);
+  EXPECT_EQ(f.model.subsystem(0).F(0, 1), static_cast<float>(1.0 / 3.0));
+  // Written and read back in float: the same bits.
+  const json written = dmpc::io::config_to_json(f);
+  EXPECT_EQ(written["model"]["subsystems"][0]["F"][0][1],
+            static_cast<double>(static_cast<float>(1.0 / 3.0)));
+  EXPECT_EQ(written["model"]["subsystems"][1].count("F"), 0u);
+  const auto back = dmpc::io::parse_config_text<float>(written.dump());
+  expect_same_model(back.model, f.model);
+  EXPECT_EQ(dmpc::io::config_to_json(back), written);
+}
+
+TEST(ConfigDisturbance, ContinuousModelDiscretisesF) {
+  json cont = two_with([](json& j) {
+    j["model"]["time"] = "continuous";
+    j["model"]["subsystems"][0]["A"] = J("[[-1.0, 0.5], [0.0, -0.2]]");
+    j["model"]["subsystems"][0]["F"] = J("[[1.0], [0.5]]");
+    j["model"]["subsystems"][1]["A"] = J("[[-0.4]]");
+    j["model"]["subsystems"][1]["F"] = J("[[0.25, -1.0]]");
+  });
+  const auto c = dmpc::io::parse_config(cont);
+  // The same continuous matrices built with the core API, discretised by the core.
+  std::vector<dmpc::Subsystem<double>> subs(2);
+  subs[0].A = mat(2, 2, {-1.0, 0.5, 0.0, -0.2});
+  subs[0].B = {mat(2, 1, {0.0, 1.0}), mat(2, 1, {0.2, 0.0})};
+  subs[0].C = mat(1, 2, {1.0, 0.0});
+  subs[0].F = mat(2, 1, {1.0, 0.5});
+  subs[1].A = mat(1, 1, {-0.4});
+  subs[1].B = {Mat(), mat(1, 1, {0.5})};
+  subs[1].C = mat(1, 1, {2.0});
+  subs[1].F = mat(1, 2, {0.25, -1.0});
+  const auto expected = dmpc::discretize_zoh(dmpc::make_model(subs), 5.0);
+  EXPECT_EQ(c.time, dmpc::io::TimeDomain::Continuous);
+  expect_same_model(c.model, expected);
+  // Not the continuous F: held over the sample, F_d = int_0^Ts exp(a t) dt F_c for the scalar
+  // subsystem 1, (exp(a Ts) - 1) / a F_c.
+  const double gain = (std::exp(-0.4 * 5.0) - 1.0) / -0.4;
+  ASSERT_EQ(c.model.disturbances(1), 2);
+  EXPECT_NEAR(c.model.subsystem(1).F(0, 0), gain * 0.25, 1e-14);
+  EXPECT_NEAR(c.model.subsystem(1).F(0, 1), gain * -1.0, 1e-14);
+  ASSERT_EQ(c.model.disturbances(0), 1);
+  EXPECT_NE(c.model.subsystem(0).F(0, 0), 1.0);
+  // Written as the discrete model, F included, and read back the same.
+  const json written = dmpc::io::config_to_json(c);
+  EXPECT_EQ(written["model"]["time"], "discrete");
+  EXPECT_EQ(written["model"]["subsystems"][1]["F"][0][0], c.model.subsystem(1).F(0, 0));
+  expect_same_model(dmpc::io::parse_config(written).model, c.model);
+  // In float, discretised in float: the core's float ZOH of the float model.
+  const auto cf = dmpc::io::parse_config<float>(cont);
+  std::vector<dmpc::Subsystem<float>> fsubs;
+  for (const auto& s : subs) fsubs.push_back(s.cast<float>());
+  expect_same_model(cf.model, dmpc::discretize_zoh(dmpc::make_model(fsubs), 5.0f));
+}
+
+TEST(ConfigDisturbance, StateCoupledContinuousModelDiscretisesF) {
+  json cont = state_coupled_with([](json& j) {
+    j["model"]["time"] = "continuous";
+    j["model"]["subsystems"][0]["A"]["0"] = J("[[-1.0, 0.5], [0.0, -0.2]]");
+    j["model"]["subsystems"][1]["A"]["1"] = J("[[-0.4]]");
+    j["model"]["subsystems"][1]["A"]["2"] = J("[[0.3]]");
+    j["model"]["subsystems"][2]["A"]["2"] = J("[[-0.6]]");
+    j["model"]["subsystems"][1]["F"] = J("[[0.7]]");
+  });
+  const auto c = dmpc::io::parse_config(cont);
+  std::vector<dmpc::Subsystem<double>> subs(3);
+  subs[0].A = mat(2, 2, {-1.0, 0.5, 0.0, -0.2});
+  subs[0].couplings = {{0, mat(2, 1, {0.0, 1.0})}};
+  subs[0].C = mat(1, 2, {1.0, 0.0});
+  subs[0].state_couplings = {{1, mat(2, 1, {0.1, 1.0 / 3.0})}};
+  subs[1].A = mat(1, 1, {-0.4});
+  subs[1].couplings = {{1, mat(1, 1, {0.5})}, {2, mat(1, 1, {0.2})}};
+  subs[1].C = mat(1, 1, {2.0});
+  subs[1].state_couplings = {{0, mat(1, 2, {0.05, -0.02})}, {2, mat(1, 1, {0.3})}};
+  subs[1].F = mat(1, 1, {0.7});
+  subs[2].A = mat(1, 1, {-0.6});
+  subs[2].couplings = {{2, mat(1, 1, {1.0})}};
+  subs[2].C = mat(1, 1, {1.0});
+  const auto expected = dmpc::discretize_zoh(dmpc::make_model(subs), 0.5);
+  expect_same_model(c.model, expected);
+  ASSERT_EQ(c.model.disturbances(1), 1);
+  EXPECT_NE(c.model.subsystem(1).F(0, 0), 0.7);
+  // The writer keys A and writes F; read back the same.
+  const json written = dmpc::io::config_to_json(c);
+  EXPECT_TRUE(written["model"]["subsystems"][1]["A"].is_object());
+  EXPECT_EQ(written["model"]["subsystems"][1].count("F"), 1u);
+  EXPECT_EQ(written["model"]["subsystems"][0].count("F"), 0u);
+  expect_same_model(dmpc::io::parse_config(written).model, c.model);
+}
+
+TEST(ConfigDisturbance, BadFIsNamedByItsJsonPath) {
+  struct Case {
+    const char* what;
+    std::function<void(json&)> edit;
+    const char* field;
+  };
+  const auto F = [](json& j, int i) -> json& { return j["model"]["subsystems"][i]["F"]; };
+  const std::vector<Case> cases = {
+      {"one row for two states", [&](json& j) { F(j, 0) = J("[[0.5, 0.3]]"); },
+       "model.subsystems[0].F"},
+      {"three rows for two states", [&](json& j) { F(j, 0) = J("[[0.5], [0.3], [1.0]]"); },
+       "model.subsystems[0].F"},
+      {"two rows for one state, subsystem 1", [&](json& j) { F(j, 1) = J("[[1.0], [2.0]]"); },
+       "model.subsystems[1].F"},
+      {"entry a numeric string",
+       [&](json& j) {
+         F(j, 0)[0][0] = "0.5";
+       },
+       "model.subsystems[0].F[0][0]"},
+      {"entry the string nan",
+       [&](json& j) {
+         F(j, 0)[1][1] = "nan";
+       },
+       "model.subsystems[0].F[1][1]"},
+      {"entry null",
+       [&](json& j) {
+         F(j, 0)[0][1] = nullptr;
+       },
+       "model.subsystems[0].F[0][1]"},
+      {"entry a boolean",
+       [&](json& j) {
+         F(j, 0)[1][0] = true;
+       },
+       "model.subsystems[0].F[1][0]"},
+      {"entry NaN (a document built in code)",
+       [&](json& j) {
+         F(j, 0)[0][0] = std::numeric_limits<double>::quiet_NaN();
+       },
+       "model.subsystems[0].F[0][0]"},
+      {"entry Inf (a document built in code)",
+       [&](json& j) {
+         F(j, 0)[1][1] = std::numeric_limits<double>::infinity();
+       },
+       "model.subsystems[0].F[1][1]"},
+      {"F the string nan", [&](json& j) { F(j, 0) = "nan"; }, "model.subsystems[0].F"},
+      {"F a number", [&](json& j) { F(j, 0) = 0.5; }, "model.subsystems[0].F"},
+      {"F null", [&](json& j) { F(j, 0) = nullptr; }, "model.subsystems[0].F"},
+      {"F keyed like B", [&](json& j) { F(j, 0) = J(R"({"0": [[1.0], [0.0]]})"); },
+       "model.subsystems[0].F"},
+      {"F empty", [&](json& j) { F(j, 0) = json::array(); }, "model.subsystems[0].F"},
+      {"F with an empty row", [&](json& j) { F(j, 0) = J("[[], []]"); },
+       "model.subsystems[0].F[0]"},
+      {"F ragged", [&](json& j) { F(j, 0) = J("[[0.5, 0.3], [1.0]]"); },
+       "model.subsystems[0].F[1]"},
+      {"F a row not an array", [&](json& j) { F(j, 0) = J("[[0.5, 0.3], 1.0]"); },
+       "model.subsystems[0].F[1]"},
+      {"key misspelt", [](json& j) { j["model"]["subsystems"][0]["f"] = J("[[1.0], [0.0]]"); },
+       "model.subsystems[0].f"},
+  };
+  for (const auto& c : cases) {
+    SCOPED_TRACE(c.what);
+    EXPECT_EQ(field_of(disturbed_with(c.edit)), c.field);
+    EXPECT_EQ(field_of([&] { (void)dmpc::io::parse_config<float>(float_disturbed_with(c.edit)); }),
+              c.field);
+  }
+  // The unchanged files read (the edits above are what fail).
+  EXPECT_EQ(field_of(disturbed_with()), "<no exception>");
+  EXPECT_EQ(field_of([] { (void)dmpc::io::parse_config<float>(float_disturbed_with()); }),
+            "<no exception>");
+  // The core's reason survives the path rewrite.
+  try {
+    (void)dmpc::io::parse_config(disturbed_with([&](json& j) { F(j, 0) = J("[[0.5, 0.3]]"); }));
+    ADD_FAILURE() << "no exception";
+  } catch (const dmpc::InvalidArgument& e) {
+    EXPECT_EQ(std::string(e.what()).rfind("dmpc: model.subsystems[0].F: has size 1x2", 0), 0u)
+        << e.what();
+  }
+  // In the text: a number that overflows a double, F twice (a duplicate key).
+  std::string text =
+      disturbed_with([](json& j) { j["model"]["subsystems"][0]["F"][1][0] = "@@"; }).dump();
+  text.replace(text.find("\"@@\""), 4, "1e999");
+  EXPECT_EQ(text_field_of(text), "model.subsystems[0].F[1][0]");
+  std::string twice = disturbed_with().dump();
+  const std::string f_key = R"("F":)";
+  const auto at = twice.find(f_key);
+  ASSERT_NE(at, std::string::npos);
+  EXPECT_EQ(text_field_of(twice.insert(at, R"("F": [[1.0], [0.0]],)")), "model.subsystems[0].F");
 }
 
 }  // namespace

@@ -60,7 +60,8 @@ struct ReadLimits {
 /// "model.subsystems[1].A[0][2]", "model.subsystems[0].B.1", "model.subsystems[0].A.1" (a
 /// state coupling block, when A is given as an object of blocks), "tuning.weights[0].R",
 /// "tuning.bounds[1].u_max[0]", "tuning.fallbacks[0].rate[0]", "solver.tolerance",
-/// "estimator.subsystems[0].W", "estimator.disturbance";
+/// "estimator.subsystems[0].W", "estimator.disturbance", "model.subsystems[0].F" (a measured
+/// disturbance matrix whose rows are not the subsystem's states);
 /// "config" for the document as a whole. A tuning whose controllers would exceed
 /// `limits.work` (check_work, for each of the three schemes) fails with field "tuning".
 /// `Scalar` is double (the default) or float: a float configuration is read from the same
@@ -111,7 +112,8 @@ nlohmann::json mean_square_to_json(const MeanSquareReport<double>& report,
 
 /// The sizes of the model: {"time", "sample_time" (if any), "subsystems", "states", "inputs",
 /// "outputs" (one entry per subsystem, physical model), "coupled_from" (for each i, the j != i
-/// whose input or state acts on i)}.
+/// whose input or state acts on i)}, plus "disturbances" (n_w,i per subsystem) for a model
+/// with measured disturbances.
 nlohmann::json model_summary_to_json(const Config<double>& config);
 
 /// The tuning in the input format, fully expanded (matrices, one beta per subsystem, the
@@ -131,8 +133,9 @@ nlohmann::json solver_to_json(const SolverOptions<Scalar>& solver);
 /// and tuning: "description" (when not empty), the model as discrete-time matrices (A, B by
 /// owner of the input, C per subsystem; A a plain matrix without state coupling, else the
 /// object of blocks keyed by the subsystem whose state acts; "sample_time": the argument, else
-/// the model's) and the tuning by tuning_to_json, plus "state_message" (even the default) when
-/// the model is coupled through its states. No "solver" section: a reader takes the defaults.
+/// the model's; "F" only for a subsystem with a measured disturbance) and the tuning by
+/// tuning_to_json, plus "state_message" (even the default) when the model is coupled through
+/// its states. No "solver" section: a reader takes the defaults.
 /// What four_tank --write-config writes.
 nlohmann::json config_to_json(const CoupledModel<double>& model, const Tuning<double>& tuning,
                               std::optional<double> sample_time = std::nullopt,
