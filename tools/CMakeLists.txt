@@ -136,6 +136,34 @@ endif()
   add_test(NAME dmpc-stability.bad_estimator
            COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=2 "-DEXPECT_STDERR=estimator.subsystems[0].V"
                    -P ${_expect} -- ${_tool} ${_bad_estimator})
+  # Measured disturbances (an "F" per subsystem): certified as without them (the closed loop
+  # does not depend on w), the summary lists them; an F with the wrong rows is named.
+  set(_disturbed ${CMAKE_CURRENT_BINARY_DIR}/two_tanks_disturbed.json)
+  file(WRITE ${_disturbed} [=[{
+  "model": {"time": "discrete", "sample_time": 5.0,
+            "subsystems": [{"A": [[0.95]], "B": {"0": [[0.10]], "1": [[0.02]]}, "C": [[1.0]],
+                            "F": [[0.05, -0.01]]},
+                           {"A": [[0.90]], "B": {"0": [[0.03]], "1": [[0.08]]}, "C": [[1.0]],
+                            "F": [[0.02]]}]},
+  "tuning": {"prediction_horizon": 10, "control_horizon": 3,
+             "weights": [{"Q": 1.0, "R": 0.1}, {"Q": 1.0, "R": 0.1}], "beta": [0.5, 0.5]}
+}]=])
+  add_test(NAME dmpc-stability.disturbance
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0 -DEXPECT_CONTROLLERS=3
+                   "-DEXPECT_STDOUT=\"disturbances\": [2, 1]" -P ${_expect}
+                   -- ${_tool} ${_disturbed} --failures --loss 0.1)
+  set(_bad_disturbance ${CMAKE_CURRENT_BINARY_DIR}/bad_disturbance.json)
+  file(WRITE ${_bad_disturbance} [=[{
+  "model": {"time": "discrete", "sample_time": 1.0,
+            "subsystems": [{"A": [[0.9]], "B": {"0": [[1.0]]}, "C": [[1.0]],
+                            "F": [[1.0], [0.5]]}]},
+  "tuning": {"prediction_horizon": 5, "control_horizon": 2,
+             "weights": [{"Q": 1.0, "R": 1.0}], "beta": 1.0}
+}]=])
+  add_test(NAME dmpc-stability.bad_disturbance
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=2
+                   "-DEXPECT_STDERR=model.subsystems[0].F: has size 2x1, expected 1x1"
+                   -P ${_expect} -- ${_tool} ${_bad_disturbance})
   # --sensitivity: d rho / d beta_i (CP-DMPC) and d rho / d(R scale) for each controller.
   add_test(NAME dmpc-stability.sensitivity
            COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0 -DEXPECT_CONTROLLERS=3 -DEXPECT_SENSITIVITY=ON
@@ -258,6 +286,17 @@ endforeach()
                      -DOUT=${CMAKE_CURRENT_BINARY_DIR}/${example}_tuned.json -DEXPECT_CODE=0
                      -P ${_agree})
   endforeach()
+  # A model with measured disturbances: searched with w = 0 (said on stdout), F kept in the
+  # output, whose certificates dmpc-stability confirms; the pairing report takes it too.
+  add_test(NAME dmpc-tune.search_disturbance
+           COMMAND ${CMAKE_COMMAND} -DTUNE=${_tune} -DSTABILITY=${_tool} -DCONFIG=${_disturbed}
+                   -DSCHEME=all -DMARGIN=0.01
+                   -DOUT=${CMAKE_CURRENT_BINARY_DIR}/two_tanks_disturbed_tuned.json
+                   -DEXPECT_CODE=0 "-DEXPECT_STDOUT=performance with the measured disturbances at 0"
+                   -P ${_agree})
+  add_test(NAME dmpc-tune.disturbance_pairing
+           COMMAND ${CMAKE_COMMAND} -DEXPECT_CODE=0 -DEXPECT_STDOUT=compatible -P ${_expect}
+                   -- ${_tune} ${_disturbed} --pairing-report)
   # The other four-tank pairing: no tuning certifies CP-DMPC, and the report says why.
   add_test(NAME dmpc-tune.search_four_tank_qa_to_1
            COMMAND ${CMAKE_COMMAND} -DTUNE=${_tune} -DSTABILITY=${_tool}

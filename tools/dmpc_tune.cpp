@@ -8,7 +8,8 @@
 // Mode two, --scheme cmpc|dmpc|cpdmpc|all --margin M [--loss P] --out TUNED.json: the certified
 // tuning search (dmpc/analysis/tuning_search.hpp); TUNED.json is a configuration of the same
 // model with the tuning found, TUNED.report.json beside it the trace, the best and its
-// certificates, re-checked on TUNED.json as read back.
+// certificates, re-checked on TUNED.json as read back. A model with measured disturbances (F)
+// is searched with them at 0 (the certificates do not depend on w); TUNED.json keeps F.
 //
 // Exit status: 0 success, 1 bad command line, 2 bad configuration (the message on stderr
 // names the JSON path of the offending field; a model the analysis cannot take, e.g. an
@@ -32,6 +33,7 @@
 #include <optional>
 #include <sstream>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "tool_common.hpp"
@@ -181,6 +183,18 @@ std::string report_path_of(const std::string& out) {
   return out + ".report.json";
 }
 
+// The model without its measured disturbances (every F with 0 columns), all else unchanged.
+dmpc::CoupledModel<double> without_disturbances(const dmpc::CoupledModel<double>& model) {
+  std::vector<dmpc::Subsystem<double>> subs;
+  subs.reserve(static_cast<std::size_t>(model.subsystems()));
+  for (dmpc::Index i = 0; i < model.subsystems(); ++i) {
+    dmpc::Subsystem<double> s = model.subsystem(i);
+    s.F.resize(s.A.rows(), 0);
+    subs.push_back(std::move(s));
+  }
+  return dmpc::make_model(std::move(subs), model.sample_time());
+}
+
 int run_search(const dmpc::io::Config<double>& config, const std::string& config_path,
                const SearchArguments& a, const dmpc::io::ReadLimits& limits) {
   dmpc::TuningSearchSpec<double> spec;
@@ -202,9 +216,16 @@ int run_search(const dmpc::io::Config<double>& config, const std::string& config
       spec.control_horizons.push_back(nu);
   spec.limits = limits.work;
   dmpc::TuningSearchResult<double> r;
+  // The performance measure steps the controllers without measured disturbances, which a
+  // model with F refuses; the certificates do not depend on w. Such a model is searched
+  // without F, i.e. its step responses are those with w = 0. TUNED.json keeps F.
+  const bool disturbed = config.model.has_disturbances();
+  std::optional<dmpc::CoupledModel<double>> stripped;
+  if (disturbed) stripped = without_disturbances(config.model);
+  const dmpc::CoupledModel<double>& searched = disturbed ? *stripped : config.model;
   const auto t0 = std::chrono::steady_clock::now();
   try {
-    r = dmpc::search_tuning(config.model, config.tuning, spec);
+    r = dmpc::search_tuning(searched, config.tuning, spec);
   } catch (const dmpc::InvalidArgument& e) {
     std::cerr << "dmpc-tune: the search cannot take these settings: " << e.field() << ": "
               << problem_of(e) << "\n";
@@ -236,7 +257,8 @@ int run_search(const dmpc::io::Config<double>& config, const std::string& config
       "reference step on output j from rest, over K = " +
       std::to_string(spec.performance_samples) +
       " samples, of sum_k e'Qe + du'R du (e = y - r; Q, R the configuration's own weights), the "
-      "largest over the schemes (dmpc/analysis/tuning_search.hpp)";
+      "largest over the schemes (dmpc/analysis/tuning_search.hpp)" +
+      std::string(disturbed ? "; the model's measured disturbances w held at 0" : "");
   report["start"] = dmpc::io::tuning_to_json(config.tuning);
   report["found"] = r.found;
   report["evaluations"] = r.evaluations;
@@ -256,6 +278,7 @@ int run_search(const dmpc::io::Config<double>& config, const std::string& config
   os << "dmpc-tune search: " << config_path << ", schemes " << a.scheme
      << ", spectral radius <= " << number(1 - spec.margin, 6);
   if (spec.loss) os << ", mean-square stable at loss " << number(*spec.loss);
+  if (disturbed) os << ", performance with the measured disturbances at 0";
   os << "\n";
   os << std::setw(4) << "#" << std::setw(12) << "stage" << std::setw(6) << "Np" << std::setw(4)
      << "Nu" << std::setw(11) << "R scale" << std::setw(20) << "beta" << std::setw(9) << "P_N";
