@@ -89,4 +89,11 @@ if(TARGET dmpc::building)
   find_package(nlohmann_json 3 REQUIRED)
   add_executable(building building.cpp)
   target_link_libraries(building PRIVATE dmpc::building CLI11::CLI11 nlohmann_json::nlohmann_json)
+  if(DMPC_BUILD_TESTS)
+    add_test(NAME building_summary
+             COMMAND ${CMAKE_COMMAND} -DEXE=$<TARGET_FILE:building>
+                     -DOUT=${CMAKE_CURRENT_BINARY_DIR}/building-smoke
+                     -P ${CMAKE_CURRENT_SOURCE_DIR}/building_check.cmake)
+    set_tests_properties(building_summary PROPERTIES TIMEOUT 120)
+  endif()
 endif()

@@ -34,11 +34,13 @@ int main(int argc, char** argv) {
   const b::Parameters p;
   const double Ts_h = 1.0 / 6;  // 10 min
   const auto steps = static_cast<Index>(std::lround(hours / Ts_h));
+  auto hour = [&](Index k) { return static_cast<double>(k) * Ts_h; };  // t of sample k [h]
   nlohmann::json summary;
 
   // One run: controllers built on the neighbour pattern, the plant `plant` in the loop.
-  auto run = [&](const std::string& name, const b::Layout& layout, const dmpc::CoupledModel<double>& plant,
-                 dmpc::Scheme scheme, dmpc::StateMessage message, bool plots) {
+  auto run = [&](const std::string& name, const b::Layout& layout,
+                 const dmpc::CoupledModel<double>& plant, dmpc::Scheme scheme,
+                 dmpc::StateMessage message, bool plots) {
     const auto model = b::model(layout, p);
     dmpc::UniformTuning<double> spec;
     spec.horizon = dmpc::Horizon::make(36, 4);  // 6 h ahead, 4 moves
@@ -51,30 +53,34 @@ int main(int argc, char** argv) {
     const auto rho = dmpc::check_stability(*controller, plant);  // the real plant in the loop
     dmpc::SimulationInputs<double> in;
     in.reference = [&](Index k, Mat& r) {  // 0.5 K above the band's lower edge, previewed
-      for (Index l = 0; l < r.cols(); ++l) r.col(l).setConstant(b::comfort_band((k + l + 1) * Ts_h, p).lower + 0.5);
+      for (Index l = 0; l < r.cols(); ++l)
+        r.col(l).setConstant(b::comfort_band(hour(k + l + 1), p).lower + 0.5);
     };
     in.disturbance = [&](Index k, Mat& w) {  // the outdoor temperature, forecast over Np
-      for (Index l = 0; l < w.cols(); ++l) w.col(l).setConstant(b::outdoor_temperature((k + l) * Ts_h, p));
+      for (Index l = 0; l < w.cols(); ++l)
+        w.col(l).setConstant(b::outdoor_temperature(hour(k + l), p));
     };
     in.forecast_columns = tuning.horizon.prediction;
     in.before_step = [&](Index k, dmpc::Controller<double>& c) {  // the band of the hour
-      const auto band = b::comfort_band(k * Ts_h, p), before = b::comfort_band((k - 1) * Ts_h, p);
-      if (k > 0 && band.lower != before.lower) c.set_bounds(b::bounds(layout, p, k * Ts_h));
+      const auto band = b::comfort_band(hour(k), p), before = b::comfort_band(hour(k - 1), p);
+      if (k > 0 && band.lower != before.lower) c.set_bounds(b::bounds(layout, p, hour(k)));
     };
     in.record_messages = false;
-    const Vec x0 = b::steady_state(layout, p, b::outdoor_temperature(0, p), Vec::Constant(layout.zones(), 1.5));
+    const Vec x0 = b::steady_state(layout, p, b::outdoor_temperature(0, p),
+                                   Vec::Constant(layout.zones(), 1.5));
     const Vec u0 = Vec::Constant(layout.zones(), 1.5);
     const auto log = dmpc::simulate<double>(plant, *controller, x0, u0, steps, in);
-    const Vec t = Vec::LinSpaced(steps + 1, 0, steps * Ts_h);
-    nlohmann::json j = {{"scheme", controller->name()},
-                        {"state_message", dmpc::to_string(message)},
-                        {"zones", layout.zones()},
-                        {"spectral_radius_exact_plant", rho.spectral_radius},
-                        {"certificate", rho.stable ? "stable" : "not certified"},
-                        {"certificate_method", rho.method == dmpc::EigenMethod::Dense ? "dense" : "sparse"},
-                        {"numbers_per_sample", controller->numbers_sent_per_sample()},
-                        {"energy_kwh", b::energy_kwh(log.u, Ts_h * 3600)},
-                        {"comfort_violation_kelvin_hours", b::comfort_violation_kelvin_hours(log.y, t, p)}};
+    const Vec t = Vec::LinSpaced(steps + 1, 0, hour(steps));
+    nlohmann::json j = {
+        {"scheme", controller->name()},
+        {"state_message", dmpc::to_string(message)},
+        {"zones", layout.zones()},
+        {"spectral_radius_exact_plant", rho.spectral_radius},
+        {"certificate", rho.stable ? "stable" : "not certified"},
+        {"certificate_method", rho.method == dmpc::EigenMethod::Dense ? "dense" : "sparse"},
+        {"numbers_per_sample", controller->numbers_sent_per_sample()},
+        {"energy_kwh", b::energy_kwh(log.u, Ts_h * 3600)},
+        {"comfort_violation_kelvin_hours", b::comfort_violation_kelvin_hours(log.y, t, p)}};
     std::cout << name << ": " << j.dump() << "\n";
     summary[name] = j;
     if (!plots) return;
@@ -96,9 +102,12 @@ int main(int argc, char** argv) {
   using S = dmpc::Scheme;
   using M = dmpc::StateMessage;
   run("line_cmpc", line, exact_plant, S::Centralized, M::Trajectory, true);
-  for (auto [scheme, label] : {std::pair{S::Distributed, "dmpc"}, std::pair{S::PlanningSet, "cpdmpc"}}) {
-    run(std::string("line_") + label + "_trajectory", line, exact_plant, scheme, M::Trajectory, true);
-    run(std::string("line_") + label + "_state_plus_plan", line, exact_plant, scheme, M::StatePlusPlan, true);
+  for (auto [scheme, label] :
+       {std::pair{S::Distributed, "dmpc"}, std::pair{S::PlanningSet, "cpdmpc"}}) {
+    run(std::string("line_") + label + "_trajectory", line, exact_plant, scheme, M::Trajectory,
+        true);
+    run(std::string("line_") + label + "_state_plus_plan", line, exact_plant, scheme,
+        M::StatePlusPlan, true);
   }
   // A grid of zones with the distributed schemes (the plant: the neighbour-pattern model; an
   // exact ZOH of the whole grid would be one dense exponential of every state).

@@ -45,7 +45,8 @@ dmpc::CoupledModel<double> chain_continuous(Index N, const Chain& p = {}, bool o
     s.couplings.push_back({i, (Mat(2, 1) << p.gain, 0).finished()});
     if (outdoor) s.F = (Mat(2, 1) << 0, p.wall_loss).finished();
     for (Index j : {i - 1, i + 1})
-      if (j >= 0 && j < N) s.state_couplings.push_back({j, (Mat(2, 2) << 0, 0, p.through_wall, 0).finished()});
+      if (j >= 0 && j < N)
+        s.state_couplings.push_back({j, (Mat(2, 2) << 0, 0, p.through_wall, 0).finished()});
     subs.push_back(std::move(s));
   }
   return dmpc::make_model(std::move(subs));
@@ -55,8 +56,7 @@ dmpc::CoupledModel<double> chain(Index N, double Ts = 0.25, bool outdoor = false
   return dmpc::discretize_zoh(chain_continuous(N, Chain{}, outdoor), Ts);
 }
 
-dmpc::Tuning<double> chain_tuning(const dmpc::CoupledModel<double>& m,
-                                  dmpc::StateMessage message) {
+dmpc::Tuning<double> chain_tuning(const dmpc::CoupledModel<double>& m, dmpc::StateMessage message) {
   dmpc::UniformTuning<double> spec;
   spec.horizon = dmpc::Horizon::make(12, 3);
   spec.move_weight = 0.1;
@@ -227,8 +227,7 @@ TEST(StateCouplingZoh, NeighbourPatternKeepsTheGraphAndItsBlocksAreExact) {
   EXPECT_LT(kept, 1e-6);
   EXPECT_GT(dropped, 5e-5);
   EXPECT_GT(dropped, 100 * kept);
-  std::cout << "largest kept-block error " << kept << ", largest dropped block " << dropped
-            << "\n";
+  std::cout << "largest kept-block error " << kept << ", largest dropped block " << dropped << "\n";
   // One hop is coarser than two.
   dmpc::ZohOptions one;
   one.hops = 1;
@@ -321,8 +320,10 @@ struct RolloutCost {
         next += s.F * (now - before);
       }
       for (size_t k = 0; k < nb.size(); ++k) {
-        if (const Mat* B = model->input_block(id, nb[k])) next += *B * du_n[k][static_cast<size_t>(l)];
-        if (const Mat* A = model->state_block(id, nb[k])) next += *A * dx_n[k][static_cast<size_t>(l)];
+        if (const Mat* B = model->input_block(id, nb[k]))
+          next += *B * du_n[k][static_cast<size_t>(l)];
+        if (const Mat* A = model->state_block(id, nb[k]))
+          next += *A * dx_n[k][static_cast<size_t>(l)];
       }
       v = next;
       out = out + s.C * v;
@@ -402,11 +403,11 @@ TEST_P(LocalLaw, DecisionMinimisesTheRolledOutCostAndTheMessageIsItsPrediction) 
   }
 }
 
-INSTANTIATE_TEST_SUITE_P(
-    Schemes, LocalLaw,
-    ::testing::Combine(::testing::Values(dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet),
-                       ::testing::Values(dmpc::StateMessage::Trajectory,
-                                         dmpc::StateMessage::StatePlusPlan)));
+INSTANTIATE_TEST_SUITE_P(Schemes, LocalLaw,
+                         ::testing::Combine(::testing::Values(dmpc::Scheme::Distributed,
+                                                              dmpc::Scheme::PlanningSet),
+                                            ::testing::Values(dmpc::StateMessage::Trajectory,
+                                                              dmpc::StateMessage::StatePlusPlan)));
 
 TEST(MeasuredDisturbance, DecisionMinimisesTheRolledOutCostWithTheForecast) {
   const auto m = chain(3, 0.25, true);
@@ -452,9 +453,9 @@ TEST(MeasuredDisturbance, DecisionMinimisesTheRolledOutCostWithTheForecast) {
       cost.rollout(theta, dx, y);
       const Index plan = theta.size();
       for (Index l = 0; l < Np; ++l)
-        EXPECT_LT((step.message.payload.segment(plan + 2 * l, 2) - dx[static_cast<size_t>(l)])
-                      .norm(),
-                  1e-10);
+        EXPECT_LT(
+            (step.message.payload.segment(plan + 2 * l, 2) - dx[static_cast<size_t>(l)]).norm(),
+            1e-10);
     }
   }
 }
@@ -513,8 +514,8 @@ std::vector<Vec> run(dmpc::Controller<double>& c, const dmpc::CoupledModel<doubl
 
 TEST(StateCouplingClosedLoop, CertificateMatchesTheSimulatedDecay) {
   const auto m = chain(4);
-  for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed,
-                      dmpc::Scheme::PlanningSet})
+  for (auto scheme :
+       {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet})
     for (auto message : {dmpc::StateMessage::Trajectory, dmpc::StateMessage::StatePlusPlan}) {
       if (scheme == dmpc::Scheme::Centralized && message == dmpc::StateMessage::StatePlusPlan)
         continue;
@@ -562,8 +563,8 @@ TEST(StateCouplingClosedLoop, CertificateAgainstTheExactPlantMatchesItsSimulatio
   exact.pattern = dmpc::ZohPattern::Exact;
   const auto plant = dmpc::discretize_zoh(c, Ts, exact);
   ASSERT_GT(plant.couplings(), m.couplings());
-  for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed,
-                      dmpc::Scheme::PlanningSet}) {
+  for (auto scheme :
+       {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
     const auto t = chain_tuning(m, dmpc::StateMessage::Trajectory);
     auto ctl = dmpc::make_controller(m, t, scheme);
     const auto own = dmpc::check_stability(*ctl);
@@ -601,8 +602,8 @@ TEST(StateCouplingClosedLoop, CertificateAgainstTheExactPlantMatchesItsSimulatio
 
 TEST(StateCouplingClosedLoop, TracksASetPointWithoutOffset) {
   const auto m = chain(3);
-  for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed,
-                      dmpc::Scheme::PlanningSet}) {
+  for (auto scheme :
+       {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
     const auto t = chain_tuning(m, dmpc::StateMessage::Trajectory);
     auto c = dmpc::make_controller(m, t, scheme);
     Mat r(3, t.horizon.prediction);
@@ -626,8 +627,8 @@ TEST(MeasuredDisturbance, NoOffsetAfterAForecastDisturbanceStep) {
   auto outdoor = [](Index k, Mat& out) {
     for (Index l = 0; l < out.cols(); ++l) out.col(l).setConstant(k + l >= 40 ? -10.0 : 0.0);
   };
-  for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed,
-                      dmpc::Scheme::PlanningSet}) {
+  for (auto scheme :
+       {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
     double peak[2] = {0, 0};
     for (int f = 0; f < 2; ++f) {
       auto c = dmpc::make_controller(m, t, scheme);
@@ -666,8 +667,8 @@ TEST(BoundSchedule, NewValuesHoldFromTheNextStepAndBadOnesChangeNothing) {
   tight.u_min = Vec::Zero(1);
   tight.u_max = Vec::Constant(1, 0.3);
   t.bounds.assign(3, wide);
-  for (auto scheme : {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed,
-                      dmpc::Scheme::PlanningSet}) {
+  for (auto scheme :
+       {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
     auto c = dmpc::make_controller(m, t, scheme);
     // Bad schedules, each refused by name, and the controller unchanged.
     try {

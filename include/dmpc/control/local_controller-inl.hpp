@@ -210,7 +210,15 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
       }
     }
     const Matrix<Scalar> KZ = Bij ? Matrix<Scalar>(K * Zj) : Matrix<Scalar>();
-    for (Index age = 1; age <= Nu; ++age) {
+    // Input coupling only (the paper's case): the gains as products in this order, so that
+    // every number of an input-coupled plant stays what it was.
+    const bool input_only = Aij == nullptr && extra_j == 0 && !own_trajectory;
+    for (Index age = 1; input_only && age <= Nu; ++age) {
+      const Matrix<Scalar> P = plan_shift<Scalar>(model.inputs(j), Nu, age - 1 + s) * Gj;
+      link.gain_by_age.push_back(KZ * P);
+      if (free_output) link.free_by_age.push_back(Zj.topRows(Np * ny) * P);
+    }
+    for (Index age = 1; !input_only && age <= Nu; ++age) {
       Matrix<Scalar> Mz = Matrix<Scalar>::Zero(zrows, link.message_size);
       Matrix<Scalar> Md;
       if (own_trajectory) Md.setZero(Np * nxm, link.message_size);

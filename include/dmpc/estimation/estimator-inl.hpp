@@ -22,6 +22,7 @@ LocalEstimator<Scalar> LocalEstimator<Scalar>::make(const CoupledModel<Scalar>& 
                                     std::to_string(model.subsystems()) + ")");
   detail::require_discrete(model);
   detail::require_input_coupled(model, "LocalEstimator::make (neighbour inputs as known inputs)");
+  detail::require_no_measured_disturbance(model, "LocalEstimator::make");
   auto name = [&field](const std::string& part) { return detail::estimation_field(field, part); };
   const Subsystem<Scalar>& s = model.subsystem(id);
   const Matrix<Scalar>& Bii = model.own_input(id);
@@ -92,6 +93,7 @@ LocalEstimator<Scalar> LocalEstimator<Scalar>::centralized(
     const CoupledModel<Scalar>& model, const EstimatorSettings<Scalar>& settings,
     const std::string& field) {
   if (model.subsystems() < 1) throw InvalidArgument("model", "has no subsystems");
+  detail::require_no_measured_disturbance(model, "LocalEstimator::centralized");
   const CoupledModel<Scalar> single = make_single_model(model.stacked_A(), model.stacked_B(),
                                                         model.stacked_C(), model.sample_time());
   return make(single, 0, settings, field);

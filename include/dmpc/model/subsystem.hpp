@@ -303,6 +303,18 @@ void require_input_coupled(const CoupledModel<Scalar>& model, const std::string&
                                      std::to_string(model.state_coupling_blocks()) +
                                      " state coupling block(s) A_m,ij");
 }
+
+/// Throws InvalidArgument("<field>") when `model` has measured disturbances: for the parts of
+/// dmpc that do not take F w yet (named in the message), so that their estimates are not
+/// silently biased by an input they leave out.
+template <typename Scalar>
+void require_no_measured_disturbance(const CoupledModel<Scalar>& model, const std::string& what,
+                                     const std::string& field = "model") {
+  if (model.has_disturbances())
+    throw InvalidArgument(field, what + " does not take measured disturbances yet; the model "
+                                        "has " +
+                                     std::to_string(model.total_disturbances()));
+}
 }  // namespace detail
 
 #ifndef DMPC_HEADER_ONLY

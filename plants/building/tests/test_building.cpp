@@ -419,8 +419,9 @@ TEST(Building, CoreControllersTakeModelAndBounds) {
     VectorXd x = x0, u = u0;
     c->reset(x, u);
     double umin = 1e300, umax = -1e300;
-    for (int k = 0; k < 6 * 48; ++k) {  // two days
-      c->step(x, r, u);
+    EXPECT_THROW(c->step(x, r, u), dmpc::InvalidArgument);  // the outdoor temperature is due
+    for (int k = 0; k < 6 * 48; ++k) {  // two days, the measured outdoor temperature given
+      c->step(x, r, w, u);
       umin = std::min(umin, u.minCoeff());
       umax = std::max(umax, u.maxCoeff());
       x = A * x + B * u + F * w;
