@@ -66,14 +66,21 @@ int main(int argc, char** argv) {
       if (k > 0 && band.lower != before.lower) c.set_bounds(b::bounds(layout, p, hour(k)));
     };
     in.record_messages = false;
-    const Vec x0 = b::steady_state(layout, p, b::outdoor_temperature(0, p),
-                                   Vec::Constant(layout.zones(), 1.5));
-    const Vec u0 = Vec::Constant(layout.zones(), 1.5);
+    // Start at rest at 19 deg C: the heating that holds a uniform 19 deg C against each
+    // zone's own losses to outdoors (the interior walls then carry nothing).
+    const double T_out0 = b::outdoor_temperature(0, p), T0 = 19;
+    Vec u0(layout.zones());
+    for (Index i = 0; i < layout.zones(); ++i)
+      u0(i) = (p.ventilation_conductance + p.roof_floor_conductance +
+               static_cast<double>(b::exterior_sides(layout, i)) *
+                   (p.window_conductance + p.facade_conductance)) *
+              (T0 - T_out0);
+    const Vec x0 = b::steady_state(layout, p, T_out0, u0);
     const auto log = dmpc::simulate<double>(plant, *controller, x0, u0, steps, in);
     const Vec t = Vec::LinSpaced(steps + 1, 0, hour(steps));
     nlohmann::json j = {
         {"scheme", controller->name()},
-        {"state_message", dmpc::to_string(message)},
+        {"state_message", scheme == dmpc::Scheme::Centralized ? "none" : dmpc::to_string(message)},
         {"zones", layout.zones()},
         {"spectral_radius_exact_plant", rho.spectral_radius},
         {"certificate", rho.stable ? "stable" : "not certified"},
@@ -114,8 +121,13 @@ int main(int argc, char** argv) {
   if (grid_rows > 0) {
     const auto grid = b::Layout::grid(grid_rows, grid_cols);
     const auto grid_plant = b::model(grid, p);
-    run("grid_dmpc_state_plus_plan", grid, grid_plant, S::Distributed, M::StatePlusPlan, false);
-    run("grid_cpdmpc_state_plus_plan", grid, grid_plant, S::PlanningSet, M::StatePlusPlan, false);
+    for (auto [scheme, label] :
+         {std::pair{S::Distributed, "dmpc"}, std::pair{S::PlanningSet, "cpdmpc"}}) {
+      run(std::string("grid_") + label + "_trajectory", grid, grid_plant, scheme, M::Trajectory,
+          false);
+      run(std::string("grid_") + label + "_state_plus_plan", grid, grid_plant, scheme,
+          M::StatePlusPlan, false);
+    }
   }
   std::ofstream(out + "/summary.json") << summary.dump(2) << "\n";
 }

@@ -1100,7 +1100,7 @@ json tuning_to_json(const Tuning<Scalar>& tuning) {
   j["move_penalty"] = move_penalty_name(tuning.move_penalty);
   // Only when not the default: the tuning of an input-coupled plant (which ignores it) is
   // written as before; config_to_json writes it for a state-coupled model whatever it is.
-  if (tuning.state_message != StateMessage::Trajectory)
+  if (tuning.state_message != StateMessage::StatePlusPlan)  // the default: written only if not
     j["state_message"] = to_string(tuning.state_message);
   j["terminal_cost"] = tuning.terminal_cost == TerminalCost::Riccati ? "riccati" : "none";
   j["constraint_handling"] = to_string(tuning.constraint_handling);

@@ -1199,10 +1199,10 @@ TEST(ConfigStateCoupling, KeyedAGivesTheModelBuiltWithMakeModel) {
   EXPECT_EQ(c.model.graph().in(2), std::vector<Index>{});
   EXPECT_TRUE(Same(Mat(c.model.sparse_A()), Mat(expected.sparse_A())));
   EXPECT_EQ(c.tuning.state_message, dmpc::StateMessage::StatePlusPlan);
-  // Optional: the default is the trajectory message.
+  // Optional: the default is the state-plus-plan message.
   const auto d = dmpc::io::parse_config(
       state_coupled_with([](json& j) { j["tuning"].erase("state_message"); }));
-  EXPECT_EQ(d.tuning.state_message, dmpc::StateMessage::Trajectory);
+  EXPECT_EQ(d.tuning.state_message, dmpc::StateMessage::StatePlusPlan);
   EXPECT_EQ(dmpc::io::parse_config(state_coupled_with([](json& j) {
               j["tuning"]["state_message"] = "trajectory";
             })).tuning.state_message,
@@ -1247,9 +1247,9 @@ TEST(ConfigStateCoupling, ParseWriteParseIsExact) {
   const auto traj = dmpc::io::parse_config(
       state_coupled_with([](json& j) { j["tuning"].erase("state_message"); }));
   const json traj_written = dmpc::io::config_to_json(traj);
-  EXPECT_EQ(traj_written["tuning"]["state_message"], "trajectory");
+  EXPECT_EQ(traj_written["tuning"]["state_message"], "state_plus_plan");
   EXPECT_EQ(dmpc::io::parse_config(traj_written).tuning.state_message,
-            dmpc::StateMessage::Trajectory);
+            dmpc::StateMessage::StatePlusPlan);
   // ... an input-coupled one only when it is not (so the files written before are unchanged),
   // and its A stays a plain matrix.
   const auto two = dmpc::io::parse_config(J(kTwo));
@@ -1258,10 +1258,10 @@ TEST(ConfigStateCoupling, ParseWriteParseIsExact) {
   EXPECT_EQ(dmpc::io::tuning_to_json(two.tuning).count("state_message"), 0u);
   for (const auto& s : two_written["model"]["subsystems"]) EXPECT_TRUE(s["A"].is_array());
   auto two_spp = two;
-  two_spp.tuning.state_message = dmpc::StateMessage::StatePlusPlan;
-  EXPECT_EQ(dmpc::io::tuning_to_json(two_spp.tuning)["state_message"], "state_plus_plan");
+  two_spp.tuning.state_message = dmpc::StateMessage::Trajectory;  // not the default
+  EXPECT_EQ(dmpc::io::tuning_to_json(two_spp.tuning)["state_message"], "trajectory");
   EXPECT_EQ(dmpc::io::parse_config(dmpc::io::config_to_json(two_spp)).tuning.state_message,
-            dmpc::StateMessage::StatePlusPlan);
+            dmpc::StateMessage::Trajectory);
   // The tuning written alone, under the state-coupled model.
   const auto t_back = dmpc::io::parse_config(
       state_coupled_with([&](json& j) { j["tuning"] = dmpc::io::tuning_to_json(first.tuning); }));

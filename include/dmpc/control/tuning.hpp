@@ -121,8 +121,10 @@ struct Tuning {
   /// CP-DMPC's move penalty (default: (11a) on the planning set).
   MovePenalty move_penalty = MovePenalty::PlanningSet;
   /// What DMPC and CP-DMPC controllers send about their states when the plant is coupled
-  /// through its states (ignored for input coupling).
-  StateMessage state_message = StateMessage::Trajectory;
+  /// through its states (ignored for input coupling). The default, StatePlusPlan, is chosen by
+  /// measurement on the building (docs/building.md): the same certificate and comfort as
+  /// Trajectory within a few per cent, with 12-24 times fewer numbers per message.
+  StateMessage state_message = StateMessage::StatePlusPlan;
   /// The terminal cost (default: none, the paper's cost).
   TerminalCost terminal_cost = TerminalCost::None;
   std::vector<Bounds<Scalar>> bounds;  ///< empty: unconstrained; else one per subsystem
