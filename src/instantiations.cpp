@@ -39,7 +39,7 @@ namespace dmpc {
   template AugmentedModel<S> augment(const CoupledModel<S>&);                                      \
   template Vector<S> augmented_state(const Subsystem<S>&, const Vector<S>&, const Vector<S>&);     \
   template DiscreteSystem<S> discretize_zoh(const Matrix<S>&, const Matrix<S>&, S);                \
-  template CoupledModel<S> discretize_zoh(const CoupledModel<S>&, S, const ZohOptions&);         \
+  template CoupledModel<S> discretize_zoh(const CoupledModel<S>&, S, const ZohOptions&);           \
   /* prediction/ */                                                                                \
   template Matrix<S> repeat_diagonal(const Matrix<S>&, Index);                                     \
   template Matrix<S> prediction_S(const Matrix<S>&, Index);                                        \
@@ -71,7 +71,7 @@ namespace dmpc {
                                                           const ControllerOptions<S>&);            \
   template CoupledModel<S> merge_subsystems(const CoupledModel<S>&);                               \
   template Tuning<S> merge_tuning(const Tuning<S>&);                                               \
-  template Bounds<S> merge_bounds(const std::vector<Bounds<S>>&, const std::vector<Weights<S>>&); \
+  template Bounds<S> merge_bounds(const std::vector<Bounds<S>>&, const std::vector<Weights<S>>&);  \
   /* solvers/active_set (issue 12) */                                                              \
   template class ActiveSetBoxQpSolver<S>;
 // NOLINTEND(bugprone-macro-parentheses)

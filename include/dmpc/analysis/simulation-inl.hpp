@@ -15,15 +15,12 @@ namespace detail {
 // The closed loop of every simulate() overload: `advance(k, x, u, w, x_next)` is the plant
 // (w: the measured disturbance w(k), empty without) and C its output matrix (y = C x).
 template <typename Scalar, typename Advance>
-SimulationLog<Scalar> simulate_loop(const Advance& advance, const SparseMatrix<Scalar>& C,
-                                    Controller<Scalar>& controller, const Vector<Scalar>& x0,
-                                    const Vector<Scalar>& u0, Index steps,
-                                    const ReferenceFunction<Scalar>& reference,
-                                    bool record_messages,
-                                    const DisturbanceFunction<Scalar>* disturbance = nullptr,
-                                    Index forecast_columns = 1,
-                                    const std::function<void(Index, Controller<Scalar>&)>*
-                                        before_step = nullptr) {
+SimulationLog<Scalar> simulate_loop(
+    const Advance& advance, const SparseMatrix<Scalar>& C, Controller<Scalar>& controller,
+    const Vector<Scalar>& x0, const Vector<Scalar>& u0, Index steps,
+    const ReferenceFunction<Scalar>& reference, bool record_messages,
+    const DisturbanceFunction<Scalar>* disturbance = nullptr, Index forecast_columns = 1,
+    const std::function<void(Index, Controller<Scalar>&)>* before_step = nullptr) {
   const auto& cm = controller.model();
   if (steps < 0) throw InvalidArgument("steps", "must be >= 0");
   detail::require_size(x0, cm.total_states(), 1, "x0");

@@ -35,11 +35,10 @@ void check_plant_disturbance(const CoupledModel<Scalar>& model, Index Np,
                              const Eigen::Ref<const Matrix<Scalar>>& w) {
   const Index nw = model.total_disturbances();
   if (w.rows() != nw || (w.cols() != 1 && w.cols() != Np))
-    throw InvalidArgument("disturbance", "must be " + std::to_string(nw) +
-                                             " x 1 (the measurement) or " + std::to_string(nw) +
-                                             " x " + std::to_string(Np) +
-                                             " (a forecast over Np), is " +
-                                             dims(w.rows(), w.cols()));
+    throw InvalidArgument("disturbance",
+                          "must be " + std::to_string(nw) + " x 1 (the measurement) or " +
+                              std::to_string(nw) + " x " + std::to_string(Np) +
+                              " (a forecast over Np), is " + dims(w.rows(), w.cols()));
   require_finite(w, "disturbance");
 }
 /// Throws InvalidArgument("disturbance") for a step without disturbances on a model with.
@@ -169,8 +168,9 @@ template <typename Scalar>
 void check_bound_schedule(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning,
                           const std::vector<Bounds<Scalar>>& bounds) {
   if (tuning.bounds.empty())
-    throw InvalidArgument("bounds", "the controller was built without bounds: a schedule can "
-                                    "only change their values");
+    throw InvalidArgument("bounds",
+                          "the controller was built without bounds: a schedule can "
+                          "only change their values");
   if (static_cast<Index>(bounds.size()) != model.subsystems())
     throw InvalidArgument("bounds", "must have one entry per subsystem (" +
                                         std::to_string(model.subsystems()) + "), has " +
@@ -390,12 +390,11 @@ void DistributedMpc<Scalar>::step_in_process(const Eigen::Ref<const Vector<Scala
       const auto xi = x.segment(model_.state_offset(i), model_.states(i));
       const auto ri = reference.middleRows(model_.output_offset(i), model_.outputs(i));
       const auto& li = locals_[static_cast<size_t>(i)];
-      const bool ok = li.disturbances() > 0
-                          ? locals_[static_cast<size_t>(i)].compute(
-                                xi, ri,
-                                disturbance.middleRows(model_.disturbance_offset(i),
-                                                       li.disturbances()))
-                          : locals_[static_cast<size_t>(i)].compute(xi, ri);
+      const bool ok =
+          li.disturbances() > 0
+              ? locals_[static_cast<size_t>(i)].compute(
+                    xi, ri, disturbance.middleRows(model_.disturbance_offset(i), li.disturbances()))
+              : locals_[static_cast<size_t>(i)].compute(xi, ri);
       if (!xi.allFinite() || !ri.allFinite() || !ok) {
         const std::string xf = detail::indexed("x", i), rf = detail::indexed("reference", i);
         locals_[static_cast<size_t>(i)].diagnose(xi, ri, xf.c_str(), rf.c_str());
@@ -483,11 +482,11 @@ void DistributedMpc<Scalar>::step_exchange(const Eigen::Ref<const Vector<Scalar>
     const auto ui = static_cast<size_t>(i);
     const LocalStep<Scalar>* step = nullptr;
     try {
-      step = &locals_[ui].step(
-          x.segment(model_.state_offset(i), model_.states(i)),
-          reference.middleRows(model_.output_offset(i), model_.outputs(i)),
-          disturbance.middleRows(model_.disturbance_offset(i), model_.disturbances(i)),
-          inboxes_[ui]);
+      step = &locals_[ui].step(x.segment(model_.state_offset(i), model_.states(i)),
+                               reference.middleRows(model_.output_offset(i), model_.outputs(i)),
+                               disturbance.middleRows(model_.disturbance_offset(i),
+                                                      model_.disturbances(i)),
+                               inboxes_[ui]);
     } catch (const InvalidArgument& e) {  // name the subsystem, as the in-process path does
       if (e.field() != "x" && e.field() != "reference") throw;
       const std::string what = e.what();

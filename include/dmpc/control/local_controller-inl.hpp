@@ -411,7 +411,7 @@ Matrix<Scalar> LocalController<Scalar>::message_peer_gain(Index j, Index age) co
   const Index k = slot_of(j);
   if (k < 0 || age < 1 || age > horizon_.control)
     return Matrix<Scalar>::Zero(theta_rows_ + extra_rows_,
-                                 k < 0 ? 0 : links_[static_cast<size_t>(k)].message_size);
+                                k < 0 ? 0 : links_[static_cast<size_t>(k)].message_size);
   const auto& link = links_[static_cast<size_t>(k)];
   Matrix<Scalar> G = Matrix<Scalar>::Zero(theta_rows_ + extra_rows_, link.message_size);
   G.topRows(theta_rows_) = link.gain_by_age[static_cast<size_t>(age - 1)];
@@ -593,14 +593,14 @@ bool LocalController<Scalar>::compute(const Scalar* x, const Scalar* reference,
 }
 
 template <typename Scalar>
-void LocalController<Scalar>::check_disturbance(
-    const Eigen::Ref<const Matrix<Scalar>>& w) const {
+void LocalController<Scalar>::check_disturbance(const Eigen::Ref<const Matrix<Scalar>>& w) const {
   if (w.rows() != nw_ || (w.cols() != 1 && w.cols() != horizon_.prediction))
-    throw InvalidArgument("disturbance", "must be " + std::to_string(nw_) + " x 1 (the measurement) "
-                                         "or " + std::to_string(nw_) + " x " +
-                                         std::to_string(horizon_.prediction) +
-                                         " (a forecast over Np), is " +
-                                         detail::dims(w.rows(), w.cols()));
+    throw InvalidArgument("disturbance",
+                          "must be " + std::to_string(nw_) +
+                              " x 1 (the measurement) "
+                              "or " +
+                              std::to_string(nw_) + " x " + std::to_string(horizon_.prediction) +
+                              " (a forecast over Np), is " + detail::dims(w.rows(), w.cols()));
   detail::require_finite(w, "disturbance");
 }
 
@@ -669,8 +669,7 @@ DMPC_ALWAYS_INLINE bool LocalController<Scalar>::compute_from_input(bool exchang
   const Index law_rows = rows_ + extra_rows_;
   Scalar* const block = online_.data();
   const Eigen::Map<const Vector<Scalar>> in(block + layout_.input, cols_);
-  const Eigen::Map<const RowMajorMatrix> K(block + layout_.fused, theta_rows_ + extra_rows_,
-                                           cols_);
+  const Eigen::Map<const RowMajorMatrix> K(block + layout_.fused, theta_rows_ + extra_rows_, cols_);
   Scalar* __restrict th = block + layout_.theta;
   if (law_rows <= 8) {  // a few rows: one contiguous dot product each beats the GEMV dispatch
     for (Index r = 0; r < law_rows; ++r) th[r] = K.row(r).dot(in.transpose());
@@ -784,8 +783,7 @@ const LocalStep<Scalar>& LocalController<Scalar>::step(
     in.segment(state_offset_, nx_).setZero();
   in.segment(state_offset_ + nx_, ny_).noalias() = output_matrix() * x;
   Eigen::Map<Matrix<Scalar>>(in.data(), ny_, horizon_.prediction) = reference;
-  if (nw_ > 0)
-    load_disturbance(disturbance.data(), disturbance.outerStride(), disturbance.cols());
+  if (nw_ > 0) load_disturbance(disturbance.data(), disturbance.outerStride(), disturbance.cols());
   if (!compute_from_input(true)) diagnose(x, reference, "x", "reference");
   commit(x.data());
   return last_step();
@@ -812,8 +810,7 @@ const LocalStep<Scalar>& LocalController<Scalar>::step_augmented(
   auto in = input();
   in.segment(state_offset_, x_aug.size()) = x_aug;
   Eigen::Map<Matrix<Scalar>>(in.data(), outputs(), horizon_.prediction) = reference;
-  if (nw_ > 0)
-    load_disturbance(disturbance.data(), disturbance.outerStride(), disturbance.cols());
+  if (nw_ > 0) load_disturbance(disturbance.data(), disturbance.outerStride(), disturbance.cols());
   if (!compute_from_input(true)) diagnose(x_aug, reference, "x_aug", "reference");
   finish();
   return last_step();

@@ -169,9 +169,7 @@ class LocalController {
   /// The peers that use this controller's messages (its out-neighbours), sorted.
   const std::vector<Index>& listeners() const { return listeners_; }
   /// n_uj of neighbours()[slot], the peer's input count.
-  Index neighbour_inputs(Index slot) const {
-    return links_[static_cast<size_t>(slot)].inputs;
-  }
+  Index neighbour_inputs(Index slot) const { return links_[static_cast<size_t>(slot)].inputs; }
   /// True when this controller needs the messages of peer j (u_j or x_j acts on it).
   bool listens_to(Index j) const { return slot_of(j) >= 0; }
   /// Slot of peer j in this controller's inbox, or -1 when it does not listen to j.
@@ -352,12 +350,12 @@ class LocalController {
   struct PeerLink {
     Index peer = -1;
     Index message_size = 0;
-    Index inputs = 0;                         // n_uj
-    std::vector<Matrix<Scalar>> gain_by_age;  // index age-1, age = 1..Nu
+    Index inputs = 0;                          // n_uj
+    std::vector<Matrix<Scalar>> gain_by_age;   // index age-1, age = 1..Nu
     std::vector<Matrix<Scalar>> extra_by_age;  // the state part's rows (empty: none or zero)
-    Message<Scalar> held;                     // newest message received from this peer
-    std::vector<Matrix<Scalar>> free_by_age;  // its share of the free output response
-    Index offset = 0;                         // where its payload sits in the law's input
+    Message<Scalar> held;                      // newest message received from this peer
+    std::vector<Matrix<Scalar>> free_by_age;   // its share of the free output response
+    Index offset = 0;                          // where its payload sits in the law's input
   };
   // Where each online quantity sits in online_ (in numbers): everything a step reads or
   // writes is in one block, so that N controllers laid out in a row stream through memory.

@@ -77,7 +77,8 @@ enum class StateMessage {
 /// "trajectory" or "state_plus_plan".
 const char* to_string(StateMessage m);
 /// Parses "trajectory" or "state_plus_plan"; throws InvalidArgument naming `field` otherwise.
-StateMessage parse_state_message(const std::string& name, const std::string& field = "state_message");
+StateMessage parse_state_message(const std::string& name,
+                                 const std::string& field = "state_message");
 
 /// The move penalty of CP-DMPC's cost (conventions section 3).
 enum class MovePenalty {

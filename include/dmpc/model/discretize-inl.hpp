@@ -126,8 +126,8 @@ CoupledModel<Scalar> discretize_zoh(const CoupledModel<Scalar>& continuous,
                                   std::to_string(options.max_exact_states) + ")");
       std::vector<Index> all(static_cast<size_t>(N));
       for (Index i = 0; i < N; ++i) all[static_cast<size_t>(i)] = i;
-      detail::zoh_on_nodes<Scalar>(continuous, all, all, Ts,
-                                   [](Index, Index) { return true; }, subs);
+      detail::zoh_on_nodes<Scalar>(
+          continuous, all, all, Ts, [](Index, Index) { return true; }, subs);
     } else {
       if (options.hops < 1) throw InvalidArgument("options.hops", "must be >= 1");
       const auto& g = continuous.graph();

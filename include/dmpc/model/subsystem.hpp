@@ -163,9 +163,7 @@ class CoupledModel {
   /// The measured disturbances of all subsystems together (length of the stacked w).
   Index total_disturbances() const { return disturbance_offsets_.back(); }
   /// Where subsystem i's block starts in the stacked w.
-  Index disturbance_offset(Index i) const {
-    return disturbance_offsets_[static_cast<size_t>(i)];
-  }
+  Index disturbance_offset(Index i) const { return disturbance_offsets_[static_cast<size_t>(i)]; }
   /// True when some subsystem has a measured disturbance.
   bool has_disturbances() const { return total_disturbances() > 0; }
   /// @{
@@ -311,8 +309,9 @@ template <typename Scalar>
 void require_no_measured_disturbance(const CoupledModel<Scalar>& model, const std::string& what,
                                      const std::string& field = "model") {
   if (model.has_disturbances())
-    throw InvalidArgument(field, what + " does not take measured disturbances yet; the model "
-                                        "has " +
+    throw InvalidArgument(field, what +
+                                     " does not take measured disturbances yet; the model "
+                                     "has " +
                                      std::to_string(model.total_disturbances()));
 }
 }  // namespace detail
