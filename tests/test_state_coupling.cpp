@@ -345,6 +345,18 @@ struct RolloutCost {
   }
 };
 
+// Optimality of a decision: the gradient of the rolled-out cost vanishes there (central
+// differences are exact for a quadratic up to rounding).
+void expect_stationary(const RolloutCost& cost, const Vec& theta) {
+  const double h = 1e-4, J0 = cost(theta);
+  for (Index r = 0; r < theta.size(); ++r) {
+    Vec a = theta, b = theta;
+    a(r) += h;
+    b(r) -= h;
+    EXPECT_NEAR((cost(a) - cost(b)) / (2 * h), 0.0, 1e-6 * (1 + J0)) << "entry " << r;
+  }
+}
+
 class LocalLaw : public ::testing::TestWithParam<std::tuple<dmpc::Scheme, dmpc::StateMessage>> {};
 
 TEST_P(LocalLaw, DecisionMinimisesTheRolledOutCostAndTheMessageIsItsPrediction) {
@@ -379,15 +391,7 @@ TEST_P(LocalLaw, DecisionMinimisesTheRolledOutCostAndTheMessageIsItsPrediction) 
   c.set_full_plan(true);
   const auto& step = c.step_augmented(x_aug, cost.reference, inbox);
   const Vec theta = c.decision();
-  // Optimality: the gradient of the rolled-out cost vanishes (central differences are exact
-  // for a quadratic up to rounding).
-  const double h = 1e-4, J0 = cost(theta);
-  for (Index r = 0; r < theta.size(); ++r) {
-    Vec a = theta, b = theta;
-    a(r) += h;
-    b(r) -= h;
-    EXPECT_NEAR((cost(a) - cost(b)) / (2 * h), 0.0, 1e-6 * (1 + J0)) << "entry " << r;
-  }
+  expect_stationary(cost, theta);
   // The broadcast: the decision, then the state part.
   ASSERT_EQ(step.message.payload.size(), plan + extra);
   EXPECT_LT((step.message.payload.head(plan) - theta).norm(), 1e-12);
@@ -442,13 +446,7 @@ TEST(MeasuredDisturbance, DecisionMinimisesTheRolledOutCostWithTheForecast) {
       auto probe = c;  // both forecasts from the same sample
       const auto& step = probe.step_augmented(x_aug, cost.reference, cost.W, inbox);
       const Vec theta = probe.decision();
-      const double h = 1e-4, J0 = cost(theta);
-      for (Index r = 0; r < theta.size(); ++r) {
-        Vec a = theta, b = theta;
-        a(r) += h;
-        b(r) -= h;
-        EXPECT_NEAR((cost(a) - cost(b)) / (2 * h), 0.0, 1e-6 * (1 + J0)) << "entry " << r;
-      }
+      expect_stationary(cost, theta);
       std::vector<Vec> dx, y;
       cost.rollout(theta, dx, y);
       const Index plan = theta.size();
@@ -512,6 +510,22 @@ std::vector<Vec> run(dmpc::Controller<double>& c, const dmpc::CoupledModel<doubl
   return xs;
 }
 
+// The decay per sample of ||x(k) - x(k-1)|| + ||x(k)|| between samples K1 and K2, each end
+// averaged over 10 samples (a complex pair makes the norm oscillate): rho once the slowest mode
+// dominates.
+double decay_rate(const std::vector<Vec>& xs, Index K1, Index K2) {
+  auto size = [&](Index k) {
+    return (xs[static_cast<size_t>(k)] - xs[static_cast<size_t>(k - 1)]).norm() +
+           xs[static_cast<size_t>(k)].norm();
+  };
+  double a = 0, b = 0;
+  for (Index k = 0; k < 10; ++k) {
+    a += size(K1 + k);
+    b += size(K2 - 10 + k + 1);
+  }
+  return std::pow(b / a, 1.0 / double(K2 - K1 - 9));
+}
+
 TEST(StateCouplingClosedLoop, CertificateMatchesTheSimulatedDecay) {
   const auto m = chain(4);
   for (auto scheme :
@@ -532,17 +546,7 @@ TEST(StateCouplingClosedLoop, CertificateMatchesTheSimulatedDecay) {
       const Mat r = Mat::Zero(m.total_outputs(), t.horizon.prediction);
       const Index K1 = 150, K2 = 250;
       const auto xs = run(*c, m, x0, r, K2 + 1);
-      auto size = [&](Index k) {
-        return (xs[static_cast<size_t>(k)] - xs[static_cast<size_t>(k - 1)]).norm() +
-               xs[static_cast<size_t>(k)].norm();
-      };
-      // Average over a window: a complex pair makes the norm oscillate.
-      double a = 0, b = 0;
-      for (Index k = 0; k < 10; ++k) {
-        a += size(K1 + k);
-        b += size(K2 - 10 + k + 1);
-      }
-      const double simulated = std::pow(b / a, 1.0 / double(K2 - K1 - 9));
+      const double simulated = decay_rate(xs, K1, K2);
       EXPECT_NEAR(simulated, rho, 0.01 * rho)
           << dmpc::to_string(scheme) << " " << dmpc::to_string(message);
       EXPECT_LT(rho, 1.0);
@@ -578,17 +582,7 @@ TEST(StateCouplingClosedLoop, CertificateAgainstTheExactPlantMatchesItsSimulatio
     const Mat r = Mat::Zero(plant.total_outputs(), t.horizon.prediction);
     const Index K1 = 100, K2 = 200;
     const auto xs = run(*ctl, plant, x0, r, K2 + 1);
-    auto size = [&](Index k) {
-      return (xs[static_cast<size_t>(k)] - xs[static_cast<size_t>(k - 1)]).norm() +
-             xs[static_cast<size_t>(k)].norm();
-    };
-    double a = 0, b = 0;
-    for (Index k = 0; k < 10; ++k) {
-      a += size(K1 + k);
-      b += size(K2 - 10 + k + 1);
-    }
-    EXPECT_NEAR(std::pow(b / a, 1.0 / double(K2 - K1 - 9)), on_exact.spectral_radius,
-                0.01 * on_exact.spectral_radius)
+    EXPECT_NEAR(decay_rate(xs, K1, K2), on_exact.spectral_radius, 0.01 * on_exact.spectral_radius)
         << dmpc::to_string(scheme);
     // A plant of other sizes is refused by name.
     try {

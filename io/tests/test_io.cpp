@@ -1291,17 +1291,20 @@ TEST(ConfigStateCoupling, FloatReaderAndWriter) {
   EXPECT_EQ(back.tuning.state_message, dmpc::StateMessage::StatePlusPlan);
 }
 
-TEST(ConfigStateCoupling, ContinuousModelIsDiscretisedWithTheNeighbourPattern) {
-  json cont = state_coupled_with([](json& j) {
+// The continuous-time state-coupled configuration of the tests below (kStateCoupled with
+// continuous own blocks) and the same blocks built with the core API.
+json continuous_state_coupled(const std::function<void(json&)>& more = {}) {
+  return state_coupled_with([&](json& j) {
     j["model"]["time"] = "continuous";
     j["model"]["subsystems"][0]["A"]["0"] = J("[[-1.0, 0.5], [0.0, -0.2]]");
     j["model"]["subsystems"][1]["A"]["1"] = J("[[-0.4]]");
     j["model"]["subsystems"][1]["A"]["2"] = J("[[0.3]]");
     j["model"]["subsystems"][2]["A"]["2"] = J("[[-0.6]]");
+    if (more) more(j);
   });
-  const auto c = dmpc::io::parse_config(cont);
-  // The same continuous blocks built with the core API, discretised with the default options
-  // (ZohPattern::Neighbours).
+}
+
+std::vector<dmpc::Subsystem<double>> continuous_state_coupled_subsystems() {
   std::vector<dmpc::Subsystem<double>> subs(3);
   subs[0].A = mat(2, 2, {-1.0, 0.5, 0.0, -0.2});
   subs[0].couplings = {{0, mat(2, 1, {0.0, 1.0})}};
@@ -1314,6 +1317,15 @@ TEST(ConfigStateCoupling, ContinuousModelIsDiscretisedWithTheNeighbourPattern) {
   subs[2].A = mat(1, 1, {-0.6});
   subs[2].couplings = {{2, mat(1, 1, {1.0})}};
   subs[2].C = mat(1, 1, {1.0});
+  return subs;
+}
+
+TEST(ConfigStateCoupling, ContinuousModelIsDiscretisedWithTheNeighbourPattern) {
+  json cont = continuous_state_coupled();
+  const auto c = dmpc::io::parse_config(cont);
+  // The same continuous blocks built with the core API, discretised with the default options
+  // (ZohPattern::Neighbours).
+  const auto subs = continuous_state_coupled_subsystems();
   const auto expected = dmpc::discretize_zoh(dmpc::make_model(subs), 0.5);
   EXPECT_EQ(c.time, dmpc::io::TimeDomain::Continuous);
   ASSERT_TRUE(c.model.state_coupled());
@@ -1633,28 +1645,11 @@ TEST(ConfigDisturbance, ContinuousModelDiscretisesF) {
 }
 
 TEST(ConfigDisturbance, StateCoupledContinuousModelDiscretisesF) {
-  json cont = state_coupled_with([](json& j) {
-    j["model"]["time"] = "continuous";
-    j["model"]["subsystems"][0]["A"]["0"] = J("[[-1.0, 0.5], [0.0, -0.2]]");
-    j["model"]["subsystems"][1]["A"]["1"] = J("[[-0.4]]");
-    j["model"]["subsystems"][1]["A"]["2"] = J("[[0.3]]");
-    j["model"]["subsystems"][2]["A"]["2"] = J("[[-0.6]]");
-    j["model"]["subsystems"][1]["F"] = J("[[0.7]]");
-  });
+  json cont =
+      continuous_state_coupled([](json& j) { j["model"]["subsystems"][1]["F"] = J("[[0.7]]"); });
   const auto c = dmpc::io::parse_config(cont);
-  std::vector<dmpc::Subsystem<double>> subs(3);
-  subs[0].A = mat(2, 2, {-1.0, 0.5, 0.0, -0.2});
-  subs[0].couplings = {{0, mat(2, 1, {0.0, 1.0})}};
-  subs[0].C = mat(1, 2, {1.0, 0.0});
-  subs[0].state_couplings = {{1, mat(2, 1, {0.1, 1.0 / 3.0})}};
-  subs[1].A = mat(1, 1, {-0.4});
-  subs[1].couplings = {{1, mat(1, 1, {0.5})}, {2, mat(1, 1, {0.2})}};
-  subs[1].C = mat(1, 1, {2.0});
-  subs[1].state_couplings = {{0, mat(1, 2, {0.05, -0.02})}, {2, mat(1, 1, {0.3})}};
+  auto subs = continuous_state_coupled_subsystems();
   subs[1].F = mat(1, 1, {0.7});
-  subs[2].A = mat(1, 1, {-0.6});
-  subs[2].couplings = {{2, mat(1, 1, {1.0})}};
-  subs[2].C = mat(1, 1, {1.0});
   const auto expected = dmpc::discretize_zoh(dmpc::make_model(subs), 0.5);
   expect_same_model(c.model, expected);
   ASSERT_EQ(c.model.disturbances(1), 1);

@@ -132,26 +132,9 @@ CoupledModel<Scalar> discretize_zoh(const CoupledModel<Scalar>& continuous,
       if (options.hops < 1) throw InvalidArgument("options.hops", "must be >= 1");
       const auto& g = continuous.graph();
       auto keep = [&](Index i, Index j) { return g.has_edge(j, i); };
-      std::vector<Index> nodes, frontier, next;
-      std::vector<char> seen(static_cast<size_t>(N), 0);
+      StateNeighbourhood<Scalar> near(continuous);
       for (Index i = 0; i < N; ++i) {
-        // The subsystems whose states reach i in at most `hops` state-coupling steps.
-        nodes.assign(1, i);
-        frontier.assign(1, i);
-        seen[static_cast<size_t>(i)] = 1;
-        for (Index h = 0; h < options.hops && !frontier.empty(); ++h) {
-          next.clear();
-          for (Index q : frontier)
-            for (const auto& sc : continuous.subsystem(q).state_couplings)
-              if (!seen[static_cast<size_t>(sc.from)]) {
-                seen[static_cast<size_t>(sc.from)] = 1;
-                next.push_back(sc.from);
-                nodes.push_back(sc.from);
-              }
-          frontier.swap(next);
-        }
-        for (Index q : nodes) seen[static_cast<size_t>(q)] = 0;
-        std::sort(nodes.begin(), nodes.end());
+        const auto& nodes = near.of(i, options.hops);
         detail::zoh_on_nodes<Scalar>(continuous, nodes, std::vector<Index>{i}, Ts, keep, subs);
       }
     }

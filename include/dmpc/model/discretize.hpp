@@ -3,6 +3,9 @@
 
 #include <dmpc/model/subsystem.hpp>
 
+#include <algorithm>
+#include <vector>
+
 namespace dmpc {
 
 /// A discrete-time system x(k+1) = A x(k) + B u(k), the result of discretize_zoh.
@@ -47,6 +50,43 @@ struct ZohOptions {
   /// Exact: the largest total state count accepted (the dense exponential needs
   /// (n + m)^2 numbers); above it InvalidArgument("options.pattern").
   Index max_exact_states = 4000;
+};
+
+/// The state neighbourhoods of a model: the subsystems whose states reach subsystem i in at most
+/// `hops` state-coupling steps (i included), the set whose exponential ZohPattern::Neighbours
+/// computes i's blocks from. Breadth-first over the state couplings, its buffers reused from
+/// call to call, so each call costs O(its neighbourhood), not O(N).
+template <typename Scalar>
+class StateNeighbourhood {
+ public:
+  /// For `model` (kept by reference: it must outlive this).
+  explicit StateNeighbourhood(const CoupledModel<Scalar>& model)
+      : model_(model), seen_(static_cast<size_t>(model.subsystems()), 0) {}
+  /// The neighbourhood of i within `hops` steps, sorted (valid until the next call).
+  const std::vector<Index>& of(Index i, Index hops) {
+    nodes_.assign(1, i);
+    frontier_.assign(1, i);
+    seen_[static_cast<size_t>(i)] = 1;
+    for (Index h = 0; h < hops && !frontier_.empty(); ++h) {
+      next_.clear();
+      for (Index q : frontier_)
+        for (const auto& sc : model_.subsystem(q).state_couplings)
+          if (!seen_[static_cast<size_t>(sc.from)]) {
+            seen_[static_cast<size_t>(sc.from)] = 1;
+            next_.push_back(sc.from);
+            nodes_.push_back(sc.from);
+          }
+      frontier_.swap(next_);
+    }
+    for (Index q : nodes_) seen_[static_cast<size_t>(q)] = 0;
+    std::sort(nodes_.begin(), nodes_.end());
+    return nodes_;
+  }
+
+ private:
+  const CoupledModel<Scalar>& model_;
+  std::vector<char> seen_;
+  std::vector<Index> nodes_, frontier_, next_;
 };
 
 /// ZOH of a continuous-time coupled model with sample time Ts; C is unchanged. A measured

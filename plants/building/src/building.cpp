@@ -276,26 +276,10 @@ CoupledModel<double> model(const Layout& layout, const Parameters& params, doubl
     for (Index i = 0; i < N; ++i) all[static_cast<size_t>(i)] = i;
     local_zoh(all, all);
   } else {
-    // The same neighbourhood as discretize_zoh (breadth-first over the state couplings).
-    std::vector<char> seen(static_cast<size_t>(N), 0);
-    std::vector<Index> nodes, frontier, next;
+    // The same neighbourhood as discretize_zoh.
+    StateNeighbourhood<double> near(c);
     for (Index i = 0; i < N; ++i) {
-      nodes.assign(1, i);
-      frontier.assign(1, i);
-      seen[static_cast<size_t>(i)] = 1;
-      for (Index h = 0; h < zoh.hops && !frontier.empty(); ++h) {
-        next.clear();
-        for (Index q : frontier)
-          for (const auto& sc : c.subsystem(q).state_couplings)
-            if (!seen[static_cast<size_t>(sc.from)]) {
-              seen[static_cast<size_t>(sc.from)] = 1;
-              next.push_back(sc.from);
-              nodes.push_back(sc.from);
-            }
-        frontier.swap(next);
-      }
-      for (Index q : nodes) seen[static_cast<size_t>(q)] = 0;
-      std::sort(nodes.begin(), nodes.end());
+      const auto& nodes = near.of(i, zoh.hops);
       local_zoh(nodes, std::vector<Index>{i});
     }
   }
