@@ -384,7 +384,7 @@ void DistributedMpc<Scalar>::step_in_process(const Eigen::Ref<const Vector<Scala
   for (Index i = 0; i < N; ++i)
     finite &= locals_[static_cast<size_t>(i)].compute_in_place(
         xd + model_.state_offset(i), rd + model_.output_offset(i), rstride,
-        wd + model_.disturbance_offset(i), wstride, wcols);
+        wd ? wd + model_.disturbance_offset(i) : nullptr, wstride, wcols);
   if (!finite) {
     for (Index i = 0; i < N; ++i) {
       const auto xi = x.segment(model_.state_offset(i), model_.states(i));

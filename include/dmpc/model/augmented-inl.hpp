@@ -12,6 +12,8 @@ namespace dmpc {
 namespace detail {
 template <typename Scalar>
 Matrix<Scalar> augment_input(const Matrix<Scalar>& Bm, const Matrix<Scalar>& C) {
+  // No columns (no measured disturbance): no storage, so no block of it may be taken.
+  if (Bm.cols() == 0) return Matrix<Scalar>(Bm.rows() + C.rows(), 0);
   Matrix<Scalar> B(Bm.rows() + C.rows(), Bm.cols());  // [B_m,ij ; C_m B_m,ij] (eq. 7)
   B.topRows(Bm.rows()) = Bm;
   B.bottomRows(C.rows()).noalias() = C * Bm;
