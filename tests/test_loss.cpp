@@ -13,6 +13,7 @@
 #include <cmath>
 #include <cstdint>
 #include <functional>
+#include <iostream>
 #include <map>
 #include <memory>
 #include <random>
@@ -116,6 +117,22 @@ Vec z_from_log(const dmpc::CoupledModel<double>& m, const dmpc::DistributedMpc<d
   return Eigen::Map<Vec>(z.data(), static_cast<Index>(z.size()));
 }
 
+/// The age on every link (loss_links order) at samples 0..K under a drop pattern: 1 when the
+/// message of k-1 was delivered at k, else one more, at most Nu + 1; none before the first
+/// delivery.
+std::vector<std::vector<Index>> ages_of_pattern(const std::vector<std::pair<Index, Index>>& links,
+                                                const LossyExchange::Drop& drop, Index K,
+                                                Index Nu) {
+  std::vector<std::vector<Index>> ages(static_cast<size_t>(K + 1),
+                                       std::vector<Index>(links.size(), Nu + 1));
+  for (Index k = 1; k <= K; ++k)
+    for (size_t l = 0; l < links.size(); ++l) {
+      const bool delivered = !drop(links[l].first, links[l].second, k);
+      ages[k][l] = delivered ? 1 : std::min(ages[k - 1][l] + 1, Nu + 1);
+    }
+  return ages;
+}
+
 double dense_radius(const Mat& T) { return T.eigenvalues().cwiseAbs().maxCoeff(); }
 
 }  // namespace
@@ -139,44 +156,109 @@ TEST(Loss, ModeMatricesReproduceTheControllersLoop) {
   for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
     auto drop = [](Index i, Index j, std::int64_t k) { return hashed_drop(i, j, k, 0.4); };
     auto ctl = lossy_controller(m, t, s, drop);
-    const Index K = 40, Nu = t.horizon.control, N = m.subsystems();
+    const Index K = 40, Nu = t.horizon.control;
     const auto log = regulation_run(m, *ctl, K);
-    const auto links = dmpc::loss_links(*ctl);
-    // Ages: 1 when the message of k-1 was delivered at k, else one more, at most Nu + 1; none
-    // before the first delivery.
-    std::vector<std::vector<Index>> ages(static_cast<size_t>(K + 1),
-                                         std::vector<Index>(links.size(), Nu + 1));
-    for (Index k = 1; k <= K; ++k)
-      for (size_t l = 0; l < links.size(); ++l) {
-        const bool delivered = !drop(links[l].first, links[l].second, k);
-        ages[k][l] = delivered ? 1 : std::min(ages[k - 1][l] + 1, Nu + 1);
-      }
-    auto z_of = [&](Index k) {
-      std::vector<double> z;
-      for (Index i = 0; i < N; ++i) {
-        const Index o = m.state_offset(i), n = m.states(i);
-        for (Index r = 0; r < n; ++r) z.push_back(log.x(o + r, k) - log.x(o + r, k - 1));
-        for (Index r = 0; r < m.outputs(i); ++r) z.push_back(log.y(m.output_offset(i) + r, k));
-      }
-      for (Index j = 0; j < N; ++j) {
-        if (ctl->local(j).message_size() == 0) continue;
-        for (Index b = 1; b <= Nu; ++b)
-          for (const auto& msg : log.messages[static_cast<size_t>(k - b)])
-            if (msg.sender == j)
-              z.insert(z.end(), msg.payload.data(), msg.payload.data() + msg.payload.size());
-      }
-      return Vec(Eigen::Map<Vec>(z.data(), static_cast<Index>(z.size())));
-    };
+    const auto ages = ages_of_pattern(dmpc::loss_links(*ctl), drop, K, Nu);
     Index checked = 0;
     for (Index k = Nu + 1; k < K; ++k) {
       const Mat M = dmpc::loss_mode_matrix(*ctl, ages[k]);
-      const Vec z = z_of(k), z1 = z_of(k + 1);
+      const Vec z = z_from_log(m, *ctl, log, Nu, k), z1 = z_from_log(m, *ctl, log, Nu, k + 1);
       ASSERT_EQ(z.size(), M.rows());
       EXPECT_LT((M * z - z1).norm(), 1e-9 * (1 + z1.norm())) << dmpc::to_string(s) << " k=" << k;
       ++checked;
     }
     EXPECT_GT(checked, 30);
   }
+}
+
+// The same with coupling through the states (issue 11): the plant rows gain the neighbours'
+// augmented states and the messages carry a state part after the plan (both variants of
+// Tuning::state_message), which the receivers read at its age.
+TEST(Loss, ModeMatricesReproduceTheStateCoupledLoop) {
+  const auto m = room_chain(3);
+  for (const auto message : {dmpc::StateMessage::StatePlusPlan, dmpc::StateMessage::Trajectory}) {
+    Tuning t = Tuning::uniform(
+        m, {.horizon = dmpc::Horizon::make(10, 3), .move_weight = 0.1, .beta = 0.6});
+    t.state_message = message;
+    for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
+      const std::string what = std::string(dmpc::to_string(s)) +
+                               (message == dmpc::StateMessage::Trajectory ? " trajectory"
+                                                                          : " state+plan");
+      auto drop = [](Index i, Index j, std::int64_t k) { return hashed_drop(i, j, k, 0.4); };
+      auto ctl = lossy_controller(m, t, s, drop);
+      ASSERT_GT(ctl->local(1).state_message_size(), 0) << what;
+      const Index K = 40, Nu = t.horizon.control;
+      const auto log = regulation_run(m, *ctl, K);
+      const auto ages = ages_of_pattern(dmpc::loss_links(*ctl), drop, K, Nu);
+      Index checked = 0, stale = 0;
+      for (Index k = Nu + 1; k < K; ++k) {
+        const Mat M = dmpc::loss_mode_matrix(*ctl, ages[k]);
+        const Vec z = z_from_log(m, *ctl, log, Nu, k), z1 = z_from_log(m, *ctl, log, Nu, k + 1);
+        ASSERT_EQ(z.size(), M.rows()) << what;
+        EXPECT_LT((M * z - z1).norm(), 1e-9 * (1 + z1.norm())) << what << " k=" << k;
+        ++checked;
+        for (Index a : ages[k]) stale += a > 1 ? 1 : 0;
+      }
+      EXPECT_GT(checked, 30) << what;
+      EXPECT_GT(stale, 20) << what;  // the pattern exercised the aged messages
+    }
+  }
+}
+
+// Without loss the mean-square radius of a state-coupled loop is its nominal spectral radius,
+// and the Monte Carlo estimate agrees with the exact radius under loss (hour-long samples: the
+// loss of p = 0.2 moves DMPC's radius from 0.38 to 0.43, far more than the 3 % tolerance).
+TEST(Loss, StateCoupledLoopWithoutLossIsNominalAndMonteCarloAgrees) {
+  const auto m = room_chain(3, 1.0);
+  const Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.6});
+  for (Scheme s : {Scheme::Distributed, Scheme::PlanningSet}) {
+    const auto ctl = dmpc::make_controller(m, t, s);
+    const double nominal = dmpc::check_stability(*ctl).spectral_radius;
+    const auto r = dmpc::check_mean_square<double>(*ctl, 0.0);
+    EXPECT_EQ(r.method, dmpc::LossMethod::Exact) << dmpc::to_string(s);
+    EXPECT_NEAR(r.spectral_radius, nominal, 1e-9) << dmpc::to_string(s);
+    EXPECT_NEAR(r.mean_spectral_radius, nominal, 1e-9) << dmpc::to_string(s);
+    const auto exact = dmpc::check_mean_square<double>(*ctl, 0.2);
+    if (s == Scheme::Distributed) {
+      EXPECT_GT(exact.spectral_radius, 1.05 * nominal);
+    }
+    dmpc::LossOptions o;
+    o.method = dmpc::LossMethod::MonteCarlo;
+    o.paths = 600;
+    const auto mc = dmpc::check_mean_square<double>(*ctl, 0.2, o);
+    EXPECT_NEAR(mc.spectral_radius, exact.spectral_radius, 0.03 * exact.spectral_radius)
+        << dmpc::to_string(s);
+  }
+}
+
+// Not a check but a measurement for docs/faults.md: where the loss makes the modes very
+// different, the second moment is carried by rare long runs of loss that few paths see, and
+// the Monte Carlo estimate falls below the exact radius, its interval excluding it. Strong
+// wall coupling, p = 0.6: printed, exact against Monte Carlo with 600 and 8000 paths of 200
+// samples and 2000 of 16.
+TEST(Loss, MonteCarloBiasWhereRareLossRunsCarryTheSecondMoment) {
+  dmpc_test::RoomChain walls;
+  walls.through_wall = 2.0;
+  const auto m = dmpc::discretize_zoh(room_chain_continuous(3, walls), 1.0);
+  const Tuning t =
+      Tuning::uniform(m, {.horizon = dmpc::Horizon::make(8, 2), .move_weight = 0.1, .beta = 0.6});
+  const auto ctl = dmpc::make_controller(m, t, Scheme::Distributed);
+  const auto exact = dmpc::check_mean_square<double>(*ctl, 0.6);
+  std::cout << "DMPC, p = 0.6: nominal " << dmpc::check_stability(*ctl).spectral_radius
+            << ", exact " << exact.spectral_radius;
+  const std::pair<Index, Index> runs[] = {{600, 200}, {8000, 200}, {2000, 16}};  // paths, steps
+  for (const auto& [paths, steps] : runs) {
+    dmpc::LossOptions o;
+    o.method = dmpc::LossMethod::MonteCarlo;
+    o.paths = paths;
+    o.steps = steps;
+    const auto mc = dmpc::check_mean_square<double>(*ctl, 0.6, o);
+    std::cout << "; Monte Carlo (" << paths << " paths of " << steps << ") " << mc.spectral_radius
+              << " [" << mc.confidence_low << ", " << mc.confidence_high << "]";
+    EXPECT_TRUE(std::isfinite(mc.spectral_radius));
+  }
+  std::cout << "\n";
 }
 
 // The same with every message d samples late (LossOptions::delay): the message of sample s

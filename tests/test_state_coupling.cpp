@@ -17,44 +17,17 @@
 #include <random>
 #include <vector>
 
+#include "test_systems.hpp"
+
 namespace {
 
 using dmpc::Index;
 using Mat = dmpc::Matrix<double>;
 using Vec = dmpc::Vector<double>;
 
-// A chain of N rooms: zone and wall temperature, heat through the shared walls (the wall of
-// room i exchanges heat with the zones of rooms i-1 and i+1), heating power on the zone,
-// the zone temperature measured. Continuous time, hours.
-struct Chain {
-  double zone_wall = 0.8, wall_loss = 0.3, through_wall = 0.25, gain = 1.5;
-};
-
-// With `outdoor`, the wall loses its heat to a measured outdoor temperature (F = [0 ;
-// wall_loss]) rather than to a fixed 0.
-dmpc::CoupledModel<double> chain_continuous(Index N, const Chain& p = {}, bool outdoor = false) {
-  std::vector<dmpc::Subsystem<double>> subs;
-  for (Index i = 0; i < N; ++i) {
-    dmpc::Subsystem<double> s;
-    const double walls = (i > 0 ? 1 : 0) + (i + 1 < N ? 1 : 0);
-    s.A.resize(2, 2);
-    s.A << -p.zone_wall, p.zone_wall, p.zone_wall,
-        -p.zone_wall - p.wall_loss - walls * p.through_wall;
-    s.C = Mat::Zero(1, 2);
-    s.C(0, 0) = 1;
-    s.couplings.push_back({i, (Mat(2, 1) << p.gain, 0).finished()});
-    if (outdoor) s.F = (Mat(2, 1) << 0, p.wall_loss).finished();
-    for (Index j : {i - 1, i + 1})
-      if (j >= 0 && j < N)
-        s.state_couplings.push_back({j, (Mat(2, 2) << 0, 0, p.through_wall, 0).finished()});
-    subs.push_back(std::move(s));
-  }
-  return dmpc::make_model(std::move(subs));
-}
-
-dmpc::CoupledModel<double> chain(Index N, double Ts = 0.25, bool outdoor = false) {
-  return dmpc::discretize_zoh(chain_continuous(N, Chain{}, outdoor), Ts);
-}
+using dmpc_test::room_chain;
+using dmpc_test::room_chain_continuous;
+using dmpc_test::RoomChain;
 
 dmpc::Tuning<double> chain_tuning(const dmpc::CoupledModel<double>& m, dmpc::StateMessage message) {
   dmpc::UniformTuning<double> spec;
@@ -69,7 +42,7 @@ dmpc::Tuning<double> chain_tuning(const dmpc::CoupledModel<double>& m, dmpc::Sta
 // ------------------------------------------------------------------------------ model layer
 
 TEST(StateCouplingModel, GraphAndStackedMatrixHoldTheStateBlocks) {
-  const auto m = chain_continuous(4);
+  const auto m = room_chain_continuous(4);
   EXPECT_TRUE(m.state_coupled());
   EXPECT_EQ(m.state_coupling_blocks(), 6);
   EXPECT_EQ(m.graph().in(1), (std::vector<Index>{0, 2}));
@@ -82,7 +55,7 @@ TEST(StateCouplingModel, GraphAndStackedMatrixHoldTheStateBlocks) {
   EXPECT_EQ(m.input_block(1, 0), nullptr);  // heat, not heating power, crosses the wall
   // The stacked A, entry by entry, from the definition.
   const Mat A = m.stacked_A();
-  const Chain p;
+  const RoomChain p;
   EXPECT_DOUBLE_EQ(A(3, 0), p.through_wall);  // wall of room 1 from the zone of room 0
   EXPECT_DOUBLE_EQ(A(3, 4), p.through_wall);  // ... and from the zone of room 2
   EXPECT_DOUBLE_EQ(A(1, 2), p.through_wall);  // wall of room 0 from the zone of room 1
@@ -139,7 +112,7 @@ TEST(StateCouplingModel, BadBlocksAreNamed) {
 TEST(StateCouplingModel, AugmentedModelMatchesThePhysicalRollout) {
   // x_aug(k+1) = A_aug x_aug(k) + B_aug du(k), with x_aug = [x(k) - x(k-1) ; C x(k)], against
   // the physical recursion x(k+1) = A x(k) + B u(k) of the stacked plant.
-  const auto m = chain(3);
+  const auto m = room_chain(3);
   const auto aug = dmpc::augment(m);
   const Mat A = m.stacked_A(), B = m.stacked_B(), C = m.stacked_C();
   const Mat Aa = aug.dense_A(), Ba = aug.dense_B();
@@ -184,7 +157,7 @@ Vec rk4(const Mat& Ac, const Mat& Bc, const Vec& x0, const Vec& u, double Ts, in
 TEST(StateCouplingZoh, ExactPatternIsTheIntegratedPlantAndFillsIn) {
   const Index N = 5;
   const double Ts = 0.5;
-  const auto c = chain_continuous(N);
+  const auto c = room_chain_continuous(N);
   dmpc::ZohOptions exact;
   exact.pattern = dmpc::ZohPattern::Exact;
   const auto d = dmpc::discretize_zoh(c, Ts, exact);
@@ -201,7 +174,7 @@ TEST(StateCouplingZoh, ExactPatternIsTheIntegratedPlantAndFillsIn) {
 TEST(StateCouplingZoh, NeighbourPatternKeepsTheGraphAndItsBlocksAreExact) {
   const Index N = 6;
   const double Ts = 0.25;
-  const auto c = chain_continuous(N);
+  const auto c = room_chain_continuous(N);
   const auto near = dmpc::discretize_zoh(c, Ts);  // ZohPattern::Neighbours, 2 hops
   dmpc::ZohOptions exact;
   exact.pattern = dmpc::ZohPattern::Exact;
@@ -361,7 +334,7 @@ class LocalLaw : public ::testing::TestWithParam<std::tuple<dmpc::Scheme, dmpc::
 
 TEST_P(LocalLaw, DecisionMinimisesTheRolledOutCostAndTheMessageIsItsPrediction) {
   const auto [scheme, message] = GetParam();
-  const auto m = chain(4);
+  const auto m = room_chain(4);
   const auto t = chain_tuning(m, message);
   const Index id = 1;  // neighbours 0 and 2, both through the walls
   auto c = dmpc::LocalController<double>::make(m, id, t, scheme);
@@ -414,7 +387,7 @@ INSTANTIATE_TEST_SUITE_P(Schemes, LocalLaw,
                                                               dmpc::StateMessage::StatePlusPlan)));
 
 TEST(MeasuredDisturbance, DecisionMinimisesTheRolledOutCostWithTheForecast) {
-  const auto m = chain(3, 0.25, true);
+  const auto m = room_chain(3, 0.25, true);
   ASSERT_EQ(m.total_disturbances(), 3);
   for (auto scheme : {dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
     const auto t = chain_tuning(m, dmpc::StateMessage::Trajectory);
@@ -476,7 +449,7 @@ TEST(MeasuredDisturbance, ModelValidationAndZoh) {
   // for the state-coupled one.
   const double Ts = 0.4;
   for (Index N : {Index(1), Index(3)}) {
-    const auto c = chain_continuous(N, Chain{}, true);
+    const auto c = room_chain_continuous(N, RoomChain{}, true);
     dmpc::ZohOptions exact;
     exact.pattern = dmpc::ZohPattern::Exact;
     const auto d = dmpc::discretize_zoh(c, Ts, exact);
@@ -527,7 +500,7 @@ double decay_rate(const std::vector<Vec>& xs, Index K1, Index K2) {
 }
 
 TEST(StateCouplingClosedLoop, CertificateMatchesTheSimulatedDecay) {
-  const auto m = chain(4);
+  const auto m = room_chain(4);
   for (auto scheme :
        {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet})
     for (auto message : {dmpc::StateMessage::Trajectory, dmpc::StateMessage::StatePlusPlan}) {
@@ -559,7 +532,7 @@ TEST(StateCouplingClosedLoop, CertificateAgainstTheExactPlantMatchesItsSimulatio
   // against a simulation of that plant.
   const Index N = 5;
   const double Ts = 1.0;
-  const auto c = chain_continuous(N);
+  const auto c = room_chain_continuous(N);
   dmpc::ZohOptions near;
   near.hops = 1;
   const auto m = dmpc::discretize_zoh(c, Ts, near);
@@ -586,7 +559,7 @@ TEST(StateCouplingClosedLoop, CertificateAgainstTheExactPlantMatchesItsSimulatio
         << dmpc::to_string(scheme);
     // A plant of other sizes is refused by name.
     try {
-      dmpc::check_stability(*ctl, chain(4));
+      dmpc::check_stability(*ctl, room_chain(4));
       ADD_FAILURE() << "a plant of another size was accepted";
     } catch (const dmpc::InvalidArgument& e) {
       EXPECT_EQ(e.field(), "plant");
@@ -595,7 +568,7 @@ TEST(StateCouplingClosedLoop, CertificateAgainstTheExactPlantMatchesItsSimulatio
 }
 
 TEST(StateCouplingClosedLoop, TracksASetPointWithoutOffset) {
-  const auto m = chain(3);
+  const auto m = room_chain(3);
   for (auto scheme :
        {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
     const auto t = chain_tuning(m, dmpc::StateMessage::Trajectory);
@@ -614,7 +587,7 @@ TEST(MeasuredDisturbance, NoOffsetAfterAForecastDisturbanceStep) {
   // The outdoor temperature drops by 10 K at sample 40; the controllers know it now (Np
   // columns: the forecast) or only when it happens (1 column). Both end without offset (the
   // velocity form's integrator).
-  const auto m = chain(3, 0.25, true);
+  const auto m = room_chain(3, 0.25, true);
   const auto t = chain_tuning(m, dmpc::StateMessage::Trajectory);
   const Index Np = t.horizon.prediction;
   auto reference = [](Index, Mat& out) { out.setConstant(1.0); };
@@ -653,7 +626,7 @@ TEST(BoundSchedule, NewValuesHoldFromTheNextStepAndBadOnesChangeNothing) {
   // Heating power 0..2 by night, 0..0.3 from sample 60 on (a tighter budget); the reference
   // asks for more than 0.3 gives, so the bound is active and every applied input must sit
   // within the bounds in force.
-  const auto m = chain(3);
+  const auto m = room_chain(3);
   auto t = chain_tuning(m, dmpc::StateMessage::Trajectory);
   dmpc::Bounds<double> wide, tight;
   wide.u_min = Vec::Zero(1);
@@ -702,7 +675,7 @@ TEST(BoundSchedule, NewValuesHoldFromTheNextStepAndBadOnesChangeNothing) {
 TEST(StateCouplingClosedLoop, CentralizedLawIsTheOneOfTheStackedPlant) {
   // CMPC on the state-coupled model against CMPC on one subsystem holding the stacked A, B, C
   // written out here from the blocks.
-  const auto m = chain(3);
+  const auto m = room_chain(3);
   Mat A = Mat::Zero(6, 6), B = Mat::Zero(6, 3), C = Mat::Zero(3, 6);
   for (Index i = 0; i < 3; ++i) {
     A.block(2 * i, 2 * i, 2, 2) = m.subsystem(i).A;
@@ -726,7 +699,7 @@ TEST(StateCouplingClosedLoop, CentralizedLawIsTheOneOfTheStackedPlant) {
 TEST(StateCouplingModel, EqualsTheFullCopyConstruction) {
   // The workaround of issue 11: every subsystem holds a copy of the whole plant (input
   // coupling only). Started from the same state, its outputs are the state-coupled plant's.
-  const auto m = chain(3);
+  const auto m = room_chain(3);
   const Mat A = m.stacked_A(), B = m.stacked_B(), C = m.stacked_C();
   std::vector<dmpc::Subsystem<double>> copies;
   for (Index i = 0; i < 3; ++i) {
@@ -753,7 +726,7 @@ TEST(StateCouplingModel, EqualsTheFullCopyConstruction) {
 }
 
 TEST(StateCouplingClosedLoop, PartsThatHandleInputCouplingOnlyRefuseIt) {
-  const auto m = chain(3);
+  const auto m = room_chain(3);
   auto t = chain_tuning(m, dmpc::StateMessage::Trajectory);
   t.fallbacks.assign(3, dmpc::InputFallback<double>{});
   EXPECT_THROW(dmpc::make_controller(m, t, dmpc::Scheme::Distributed), dmpc::InvalidArgument);

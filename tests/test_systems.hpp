@@ -1,6 +1,7 @@
 // Test systems shared by the test programs (header-only, tiny).
 #pragma once
 
+#include <dmpc/model/discretize.hpp>
 #include <dmpc/model/subsystem.hpp>
 
 #include <Eigen/Eigenvalues>
@@ -78,6 +79,41 @@ inline dmpc::CoupledModel<double> two_scalar(double c) {
     subs[i].C = Mat::Identity(1, 1);
   }
   return dmpc::make_model(std::move(subs), 1.0);
+}
+
+/// A chain of N rooms coupled through their states (issue 11): zone and wall temperature, heat
+/// through the shared walls (the wall of room i exchanges heat with the zones of rooms i-1 and
+/// i+1), heating power on the zone, the zone temperature measured. Continuous time, hours.
+struct RoomChain {
+  double zone_wall = 0.8, wall_loss = 0.3, through_wall = 0.25, gain = 1.5;
+};
+
+/// With `outdoor`, the wall loses its heat to a measured outdoor temperature (F = [0 ;
+/// wall_loss]) rather than to a fixed 0.
+inline dmpc::CoupledModel<double> room_chain_continuous(Index N, const RoomChain& p = {},
+                                                        bool outdoor = false) {
+  std::vector<dmpc::Subsystem<double>> subs;
+  for (Index i = 0; i < N; ++i) {
+    dmpc::Subsystem<double> s;
+    const double walls = (i > 0 ? 1 : 0) + (i + 1 < N ? 1 : 0);
+    s.A.resize(2, 2);
+    s.A << -p.zone_wall, p.zone_wall, p.zone_wall,
+        -p.zone_wall - p.wall_loss - walls * p.through_wall;
+    s.C = Mat::Zero(1, 2);
+    s.C(0, 0) = 1;
+    s.couplings.push_back({i, (Mat(2, 1) << p.gain, 0).finished()});
+    if (outdoor) s.F = (Mat(2, 1) << 0, p.wall_loss).finished();
+    for (Index j : {i - 1, i + 1})
+      if (j >= 0 && j < N)
+        s.state_couplings.push_back({j, (Mat(2, 2) << 0, 0, p.through_wall, 0).finished()});
+    subs.push_back(std::move(s));
+  }
+  return dmpc::make_model(std::move(subs));
+}
+
+/// room_chain_continuous, ZOH-discretised at Ts hours (the neighbour pattern).
+inline dmpc::CoupledModel<double> room_chain(Index N, double Ts = 0.25, bool outdoor = false) {
+  return dmpc::discretize_zoh(room_chain_continuous(N, RoomChain{}, outdoor), Ts);
 }
 
 }  // namespace dmpc_test

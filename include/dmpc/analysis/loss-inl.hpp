@@ -10,6 +10,11 @@
 //   theta_i(k) = -Kx_i x_aug,i(k) - sum_{j in in(i), a_ij <= Nu} K_ij(a_ij) m_j(k - a_ij),
 //   x_aug,i(k+1) = A_i x_aug,i + sum_{j in {i} U in(i)} B_ij [theta_j(k)]_{first n_uj rows},
 //   m_i(k) = theta_i(k), and the older messages shift down by one.
+// With state coupling (issue 11) the plant row gains sum_j [[A_ij, 0], [C_i A_ij, 0]] x_aug,j,
+// and a sender with a state part broadcasts m_i = [theta_i ; its predicted states], which the
+// law gives with more rows (LocalController::message_state_gain, message_peer_gain(j, a)); the
+// receivers read it at its age as they read the plan (a message older than Nu is dropped whole,
+// as the controllers do).
 // Each link loses each sample's message independently with probability p_l, so the ages are a
 // Markov chain: a' = 1 with probability 1 - p_l, else min(a + 1, Nu + 1). That makes the loop a
 // Markov jump linear system (Costa, Fragoso and Marques, "Discrete-Time Markov Jump Linear
@@ -62,12 +67,17 @@ struct LossLoop {
   std::vector<Index> ho;  // offset of sender i's history block, -1 when i sends nothing
   std::vector<std::pair<Index, Index>> links;  // (i, j): i listens to j
   std::vector<Index> link_start;               // links of receiver i: [link_start[i], [i+1])
-  mutable std::vector<Vector<Scalar>> theta;   // workspace: the decisions of one step
+  mutable std::vector<Vector<Scalar>> theta;   // workspace: the messages of one step
+  // State coupling: a sender with a state part broadcasts m_i = [theta_i ; state part], all of
+  // it linear in the law's inputs (LocalController::message_state_gain, message_peer_gain).
+  // Its whole-message gains, per controller (empty: no state part, theta_i alone) and per
+  // link and age 1..Nu (link order). Input-only loops hold none of them.
+  std::vector<Matrix<Scalar>> message_state_gain;
+  std::vector<std::vector<Matrix<Scalar>>> message_peer_gain;
 };
 
 template <typename Scalar>
 LossLoop<Scalar> make_loss_loop(const DistributedMpc<Scalar>& c) {
-  detail::require_input_coupled(c.model(), "the message-loss analysis");
   LossLoop<Scalar> L;
   L.controller = &c;
   L.N = c.model().subsystems();
@@ -91,8 +101,19 @@ LossLoop<Scalar> make_loss_loop(const DistributedMpc<Scalar>& c) {
   }
   L.n = n;
   L.theta.resize(static_cast<size_t>(L.N));
-  for (Index i = 0; i < L.N; ++i)
-    L.theta[static_cast<size_t>(i)].setZero(c.local(i).state_gain().rows());
+  L.message_state_gain.resize(static_cast<size_t>(L.N));
+  L.message_peer_gain.resize(L.links.size());
+  for (Index i = 0; i < L.N; ++i) {
+    const auto& li = c.local(i);
+    const auto ui = static_cast<size_t>(i);
+    L.theta[ui].setZero(li.state_gain().rows() + li.state_message_size());
+    if (li.state_message_size() == 0) continue;
+    L.message_state_gain[ui] = li.message_state_gain();
+    for (Index l = L.link_start[ui]; l < L.link_start[ui + 1]; ++l)
+      for (Index a = 1; a <= L.Nu; ++a)
+        L.message_peer_gain[static_cast<size_t>(l)].push_back(
+            li.message_peer_gain(L.links[static_cast<size_t>(l)].second, a));
+  }
   return L;
 }
 
@@ -106,13 +127,17 @@ void apply_mode(const LossLoop<Scalar>& L, const Index* ages,
     const auto ui = static_cast<size_t>(i);
     const auto& li = c.local(i);
     auto& th = L.theta[ui];
-    th.noalias() = -li.state_gain() * in.segment(L.xo[ui], L.xo[ui + 1] - L.xo[ui]);
+    const bool state_part = li.state_message_size() > 0;
+    th.noalias() = -(state_part ? L.message_state_gain[ui] : li.state_gain()) *
+                   in.segment(L.xo[ui], L.xo[ui + 1] - L.xo[ui]);
     for (Index l = L.link_start[ui]; l < L.link_start[ui + 1]; ++l) {
       const Index a = ages[l], j = L.links[static_cast<size_t>(l)].second;
       if (a > L.Nu) continue;  // nothing usable on this link
       const Index ms = c.local(j).message_size();
-      th.noalias() -= li.peer_gain(j, a) *
-                      in.segment(L.ho[static_cast<size_t>(j)] + (a - 1) * ms, ms);
+      const Matrix<Scalar>& K =
+          state_part ? L.message_peer_gain[static_cast<size_t>(l)][static_cast<size_t>(a - 1)]
+                     : li.peer_gain(j, a);
+      th.noalias() -= K * in.segment(L.ho[static_cast<size_t>(j)] + (a - 1) * ms, ms);
     }
   }
   for (Index i = 0; i < L.N; ++i) {
@@ -121,6 +146,10 @@ void apply_mode(const LossLoop<Scalar>& L, const Index* ages,
     const Index nxa = L.xo[ui + 1] - L.xo[ui];
     auto xi = out.segment(L.xo[ui], nxa);
     xi.noalias() = a.A * in.segment(L.xo[ui], nxa);
+    for (const auto& sc : a.state_couplings) {  // x_aug,i += [[A_ij, 0], [C_i A_ij, 0]] x_aug,j
+      const auto uj = static_cast<size_t>(sc.from);
+      xi.noalias() += sc.A * in.segment(L.xo[uj], L.xo[uj + 1] - L.xo[uj]);
+    }
     xi.noalias() += a.B * L.theta[ui].head(c.local(i).inputs());
     for (const auto& cp : a.couplings)
       xi.noalias() += cp.B * L.theta[static_cast<size_t>(cp.from)].head(c.local(cp.from).inputs());

@@ -37,7 +37,9 @@ struct LossOptions {
   /// Arnoldi: restarts.
   Index max_iterations = 3000;
   /// Monte Carlo: independent loss sequences, each simulated for `steps` samples from a random
-  /// initial state; the growth rate is read over the second half.
+  /// initial state; the growth rate is read over the second half. Where the modes differ
+  /// widely the second moment is carried by rare long runs of loss, and the estimate is low
+  /// (optimistic) and its interval too narrow (docs/faults.md): prefer Exact.
   Index paths = 2000;
   /// Monte Carlo: the paths are split into this many groups for the confidence interval.
   Index batches = 20;
