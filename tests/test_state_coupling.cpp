@@ -725,6 +725,87 @@ TEST(StateCouplingModel, EqualsTheFullCopyConstruction) {
   }
 }
 
+// Where an input-coupled rewrite exists, the state-coupled model and its controllers are that
+// rewrite. Subsystem 1 is driven by its own input alone, and its state acts on subsystem 0
+// (A_01). The rewrite gives subsystem 0 a copy z of x_1 among its own states, driven by u_1
+// as an input coupling: z(k+1) = A_11 z + B_11 u_1. Subsystem 0's controller then measures
+// dz where the state-coupled one rolls x_1 out from the message (StatePlusPlan) or reads its
+// predicted trajectory (Trajectory); both predict the same outputs from the same plan of peer
+// 1, so every scheme must compute the same moves, and the loops have the same spectral radius
+// (the rewrite adds only the mode z - x_1, whose eigenvalues are A_11's, here below it).
+TEST(StateCouplingModel, EqualsItsInputCoupledRewrite) {
+  const Mat A00 = (Mat(2, 2) << 0.9, 0.2, -0.1, 0.7).finished();
+  const Mat A11 = (Mat(2, 2) << 0.5, 0.1, 0.0, 0.3).finished();
+  const Mat A01 = (Mat(2, 2) << 0.3, 0.0, 0.2, 0.4).finished();
+  const Mat B00 = (Mat(2, 1) << 1.0, 0.5).finished(), B11 = (Mat(2, 1) << 0.0, 1.0).finished();
+  const Mat C0 = (Mat(1, 2) << 1.0, 0.0).finished(), C1 = (Mat(1, 2) << 0.0, 1.0).finished();
+  const double Ts = 1.0;
+  std::vector<dmpc::Subsystem<double>> coupled(2), rewrite(2);
+  coupled[0].A = A00;
+  coupled[0].C = C0;
+  coupled[0].couplings = {{0, B00}};
+  coupled[0].state_couplings = {{1, A01}};
+  coupled[1].A = A11;
+  coupled[1].C = C1;
+  coupled[1].couplings = {{1, B11}};
+  rewrite[1] = coupled[1];
+  rewrite[0].A = Mat::Zero(4, 4);
+  rewrite[0].A << A00, A01, Mat::Zero(2, 2), A11;
+  rewrite[0].C = Mat::Zero(1, 4);
+  rewrite[0].C.leftCols(2) = C0;
+  rewrite[0].couplings = {{0, (Mat(4, 1) << B00, Mat::Zero(2, 1)).finished()},
+                          {1, (Mat(4, 1) << Mat::Zero(2, 1), B11).finished()}};
+  const auto S = dmpc::make_model(std::move(coupled), Ts);
+  const auto R = dmpc::make_model(std::move(rewrite), Ts);
+  ASSERT_TRUE(S.state_coupled());
+  ASSERT_FALSE(R.state_coupled());
+
+  // The moves of K samples from rest (an equilibrium under u0, so that x(-1) = x(0): the
+  // state-coupled receiver, which has no message at k = 0, and the rewrite, which measures dz,
+  // start from the same information) towards a reference step. R's state is [x_0 ; z ; x_1]
+  // with z = x_1.
+  const Vec u0 = (Vec(2) << 0.4, -0.3).finished();
+  const Vec x0S = (Mat::Identity(4, 4) - S.stacked_A()).lu().solve(S.stacked_B() * u0);
+  const Vec x0R = (Vec(6) << x0S.head(2), x0S.tail(2), x0S.tail(2)).finished();
+  ASSERT_LT((R.stacked_A() * x0R + R.stacked_B() * u0 - x0R).norm(), 1e-12);  // rest in R too
+  auto moves = [&u0](dmpc::Controller<double>& c, const dmpc::CoupledModel<double>& plant,
+                     const Vec& x0, Index K, Index Np) {
+    const Mat A = plant.stacked_A(), B = plant.stacked_B();
+    const Mat r = (Mat(2, 1) << 1.0, -0.5).finished().replicate(1, Np);
+    Vec x = x0, u = u0;
+    c.reset(x0, u0);
+    std::vector<Vec> us;
+    for (Index k = 0; k < K; ++k) {
+      c.step(x, r, u);
+      us.push_back(u);
+      x = A * x + B * u;
+    }
+    return us;
+  };
+  for (const auto message : {dmpc::StateMessage::StatePlusPlan, dmpc::StateMessage::Trajectory})
+    for (const auto scheme :
+         {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+      const std::string what = std::string(dmpc::to_string(scheme)) +
+                               (message == dmpc::StateMessage::Trajectory ? " trajectory"
+                                                                          : " state+plan");
+      auto tS = chain_tuning(S, message);
+      const auto tR = chain_tuning(R, message);
+      const auto cS = dmpc::make_controller(S, tS, scheme);
+      const auto cR = dmpc::make_controller(R, tR, scheme);
+      const Index K = 30, Np = tS.horizon.prediction;
+      const auto uS = moves(*cS, S, x0S, K, Np), uR = moves(*cR, R, x0R, K, Np);
+      double largest = 0;
+      for (Index k = 0; k < K; ++k) {
+        EXPECT_LT((uS[k] - uR[k]).norm(), 1e-10 * (1 + uR[k].norm())) << what << " k=" << k;
+        largest = std::max(largest, uR[k].norm());
+      }
+      EXPECT_GT(largest, 0.1) << what;  // the controllers do move
+      EXPECT_NEAR(dmpc::check_stability(*cS).spectral_radius,
+                  dmpc::check_stability(*cR).spectral_radius, 1e-9)
+          << what;
+    }
+}
+
 TEST(StateCouplingClosedLoop, PartsThatHandleInputCouplingOnlyRefuseIt) {
   const auto m = room_chain(3);
   auto t = chain_tuning(m, dmpc::StateMessage::Trajectory);
