@@ -2,6 +2,11 @@ find_package(benchmark REQUIRED)
 
 add_executable(bench_controllers bench_controllers.cpp)
 target_link_libraries(bench_controllers PRIVATE dmpc::dmpc benchmark::benchmark benchmark::benchmark_main)
+# The building benchmark on the plant module when it is built (DMPC_BUILD_PLANTS).
+if(TARGET dmpc::building)
+  target_link_libraries(bench_controllers PRIVATE dmpc::building)
+  target_compile_definitions(bench_controllers PRIVATE DMPC_BENCH_BUILDING=1)
+endif()
 
 # Closed-loop QP sequences through every dmpc QP solver (issue 12, docs/solvers.md); the
 # four-tank sequences need the linearised model of dmpc::plants (DMPC_BUILD_PLANTS).

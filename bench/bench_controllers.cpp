@@ -4,6 +4,9 @@
 #include <dmpc/dmpc.hpp>
 
 #include <benchmark/benchmark.h>
+#ifdef DMPC_BENCH_BUILDING
+#include <dmpc/plants/building.hpp>
+#endif
 
 #include <algorithm>
 #include <chrono>
@@ -224,6 +227,108 @@ void run_building(benchmark::State& state, bool soft) {
   state.counters["at_band"] = benchmark::Counter(at_band, benchmark::Counter::kAvgIterations);
 }
 
+#ifdef DMPC_BENCH_BUILDING
+// The same on the plant module (plants/building): the six zones of examples/building.cpp, one
+// subsystem per zone coupled through the states, the outdoor temperature a measured disturbance
+// forecast over the horizon, heaters 0-5 kW (hard), the comfort band of the hour (soft, changed
+// by set_bounds when it changes), the reference 0.5 K above its lower edge, Np = 36, Nu = 4,
+// move weight 0.05, beta 0.7: the example's run, with the exact ZOH of the building as the
+// plant. Counters as run_building's; `at_band`: the share of steps whose solver reports the
+// soft band active (status SoftViolated) or a predicted violation.
+void run_building_plant(benchmark::State& state, dmpc::Scheme scheme) {
+  namespace bp = dmpc::plants::building;
+  using dmpc::Index;
+  const bp::Parameters p;
+  const auto layout = bp::Layout::line(6);
+  const auto model = bp::model(layout, p);
+  dmpc::ZohOptions exact;
+  exact.pattern = dmpc::ZohPattern::Exact;
+  const auto plant = bp::model(layout, p, 600, exact);
+  dmpc::UniformTuning<double> spec;
+  spec.horizon = dmpc::Horizon::make(36, 4);
+  spec.move_weight = 0.05;
+  spec.beta = 0.7;
+  auto tuning = dmpc::Tuning<double>::uniform(model, spec);
+  tuning.bounds = bp::bounds(layout, p, 0.0);
+  auto ctl = dmpc::make_controller(model, tuning, scheme);
+  const double Ts_h = 1.0 / 6;
+  const Mat A = plant.stacked_A(), B = plant.stacked_B(), F = Mat(plant.sparse_F());
+  const double T_out0 = bp::outdoor_temperature(0, p);
+  Vec u(6);
+  for (Index i = 0; i < 6; ++i)
+    u(i) = (p.ventilation_conductance + p.roof_floor_conductance +
+            static_cast<double>(bp::exterior_sides(layout, i)) *
+                (p.window_conductance + p.facade_conductance)) *
+           (19.0 - T_out0);
+  Vec x = bp::steady_state(layout, p, T_out0, u), next(12);
+  Mat ref(6, 36), w(6, 36);
+  ctl->reset(x, u);
+  std::vector<double> times;
+  times.reserve(static_cast<size_t>(state.max_iterations));
+  Index k = 0;
+  double at_band = 0;
+  for (auto _ : state) {
+    const double t = static_cast<double>(k) * Ts_h;
+    if (k > 0 && bp::comfort_band(t, p).lower != bp::comfort_band(t - Ts_h, p).lower)
+      ctl->set_bounds(bp::bounds(layout, p, t));
+    for (Index l = 0; l < 36; ++l) {
+      ref.col(l).setConstant(bp::comfort_band(t + static_cast<double>(l + 1) * Ts_h, p).lower +
+                             0.5);
+      w.col(l).setConstant(bp::outdoor_temperature(t + static_cast<double>(l) * Ts_h, p));
+    }
+    const auto t0 = std::chrono::steady_clock::now();
+    ctl->step(x, ref, w, u);
+    const auto t1 = std::chrono::steady_clock::now();
+    benchmark::DoNotOptimize(u.data());
+    times.push_back(std::chrono::duration<double, std::micro>(t1 - t0).count());
+    for (const auto& r : ctl->last_reports())
+      if (r.status == dmpc::StepStatus::SoftViolated || r.max_output_violation > 0) {
+        at_band += 1;
+        break;
+      }
+    next.noalias() = A * x;
+    next.noalias() += B * u;
+    next.noalias() += F * w.col(0);
+    x.swap(next);
+    ++k;
+  }
+  std::sort(times.begin(), times.end());
+  const auto pct = [&](double q) {
+    return times.empty() ? 0.0
+                         : times[static_cast<size_t>(q * static_cast<double>(times.size() - 1))];
+  };
+  state.counters["median_us"] = pct(0.5);
+  state.counters["p90_us"] = pct(0.9);
+  state.counters["max_us"] = times.empty() ? 0.0 : times.back();
+  state.counters["over_100us"] =
+      static_cast<double>(times.end() - std::upper_bound(times.begin(), times.end(), 100.0));
+  state.counters["at_band"] = benchmark::Counter(at_band, benchmark::Counter::kAvgIterations);
+}
+
+// A change of the comfort band (set_bounds) on the same controllers, alternating the day and
+// the night band: the cost run_building_plant pays four times in two days.
+void run_building_set_bounds(benchmark::State& state, dmpc::Scheme scheme) {
+  namespace bp = dmpc::plants::building;
+  const bp::Parameters p;
+  const auto layout = bp::Layout::line(6);
+  const auto model = bp::model(layout, p);
+  dmpc::UniformTuning<double> spec;
+  spec.horizon = dmpc::Horizon::make(36, 4);
+  spec.move_weight = 0.05;
+  spec.beta = 0.7;
+  auto tuning = dmpc::Tuning<double>::uniform(model, spec);
+  tuning.bounds = bp::bounds(layout, p, 0.0);
+  auto ctl = dmpc::make_controller(model, tuning, scheme);
+  const auto night = bp::bounds(layout, p, 0.0), day = bp::bounds(layout, p, 12.0);
+  bool is_day = false;
+  for (auto _ : state) {
+    is_day = !is_day;
+    ctl->set_bounds(is_day ? day : night);
+    benchmark::ClobberMemory();
+  }
+}
+#endif
+
 // The estimators of four_tank_sized(): one per subsystem (local) or one of the stacked plant
 // (centralized), every output measured, with an output disturbance state per output.
 dmpc::LocalEstimator<double> four_tank_estimator(bool centralized) {
@@ -301,6 +406,16 @@ BENCHMARK_CAPTURE(run_constrained, cpdmpc_pump_limits, dmpc::Scheme::PlanningSet
 // Two days of the building (288 samples of 10 min) per run.
 BENCHMARK_CAPTURE(run_building, cmpc_heaters, false)->Iterations(288);
 BENCHMARK_CAPTURE(run_building, cmpc_heaters_comfort_band, true)->Iterations(288);
+
+#ifdef DMPC_BENCH_BUILDING
+// The six zones of examples/building.cpp on the plant module, two days per run.
+BENCHMARK_CAPTURE(run_building_plant, cmpc, dmpc::Scheme::Centralized)->Iterations(288);
+BENCHMARK_CAPTURE(run_building_plant, dmpc, dmpc::Scheme::Distributed)->Iterations(288);
+BENCHMARK_CAPTURE(run_building_plant, cpdmpc, dmpc::Scheme::PlanningSet)->Iterations(288);
+BENCHMARK_CAPTURE(run_building_set_bounds, cmpc, dmpc::Scheme::Centralized);
+BENCHMARK_CAPTURE(run_building_set_bounds, dmpc, dmpc::Scheme::Distributed);
+BENCHMARK_CAPTURE(run_building_set_bounds, cpdmpc, dmpc::Scheme::PlanningSet);
+#endif
 
 BENCHMARK_CAPTURE(run_step, cmpc, dmpc::Scheme::Centralized);
 BENCHMARK_CAPTURE(run_step, dmpc, dmpc::Scheme::Distributed);

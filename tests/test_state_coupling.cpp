@@ -672,6 +672,69 @@ TEST(BoundSchedule, NewValuesHoldFromTheNextStepAndBadOnesChangeNothing) {
   }
 }
 
+// set_bounds takes new values in place (the solver's factors kept, its warm start forgotten);
+// a new quadratic output penalty sets the solver up again. Either way the controller must then
+// move exactly as one built with the new bounds, from the same state and history.
+TEST(BoundSchedule, NewValuesInPlaceEqualAControllerBuiltWithThem) {
+  const auto m = room_chain(3);
+  auto t = chain_tuning(m, dmpc::StateMessage::StatePlusPlan);
+  dmpc::Bounds<double> night, day, day_penalty;
+  night.u_min = Vec::Zero(1);
+  night.u_max = Vec::Constant(1, 2.0);
+  night.y_min = Vec::Constant(1, -1.0);
+  night.y_max = Vec::Constant(1, 0.5);
+  day = night;
+  day.u_max = Vec::Constant(1, 1.2);
+  day.y_min = Vec::Constant(1, 0.8);
+  day.y_max = Vec::Constant(1, 1.5);
+  day_penalty = day;
+  day_penalty.output_penalty_quadratic = 3 * day.output_penalty_quadratic;
+  const Mat A = m.stacked_A(), B = m.stacked_B();
+  for (auto scheme :
+       {dmpc::Scheme::Centralized, dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet})
+    for (const bool new_penalty : {false, true}) {
+      const dmpc::Bounds<double>& next = new_penalty ? day_penalty : day;
+      const std::string what = std::string(dmpc::to_string(scheme)) +
+                               (new_penalty ? " (new quadratic penalty)" : "");
+      t.bounds.assign(3, night);
+      auto changed = dmpc::make_controller(m, t, scheme);
+      t.bounds.assign(3, next);
+      auto built = dmpc::make_controller(m, t, scheme);
+      // Ten samples under the night band first (a warm start for the changed controller to
+      // forget), then the day band with a reference above it.
+      const Mat r_night = Mat::Zero(3, t.horizon.prediction);
+      const Mat r_day = Mat::Constant(3, t.horizon.prediction, 2.0);
+      Vec x = Vec::Zero(6), u = Vec::Zero(3);
+      changed->reset(x, u);
+      for (int k = 0; k < 10; ++k) {
+        changed->step(x, r_night, u);
+        x = A * x + B * u;
+      }
+      changed->set_bounds({next, next, next});
+      // The built controller gets the changed one's x(k-1) and u(k-1). CMPC holds nothing
+      // else; the distributed controllers also hold the last messages, which only a reset of
+      // both forgets (and that also forgets the solver's warm start).
+      const Vec x_prev = A.lu().solve(x - B * u);
+      built->reset(x_prev, u);
+      if (scheme != dmpc::Scheme::Centralized) changed->reset(x_prev, u);
+      Vec u_changed = u, u_built = u, x_built = x;
+      double largest = 0;
+      for (int k = 0; k < 20; ++k) {
+        changed->step(x, r_day, u_changed);
+        built->step(x_built, r_day, u_built);
+        EXPECT_LT((u_changed - u_built).norm(), 1e-12 * (1 + u_built.norm())) << what << " k=" << k;
+        largest = std::max(largest, u_built.maxCoeff());
+        x = A * x + B * u_changed;
+        x_built = A * x_built + B * u_built;
+      }
+      EXPECT_GT(largest, 0.3) << what;
+      EXPECT_LE(largest, 1.2 + 1e-9) << what;     // within the day's heater range, ...
+      if (scheme != dmpc::Scheme::PlanningSet) {  // ... which binds (CP-DMPC's plans are slower)
+        EXPECT_NEAR(largest, 1.2, 1e-9) << what;
+      }
+    }
+}
+
 TEST(StateCouplingClosedLoop, CentralizedLawIsTheOneOfTheStackedPlant) {
   // CMPC on the state-coupled model against CMPC on one subsystem holding the stacked A, B, C
   // written out here from the blocks.

@@ -250,6 +250,29 @@ void ConstrainedSolver<Scalar>::setup(const ConstraintData<Scalar>& data,
 }
 
 template <typename Scalar>
+bool ConstrainedSolver<Scalar>::update_bounds(const Bounds<Scalar>& b, const std::string& field) {
+  check_bounds(b, d_.nu, d_.ny, field);
+  // The dense QP's Hessian holds the quadratic penalty (setup); everything else setup builds
+  // (paths, factors, maps) depends on the kinds of bounds only, never on their values.
+  if (b.output_penalty_quadratic != d_.bounds.output_penalty_quadratic) return false;
+  bound_pair(b.u_min, b.u_max, d_.nu, field, "u_min", "u_max", u_lo_, u_hi_);
+  bound_pair(b.du_min, b.du_max, d_.nu, field, "du_min", "du_max", du_lo_, du_hi_);
+  bound_pair(b.y_min, b.y_max, d_.ny, field, "y_min", "y_max", y_lo_, y_hi_);
+  d_.bounds = b;
+  if (path_ == ConstraintPath::SoftBox)
+    for (Index r = 0; r < sb_lo_row_.size(); ++r) {
+      sb_lo_row_(r) = y_lo_(r % d_.ny);
+      sb_hi_row_(r) = y_hi_(r % d_.ny);
+    }
+  // The warm start of the old bounds is forgotten: after a large change (the comfort band of
+  // the night) it costs more active-set iterations than a cold start (bench_controllers
+  // run_building_plant: 43-49 instead of 25 at the band's change), and the next solve is then
+  // the one a new set-up would make.
+  reset();
+  return true;
+}
+
+template <typename Scalar>
 bool ConstrainedSolver<Scalar>::decision_box(const Eigen::Ref<const Vector<Scalar>>& u_prev) {
   // Every planning-set bound is an interval in each component of d (conventions section 5).
   const Scalar inf = std::numeric_limits<Scalar>::infinity();

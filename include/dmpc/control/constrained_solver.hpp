@@ -53,6 +53,14 @@ class ConstrainedSolver {
   /// Validates the bounds (sizes, NaN, inverted, field names "bounds.u_min" ...) and sets up.
   void setup(const ConstraintData<Scalar>& data, const std::string& field);
 
+  /// A bound schedule's new values (the kinds, input, move, output, must be those of setup;
+  /// the caller checks that): validated as setup validates them (InvalidArgument naming
+  /// `field`.u_min, ...; nothing changes then), and taken in place, keeping the maps and
+  /// factors, when the quadratic output penalty is unchanged (no setup matrix depends on the
+  /// values); the warm start is forgotten (reset()). Returns false and changes nothing when
+  /// the penalty differs: that needs setup.
+  bool update_bounds(const Bounds<Scalar>& bounds, const std::string& field);
+
   ConstraintPath path() const { return path_; }
   bool active() const { return path_ != ConstraintPath::None; }
   /// True when solve() needs the free output response (output bounds configured).

@@ -118,24 +118,11 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
   c.zero_gain_ = Matrix<Scalar>::Zero(c.k_ref_.rows(), 0);
 
   // Bounds (conventions section 5), set up once.
-  detail::ConstraintData<Scalar> cd;
-  cd.planning_set = planning;
-  cd.nu = c.nu_;
-  cd.ny = ny;
-  cd.Np = Np;
-  cd.Nu = Nu;
-  cd.beta = planning ? tuning.beta[ui] : Scalar(1);
-  cd.plan_map = c.plan_map_;
-  cd.output_map = c.phi_;
-  cd.hessian = c.hessian_;
-  if (!tuning.bounds.empty()) cd.bounds = tuning.bounds[ui];
-  cd.handling = tuning.constraint_handling;
-  cd.solver = solver;
-  c.constraints_->setup(cd, detail::indexed("bounds", id));
-  c.bounds_ = cd.bounds;  // what set_bounds() may change the values of
-  c.beta_ = cd.beta;
-  c.handling_ = cd.handling;
+  c.beta_ = planning ? tuning.beta[ui] : Scalar(1);
+  c.handling_ = tuning.constraint_handling;
   c.solver_ = solver;
+  c.bounds_ = tuning.bounds.empty() ? Bounds<Scalar>{} : tuning.bounds[ui];
+  c.constraints_->setup(c.constraint_data(c.bounds_), detail::indexed("bounds", id));
   c.constrained_ = c.constraints_->active();
   const bool free_output = c.constraints_->needs_free_output();
   if (free_output) c.free_state_ = Sz.topRows(Np * ny);
@@ -348,9 +335,8 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
 }
 
 template <typename Scalar>
-void LocalController<Scalar>::set_bounds(const Bounds<Scalar>& bounds) {
-  const std::string field = detail::indexed("bounds", id_);
-  detail::require_same_kinds(bounds_, bounds, id_);
+detail::ConstraintData<Scalar> LocalController<Scalar>::constraint_data(
+    const Bounds<Scalar>& bounds) const {
   detail::ConstraintData<Scalar> cd;
   cd.planning_set = scheme_ == Scheme::PlanningSet;
   cd.nu = nu_;
@@ -364,9 +350,22 @@ void LocalController<Scalar>::set_bounds(const Bounds<Scalar>& bounds) {
   cd.bounds = bounds;
   cd.handling = handling_;
   cd.solver = solver_;
+  return cd;
+}
+
+template <typename Scalar>
+void LocalController<Scalar>::set_bounds(const Bounds<Scalar>& bounds) {
+  const std::string field = detail::indexed("bounds", id_);
+  detail::require_same_kinds(bounds_, bounds, id_);
+  // New values of the same kinds: the solver takes them in place (its factors kept) unless
+  // the quadratic output penalty changed, which needs a new set-up.
+  if (constraints_->update_bounds(bounds, field)) {
+    bounds_ = bounds;
+    return;
+  }
   // A new solver, set up as at construction (checked first: a bad schedule changes nothing).
   detail::Boxed<detail::ConstrainedSolver<Scalar>> next;
-  next->setup(cd, field);
+  next->setup(constraint_data(bounds), field);
   if (next->path() != constraints_->path())
     throw NumericalError("set_bounds: the constrained path changed from " +
                          std::string(detail::to_string(constraints_->path())) + " to " +

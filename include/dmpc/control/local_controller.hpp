@@ -328,9 +328,10 @@ class LocalController {
   /// A bound schedule (a comfort band by day and by night): new values for the bounds the
   /// controller was built with, from the next step on. The kinds must be those of
   /// construction (input, move, output bounds present or not; else InvalidArgument naming
-  /// "bounds[i]"), and the values are checked as at construction. Offline work: sets the
-  /// constrained step up again (allocates; call it between steps, not in a hard real-time
-  /// loop) and forgets its warm start.
+  /// "bounds[i]"), and the values are checked as at construction (a bad schedule changes
+  /// nothing). The constrained step takes the new values in place, keeping its factors (only a
+  /// changed output_penalty_quadratic sets it up again), and forgets its warm start. Allocates
+  /// a little: call it between steps, not in a hard real-time loop.
   void set_bounds(const Bounds<Scalar>& bounds);
   /// The bounds in force (those of construction or of the last set_bounds()).
   const Bounds<Scalar>& bounds() const { return bounds_; }
@@ -387,6 +388,8 @@ class LocalController {
   bool link_dead(size_t k) const { return dead_ && dead_->dead[k] != 0; }
   void absorb(const Inbox<Scalar>& inbox);
   void load_held_messages();
+  // What the constrained solver is set up from: this controller's maps with `bounds`.
+  detail::ConstraintData<Scalar> constraint_data(const Bounds<Scalar>& bounds) const;
   // The step's pieces, inlined into the in-process loop of DistributedMpc (controller-inl.hpp).
   DMPC_ALWAYS_INLINE bool compute_in_place(const Scalar* x, const Scalar* reference,
                                            Index reference_stride,
