@@ -293,6 +293,89 @@ TEST(Estimator, ResetSetsThePriorTheFirstUpdateCorrects) {
 
 // -- no heap allocation online -------------------------------------------------------------
 
+// -- state coupling and measured disturbances (issue 11): the plant -----------------------
+
+// Three subsystems of two states, coupled through their states (0 <-> 1 <-> 2) and through
+// one input (u_0 acts on 1), with measured disturbances on 0 (one) and 2 (two), none on 1.
+// Discrete time. Each (C_i, A_ii) is observable from the first state.
+dmpc::CoupledModel<double> state_coupled_with_w(double coupling = 0.15) {
+  std::vector<dmpc::Subsystem<double>> subs(3);
+  const double diag[3][4] = {{0.9, 0.1, 0.05, 0.8},
+                             {0.7, 0.2, -0.1, 0.85},
+                             {0.95, -0.05, 0.1, 0.6}};
+  for (Index i = 0; i < 3; ++i) {
+    auto& s = subs[static_cast<size_t>(i)];
+    const auto* d = diag[i];
+    s.A = (Mat(2, 2) << d[0], d[1], d[2], d[3]).finished();
+    s.C = (Mat(1, 2) << 1, 0).finished();
+    s.couplings.push_back({i, (Mat(2, 1) << 1, 0.3 * static_cast<double>(i + 1)).finished()});
+  }
+  subs[1].couplings.push_back({0, (Mat(2, 1) << 0.2, -0.1).finished()});
+  subs[0].state_couplings.push_back({1, (Mat(2, 2) << 0, 0, coupling, 0.05).finished()});
+  subs[1].state_couplings.push_back({0, (Mat(2, 2) << 0, coupling, 0, 0).finished()});
+  subs[1].state_couplings.push_back({2, (Mat(2, 2) << 0, 0, 0.5 * coupling, coupling).finished()});
+  subs[2].state_couplings.push_back({1, (Mat(2, 2) << coupling, 0, 0, 0).finished()});
+  subs[0].F = (Mat(2, 1) << 0.1, 0.3).finished();
+  subs[2].F = (Mat(2, 2) << 0.2, 0, 0, 0.4).finished();
+  return dmpc::make_model(std::move(subs), 1.0);
+}
+
+// One estimator per subsystem; W = w I over [x ; d], V = 1e-2 I.
+std::vector<Estimator> local_filters(const dmpc::CoupledModel<double>& m, DisturbanceKind kind,
+                                     double w) {
+  std::vector<Estimator> est;
+  for (Index i = 0; i < m.subsystems(); ++i) {
+    Settings s;
+    s.disturbance.kind = kind;
+    const Index nd = kind == DisturbanceKind::Output ? m.outputs(i) : 0;
+    s.W = w * Mat::Identity(m.states(i) + nd, m.states(i) + nd);
+    s.V = 1e-2 * Mat::Identity(m.outputs(i), m.outputs(i));
+    est.push_back(Estimator::make(m, i, s));
+  }
+  return est;
+}
+
+// x(k+1) of the plant, block by block from the subsystems' fields (the brute-force rollout of
+// x_i(k+1) = A_ii x_i + sum_j A_ij x_j + sum_j B_ij u_j + F_i w_i).
+Vec plant_step(const dmpc::CoupledModel<double>& m, const Vec& x, const Vec& u, const Vec& w) {
+  Vec next = Vec::Zero(x.size());
+  for (Index i = 0; i < m.subsystems(); ++i) {
+    const auto& s = m.subsystem(i);
+    auto xi = next.segment(m.state_offset(i), m.states(i));
+    xi += s.A * x.segment(m.state_offset(i), m.states(i));
+    for (const auto& sc : s.state_couplings)
+      xi += sc.A * x.segment(m.state_offset(sc.from), m.states(sc.from));
+    for (const auto& c : s.couplings)
+      xi += c.B * u.segment(m.input_offset(c.from), m.inputs(c.from));
+    if (s.F.cols() > 0) xi += s.F * w.segment(m.disturbance_offset(i), m.disturbances(i));
+  }
+  return next;
+}
+
+// The coupled a-posteriori error matrix (I - L C) A_full, by hand from the model's blocks and
+// the filters' gains: A_full has [[A_ii, Bd_i], [0, I]] on the diagonal and [A_ij 0 ; 0 0] off
+// it (the neighbour's state columns).
+Mat coupled_error_matrix(const dmpc::CoupledModel<double>& m, const std::vector<Estimator>& est) {
+  std::vector<Index> eo{0};
+  for (const auto& e : est) eo.push_back(eo.back() + e.states() + e.disturbances());
+  Mat Afull = Mat::Zero(eo.back(), eo.back()), ILC = Mat::Zero(eo.back(), eo.back());
+  for (Index i = 0; i < m.subsystems(); ++i) {
+    const auto& e = est[static_cast<size_t>(i)];
+    const Index nx = m.states(i), nd = e.disturbances(), o = eo[static_cast<size_t>(i)];
+    Afull.block(o, o, nx, nx) = m.subsystem(i).A;
+    Afull.block(o, o + nx, nx, nd) = e.disturbance_model().Bd;
+    Afull.block(o + nx, o + nx, nd, nd).setIdentity();
+    for (Index j = 0; j < m.subsystems(); ++j)
+      if (const Mat* Aij = m.state_block(i, j))
+        Afull.block(o, eo[static_cast<size_t>(j)], nx, m.states(j)) = *Aij;
+    Mat Ci = Mat::Zero(m.outputs(i), nx + nd);
+    Ci.leftCols(nx) = m.subsystem(i).C;
+    Ci.rightCols(nd) = e.disturbance_model().Cd;
+    ILC.block(o, o, nx + nd, nx + nd) = Mat::Identity(nx + nd, nx + nd) - e.gain().L * Ci;
+  }
+  return ILC * Afull;
+}
+
 TEST(Estimator, UpdateAllocatesNothing) {
   if (!DMPC_COUNT_ALLOCATIONS) GTEST_SKIP() << "allocations are not counted under AddressSanitizer";
   const auto m = three_subsystems();
@@ -323,6 +406,14 @@ TEST(Estimator, UpdateAllocatesNothing) {
     inbox[n].payload = Vec::Ones(2 * m.inputs(inbox[n].sender));
   }
   tracker.update(inbox);  // sample 0
+  // A filter with state neighbours and a measured disturbance (issue 11): the full update.
+  const auto mc = state_coupled_with_w();
+  auto coupled = local_filters(mc, DisturbanceKind::Output, 0.1)[0];
+  const Vec yc = Vec::Ones(1), uc = Vec::Ones(1), nuc = Vec::Ones(coupled.neighbour_inputs()),
+            nxc = Vec::Ones(coupled.neighbour_states()), wc = Vec::Ones(1);
+  const Vec uc_plant = Vec::Ones(mc.total_inputs()), wc_plant = Vec::Ones(mc.total_disturbances()),
+            xc_plant = Vec::Ones(mc.total_states());
+  coupled.update(yc, uc, nuc, nxc, wc);
   AllocationWindow w;
   double sum = 0;
   for (int k = 0; k < 200; ++k) {
@@ -331,9 +422,186 @@ TEST(Estimator, UpdateAllocatesNothing) {
     est.update(y, u, nbr);
     est.update_from_plant(y, u_plant);
     sum += calc.compute(r, est.disturbance()).u(0);
+    coupled.update(yc, uc, nuc, nxc, wc);
+    coupled.update_from_plant(yc, uc_plant, wc_plant, xc_plant);
+    sum += coupled.state()(0);
   }
   EXPECT_EQ(w.stop(), 0);
   EXPECT_TRUE(std::isfinite(sum));
+}
+
+// -- state coupling and measured disturbances (issue 11): the tests -----------------------
+
+// No noise, every filter started at the true state: the estimates stay the true states while
+// the plant runs under random inputs and measured disturbances; the local filters take the
+// neighbours' previous estimates as known inputs (one through the plant-vector form, the others
+// through the explicit update), and the centralized filter takes the stacked plant w.
+TEST(Estimator, StateCoupledFiltersWithMeasuredDisturbancesTrackTheTrueStateExactly) {
+  const auto m = state_coupled_with_w();
+  auto est = local_filters(m, DisturbanceKind::None, 0.1);
+  Settings cs;
+  cs.W = 0.1 * Mat::Identity(m.total_states(), m.total_states());
+  cs.V = 1e-2 * Mat::Identity(m.total_outputs(), m.total_outputs());
+  auto central = Estimator::centralized(m, cs);
+  std::mt19937 gen(21);
+  std::uniform_real_distribution<double> unif(-1, 1);
+  Vec x = random_vector(gen, m.total_states());
+  for (Index i = 0; i < 3; ++i)
+    est[static_cast<size_t>(i)].reset(x.segment(m.state_offset(i), m.states(i)));
+  central.reset(x);
+  const Mat C = m.stacked_C();
+  Vec xhat_prev = Vec::Zero(m.total_states()), u = Vec::Zero(m.total_inputs()),
+      w = Vec::Zero(m.total_disturbances());
+  double worst = 0;
+  for (int k = 0; k < 60; ++k) {
+    const Vec y = C * x;
+    Vec xhat(m.total_states());
+    for (Index i = 0; i < 3; ++i) {
+      auto& e = est[static_cast<size_t>(i)];
+      const Vec yi = y.segment(m.output_offset(i), m.outputs(i));
+      if (i == 0) {
+        e.update_from_plant(yi, u, w, xhat_prev);
+      } else {  // the explicit form: what a process would assemble from its messages
+        std::vector<double> nu, nx;
+        for (Index j : e.neighbours())
+          for (Index r = 0; r < m.inputs(j); ++r) nu.push_back(u(m.input_offset(j) + r));
+        for (Index j : e.state_neighbours())
+          for (Index r = 0; r < m.states(j); ++r) nx.push_back(xhat_prev(m.state_offset(j) + r));
+        e.update(yi, u.segment(m.input_offset(i), m.inputs(i)),
+                 Eigen::Map<Vec>(nu.data(), static_cast<Index>(nu.size())),
+                 Eigen::Map<Vec>(nx.data(), static_cast<Index>(nx.size())),
+                 w.segment(m.disturbance_offset(i), m.disturbances(i)));
+      }
+      xhat.segment(m.state_offset(i), m.states(i)) = e.state();
+    }
+    central.update_from_plant(y, u, w);
+    worst = std::max(worst, (xhat - x).norm() / (1.0 + x.norm()));
+    worst = std::max(worst, (central.state() - x).norm() / (1.0 + x.norm()));
+    xhat_prev = xhat;
+    u = Vec::NullaryExpr(m.total_inputs(), [&] { return unif(gen); });
+    w = Vec::NullaryExpr(m.total_disturbances(), [&] { return 2 * unif(gen); });
+    x = plant_step(m, x, u, w);
+  }
+  EXPECT_LT(worst, 1e-12);
+  EXPECT_GT(x.norm(), 0.1);  // the plant moved: the inputs were not negligible
+}
+
+// Started wrong, the stacked a-posteriori error [x - x^ ; -d^] obeys e(k) = (I - L C) A_full
+// e(k-1), A_full coupling the filters through A_ij, and decays at that matrix's spectral
+// radius, which estimation_error_radius reports (and which is not the largest radius of the
+// filters on their own: the coupling matters).
+TEST(Estimator, StateCoupledErrorObeysTheCoupledFilterMatrixAndDecaysAtItsRadius) {
+  const auto m = state_coupled_with_w(0.3);
+  auto est = local_filters(m, DisturbanceKind::Output, 1e-3);
+  const Mat E = coupled_error_matrix(m, est);
+  const double rho = spectral_radius(E);
+  double own = 0;  // the filters on their own: the diagonal blocks
+  for (Index i = 0, o = 0; i < 3; ++i) {
+    const Index nz = est[static_cast<size_t>(i)].states() +
+                     est[static_cast<size_t>(i)].disturbances();
+    own = std::max(own, spectral_radius(E.block(o, o, nz, nz)));
+    o += nz;
+  }
+  EXPECT_GT(std::abs(rho - own), 1e-3) << "coupled " << rho << ", decoupled " << own;
+  EXPECT_NEAR(dmpc::estimation_error_radius(est), rho, 1e-10);
+
+  std::mt19937 gen(8);
+  std::uniform_real_distribution<double> unif(-1, 1);
+  Vec x = random_vector(gen, m.total_states());
+  const Mat C = m.stacked_C();
+  Vec xhat_prev = Vec::Zero(m.total_states()), u = Vec::Zero(m.total_inputs()),
+      w = Vec::Zero(m.total_disturbances());
+  std::vector<Vec> errors;
+  const int K = 160;
+  for (int k = 0; k <= K; ++k) {
+    const Vec y = C * x;
+    Vec xhat(m.total_states());
+    std::vector<double> e_stack;
+    for (auto& e : est) {
+      const Index i = e.id();
+      e.update_from_plant(y.segment(m.output_offset(i), m.outputs(i)), u, w, xhat_prev);
+      xhat.segment(m.state_offset(i), m.states(i)) = e.state();
+      const Vec ex = x.segment(m.state_offset(i), m.states(i)) - e.state();
+      e_stack.insert(e_stack.end(), ex.data(), ex.data() + ex.size());
+      for (Index q = 0; q < e.disturbances(); ++q) e_stack.push_back(-e.disturbance()(q));
+    }
+    errors.push_back(Eigen::Map<Vec>(e_stack.data(), static_cast<Index>(e_stack.size())));
+    xhat_prev = xhat;
+    u = Vec::NullaryExpr(m.total_inputs(), [&] { return unif(gen); });
+    w = Vec::NullaryExpr(m.total_disturbances(), [&] { return unif(gen); });
+    x = plant_step(m, x, u, w);
+  }
+  // The first update corrects the zero prior without predicting; from then on the recursion.
+  for (size_t k = 1; k < 40; ++k)
+    EXPECT_LT((E * errors[k - 1] - errors[k]).norm(), 1e-12 * (1.0 + x.norm())) << "k=" << k;
+  const size_t a = 80, b = 160;
+  const double rate = std::pow(errors[b].norm() / errors[a].norm(),
+                               1.0 / static_cast<double>(b - a));
+  EXPECT_NEAR(rate, rho, 0.01 * rho);
+}
+
+TEST(Estimator, StateCouplingAndMeasuredDisturbanceBadInputNamesTheField) {
+  const auto m = state_coupled_with_w();
+  auto est = local_filters(m, DisturbanceKind::None, 0.1);
+  // The blocks the filters hold are the model's.
+  EXPECT_EQ(est[1].state_neighbours(), (std::vector<Index>{0, 2}));
+  EXPECT_EQ(est[0].state_neighbours(), (std::vector<Index>{1}));
+  Mat A1n(2, 4);
+  A1n << *m.state_block(1, 0), *m.state_block(1, 2);
+  EXPECT_EQ(est[1].neighbour_A(), A1n);
+  EXPECT_EQ(est[1].neighbour_states(), 4);
+  EXPECT_EQ(est[2].F(), m.subsystem(2).F);
+  EXPECT_EQ(est[2].disturbance_inputs(), 2);
+  EXPECT_EQ(est[1].disturbance_inputs(), 0);
+  EXPECT_EQ(est[1].F().cols(), 0);
+
+  auto& e0 = est[0];  // n_w = 1, state neighbour 1, no input neighbours
+  auto& e1 = est[1];  // no w, state neighbours 0 and 2, input neighbour 0
+  const Vec y = Vec::Ones(1), u = Vec::Ones(1), none = Vec(), nx0 = Vec::Ones(2), w0 = Vec::Ones(1);
+  const Vec u_plant = Vec::Ones(3), w_plant = Vec::Ones(3), xhat = Vec::Ones(6);
+  e0.update(y, u, none, nx0, w0);
+  e1.update(y, u, Vec::Ones(1), Vec::Ones(4), none);
+  const Vec before0 = e0.estimate(), before1 = e1.estimate();
+  expect_field([&] { e0.update(y, u, none); }, "neighbour_states");
+  expect_field([&] { e0.update(y, u); }, "neighbour_states");
+  expect_field([&] { e0.update(y, u, none, Vec::Ones(3), w0); }, "neighbour_states");
+  Vec bad = nx0;
+  bad(1) = kNaN;
+  expect_field([&] { e0.update(y, u, none, bad, w0); }, "neighbour_states");
+  expect_field([&] { e0.update(y, u, none, nx0, none); }, "w");  // the model has F_0
+  expect_field([&] { e0.update(y, u, none, nx0, Vec::Ones(2)); }, "w");
+  Vec wn = w0;
+  wn(0) = kNaN;
+  expect_field([&] { e0.update(y, u, none, nx0, wn); }, "w");
+  expect_field([&] { e1.update(y, u, Vec::Ones(1), Vec::Ones(4), Vec::Ones(1)); }, "w");  // no F_1
+  expect_field([&] { e0.update(Vec::Ones(2), u, none, nx0, w0); }, "y");
+  expect_field([&] { e1.update(y, u, Vec::Ones(2), Vec::Ones(4), none); }, "neighbour_inputs");
+  expect_field([&] { e0.update_from_plant(y, u_plant); }, "w_plant");
+  expect_field([&] { e1.update_from_plant(y, u_plant); }, "xhat_prev");
+  expect_field([&] { e0.update_from_plant(y, u_plant, w_plant); }, "xhat_prev");
+  expect_field([&] { e0.update_from_plant(y, u_plant, Vec::Ones(2), xhat); }, "w_plant");
+  expect_field([&] { e0.update_from_plant(y, u_plant, w_plant, Vec::Ones(5)); }, "xhat_prev");
+  Vec xn = xhat;
+  xn(3) = kNaN;
+  expect_field([&] { e0.update_from_plant(y, u_plant, w_plant, xn); }, "xhat_prev");
+  EXPECT_EQ(e0.estimate(), before0);  // a refused update changes nothing
+  EXPECT_EQ(e1.estimate(), before1);
+  // The centralized filter takes the stacked w, and needs it.
+  Settings cs;
+  cs.W = Mat::Identity(6, 6);
+  cs.V = Mat::Identity(3, 3);
+  auto central = Estimator::centralized(m, cs);
+  EXPECT_EQ(central.disturbance_inputs(), 3);
+  EXPECT_TRUE(central.state_neighbours().empty());
+  expect_field([&] { central.update_from_plant(Vec::Ones(3), u_plant); }, "w_plant");
+  expect_field([&] { central.update(Vec::Ones(3), u_plant); }, "w");
+  central.update_from_plant(Vec::Ones(3), u_plant, w_plant);
+  // With state coupling the radius needs every subsystem's filter, in order.
+  expect_field(
+      [&] {
+        dmpc::estimation_error_radius<double>({est[1], est[0], est[2]});
+      },
+      "estimators[0]");
 }
 
 // -- offset-free tracking ------------------------------------------------------------------

@@ -7,6 +7,7 @@
 #include <dmpc/analysis/loss.hpp>
 #include <dmpc/analysis/stability.hpp>
 #include <dmpc/estimation/estimator.hpp>
+#include <dmpc/model/discretize.hpp>
 #include <dmpc/transport/exchange.hpp>
 
 #include <gtest/gtest.h>
@@ -66,8 +67,11 @@ struct LoopRun {
   double rate_from = 0;  // ||z|| growth rate over the second half
 };
 
+// `full_update`: the filters take the previous sample's estimates of all subsystems (state
+// coupling) and the stacked w (zero here) through the plant-vector form of the full update.
 LoopRun simulate_loop(const dmpc::CoupledModel<double>& m, dmpc::Controller<double>& ctl,
-                      std::vector<Estimator>& est, Index K, unsigned seed) {
+                      std::vector<Estimator>& est, Index K, unsigned seed,
+                      bool full_update = false) {
   const Mat A = m.stacked_A(), B = m.stacked_B(), C = m.stacked_C();
   const Index nx = A.rows(), nu = B.cols(), ny = C.rows();
   const bool centralized = est.size() == 1 && est[0].states() == nx;
@@ -76,7 +80,8 @@ LoopRun simulate_loop(const dmpc::CoupledModel<double>& m, dmpc::Controller<doub
   // A plant at x(0) = A x(-1) (u(-1) = 0), the controller and the filters started from zero.
   Vec x_prev = random_vector(gen, nx), x = A * x_prev, u = Vec::Zero(nu);
   ctl.reset(Vec::Zero(nx), Vec::Zero(nu));
-  Vec xhat(nx), ex_prev = Vec::Zero(nx);
+  Vec xhat(nx), ex_prev = Vec::Zero(nx), xhat_prev = Vec::Zero(nx);
+  const Vec w_plant = Vec::Zero(m.total_disturbances());
   std::vector<Vec> msgs_prev;
   LoopRun run;
   Mat ref(ny, np);
@@ -94,7 +99,10 @@ LoopRun simulate_loop(const dmpc::CoupledModel<double>& m, dmpc::Controller<doub
       Vec ym(e.measurements());
       for (Index r = 0; r < e.measurements(); ++r)
         ym(r) = y(yo + e.measured_outputs()[static_cast<size_t>(r)]);
-      e.update_from_plant(ym, u);
+      if (full_update)
+        e.update_from_plant(ym, u, w_plant, xhat_prev);
+      else
+        e.update_from_plant(ym, u);
       xhat.segment(xo, e.states()) = e.state();
       const Vec ex = x.segment(xo, e.states()) - e.state();
       e_stack.insert(e_stack.end(), ex.data(), ex.data() + ex.size());
@@ -126,6 +134,7 @@ LoopRun simulate_loop(const dmpc::CoupledModel<double>& m, dmpc::Controller<doub
       ex_now.segment(xo, e.states()) = x.segment(xo, e.states()) - e.state();
     }
     ex_prev = ex_now;
+    xhat_prev = xhat;
     // 3. The controller on the estimates, the reference r = 0 shifted by -C_d d^.
     ref.colwise() = -shift;
     ctl.step(xhat, ref, u_next);
@@ -265,6 +274,173 @@ TEST(OutputFeedback, CentralizedLoopSpectrumIsControllerUnionFilter) {
     expect_same_nonzero_spectrum(M, {ctl->closed_loop_matrix(), Ep}, 1e-6, 1e-7);
     // The sizes: the controller loop, the filter's [x ; d] and the x of one sample earlier.
     EXPECT_EQ(M.rows(), ctl->closed_loop_matrix().rows() + nz + m.total_states());
+  }
+}
+
+// -- coupling through the states (issue 11) -----------------------------------------------
+
+// A chain of N rooms (as tests/test_state_coupling.cpp): zone and wall temperature, heat
+// through the shared walls (the wall of room i exchanges heat with the zones of rooms i-1 and
+// i+1), heating power on the zone, the zone temperature measured. With `outdoor`, the wall
+// loses its heat to a measured outdoor temperature (F = [0 ; wall_loss]).
+dmpc::CoupledModel<double> chain_continuous(Index N, double through_wall, bool outdoor) {
+  const double zone_wall = 0.8, wall_loss = 0.3, gain = 1.5;
+  std::vector<dmpc::Subsystem<double>> subs;
+  for (Index i = 0; i < N; ++i) {
+    dmpc::Subsystem<double> s;
+    const double walls = (i > 0 ? 1 : 0) + (i + 1 < N ? 1 : 0);
+    s.A.resize(2, 2);
+    s.A << -zone_wall, zone_wall, zone_wall, -zone_wall - wall_loss - walls * through_wall;
+    s.C = Mat::Zero(1, 2);
+    s.C(0, 0) = 1;
+    s.couplings.push_back({i, (Mat(2, 1) << gain, 0).finished()});
+    if (outdoor) s.F = (Mat(2, 1) << 0, wall_loss).finished();
+    for (Index j : {i - 1, i + 1})
+      if (j >= 0 && j < N)
+        s.state_couplings.push_back({j, (Mat(2, 2) << 0, 0, through_wall, 0).finished()});
+    subs.push_back(std::move(s));
+  }
+  return dmpc::make_model(std::move(subs));
+}
+
+dmpc::CoupledModel<double> room_chain(Index N, bool outdoor = false) {
+  return dmpc::discretize_zoh(chain_continuous(N, 0.25, outdoor), 0.25);
+}
+
+Tuning chain_tuning(const dmpc::CoupledModel<double>& m, dmpc::StateMessage message) {
+  dmpc::UniformTuning<double> spec;
+  spec.horizon = dmpc::Horizon::make(12, 3);
+  spec.move_weight = 0.1;
+  spec.beta = 0.6;
+  auto t = Tuning::uniform(m, spec);
+  t.state_message = message;
+  return t;
+}
+
+// The radius of the coupled a-posteriori error (I - L C) A_full, by hand: A_full has the
+// filter's [[A_ii, Bd_i], [0, I]] on the diagonal and [A_ij 0 ; 0 0] on neighbour j's state
+// columns (a centralized filter: its own (I - L C) A).
+double coupled_filter_radius(const dmpc::CoupledModel<double>& m,
+                             const std::vector<Estimator>& est) {
+  if (est.size() == 1 && est[0].states() == m.total_states()) {
+    const auto& e = est[0];
+    const Index nz = e.A().rows();
+    const Mat E = (Mat::Identity(nz, nz) - e.gain().L * e.C()) * e.A();
+    return E.eigenvalues().cwiseAbs().maxCoeff();
+  }
+  std::vector<Index> eo{0};
+  for (const auto& e : est) eo.push_back(eo.back() + e.states() + e.disturbances());
+  Mat Afull = Mat::Zero(eo.back(), eo.back()), ILC = Mat::Zero(eo.back(), eo.back());
+  for (Index i = 0; i < m.subsystems(); ++i) {
+    const auto& e = est[static_cast<size_t>(i)];
+    const Index nx = m.states(i), nd = e.disturbances(), o = eo[static_cast<size_t>(i)];
+    Afull.block(o, o, nx, nx) = m.subsystem(i).A;
+    Afull.block(o, o + nx, nx, nd) = e.disturbance_model().Bd;
+    Afull.block(o + nx, o + nx, nd, nd).setIdentity();
+    for (Index j = 0; j < m.subsystems(); ++j)
+      if (const Mat* Aij = m.state_block(i, j))
+        Afull.block(o, eo[static_cast<size_t>(j)], nx, m.states(j)) = *Aij;
+    Mat Ci = Mat::Zero(m.outputs(i), nx + nd);
+    Ci.leftCols(nx) = m.subsystem(i).C;
+    Ci.rightCols(nd) = e.disturbance_model().Cd;
+    ILC.block(o, o, nx + nd, nx + nd) = Mat::Identity(nx + nd, nx + nd) - e.gain().L * Ci;
+  }
+  return (ILC * Afull).eigenvalues().cwiseAbs().maxCoeff();
+}
+
+// Plant, local (or centralized) filters fed the neighbours' previous estimates, and the
+// controllers stepped on the estimates, object by object: z(k+1) = M z(k) with M the loop with
+// estimators, both state messages, DMPC and CP-DMPC (and CMPC); the spectral radius is the
+// larger of the nominal loop's and the coupled filters' (separation), with a fast and a slow
+// filter.
+TEST(OutputFeedback, StateCoupledLoopIsTheSimulatedLoopAndSeparates) {
+  const auto m = room_chain(4);
+  struct SCase {
+    Scheme scheme;
+    dmpc::StateMessage message;
+    bool centralized;
+    DisturbanceKind kind;
+  };
+  using dmpc::StateMessage;
+  const std::vector<SCase> cases = {
+      {Scheme::Distributed, StateMessage::Trajectory, false, DisturbanceKind::None},
+      {Scheme::Distributed, StateMessage::StatePlusPlan, false, DisturbanceKind::None},
+      {Scheme::Distributed, StateMessage::StatePlusPlan, false, DisturbanceKind::Output},
+      {Scheme::PlanningSet, StateMessage::Trajectory, false, DisturbanceKind::None},
+      {Scheme::PlanningSet, StateMessage::StatePlusPlan, false, DisturbanceKind::Output},
+      {Scheme::PlanningSet, StateMessage::StatePlusPlan, true, DisturbanceKind::Output},
+      {Scheme::Centralized, StateMessage::Trajectory, true, DisturbanceKind::Output},
+      {Scheme::Centralized, StateMessage::Trajectory, false, DisturbanceKind::None},
+  };
+  for (const SCase& c : cases)
+    for (double w : {1e-3, 1e-6}) {
+      SCOPED_TRACE(std::string(dmpc::to_string(c.scheme)) + " " + dmpc::to_string(c.message) +
+                   (c.centralized ? " centralized" : " local") +
+                   (c.kind == DisturbanceKind::Output ? " output-d" : " no-d") +
+                   " w=" + std::to_string(w));
+      auto ctl = dmpc::make_controller(m, chain_tuning(m, c.message), c.scheme);
+      auto est = make_estimators(m, c.centralized, c.kind, w, w);
+      const auto report = dmpc::check_stability(*ctl, est);
+      ASSERT_EQ(report.method, dmpc::EigenMethod::Dense);
+      const Mat& M = report.closed_loop;
+      const LoopRun run = simulate_loop(m, *ctl, est, 400, 7, true);
+      ASSERT_EQ(run.z[0].size(), M.rows());
+      for (size_t k = 0; k + 1 < 60; ++k)
+        EXPECT_LT((M * run.z[k] - run.z[k + 1]).norm(), 1e-9 * (1.0 + run.z[k + 1].norm()))
+            << "k=" << k + 1;
+      const double nominal = dmpc::check_stability(*ctl).spectral_radius;
+      const double filter = coupled_filter_radius(m, est);
+      EXPECT_NEAR(dmpc::estimation_error_radius(est), filter, 1e-10);
+      EXPECT_NEAR(report.spectral_radius, std::max(nominal, filter), 1e-9)
+          << "nominal " << nominal << ", filter " << filter;
+      EXPECT_TRUE(report.stable);
+    }
+}
+
+TEST(OutputFeedback, StateCoupledLoopChecksTheFiltersAndRefusesWhatItDoesNotModel) {
+  const auto m = room_chain(3);
+  const auto t = chain_tuning(m, dmpc::StateMessage::StatePlusPlan);
+  auto ctl = dmpc::make_controller(m, t, Scheme::Distributed);
+  auto est = make_estimators(m, false, DisturbanceKind::None, 1e-3);
+  auto expect_field = [&](const dmpc::Controller<double>& c, const std::vector<Estimator>& e,
+                          const std::string& field) {
+    try {
+      dmpc::closed_loop_with_estimators(c, e);
+      ADD_FAILURE() << "no exception for " << field;
+    } catch (const dmpc::InvalidArgument& x) {
+      EXPECT_EQ(x.field(), field) << x.what();
+    }
+  };
+  // w is measured: the plant with an outdoor temperature has the same loop (the controllers'
+  // gains on the state and the messages do not depend on F), but each filter must know F.
+  const auto mw = room_chain(3, true);
+  auto ctl_w = dmpc::make_controller(mw, chain_tuning(mw, dmpc::StateMessage::StatePlusPlan),
+                                     Scheme::Distributed);
+  auto est_w = make_estimators(mw, false, DisturbanceKind::None, 1e-3);
+  const Mat M(dmpc::closed_loop_with_estimators(*ctl, est));
+  const Mat Mw(dmpc::closed_loop_with_estimators(*ctl_w, est_w));
+  ASSERT_EQ(M.rows(), Mw.rows());
+  EXPECT_LT((M - Mw).cwiseAbs().maxCoeff(), 1e-12);
+  expect_field(*ctl_w, est, "estimators[0].F");
+  expect_field(*ctl, est_w, "estimators[0].F");
+  auto cen_w = make_estimators(mw, true, DisturbanceKind::None, 1e-3);
+  expect_field(*ctl, cen_w, "estimators[0].F");
+  // A filter built with another wall coupling (A_ij only).
+  std::vector<dmpc::Subsystem<double>> subs = {m.subsystem(0), m.subsystem(1), m.subsystem(2)};
+  subs[1].state_couplings[1].A(1, 0) *= 1.1;
+  auto other = make_estimators(dmpc::make_model(subs, 0.25), false, DisturbanceKind::None, 1e-3);
+  expect_field(*ctl, {est[0], other[1], est[2]}, "estimators[1].neighbour_A");
+  // A trajectory message with estimated disturbances is not modelled.
+  auto ctl_traj = dmpc::make_controller(m, chain_tuning(m, dmpc::StateMessage::Trajectory),
+                                        Scheme::Distributed);
+  expect_field(*ctl_traj, make_estimators(m, false, DisturbanceKind::Output, 1e-3), "estimators");
+  // The message-loss analysis still handles input coupling only, and says so.
+  try {
+    dmpc::check_mean_square(*ctl, est, 0.1);
+    ADD_FAILURE() << "no exception from the loss analysis";
+  } catch (const dmpc::InvalidArgument& x) {
+    EXPECT_EQ(x.field(), "model");
+    EXPECT_NE(std::string(x.what()).find("input coupling only"), std::string::npos) << x.what();
   }
 }
 

@@ -132,7 +132,6 @@ struct EstimatorPlacement {
 template <typename Scalar>
 EstimatorPlacement place_estimators(const CoupledModel<Scalar>& model,
                                     const std::vector<LocalEstimator<Scalar>>& estimators) {
-  detail::require_input_coupled(model, "the closed loop with estimators");
   const Index N = model.subsystems();
   const Index nq = static_cast<Index>(estimators.size());
   if (nq == 0)
@@ -149,11 +148,15 @@ EstimatorPlacement place_estimators(const CoupledModel<Scalar>& model,
   for (Index q = 0; q < nq; ++q) {
     const auto& e = estimators[static_cast<size_t>(q)];
     const std::string f = detail::indexed("estimators", q);
-    Matrix<Scalar> A, B, Bn, C;
+    Matrix<Scalar> A, B, Bn, An, F, C;
+    std::vector<Index> state_nbrs;
     if (centralized) {
       A = model.stacked_A();
       B = model.stacked_B();
       Bn = Matrix<Scalar>::Zero(model.total_states(), 0);
+      An = Matrix<Scalar>::Zero(model.total_states(), 0);
+      F = model.has_disturbances() ? Matrix<Scalar>(model.sparse_F())
+                                   : Matrix<Scalar>::Zero(model.total_states(), 0);
       C = model.stacked_C();
       qx[0] = 0;
       qy[0] = 0;
@@ -174,6 +177,20 @@ EstimatorPlacement place_estimators(const CoupledModel<Scalar>& model,
         if (b) Bn.middleCols(col, model.inputs(j)) = *b;
         col += model.inputs(j);
       }
+      // The neighbours' state blocks A_qj (state coupling), in the model's sorted order.
+      Index nxn = 0;
+      for (const auto& sc : model.subsystem(q).state_couplings) {
+        state_nbrs.push_back(sc.from);
+        nxn += sc.A.cols();
+      }
+      An = Matrix<Scalar>::Zero(model.states(q), nxn);
+      col = 0;
+      for (const auto& sc : model.subsystem(q).state_couplings) {
+        An.middleCols(col, sc.A.cols()) = sc.A;
+        col += sc.A.cols();
+      }
+      F = model.subsystem(q).F.cols() > 0 ? model.subsystem(q).F
+                                          : Matrix<Scalar>::Zero(model.states(q), 0);
       C = model.subsystem(q).C;
       qx[static_cast<size_t>(q)] = model.state_offset(q);
       qy[static_cast<size_t>(q)] = model.output_offset(q);
@@ -182,6 +199,14 @@ EstimatorPlacement place_estimators(const CoupledModel<Scalar>& model,
     detail::require_same_matrix<Scalar>(e.A().topLeftCorner(n, n), A, f + ".A");
     detail::require_same_matrix<Scalar>(e.B(), B, f + ".B");
     detail::require_same_matrix<Scalar>(e.neighbour_B(), Bn, f + ".neighbour_B");
+    if (e.state_neighbours() != state_nbrs)
+      throw InvalidArgument(f + ".state_neighbours",
+                            "differ from the subsystems whose states act on subsystem " +
+                                std::to_string(q) + " in the controller's model");
+    detail::require_same_matrix<Scalar>(e.neighbour_A(), An, f + ".neighbour_A");
+    // w is measured: it is not part of the error dynamics, but a filter built for another F
+    // would not estimate this plant.
+    detail::require_same_matrix<Scalar>(e.F(), F, f + ".F");
     Matrix<Scalar> Cm(static_cast<Index>(e.measured_outputs().size()), n);
     for (size_t r = 0; r < e.measured_outputs().size(); ++r) {
       const Index row = e.measured_outputs()[r];
@@ -231,13 +256,17 @@ SparseMatrix<Scalar> closed_loop_with_estimators(
   for (Index c = 0; c < Nc; ++c) {
     const auto& l = *blocks[static_cast<size_t>(c)].law;
     const auto uc = static_cast<size_t>(c);
-    if (l.message_size() > 0 && l.message_size() != l.state_gain().rows())
+    // The rows of theta_c: the decision, and with state coupling the message's state part
+    // after it (m_c = [theta_c ; state part], the message gains of the law).
+    const Index rows = l.state_gain().rows() + l.state_message_size();
+    if (l.message_size() > 0 && l.message_size() != rows)
       throw NumericalError("controller " + std::to_string(c) + ": message size " +
                            std::to_string(l.message_size()) + " is not its decision size " +
-                           std::to_string(l.state_gain().rows()));
+                           std::to_string(l.state_gain().rows()) + " plus its state part " +
+                           std::to_string(l.state_message_size()));
     ao[uc + 1] = ao[uc] + l.augmented().A.rows();
     mo[uc + 1] = mo[uc] + l.message_size();
-    to[uc + 1] = to[uc] + l.state_gain().rows();
+    to[uc + 1] = to[uc] + rows;
   }
   for (Index q = 0; q < nq; ++q)
     eo[static_cast<size_t>(q) + 1] = eo[static_cast<size_t>(q)] +
@@ -257,6 +286,24 @@ SparseMatrix<Scalar> closed_loop_with_estimators(
       est_of_output[static_cast<size_t>(qy[static_cast<size_t>(q)] + r)] = q;
   }
 
+  // A trajectory message's state part moves with the reference (its gain is the predicted
+  // trajectory per unit Y^d), which the law does not expose: such a message with estimated
+  // disturbances (Y^d = r - C_d d^) is not covered.
+  for (Index c = 0; c < Nc; ++c) {
+    const auto& b = blocks[static_cast<size_t>(c)];
+    if (b.law->state_message_size() == 0 ||
+        controller.tuning().state_message != StateMessage::Trajectory)
+      continue;
+    for (Index y = b.ys; y < b.ys + b.ny; ++y)
+      if (estimators[static_cast<size_t>(est_of_output[static_cast<size_t>(y)])].disturbances() > 0)
+        throw InvalidArgument("estimators",
+                              "have a disturbance model, and controller " + std::to_string(c) +
+                                  " sends its state trajectory (StateMessage::Trajectory): the "
+                                  "loop with that message's reference shift is not modelled; "
+                                  "use StateMessage::StatePlusPlan or estimators without a "
+                                  "disturbance model");
+  }
+
   using Triplet = Eigen::Triplet<Scalar, Index>;
   std::vector<Triplet> base, theta, input;
   auto add = [](std::vector<Triplet>& t, Index r0, Index c0, const Matrix<Scalar>& M, Scalar sign) {
@@ -270,9 +317,15 @@ SparseMatrix<Scalar> closed_loop_with_estimators(
     const auto& b = blocks[uc];
     const auto& l = *b.law;
     const auto& a = l.augmented();
-    const Matrix<Scalar>& Kx = l.state_gain();
-    // The plant: x_a(k+1) = A x_a(k) + sum_j B_cj du_j(k), du_j the first n_uj rows of theta_j.
+    // With a state part in the message, theta_c = m_c = [decision ; state part] and its gains
+    // are the message gains (the decision gains are their first rows).
+    const bool state_part = l.state_message_size() > 0;
+    const Matrix<Scalar> Kx = state_part ? l.message_state_gain() : l.state_gain();
+    // The plant: x_a(k+1) = A x_a(k) + sum_j A_cj x_a,j(k) + sum_j B_cj du_j(k), du_j the first
+    // n_uj rows of theta_j, A_cj the state couplings on neighbour j's augmented state.
     add(base, ao[uc], ao[uc], a.A, Scalar(1));
+    for (const auto& sc : a.state_couplings)
+      add(base, ao[uc], ao[static_cast<size_t>(sc.from)], sc.A, Scalar(1));
     add(input, ao[uc], to[uc], a.B, Scalar(1));
     for (const auto& cp : a.couplings)
       add(input, ao[uc], to[static_cast<size_t>(cp.from)], cp.B, Scalar(1));
@@ -282,10 +335,11 @@ SparseMatrix<Scalar> closed_loop_with_estimators(
           Scalar(1));
     // theta_c = K_r Y^d - K_x x^_a - sum_l K_cl(1) m_l(k-1), the law on the estimates:
     // x^_a = x_a - [e_x(k) - e_x(k-1) ; C e_x(k)], Y^d = r - C_d d^ = C_d e_d (r = 0) at every
-    // step of the horizon.
+    // step of the horizon. The state part of a message is computed from x^_a as well.
     add(theta, to[uc], ao[uc], Kx, Scalar(-1));
     for (Index peer : l.neighbours())
-      add(theta, to[uc], m0 + mo[static_cast<size_t>(peer)], l.peer_gain(peer, 1), Scalar(-1));
+      add(theta, to[uc], m0 + mo[static_cast<size_t>(peer)],
+          state_part ? l.message_peer_gain(peer, 1) : l.peer_gain(peer, 1), Scalar(-1));
     const Matrix<Scalar> Kdx = Kx.leftCols(b.n);
     const Matrix<Scalar> Gx = Kdx + Kx.rightCols(b.ny) * b.C;  // on e_x(k)
     for (Index col = 0; col < b.n; ++col) {
@@ -322,6 +376,19 @@ SparseMatrix<Scalar> closed_loop_with_estimators(
     const Index nz = e.A().rows();
     const Matrix<Scalar> E = (Matrix<Scalar>::Identity(nz, nz) - e.gain().L * e.C()) * e.A();
     add(base, e0 + eo[uq], e0 + eo[uq], E, Scalar(1));
+    // State coupling: the prior uses the neighbours' a-posteriori estimates, so
+    // e_q(k+1) += (I - L C) [A_qj ; 0] e_x,j(k) (estimator j is subsystem j's: place_estimators).
+    if (!e.state_neighbours().empty()) {
+      const Matrix<Scalar> ILC =
+          (Matrix<Scalar>::Identity(nz, nz) - e.gain().L * e.C()).leftCols(e.states());
+      Index col = 0;
+      for (Index j : e.state_neighbours()) {
+        const Index nxj = estimators[static_cast<size_t>(j)].states();
+        add(base, e0 + eo[uq], e0 + eo[static_cast<size_t>(j)],
+            Matrix<Scalar>(ILC * e.neighbour_A().middleCols(col, nxj)), Scalar(1));
+        col += nxj;
+      }
+    }
     for (Index r = 0; r < e.states(); ++r)
       base.emplace_back(p0 + qx[uq] + r, e0 + eo[uq] + r, Scalar(1));
   }
@@ -390,13 +457,68 @@ StabilityReport<Scalar> check_stability(const Controller<Scalar>& controller,
 template <typename Scalar>
 Scalar estimation_error_radius(const std::vector<LocalEstimator<Scalar>>& estimators) {
   if (estimators.empty()) throw InvalidArgument("estimators", "are empty");
-  Scalar rho = 0;
-  for (const auto& e : estimators) {
-    const Index nz = e.A().rows();
-    const Matrix<Scalar> E = (Matrix<Scalar>::Identity(nz, nz) - e.gain().L * e.C()) * e.A();
-    if (nz > 0) rho = std::max(rho, std::abs(sorted_eigenvalues(E)(0)));
+  const bool coupled = std::any_of(estimators.begin(), estimators.end(),
+                                   [](const auto& e) { return !e.state_neighbours().empty(); });
+  if (!coupled) {  // decoupled errors: each filter's (I - L C) A on its own, dense
+    Scalar rho = 0;
+    for (const auto& e : estimators) {
+      const Index nz = e.A().rows();
+      const Matrix<Scalar> E = (Matrix<Scalar>::Identity(nz, nz) - e.gain().L * e.C()) * e.A();
+      if (nz > 0) rho = std::max(rho, std::abs(sorted_eigenvalues(E)(0)));
+    }
+    return rho;
   }
-  return rho;
+  // State coupling: e(k|k) = (I - L C) A_full e(k-1|k-1), A_full the estimators' own blocks
+  // [[A_ii, Bd_i], [0, I]] on the diagonal and [A_ij ; 0] on estimator j's state columns,
+  // estimators[j] the estimator of subsystem j. Assembled sparse from the estimators' blocks.
+  const Index nq = static_cast<Index>(estimators.size());
+  std::vector<Index> eo(static_cast<size_t>(nq) + 1, 0);
+  for (Index q = 0; q < nq; ++q) {
+    const auto& e = estimators[static_cast<size_t>(q)];
+    if (e.id() != q)
+      throw InvalidArgument(detail::indexed("estimators", q),
+                            "is the estimator of subsystem " + std::to_string(e.id()) +
+                                ": with state coupling give one estimator per subsystem, in order");
+    eo[static_cast<size_t>(q) + 1] = eo[static_cast<size_t>(q)] + e.A().rows();
+  }
+  std::vector<Eigen::Triplet<Scalar, Index>> t;
+  auto add = [&t](Index r0, Index c0, const Matrix<Scalar>& M) {
+    for (Index c = 0; c < M.cols(); ++c)
+      for (Index r = 0; r < M.rows(); ++r)
+        if (M(r, c) != Scalar(0)) t.emplace_back(r0 + r, c0 + c, M(r, c));
+  };
+  for (Index q = 0; q < nq; ++q) {
+    const auto& e = estimators[static_cast<size_t>(q)];
+    const Index nz = e.A().rows();
+    const Matrix<Scalar> ILC = Matrix<Scalar>::Identity(nz, nz) - e.gain().L * e.C();
+    add(eo[static_cast<size_t>(q)], eo[static_cast<size_t>(q)], Matrix<Scalar>(ILC * e.A()));
+    Index col = 0;
+    for (Index j : e.state_neighbours()) {
+      if (j < 0 || j >= nq)
+        throw InvalidArgument(detail::indexed("estimators", q),
+                              "uses the state of subsystem " + std::to_string(j) +
+                                  ", which has no estimator here");
+      const Index nxj = estimators[static_cast<size_t>(j)].states();
+      if (col + nxj > e.neighbour_A().cols())
+        throw InvalidArgument(detail::indexed("estimators", q),
+                              "has neighbour blocks that do not match the states of estimator " +
+                                  std::to_string(j));
+      add(eo[static_cast<size_t>(q)], eo[static_cast<size_t>(j)],
+          Matrix<Scalar>(ILC.leftCols(e.states()) * e.neighbour_A().middleCols(col, nxj)));
+      col += nxj;
+    }
+    if (col != e.neighbour_A().cols())
+      throw InvalidArgument(detail::indexed("estimators", q),
+                            "has neighbour blocks that do not match its neighbours' states");
+  }
+  SparseMatrix<Scalar> E(eo.back(), eo.back());
+  E.setFromTriplets(t.begin(), t.end());
+  E.makeCompressed();
+  const SpectralResult<Scalar> r = spectral_radius(E);  // dense when small, Arnoldi when large
+  if (!r.converged)
+    throw NumericalError("the coupled estimation error's spectral radius did not converge (" +
+                         r.note + ")");
+  return r.spectral_radius;
 }
 
 template <typename Scalar>

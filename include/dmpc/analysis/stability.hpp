@@ -98,9 +98,21 @@ Matrix<Scalar> paper_form_closed_loop(const CoupledModel<Scalar>& model,
 /// each error obeys e(k+1) = (I - L C) A e(k) on its own; the matrix is block triangular, and
 /// its spectrum is that of closed_loop_sparse(), of the filters and n_x zeros (the separation
 /// principle; tests/test_output_feedback.cpp checks it against a simulation of the objects).
-/// Throws InvalidArgument naming "estimators" (none, or neither of the two forms),
-/// "estimators[q]" (the wrong subsystem or sizes), "estimators[q].A", ".B", ".neighbour_B" or
-/// ".C" (an estimator built on a different model than the controller's).
+///
+/// State coupling (issue 11): the plant rows carry the blocks A_ij on neighbour j's augmented
+/// state (as closed_loop_sparse() does), a controller's message is [decision ; state part]
+/// with the message gains (message_state_gain(), message_peer_gain(j, 1)) applied to the
+/// estimate, so its rows get the same error columns, and each local filter is fed its
+/// neighbours' a-posteriori estimates of k-1: the errors are coupled,
+/// e_i(k+1) = (I - L_i C_i) ([[A_ii, Bd], [0, I]] e_i(k) + sum_j [A_ij ; 0] e_x,j(k)), and
+/// the filters' part of the spectrum is that of this coupled matrix (estimation_error_radius).
+/// Measured disturbances do not enter: w is known to the filters and the controllers.
+/// Throws InvalidArgument naming "estimators" (none, or neither of the two forms; or
+/// estimators with a disturbance model for a controller that sends its state trajectory,
+/// StateMessage::Trajectory, whose reference shift is not modelled), "estimators[q]" (the
+/// wrong subsystem or sizes), "estimators[q].A", ".B", ".neighbour_B", ".state_neighbours",
+/// ".neighbour_A", ".F" or ".C" (an estimator built on a different model than the
+/// controller's).
 template <typename Scalar>
 SparseMatrix<Scalar> closed_loop_with_estimators(
     const Controller<Scalar>& controller, const std::vector<LocalEstimator<Scalar>>& estimators);
@@ -124,9 +136,16 @@ StabilityReport<Scalar> check_stability(const Controller<Scalar>& controller,
                                         const std::vector<LocalEstimator<Scalar>>& estimators,
                                         const SpectralOptions& options = {});
 
-/// The largest spectral radius of the estimators' error matrices (I - L C) A (each dense, of
-/// its own size): the filters' part of the spectrum of closed_loop_with_estimators. Throws
-/// InvalidArgument naming "estimators" when there are none.
+/// The spectral radius of the estimators' a-posteriori error dynamics: the filters' part of
+/// the spectrum of closed_loop_with_estimators. Without state coupling the errors are
+/// decoupled: the largest radius of the matrices (I - L C) A (each dense, of its own size).
+/// With state coupling (some estimator has state_neighbours()) they are coupled,
+/// e(k|k) = (I - L C) A_full e(k-1|k-1) with [A_ij ; 0] on neighbour j's state columns: the
+/// radius of that matrix, assembled sparse from the estimators' blocks (estimators[j] must be
+/// subsystem j's) and computed by spectral_radius (dense when small, Arnoldi when large).
+/// Throws InvalidArgument naming "estimators" when there are none, "estimators[q]" when the
+/// estimators are not one per subsystem in order (state coupling), NumericalError when the
+/// sparse solver does not converge.
 template <typename Scalar>
 Scalar estimation_error_radius(const std::vector<LocalEstimator<Scalar>>& estimators);
 

@@ -21,8 +21,6 @@ LocalEstimator<Scalar> LocalEstimator<Scalar>::make(const CoupledModel<Scalar>& 
     throw InvalidArgument("id", "is " + std::to_string(id) + ", not a subsystem in [0, " +
                                     std::to_string(model.subsystems()) + ")");
   detail::require_discrete(model);
-  detail::require_input_coupled(model, "LocalEstimator::make (neighbour inputs as known inputs)");
-  detail::require_no_measured_disturbance(model, "LocalEstimator::make");
   auto name = [&field](const std::string& part) { return detail::estimation_field(field, part); };
   const Subsystem<Scalar>& s = model.subsystem(id);
   const Matrix<Scalar>& Bii = model.own_input(id);
@@ -45,6 +43,9 @@ LocalEstimator<Scalar> LocalEstimator<Scalar>::make(const CoupledModel<Scalar>& 
   e.nm_ = Cm.rows();
   e.total_inputs_ = model.total_inputs();
   e.own_offset_ = model.input_offset(id);
+  e.total_states_ = model.total_states();
+  e.total_w_ = model.total_disturbances();
+  e.w_offset_ = model.disturbance_offset(id);
   if (settings.measured_outputs.empty()) {
     e.measured_.resize(static_cast<size_t>(ny));
     for (Index k = 0; k < ny; ++k) e.measured_[static_cast<size_t>(k)] = k;
@@ -78,12 +79,31 @@ LocalEstimator<Scalar> LocalEstimator<Scalar>::make(const CoupledModel<Scalar>& 
     col += model.inputs(j);
   }
 
+  // Neighbours' states are known inputs too (state coupling): the blocks A_ij, sorted by j
+  // (make_model sorts state_couplings by `from` and drops zero blocks).
+  Index nxn = 0;
+  for (const auto& sc : s.state_couplings) {
+    e.state_neighbours_.push_back(sc.from);
+    e.state_slices_.emplace_back(model.state_offset(sc.from), model.states(sc.from));
+    nxn += model.states(sc.from);
+  }
+  e.An_ = Matrix<Scalar>::Zero(nx, nxn);
+  col = 0;
+  for (const auto& sc : s.state_couplings) {
+    e.An_.middleCols(col, sc.A.cols()) = sc.A;
+    col += sc.A.cols();
+  }
+  // The measured disturbance w_i(k-1) enters the prediction through F_i.
+  e.F_ = s.F.cols() > 0 ? s.F : Matrix<Scalar>::Zero(nx, 0);
+
   e.gain_ = design_kalman(e.A_, e.C_, settings.W, settings.V, field);
   e.L_ = e.gain_.L;
   e.prior_ = Vector<Scalar>::Zero(nz);
   e.posterior_ = Vector<Scalar>::Zero(nz);
   e.innovation_ = Vector<Scalar>::Zero(e.nm_);
   e.nbr_u_ = Vector<Scalar>::Zero(nn);
+  e.nbr_x_ = Vector<Scalar>::Zero(nxn);
+  e.w_ = Vector<Scalar>::Zero(e.F_.cols());
   e.predict_next_ = false;
   return e;
 }
@@ -93,9 +113,17 @@ LocalEstimator<Scalar> LocalEstimator<Scalar>::centralized(
     const CoupledModel<Scalar>& model, const EstimatorSettings<Scalar>& settings,
     const std::string& field) {
   if (model.subsystems() < 1) throw InvalidArgument("model", "has no subsystems");
-  detail::require_no_measured_disturbance(model, "LocalEstimator::centralized");
-  const CoupledModel<Scalar> single = make_single_model(model.stacked_A(), model.stacked_B(),
-                                                        model.stacked_C(), model.sample_time());
+  detail::require_discrete(model);
+  // The stacked plant as one subsystem: its A holds the state couplings, its F = blkdiag F_i
+  // takes the stacked w.
+  Subsystem<Scalar> s;
+  s.A = model.stacked_A();
+  s.couplings.push_back({0, model.stacked_B()});
+  s.C = model.stacked_C();
+  if (model.has_disturbances()) s.F = Matrix<Scalar>(model.sparse_F());
+  std::vector<Subsystem<Scalar>> subs;
+  subs.push_back(std::move(s));
+  const CoupledModel<Scalar> single = make_model(std::move(subs), model.sample_time());
   return make(single, 0, settings, field);
 }
 
@@ -126,13 +154,32 @@ void LocalEstimator<Scalar>::check_online(const Eigen::Ref<const Vector<Scalar>>
 }
 
 template <typename Scalar>
+void LocalEstimator<Scalar>::check_plain() const {
+  if (nbr_x_.size() > 0)
+    throw InvalidArgument("neighbour_states",
+                          "are needed: the states of " + std::to_string(state_neighbours_.size()) +
+                              " neighbours act on subsystem " + std::to_string(id_) +
+                              " (use the update with neighbour_states and w)");
+  if (w_.size() > 0)
+    throw InvalidArgument("w", "is needed: subsystem " + std::to_string(id_) + " has " +
+                                   std::to_string(w_.size()) +
+                                   " measured disturbances (use the update with w)");
+}
+
+template <typename Scalar>
+void LocalEstimator<Scalar>::check_known(const Eigen::Ref<const Vector<Scalar>>& v, Index n,
+                                         const char* field) const {
+  detail::require_length(v.size(), n, field);
+  if (!v.allFinite()) throw InvalidArgument(field, "has a non-finite entry");
+}
+
+template <typename Scalar>
 const Vector<Scalar>& LocalEstimator<Scalar>::update(
     const Eigen::Ref<const Vector<Scalar>>& y, const Eigen::Ref<const Vector<Scalar>>& u,
     const Eigen::Ref<const Vector<Scalar>>& neighbour_inputs) {
+  check_plain();
   check_online(y, u);
-  detail::require_length(neighbour_inputs.size(), nbr_u_.size(), "neighbour_inputs");
-  if (!neighbour_inputs.allFinite())
-    throw InvalidArgument("neighbour_inputs", "has a non-finite entry");
+  check_known(neighbour_inputs, nbr_u_.size(), "neighbour_inputs");
   nbr_u_ = neighbour_inputs;
   return predict_correct(y, u);
 }
@@ -144,21 +191,77 @@ const Vector<Scalar>& LocalEstimator<Scalar>::update(const Eigen::Ref<const Vect
     throw InvalidArgument("neighbour_inputs", "are needed: subsystem " + std::to_string(id_) +
                                                   " has " + std::to_string(neighbours_.size()) +
                                                   " neighbours");
+  check_plain();
   check_online(y, u);
+  return predict_correct(y, u);
+}
+
+template <typename Scalar>
+const Vector<Scalar>& LocalEstimator<Scalar>::update(
+    const Eigen::Ref<const Vector<Scalar>>& y, const Eigen::Ref<const Vector<Scalar>>& u,
+    const Eigen::Ref<const Vector<Scalar>>& neighbour_inputs,
+    const Eigen::Ref<const Vector<Scalar>>& neighbour_states,
+    const Eigen::Ref<const Vector<Scalar>>& w) {
+  check_online(y, u);
+  check_known(neighbour_inputs, nbr_u_.size(), "neighbour_inputs");
+  check_known(neighbour_states, nbr_x_.size(), "neighbour_states");
+  check_known(w, w_.size(), "w");
+  nbr_u_ = neighbour_inputs;
+  nbr_x_ = neighbour_states;
+  w_ = w;
   return predict_correct(y, u);
 }
 
 template <typename Scalar>
 const Vector<Scalar>& LocalEstimator<Scalar>::update_from_plant(
     const Eigen::Ref<const Vector<Scalar>>& y, const Eigen::Ref<const Vector<Scalar>>& u_plant) {
-  detail::require_length(u_plant.size(), total_inputs_, "u_plant");
-  if (!u_plant.allFinite()) throw InvalidArgument("u_plant", "has a non-finite entry");
+  if (w_.size() > 0)
+    throw InvalidArgument("w_plant", "is needed: subsystem " + std::to_string(id_) + " has " +
+                                         std::to_string(w_.size()) + " measured disturbances");
+  return from_plant(y, u_plant, nullptr, nullptr);
+}
+
+template <typename Scalar>
+const Vector<Scalar>& LocalEstimator<Scalar>::update_from_plant(
+    const Eigen::Ref<const Vector<Scalar>>& y, const Eigen::Ref<const Vector<Scalar>>& u_plant,
+    const Eigen::Ref<const Vector<Scalar>>& w_plant) {
+  return from_plant(y, u_plant, &w_plant, nullptr);
+}
+
+template <typename Scalar>
+const Vector<Scalar>& LocalEstimator<Scalar>::update_from_plant(
+    const Eigen::Ref<const Vector<Scalar>>& y, const Eigen::Ref<const Vector<Scalar>>& u_plant,
+    const Eigen::Ref<const Vector<Scalar>>& w_plant,
+    const Eigen::Ref<const Vector<Scalar>>& xhat_prev) {
+  return from_plant(y, u_plant, &w_plant, &xhat_prev);
+}
+
+template <typename Scalar>
+const Vector<Scalar>& LocalEstimator<Scalar>::from_plant(
+    const Eigen::Ref<const Vector<Scalar>>& y, const Eigen::Ref<const Vector<Scalar>>& u_plant,
+    const Eigen::Ref<const Vector<Scalar>>* w_plant,
+    const Eigen::Ref<const Vector<Scalar>>* xhat_prev) {
+  if (!xhat_prev && nbr_x_.size() > 0)
+    throw InvalidArgument("xhat_prev", "is needed: the states of " +
+                                           std::to_string(state_neighbours_.size()) +
+                                           " neighbours act on subsystem " + std::to_string(id_));
+  check_known(u_plant, total_inputs_, "u_plant");
+  if (w_plant) check_known(*w_plant, total_w_, "w_plant");
+  if (xhat_prev) check_known(*xhat_prev, total_states_, "xhat_prev");
   check_online(y, u_plant.segment(own_offset_, nu_));
   Index at = 0;
   for (const auto& slice : nbr_slices_) {
     nbr_u_.segment(at, slice.second) = u_plant.segment(slice.first, slice.second);
     at += slice.second;
   }
+  if (xhat_prev) {
+    at = 0;
+    for (const auto& slice : state_slices_) {
+      nbr_x_.segment(at, slice.second) = xhat_prev->segment(slice.first, slice.second);
+      at += slice.second;
+    }
+  }
+  if (w_plant && w_.size() > 0) w_ = w_plant->segment(w_offset_, w_.size());
   return predict_correct(y, u_plant.segment(own_offset_, nu_));
 }
 
@@ -166,10 +269,13 @@ template <typename Scalar>
 const Vector<Scalar>& LocalEstimator<Scalar>::predict_correct(
     const Eigen::Ref<const Vector<Scalar>>& y, const Eigen::Ref<const Vector<Scalar>>& u) {
   if (predict_next_) {
-    // x^(k|k-1) = A x^(k-1|k-1) + B_ii u_i(k-1) + sum_j B_ij u_j(k-1); d^ is carried over.
+    // x^(k|k-1) = A x^(k-1|k-1) + sum_j A_ij x^_j(k-1|k-1) + B_ii u_i(k-1)
+    //             + sum_j B_ij u_j(k-1) + F w_i(k-1); d^ is carried over.
     prior_.noalias() = A_ * posterior_;
     prior_.head(nx_).noalias() += B_ * u;
     if (nbr_u_.size() > 0) prior_.head(nx_).noalias() += Bn_ * nbr_u_;
+    if (nbr_x_.size() > 0) prior_.head(nx_).noalias() += An_ * nbr_x_;
+    if (w_.size() > 0) prior_.head(nx_).noalias() += F_ * w_;
   }
   // x^(k|k) = x^(k|k-1) + L (y(k) - C x^(k|k-1)).
   innovation_ = y;

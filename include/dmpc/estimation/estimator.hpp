@@ -44,21 +44,26 @@ struct EstimatorSettings {
   }
 };
 
-/// The steady-state Kalman filter of subsystem i of an input-coupled model (paper eq. 1),
-///   x_i(k+1) = A_ii x_i + B_ii u_i + sum_j B_ij u_j + Bd d_i,   d_i(k+1) = d_i(k),
-///   y_m,i    = C_m,i x_i + Cd_m,i d_i,
-/// where the neighbours' applied inputs u_j (j in graph().in(i)) are known inputs (a local
-/// controller has them from the messages it already receives: u_j(k-1) = u_j(k-2) plus the
-/// first move of peer j's plan), so the filter of each subsystem is exact on its own: with
-/// input coupling only, the estimation errors of the subsystems are decoupled. The gain comes from
-/// design_kalman on the estimator's model; the online update is a few matrix-vector products into
-/// preallocated storage (no heap allocation), and nothing it holds grows with N: only the own and
-/// the neighbours' sizes.
+/// The steady-state Kalman filter of subsystem i (paper eq. 1, with coupling through the
+/// states and a measured disturbance),
+///   x_i(k+1) = A_ii x_i + sum_j A_ij x_j + B_ii u_i + sum_j B_ij u_j + F_i w_i + Bd d_i,
+///   d_i(k+1) = d_i(k),   y_m,i = C_m,i x_i + Cd_m,i d_i,
+/// where the neighbours' applied inputs u_j (j in neighbours()), the neighbours' a-posteriori
+/// estimates x^_j(k-1|k-1) (j in state_neighbours(), state coupling) and the measured
+/// disturbance w_i are known inputs (a local controller has the inputs from the messages it
+/// already receives: u_j(k-1) = u_j(k-2) plus the first move of peer j's plan; the neighbour
+/// estimates are what the neighbours' filters send). With input coupling only the estimation
+/// errors of the subsystems are decoupled; with state coupling they are coupled through A_ij
+/// (estimation_error_radius covers the coupled error). The gain comes from design_kalman on the
+/// estimator's own model [[A_ii, Bd], [0, I]] (the neighbour states are inputs to it); the
+/// online update is a few matrix-vector products into preallocated storage (no heap
+/// allocation), and nothing it holds grows with N: only the own and the neighbours' sizes.
 ///
-/// Each sample k:  update(y(k), u_i(k-1), u_neighbours(k-1))  predicts x^(k|k-1) with the
-/// inputs applied at k-1 and corrects it with y(k); estimate() is then x^_i(k|k), the state a
-/// controller uses at k. The first update after construction or reset() corrects the given
-/// prior x^(k|k-1) without a prediction (the inputs are checked, not used).
+/// Each sample k:  update(y(k), u_i(k-1), u_neighbours(k-1) [, x^_neighbours(k-1|k-1), w_i(k-1)])
+/// predicts x^(k|k-1) with the inputs applied at k-1 and corrects it with y(k); estimate() is
+/// then x^_i(k|k), the state a controller uses at k. The first update after construction or
+/// reset() corrects the given prior x^(k|k-1) without a prediction (the inputs are checked, not
+/// used).
 template <typename Scalar>
 class LocalEstimator {
  public:
@@ -71,8 +76,10 @@ class LocalEstimator {
                              const EstimatorSettings<Scalar>& settings,
                              const std::string& field = "estimator");
   /// The centralized estimator (for CMPC): the whole stacked plant as one subsystem that owns
-  /// every input; `measured_outputs` index the stacked outputs, an Input disturbance has one
-  /// state per plant input. Dense in the plant's size (small and medium plants).
+  /// every input, the state couplings inside its A and the measured disturbances stacked in
+  /// its F (blkdiag F_i: w is the stacked plant w); `measured_outputs` index the stacked
+  /// outputs, an Input disturbance has one state per plant input. Dense in the plant's size
+  /// (small and medium plants).
   static LocalEstimator centralized(const CoupledModel<Scalar>& model,
                                     const EstimatorSettings<Scalar>& settings,
                                     const std::string& field = "estimator");
@@ -91,6 +98,13 @@ class LocalEstimator {
   const std::vector<Index>& neighbours() const { return neighbours_; }
   /// The length of the stacked neighbour inputs (sum of n_u,j over neighbours()).
   Index neighbour_inputs() const { return nbr_u_.size(); }
+  /// The j whose states act on subsystem i (a nonzero A_ij), sorted: the order of the stacked
+  /// neighbour estimates in update(). Empty without state coupling (and for centralized()).
+  const std::vector<Index>& state_neighbours() const { return state_neighbours_; }
+  /// The length of the stacked neighbour estimates (sum of n_x,j over state_neighbours()).
+  Index neighbour_states() const { return nbr_x_.size(); }
+  /// n_w,i, the measured disturbances (the length of w in update(); 0 without F).
+  Index disturbance_inputs() const { return w_.size(); }
 
   /// The filter's gain and Riccati solution on the estimator's state [x_i ; d_i].
   const KalmanGain<Scalar>& gain() const { return gain_; }
@@ -100,6 +114,11 @@ class LocalEstimator {
   const Matrix<Scalar>& B() const { return B_; }
   /// The neighbours' input blocks side by side, [B_ij1, B_ij2, ...] in neighbours() order.
   const Matrix<Scalar>& neighbour_B() const { return Bn_; }
+  /// The neighbours' state blocks side by side, [A_ij1, A_ij2, ...] in state_neighbours()
+  /// order (n_x rows).
+  const Matrix<Scalar>& neighbour_A() const { return An_; }
+  /// The measured disturbance matrix F_i (n_x x n_w; 0 columns without).
+  const Matrix<Scalar>& F() const { return F_; }
   /// The measurement matrix [C_m,i, Cd_m,i].
   const Matrix<Scalar>& C() const { return C_; }
   /// The disturbance model (Bd, Cd over all outputs of the subsystem).
@@ -112,7 +131,9 @@ class LocalEstimator {
   /// One sample: predicts with the inputs of k-1 (own u, n_u; the neighbours' stacked in
   /// neighbours() order), corrects with the measured outputs y(k) (n_m), and returns the
   /// estimate [x^(k|k) ; d^(k|k)]. Allocation-free. A wrong length or a non-finite entry
-  /// throws InvalidArgument naming "y", "u" or "neighbour_inputs" and changes nothing.
+  /// throws InvalidArgument naming "y", "u" or "neighbour_inputs" and changes nothing; so does
+  /// an estimator that needs more (InvalidArgument naming "neighbour_states" or "w": use the
+  /// full update below).
   const Vector<Scalar>& update(const Eigen::Ref<const Vector<Scalar>>& y,
                                const Eigen::Ref<const Vector<Scalar>>& u,
                                const Eigen::Ref<const Vector<Scalar>>& neighbour_inputs);
@@ -120,10 +141,37 @@ class LocalEstimator {
   /// subsystem); throws InvalidArgument naming "neighbour_inputs" when it has some.
   const Vector<Scalar>& update(const Eigen::Ref<const Vector<Scalar>>& y,
                                const Eigen::Ref<const Vector<Scalar>>& u);
+  /// The full update: also the neighbours' a-posteriori estimates x^_j(k-1|k-1) of the
+  /// previous sample, stacked in state_neighbours() order (neighbour_states() entries; empty
+  /// without state coupling), and the measured disturbance w_i(k-1) (disturbance_inputs()
+  /// entries; empty without F):
+  ///   x^(k|k-1) = A_ii x^(k-1|k-1) + sum_j A_ij x^_j(k-1|k-1) + B_ii u_i + sum_j B_ij u_j + F w_i.
+  /// Allocation-free; throws InvalidArgument naming "y", "u", "neighbour_inputs",
+  /// "neighbour_states" or "w" (wrong length, non-finite entry) and changes nothing.
+  const Vector<Scalar>& update(const Eigen::Ref<const Vector<Scalar>>& y,
+                               const Eigen::Ref<const Vector<Scalar>>& u,
+                               const Eigen::Ref<const Vector<Scalar>>& neighbour_inputs,
+                               const Eigen::Ref<const Vector<Scalar>>& neighbour_states,
+                               const Eigen::Ref<const Vector<Scalar>>& w);
   /// The same, reading the own and the neighbours' inputs from the stacked plant input u(k-1)
-  /// (length: the model's total inputs; a convenience for simulations in one process).
+  /// (length: the model's total inputs; a convenience for simulations in one process). Throws
+  /// InvalidArgument naming "w_plant" or "xhat_prev" when the estimator needs them (the
+  /// overloads below).
   const Vector<Scalar>& update_from_plant(const Eigen::Ref<const Vector<Scalar>>& y,
                                           const Eigen::Ref<const Vector<Scalar>>& u_plant);
+  /// The same with the stacked measured disturbance w(k-1) of the plant (length: the model's
+  /// total_disturbances(); only this subsystem's block is read).
+  const Vector<Scalar>& update_from_plant(const Eigen::Ref<const Vector<Scalar>>& y,
+                                          const Eigen::Ref<const Vector<Scalar>>& u_plant,
+                                          const Eigen::Ref<const Vector<Scalar>>& w_plant);
+  /// The same with the stacked previous a-posteriori estimates of all subsystems, x^(k-1|k-1)
+  /// in plant state order (length: the model's total_states(); the state_neighbours()' blocks
+  /// are read). In one process: every estimator's state() of the previous sample, stacked
+  /// before any of them updates.
+  const Vector<Scalar>& update_from_plant(const Eigen::Ref<const Vector<Scalar>>& y,
+                                          const Eigen::Ref<const Vector<Scalar>>& u_plant,
+                                          const Eigen::Ref<const Vector<Scalar>>& w_plant,
+                                          const Eigen::Ref<const Vector<Scalar>>& xhat_prev);
 
   /// The estimate [x^(k|k) ; d^(k|k)] of the last update (the prior before the first one).
   const Vector<Scalar>& estimate() const { return posterior_; }
@@ -141,17 +189,25 @@ class LocalEstimator {
  private:
   void check_online(const Eigen::Ref<const Vector<Scalar>>& y,
                     const Eigen::Ref<const Vector<Scalar>>& u) const;
+  void check_plain() const;  // the short updates: no neighbour states, no w needed
+  void check_known(const Eigen::Ref<const Vector<Scalar>>& v, Index n, const char* field) const;
   const Vector<Scalar>& predict_correct(const Eigen::Ref<const Vector<Scalar>>& y,
                                         const Eigen::Ref<const Vector<Scalar>>& u);
+  const Vector<Scalar>& from_plant(const Eigen::Ref<const Vector<Scalar>>& y,
+                                   const Eigen::Ref<const Vector<Scalar>>& u_plant,
+                                   const Eigen::Ref<const Vector<Scalar>>* w_plant,
+                                   const Eigen::Ref<const Vector<Scalar>>* xhat_prev);
 
   Index id_ = 0, nx_ = 0, nd_ = 0, nu_ = 0, nm_ = 0;
   Index total_inputs_ = 0, own_offset_ = 0;  // where u_i sits in the stacked plant input
-  std::vector<Index> measured_, neighbours_;
-  std::vector<std::pair<Index, Index>> nbr_slices_;  // (offset in the plant input, n_u,j)
+  Index total_states_ = 0, total_w_ = 0, w_offset_ = 0;  // the stacked plant x and w
+  std::vector<Index> measured_, neighbours_, state_neighbours_;
+  std::vector<std::pair<Index, Index>> nbr_slices_;    // (offset in the plant input, n_u,j)
+  std::vector<std::pair<Index, Index>> state_slices_;  // (offset in the plant state, n_x,j)
   KalmanGain<Scalar> gain_;
   DisturbanceModel<Scalar> dist_;
-  Matrix<Scalar> A_, B_, Bn_, C_, L_;
-  Vector<Scalar> prior_, posterior_, innovation_, nbr_u_;
+  Matrix<Scalar> A_, B_, Bn_, An_, F_, C_, L_;
+  Vector<Scalar> prior_, posterior_, innovation_, nbr_u_, nbr_x_, w_;
   bool predict_next_ = false;  // false right after construction or reset(): correct only
 };
 
