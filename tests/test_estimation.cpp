@@ -3,6 +3,7 @@
 // simulated plant under a constant disturbance, and the named errors. Every expectation is
 // computed here from the plant's matrices (simulation, Eigen's eigen-solver, a Riccati
 // recursion), never taken from the code under test.
+#include <dmpc/analysis/stability.hpp>
 #include <dmpc/control/controller.hpp>
 #include <dmpc/estimation/disturbance.hpp>
 #include <dmpc/estimation/estimator.hpp>

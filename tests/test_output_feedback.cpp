@@ -17,6 +17,7 @@
 #include <algorithm>
 #include <cmath>
 #include <complex>
+#include <cstdio>
 #include <functional>
 #include <memory>
 #include <random>
@@ -372,6 +373,7 @@ TEST(OutputFeedback, StateCoupledLoopIsTheSimulatedLoopAndSeparates) {
       {Scheme::Centralized, StateMessage::Trajectory, true, DisturbanceKind::Output},
       {Scheme::Centralized, StateMessage::Trajectory, false, DisturbanceKind::None},
   };
+  bool filter_slower = false, filter_faster = false;
   for (const SCase& c : cases)
     for (double w : {1e-3, 1e-6}) {
       SCOPED_TRACE(std::string(dmpc::to_string(c.scheme)) + " " + dmpc::to_string(c.message) +
@@ -394,7 +396,17 @@ TEST(OutputFeedback, StateCoupledLoopIsTheSimulatedLoopAndSeparates) {
       EXPECT_NEAR(report.spectral_radius, std::max(nominal, filter), 1e-9)
           << "nominal " << nominal << ", filter " << filter;
       EXPECT_TRUE(report.stable);
+      filter_slower = filter_slower || filter > nominal + 0.005;
+      filter_faster = filter_faster || filter < nominal - 0.005;
+      std::printf("%s %s %s %s w=%g: nominal %.6f, coupled filters %.6f, with estimators %.6f\n",
+                  dmpc::to_string(c.scheme), dmpc::to_string(c.message),
+                  c.centralized ? "centralized" : "local",
+                  c.kind == DisturbanceKind::Output ? "output-d" : "no-d", w, nominal, filter,
+                  report.spectral_radius);
     }
+  // Both sides of the maximum were exercised.
+  EXPECT_TRUE(filter_slower);
+  EXPECT_TRUE(filter_faster);
 }
 
 TEST(OutputFeedback, StateCoupledLoopChecksTheFiltersAndRefusesWhatItDoesNotModel) {

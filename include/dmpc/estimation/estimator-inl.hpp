@@ -67,7 +67,10 @@ LocalEstimator<Scalar> LocalEstimator<Scalar>::make(const CoupledModel<Scalar>& 
   e.B_ = Bii;
 
   // Neighbours' inputs are known inputs: the blocks B_ij, j in graph().in(i).
-  e.neighbours_ = model.graph().in(id);
+  // (With state coupling graph().in(i) also holds the state-only neighbours: only the j with
+  // a block B_ij are input neighbours. Without it the two lists are the same.)
+  for (const auto& c : s.couplings)
+    if (c.from != id) e.neighbours_.push_back(c.from);
   Index nn = 0;
   for (Index j : e.neighbours_) nn += model.inputs(j);
   e.Bn_ = Matrix<Scalar>::Zero(nx, nn);

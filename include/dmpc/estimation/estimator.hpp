@@ -93,8 +93,8 @@ class LocalEstimator {
   Index measurements() const { return nm_; }
   /// The measured rows of C_i, sorted (all of them when none was given).
   const std::vector<Index>& measured_outputs() const { return measured_; }
-  /// The j whose inputs act on subsystem i (graph().in(i)), sorted: the order of the stacked
-  /// neighbour inputs in update().
+  /// The j whose inputs act on subsystem i (a block B_ij; graph().in(i) without state
+  /// coupling), sorted: the order of the stacked neighbour inputs in update().
   const std::vector<Index>& neighbours() const { return neighbours_; }
   /// The length of the stacked neighbour inputs (sum of n_u,j over neighbours()).
   Index neighbour_inputs() const { return nbr_u_.size(); }
