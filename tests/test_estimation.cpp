@@ -17,6 +17,7 @@
 #include <Eigen/Eigenvalues>
 
 #include <cmath>
+#include <cstdio>
 #include <functional>
 #include <limits>
 #include <random>
@@ -487,58 +488,106 @@ TEST(Estimator, StateCoupledFiltersWithMeasuredDisturbancesTrackTheTrueStateExac
   EXPECT_GT(x.norm(), 0.1);  // the plant moved: the inputs were not negligible
 }
 
-// Started wrong, the stacked a-posteriori error [x - x^ ; -d^] obeys e(k) = (I - L C) A_full
-// e(k-1), A_full coupling the filters through A_ij, and decays at that matrix's spectral
-// radius, which estimation_error_radius reports (and which is not the largest radius of the
-// filters on their own: the coupling matters).
-TEST(Estimator, StateCoupledErrorObeysTheCoupledFilterMatrixAndDecaysAtItsRadius) {
-  const auto m = state_coupled_with_w(0.3);
-  auto est = local_filters(m, DisturbanceKind::Output, 1e-3);
-  const Mat E = coupled_error_matrix(m, est);
-  const double rho = spectral_radius(E);
-  double own = 0;  // the filters on their own: the diagonal blocks
-  for (Index i = 0, o = 0; i < 3; ++i) {
-    const Index nz = est[static_cast<size_t>(i)].states() +
-                     est[static_cast<size_t>(i)].disturbances();
-    own = std::max(own, spectral_radius(E.block(o, o, nz, nz)));
-    o += nz;
-  }
-  EXPECT_GT(std::abs(rho - own), 1e-3) << "coupled " << rho << ", decoupled " << own;
-  EXPECT_NEAR(dmpc::estimation_error_radius(est), rho, 1e-10);
-
-  std::mt19937 gen(8);
+// The float instantiation of the full update: the float filters of the cast model follow the
+// double plant from the true state to float rounding.
+TEST(Estimator, StateCoupledFloatFilterFollowsThePlant) {
+  const auto m = state_coupled_with_w();
+  const auto mf = m.cast<float>();
+  dmpc::EstimatorSettings<float> s;
+  s.W = 0.1f * dmpc::Matrix<float>::Identity(2, 2);
+  s.V = 1e-2f * dmpc::Matrix<float>::Identity(1, 1);
+  std::vector<dmpc::LocalEstimator<float>> est;
+  for (Index i = 0; i < 3; ++i) est.push_back(dmpc::LocalEstimator<float>::make(mf, i, s));
+  std::mt19937 gen(4);
   std::uniform_real_distribution<double> unif(-1, 1);
   Vec x = random_vector(gen, m.total_states());
-  const Mat C = m.stacked_C();
-  Vec xhat_prev = Vec::Zero(m.total_states()), u = Vec::Zero(m.total_inputs()),
-      w = Vec::Zero(m.total_disturbances());
-  std::vector<Vec> errors;
-  const int K = 160;
-  for (int k = 0; k <= K; ++k) {
-    const Vec y = C * x;
-    Vec xhat(m.total_states());
-    std::vector<double> e_stack;
-    for (auto& e : est) {
-      const Index i = e.id();
-      e.update_from_plant(y.segment(m.output_offset(i), m.outputs(i)), u, w, xhat_prev);
-      xhat.segment(m.state_offset(i), m.states(i)) = e.state();
-      const Vec ex = x.segment(m.state_offset(i), m.states(i)) - e.state();
-      e_stack.insert(e_stack.end(), ex.data(), ex.data() + ex.size());
-      for (Index q = 0; q < e.disturbances(); ++q) e_stack.push_back(-e.disturbance()(q));
+  for (Index i = 0; i < 3; ++i)
+    est[static_cast<size_t>(i)].reset(
+        x.segment(m.state_offset(i), m.states(i)).cast<float>().eval());
+  dmpc::Vector<float> xhat_prev = x.cast<float>(), u = dmpc::Vector<float>::Zero(3),
+                      w = dmpc::Vector<float>::Zero(3);
+  double worst = 0;
+  for (int k = 0; k < 30; ++k) {
+    const Vec y = m.stacked_C() * x;
+    dmpc::Vector<float> xhat(6);
+    for (Index i = 0; i < 3; ++i) {
+      auto& e = est[static_cast<size_t>(i)];
+      e.update_from_plant(y.segment(m.output_offset(i), 1).cast<float>().eval(), u, w, xhat_prev);
+      xhat.segment(m.state_offset(i), 2) = e.state();
     }
-    errors.push_back(Eigen::Map<Vec>(e_stack.data(), static_cast<Index>(e_stack.size())));
+    worst = std::max(worst, (xhat.cast<double>() - x).norm() / (1.0 + x.norm()));
     xhat_prev = xhat;
-    u = Vec::NullaryExpr(m.total_inputs(), [&] { return unif(gen); });
-    w = Vec::NullaryExpr(m.total_disturbances(), [&] { return unif(gen); });
-    x = plant_step(m, x, u, w);
+    const Vec ud = Vec::NullaryExpr(3, [&] { return unif(gen); });
+    const Vec wd = Vec::NullaryExpr(3, [&] { return unif(gen); });
+    u = ud.cast<float>();
+    w = wd.cast<float>();
+    x = plant_step(m, x, u.cast<double>(), w.cast<double>());
   }
-  // The first update corrects the zero prior without predicting; from then on the recursion.
-  for (size_t k = 1; k < 40; ++k)
-    EXPECT_LT((E * errors[k - 1] - errors[k]).norm(), 1e-12 * (1.0 + x.norm())) << "k=" << k;
-  const size_t a = 80, b = 160;
-  const double rate = std::pow(errors[b].norm() / errors[a].norm(),
-                               1.0 / static_cast<double>(b - a));
-  EXPECT_NEAR(rate, rho, 0.01 * rho);
+  EXPECT_LT(worst, 1e-5);
+}
+
+// Started wrong, the stacked a-posteriori error [x - x^ ; -d^] obeys e(k) = (I - L C) A_full
+// e(k-1), A_full coupling the filters through A_ij, and decays (or grows) at that matrix's
+// spectral radius, which estimation_error_radius reports. With the weaker coupling the coupled
+// error decays; with the stronger one it grows although every filter on its own is stable
+// (the per-filter radius would miss it).
+TEST(Estimator, StateCoupledErrorObeysTheCoupledFilterMatrixAndMovesAtItsRadius) {
+  for (double coupling : {0.12, 0.3}) {
+    SCOPED_TRACE("coupling " + std::to_string(coupling));
+    const auto m = state_coupled_with_w(coupling);
+    auto est = local_filters(m, DisturbanceKind::Output, 1e-3);
+    const Mat E = coupled_error_matrix(m, est);
+    const double rho = spectral_radius(E);
+    double own = 0;  // the filters on their own: the diagonal blocks
+    for (Index i = 0, o = 0; i < 3; ++i) {
+      const Index nz = est[static_cast<size_t>(i)].states() +
+                       est[static_cast<size_t>(i)].disturbances();
+      own = std::max(own, spectral_radius(E.block(o, o, nz, nz)));
+      o += nz;
+    }
+    std::printf("coupling %.2f: coupled filter error radius %.6f, the filters on their own %.6f\n",
+                coupling, rho, own);
+    EXPECT_LT(own, 1.0);
+    if (coupling > 0.2) EXPECT_GT(rho, 1.05);  // the coupled error grows
+    if (coupling < 0.2) EXPECT_LT(rho, 1.0);   // the coupled error decays
+    EXPECT_NEAR(dmpc::estimation_error_radius(est), rho, 1e-10);
+
+    std::mt19937 gen(8);
+    std::uniform_real_distribution<double> unif(-1, 1);
+    Vec x = random_vector(gen, m.total_states());
+    const Mat C = m.stacked_C();
+    Vec xhat_prev = Vec::Zero(m.total_states()), u = Vec::Zero(m.total_inputs()),
+        w = Vec::Zero(m.total_disturbances());
+    std::vector<Vec> errors;
+    std::vector<double> scale;  // ||x(k)|| + ||x^(k)||: the size of the rounding in e(k)
+    const int K = 160;
+    for (int k = 0; k <= K; ++k) {
+      const Vec y = C * x;
+      Vec xhat(m.total_states());
+      std::vector<double> e_stack;
+      for (auto& e : est) {
+        const Index i = e.id();
+        e.update_from_plant(y.segment(m.output_offset(i), m.outputs(i)), u, w, xhat_prev);
+        xhat.segment(m.state_offset(i), m.states(i)) = e.state();
+        const Vec ex = x.segment(m.state_offset(i), m.states(i)) - e.state();
+        e_stack.insert(e_stack.end(), ex.data(), ex.data() + ex.size());
+        for (Index q = 0; q < e.disturbances(); ++q) e_stack.push_back(-e.disturbance()(q));
+      }
+      errors.push_back(Eigen::Map<Vec>(e_stack.data(), static_cast<Index>(e_stack.size())));
+      scale.push_back(1.0 + x.norm() + xhat.norm());
+      xhat_prev = xhat;
+      u = Vec::NullaryExpr(m.total_inputs(), [&] { return unif(gen); });
+      w = Vec::NullaryExpr(m.total_disturbances(), [&] { return unif(gen); });
+      x = plant_step(m, x, u, w);
+    }
+    // The first update corrects the zero prior without predicting; from then on the recursion.
+    for (size_t k = 1; k < 60; ++k)
+      EXPECT_LT((E * errors[k - 1] - errors[k]).norm(), 1e-12 * scale[k]) << "k=" << k;
+    const size_t a = 80, b = 160;
+    const double rate = std::pow(errors[b].norm() / errors[a].norm(),
+                                 1.0 / static_cast<double>(b - a));
+    EXPECT_NEAR(rate, rho, 0.01 * rho);
+  }
 }
 
 TEST(Estimator, StateCouplingAndMeasuredDisturbanceBadInputNamesTheField) {
