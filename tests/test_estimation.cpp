@@ -548,8 +548,12 @@ TEST(Estimator, StateCoupledErrorObeysTheCoupledFilterMatrixAndMovesAtItsRadius)
     std::printf("coupling %.2f: coupled filter error radius %.6f, the filters on their own %.6f\n",
                 coupling, rho, own);
     EXPECT_LT(own, 1.0);
-    if (coupling > 0.2) EXPECT_GT(rho, 1.05);  // the coupled error grows
-    if (coupling < 0.2) EXPECT_LT(rho, 1.0);   // the coupled error decays
+    if (coupling > 0.2) {
+      EXPECT_GT(rho, 1.05);  // the coupled error grows
+    }
+    if (coupling < 0.2) {
+      EXPECT_LT(rho, 1.0);  // the coupled error decays
+    }
     EXPECT_NEAR(dmpc::estimation_error_radius(est), rho, 1e-10);
 
     std::mt19937 gen(8);

@@ -280,43 +280,8 @@ TEST(OutputFeedback, CentralizedLoopSpectrumIsControllerUnionFilter) {
 
 // -- coupling through the states (issue 11) -----------------------------------------------
 
-// A chain of N rooms (as tests/test_state_coupling.cpp): zone and wall temperature, heat
-// through the shared walls (the wall of room i exchanges heat with the zones of rooms i-1 and
-// i+1), heating power on the zone, the zone temperature measured. With `outdoor`, the wall
-// loses its heat to a measured outdoor temperature (F = [0 ; wall_loss]).
-dmpc::CoupledModel<double> chain_continuous(Index N, double through_wall, bool outdoor) {
-  const double zone_wall = 0.8, wall_loss = 0.3, gain = 1.5;
-  std::vector<dmpc::Subsystem<double>> subs;
-  for (Index i = 0; i < N; ++i) {
-    dmpc::Subsystem<double> s;
-    const double walls = (i > 0 ? 1 : 0) + (i + 1 < N ? 1 : 0);
-    s.A.resize(2, 2);
-    s.A << -zone_wall, zone_wall, zone_wall, -zone_wall - wall_loss - walls * through_wall;
-    s.C = Mat::Zero(1, 2);
-    s.C(0, 0) = 1;
-    s.couplings.push_back({i, (Mat(2, 1) << gain, 0).finished()});
-    if (outdoor) s.F = (Mat(2, 1) << 0, wall_loss).finished();
-    for (Index j : {i - 1, i + 1})
-      if (j >= 0 && j < N)
-        s.state_couplings.push_back({j, (Mat(2, 2) << 0, 0, through_wall, 0).finished()});
-    subs.push_back(std::move(s));
-  }
-  return dmpc::make_model(std::move(subs));
-}
-
-dmpc::CoupledModel<double> room_chain(Index N, bool outdoor = false) {
-  return dmpc::discretize_zoh(chain_continuous(N, 0.25, outdoor), 0.25);
-}
-
-Tuning chain_tuning(const dmpc::CoupledModel<double>& m, dmpc::StateMessage message) {
-  dmpc::UniformTuning<double> spec;
-  spec.horizon = dmpc::Horizon::make(12, 3);
-  spec.move_weight = 0.1;
-  spec.beta = 0.6;
-  auto t = Tuning::uniform(m, spec);
-  t.state_message = message;
-  return t;
-}
+// The room chain of test_systems.hpp, at the tests' sample time and tuning.
+const auto chain_tuning = room_chain_tuning;
 
 // The radius of the coupled a-posteriori error (I - L C) A_full, by hand: A_full has the
 // filter's [[A_ii, Bd_i], [0, I]] on the diagonal and [A_ij 0 ; 0 0] on neighbour j's state
@@ -365,6 +330,8 @@ TEST(OutputFeedback, StateCoupledLoopIsTheSimulatedLoopAndSeparates) {
   using dmpc::StateMessage;
   const std::vector<SCase> cases = {
       {Scheme::Distributed, StateMessage::Trajectory, false, DisturbanceKind::None},
+      {Scheme::Distributed, StateMessage::Trajectory, false, DisturbanceKind::Output},
+      {Scheme::PlanningSet, StateMessage::Trajectory, false, DisturbanceKind::Output},
       {Scheme::Distributed, StateMessage::StatePlusPlan, false, DisturbanceKind::None},
       {Scheme::Distributed, StateMessage::StatePlusPlan, false, DisturbanceKind::Output},
       {Scheme::PlanningSet, StateMessage::Trajectory, false, DisturbanceKind::None},
@@ -409,7 +376,7 @@ TEST(OutputFeedback, StateCoupledLoopIsTheSimulatedLoopAndSeparates) {
   EXPECT_TRUE(filter_faster);
 }
 
-TEST(OutputFeedback, StateCoupledLoopChecksTheFiltersAndRefusesWhatItDoesNotModel) {
+TEST(OutputFeedback, StateCoupledLoopChecksTheFiltersAndTakesLoss) {
   const auto m = room_chain(3);
   const auto t = chain_tuning(m, dmpc::StateMessage::StatePlusPlan);
   auto ctl = dmpc::make_controller(m, t, Scheme::Distributed);
@@ -425,7 +392,7 @@ TEST(OutputFeedback, StateCoupledLoopChecksTheFiltersAndRefusesWhatItDoesNotMode
   };
   // w is measured: the plant with an outdoor temperature has the same loop (the controllers'
   // gains on the state and the messages do not depend on F), but each filter must know F.
-  const auto mw = room_chain(3, true);
+  const auto mw = room_chain(3, 0.25, true);
   auto ctl_w = dmpc::make_controller(mw, chain_tuning(mw, dmpc::StateMessage::StatePlusPlan),
                                      Scheme::Distributed);
   auto est_w = make_estimators(mw, false, DisturbanceKind::None, 1e-3);
@@ -442,18 +409,16 @@ TEST(OutputFeedback, StateCoupledLoopChecksTheFiltersAndRefusesWhatItDoesNotMode
   subs[1].state_couplings[1].A(1, 0) *= 1.1;
   auto other = make_estimators(dmpc::make_model(subs, 0.25), false, DisturbanceKind::None, 1e-3);
   expect_field(*ctl, {est[0], other[1], est[2]}, "estimators[1].neighbour_A");
-  // A trajectory message with estimated disturbances is not modelled.
-  auto ctl_traj = dmpc::make_controller(m, chain_tuning(m, dmpc::StateMessage::Trajectory),
-                                        Scheme::Distributed);
-  expect_field(*ctl_traj, make_estimators(m, false, DisturbanceKind::Output, 1e-3), "estimators");
-  // The message-loss analysis still handles input coupling only, and says so.
-  try {
-    dmpc::check_mean_square(*ctl, est, 0.1);
-    ADD_FAILURE() << "no exception from the loss analysis";
-  } catch (const dmpc::InvalidArgument& x) {
-    EXPECT_EQ(x.field(), "model");
-    EXPECT_NE(std::string(x.what()).find("input coupling only"), std::string::npos) << x.what();
-  }
+  // The message-loss analysis with filters on a state-coupled loop: the filters' errors do not
+  // see the controllers' messages (their neighbours' estimates are exchanged apart), so without
+  // loss it is the loop with estimators, and under loss it is never below the filters' radius
+  // nor below the controllers' loop under the same loss.
+  const double nominal = dmpc::check_stability(*ctl, est).spectral_radius;
+  EXPECT_NEAR(dmpc::check_mean_square<double>(*ctl, est, 0.0).spectral_radius, nominal, 1e-9);
+  const auto lossy = dmpc::check_mean_square<double>(*ctl, est, 0.2);
+  EXPECT_GE(lossy.spectral_radius, dmpc::estimation_error_radius(est) - 1e-12);
+  EXPECT_GE(lossy.spectral_radius,
+            dmpc::check_mean_square<double>(*ctl, 0.2).spectral_radius - 1e-12);
 }
 
 // -- the sparse matrix grows with the couplings, not with N^2 --------------------------------

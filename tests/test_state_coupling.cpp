@@ -29,15 +29,7 @@ using dmpc_test::room_chain;
 using dmpc_test::room_chain_continuous;
 using dmpc_test::RoomChain;
 
-dmpc::Tuning<double> chain_tuning(const dmpc::CoupledModel<double>& m, dmpc::StateMessage message) {
-  dmpc::UniformTuning<double> spec;
-  spec.horizon = dmpc::Horizon::make(12, 3);
-  spec.move_weight = 0.1;
-  spec.beta = 0.6;
-  auto t = dmpc::Tuning<double>::uniform(m, spec);
-  t.state_message = message;
-  return t;
-}
+const auto chain_tuning = dmpc_test::room_chain_tuning;
 
 // ------------------------------------------------------------------------------ model layer
 

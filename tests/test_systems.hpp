@@ -1,6 +1,7 @@
 // Test systems shared by the test programs (header-only, tiny).
 #pragma once
 
+#include <dmpc/control/tuning.hpp>
 #include <dmpc/model/discretize.hpp>
 #include <dmpc/model/subsystem.hpp>
 
@@ -114,6 +115,19 @@ inline dmpc::CoupledModel<double> room_chain_continuous(Index N, const RoomChain
 /// room_chain_continuous, ZOH-discretised at Ts hours (the neighbour pattern).
 inline dmpc::CoupledModel<double> room_chain(Index N, double Ts = 0.25, bool outdoor = false) {
   return dmpc::discretize_zoh(room_chain_continuous(N, RoomChain{}, outdoor), Ts);
+}
+
+/// The tests' tuning of a room chain: Np = 12, Nu = 3, move weight 0.1, beta 0.6, `message`
+/// after the plan.
+inline dmpc::Tuning<double> room_chain_tuning(const dmpc::CoupledModel<double>& m,
+                                              dmpc::StateMessage message) {
+  dmpc::UniformTuning<double> spec;
+  spec.horizon = dmpc::Horizon::make(12, 3);
+  spec.move_weight = 0.1;
+  spec.beta = 0.6;
+  auto t = dmpc::Tuning<double>::uniform(m, spec);
+  t.state_message = message;
+  return t;
 }
 
 }  // namespace dmpc_test

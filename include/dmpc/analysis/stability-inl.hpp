@@ -286,24 +286,6 @@ SparseMatrix<Scalar> closed_loop_with_estimators(
       est_of_output[static_cast<size_t>(qy[static_cast<size_t>(q)] + r)] = q;
   }
 
-  // A trajectory message's state part moves with the reference (its gain is the predicted
-  // trajectory per unit Y^d), which the law does not expose: such a message with estimated
-  // disturbances (Y^d = r - C_d d^) is not covered.
-  for (Index c = 0; c < Nc; ++c) {
-    const auto& b = blocks[static_cast<size_t>(c)];
-    if (b.law->state_message_size() == 0 ||
-        controller.tuning().state_message != StateMessage::Trajectory)
-      continue;
-    for (Index y = b.ys; y < b.ys + b.ny; ++y)
-      if (estimators[static_cast<size_t>(est_of_output[static_cast<size_t>(y)])].disturbances() > 0)
-        throw InvalidArgument("estimators",
-                              "have a disturbance model, and controller " + std::to_string(c) +
-                                  " sends its state trajectory (StateMessage::Trajectory): the "
-                                  "loop with that message's reference shift is not modelled; "
-                                  "use StateMessage::StatePlusPlan or estimators without a "
-                                  "disturbance model");
-  }
-
   using Triplet = Eigen::Triplet<Scalar, Index>;
   std::vector<Triplet> base, theta, input;
   auto add = [](std::vector<Triplet>& t, Index r0, Index c0, const Matrix<Scalar>& M, Scalar sign) {
@@ -350,7 +332,8 @@ SparseMatrix<Scalar> closed_loop_with_estimators(
       }
     }
     // K_r summed over the horizon's steps (Y^d is time-major: column s ny + r is r_r(k+s+1)).
-    const Matrix<Scalar>& Kr = l.reference_gain();
+    // A message's state part moves with Y^d too when it is a predicted trajectory.
+    const Matrix<Scalar> Kr = state_part ? l.message_reference_gain() : l.reference_gain();
     const Index steps = b.ny > 0 ? Kr.cols() / b.ny : 0;
     Matrix<Scalar> KrS = Matrix<Scalar>::Zero(Kr.rows(), b.ny);
     for (Index s = 0; s < steps; ++s) KrS += Kr.middleCols(s * b.ny, b.ny);

@@ -406,6 +406,16 @@ Matrix<Scalar> LocalController<Scalar>::message_state_gain() const {
 }
 
 template <typename Scalar>
+Matrix<Scalar> LocalController<Scalar>::message_reference_gain() const {
+  Matrix<Scalar> G = Matrix<Scalar>::Zero(theta_rows_ + extra_rows_, k_ref_.cols());
+  G.topRows(theta_rows_) = k_ref_;
+  // The fused law's state-part rows on Y^d (Trajectory only; see make).
+  if (extra_rows_ > 0 && extra_per_decision_.size() > 0)
+    G.bottomRows(extra_rows_).noalias() = extra_per_decision_ * k_ref_;
+  return G;
+}
+
+template <typename Scalar>
 Matrix<Scalar> LocalController<Scalar>::message_peer_gain(Index j, Index age) const {
   const Index k = slot_of(j);
   if (k < 0 || age < 1 || age > horizon_.control)

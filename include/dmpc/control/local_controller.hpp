@@ -316,6 +316,9 @@ class LocalController {
   /// copies of the decision gains. Offline data (each call builds the matrix).
   Matrix<Scalar> message_state_gain() const;
   Matrix<Scalar> message_peer_gain(Index j, Index age) const;
+  /// K^m_r: the decision rows are reference_gain(); a predicted trajectory (Trajectory) moves
+  /// with the reference through the plan, a current state (StatePlusPlan) does not (zero rows).
+  Matrix<Scalar> message_reference_gain() const;
   /// @}
   /// The sample index the next step will carry.
   std::int64_t sample() const { return sample_; }
