@@ -11,6 +11,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <memory>
 #include <vector>
 
 namespace {
@@ -164,6 +165,17 @@ double building_reference(int i, long k) {
   return 0.0;
 }
 
+// Sorts the per-step times (us) and sets the counters median_us and p90_us.
+void step_time_counters(benchmark::State& state, std::vector<double>& times) {
+  std::sort(times.begin(), times.end());
+  const auto pct = [&](double q) {
+    return times.empty() ? 0.0
+                         : times[static_cast<size_t>(q * static_cast<double>(times.size() - 1))];
+  };
+  state.counters["median_us"] = pct(0.5);
+  state.counters["p90_us"] = pct(0.9);
+}
+
 // CMPC of the building with the heater range (hard) and the comfort band 20-24 C (soft, the
 // default penalties) over Np = 36 (6 h), Nu = 4, Q = I, R = 0.1 I, the reference schedule
 // previewed over the horizon. The linear plant sees an outdoor temperature 5 C +- 5 C (a
@@ -216,13 +228,7 @@ void run_building(benchmark::State& state, bool soft) {
     x.swap(next);
     ++k;
   }
-  std::sort(times.begin(), times.end());
-  const auto pct = [&](double p) {
-    return times.empty() ? 0.0
-                         : times[static_cast<size_t>(p * static_cast<double>(times.size() - 1))];
-  };
-  state.counters["median_us"] = pct(0.5);
-  state.counters["p90_us"] = pct(0.9);
+  step_time_counters(state, times);
   state.counters["iterations"] = benchmark::Counter(iterations, benchmark::Counter::kAvgIterations);
   state.counters["at_band"] = benchmark::Counter(at_band, benchmark::Counter::kAvgIterations);
 }
@@ -235,22 +241,31 @@ void run_building(benchmark::State& state, bool soft) {
 // move weight 0.05, beta 0.7: the example's run, with the exact ZOH of the building as the
 // plant. Counters as run_building's; `at_band`: the share of steps whose solver reports the
 // soft band active (status SoftViolated) or a predicted violation.
-void run_building_plant(benchmark::State& state, dmpc::Scheme scheme) {
+// The controller of examples/building.cpp for the six zones (the neighbour-pattern model, the
+// band of midnight).
+std::unique_ptr<dmpc::Controller<double>> building_plant_controller(dmpc::Scheme scheme) {
   namespace bp = dmpc::plants::building;
-  using dmpc::Index;
   const bp::Parameters p;
   const auto layout = bp::Layout::line(6);
   const auto model = bp::model(layout, p);
-  dmpc::ZohOptions exact;
-  exact.pattern = dmpc::ZohPattern::Exact;
-  const auto plant = bp::model(layout, p, 600, exact);
   dmpc::UniformTuning<double> spec;
   spec.horizon = dmpc::Horizon::make(36, 4);
   spec.move_weight = 0.05;
   spec.beta = 0.7;
   auto tuning = dmpc::Tuning<double>::uniform(model, spec);
   tuning.bounds = bp::bounds(layout, p, 0.0);
-  auto ctl = dmpc::make_controller(model, tuning, scheme);
+  return dmpc::make_controller(model, tuning, scheme);
+}
+
+void run_building_plant(benchmark::State& state, dmpc::Scheme scheme) {
+  namespace bp = dmpc::plants::building;
+  using dmpc::Index;
+  const bp::Parameters p;
+  const auto layout = bp::Layout::line(6);
+  dmpc::ZohOptions exact;
+  exact.pattern = dmpc::ZohPattern::Exact;
+  const auto plant = bp::model(layout, p, 600, exact);
+  auto ctl = building_plant_controller(scheme);
   const double Ts_h = 1.0 / 6;
   const Mat A = plant.stacked_A(), B = plant.stacked_B(), F = Mat(plant.sparse_F());
   const double T_out0 = bp::outdoor_temperature(0, p);
@@ -292,13 +307,7 @@ void run_building_plant(benchmark::State& state, dmpc::Scheme scheme) {
     x.swap(next);
     ++k;
   }
-  std::sort(times.begin(), times.end());
-  const auto pct = [&](double q) {
-    return times.empty() ? 0.0
-                         : times[static_cast<size_t>(q * static_cast<double>(times.size() - 1))];
-  };
-  state.counters["median_us"] = pct(0.5);
-  state.counters["p90_us"] = pct(0.9);
+  step_time_counters(state, times);
   state.counters["max_us"] = times.empty() ? 0.0 : times.back();
   state.counters["over_100us"] =
       static_cast<double>(times.end() - std::upper_bound(times.begin(), times.end(), 100.0));
@@ -311,14 +320,7 @@ void run_building_set_bounds(benchmark::State& state, dmpc::Scheme scheme) {
   namespace bp = dmpc::plants::building;
   const bp::Parameters p;
   const auto layout = bp::Layout::line(6);
-  const auto model = bp::model(layout, p);
-  dmpc::UniformTuning<double> spec;
-  spec.horizon = dmpc::Horizon::make(36, 4);
-  spec.move_weight = 0.05;
-  spec.beta = 0.7;
-  auto tuning = dmpc::Tuning<double>::uniform(model, spec);
-  tuning.bounds = bp::bounds(layout, p, 0.0);
-  auto ctl = dmpc::make_controller(model, tuning, scheme);
+  auto ctl = building_plant_controller(scheme);
   const auto night = bp::bounds(layout, p, 0.0), day = bp::bounds(layout, p, 12.0);
   bool is_day = false;
   for (auto _ : state) {

@@ -24,6 +24,7 @@
 #include <string>
 #include <vector>
 
+#include "support/coupled_error.hpp"
 #include "test_systems.hpp"
 
 namespace {
@@ -294,24 +295,7 @@ double coupled_filter_radius(const dmpc::CoupledModel<double>& m,
     const Mat E = (Mat::Identity(nz, nz) - e.gain().L * e.C()) * e.A();
     return E.eigenvalues().cwiseAbs().maxCoeff();
   }
-  std::vector<Index> eo{0};
-  for (const auto& e : est) eo.push_back(eo.back() + e.states() + e.disturbances());
-  Mat Afull = Mat::Zero(eo.back(), eo.back()), ILC = Mat::Zero(eo.back(), eo.back());
-  for (Index i = 0; i < m.subsystems(); ++i) {
-    const auto& e = est[static_cast<size_t>(i)];
-    const Index nx = m.states(i), nd = e.disturbances(), o = eo[static_cast<size_t>(i)];
-    Afull.block(o, o, nx, nx) = m.subsystem(i).A;
-    Afull.block(o, o + nx, nx, nd) = e.disturbance_model().Bd;
-    Afull.block(o + nx, o + nx, nd, nd).setIdentity();
-    for (Index j = 0; j < m.subsystems(); ++j)
-      if (const Mat* Aij = m.state_block(i, j))
-        Afull.block(o, eo[static_cast<size_t>(j)], nx, m.states(j)) = *Aij;
-    Mat Ci = Mat::Zero(m.outputs(i), nx + nd);
-    Ci.leftCols(nx) = m.subsystem(i).C;
-    Ci.rightCols(nd) = e.disturbance_model().Cd;
-    ILC.block(o, o, nx + nd, nx + nd) = Mat::Identity(nx + nd, nx + nd) - e.gain().L * Ci;
-  }
-  return (ILC * Afull).eigenvalues().cwiseAbs().maxCoeff();
+  return coupled_error_matrix(m, est).eigenvalues().cwiseAbs().maxCoeff();
 }
 
 // Plant, local (or centralized) filters fed the neighbours' previous estimates, and the
