@@ -28,29 +28,6 @@ CoupledModel<Scalar> merge_subsystems(const CoupledModel<Scalar>& model) {
   return make_model<Scalar>({std::move(s)}, model.sample_time());
 }
 
-namespace detail {
-/// Checks a plant-wide disturbance argument: n_w rows, 1 or Np columns, finite.
-template <typename Scalar>
-void check_plant_disturbance(const CoupledModel<Scalar>& model, Index Np,
-                             const Eigen::Ref<const Matrix<Scalar>>& w) {
-  const Index nw = model.total_disturbances();
-  if (w.rows() != nw || (w.cols() != 1 && w.cols() != Np))
-    throw InvalidArgument("disturbance",
-                          "must be " + std::to_string(nw) + " x 1 (the measurement) or " +
-                              std::to_string(nw) + " x " + std::to_string(Np) +
-                              " (a forecast over Np), is " + dims(w.rows(), w.cols()));
-  require_finite(w, "disturbance");
-}
-/// Throws InvalidArgument("disturbance") for a step without disturbances on a model with.
-template <typename Scalar>
-void require_no_plant_disturbance(const CoupledModel<Scalar>& model) {
-  if (model.has_disturbances())
-    throw InvalidArgument("disturbance", "the model has " +
-                                             std::to_string(model.total_disturbances()) +
-                                             " measured disturbance(s): step with them");
-}
-}  // namespace detail
-
 template <typename Scalar>
 Tuning<Scalar> merge_tuning(const Tuning<Scalar>& tuning) {
   Index ny = 0, nu = 0;
@@ -137,7 +114,7 @@ template <typename Scalar>
 void CentralizedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
                                   const Eigen::Ref<const Matrix<Scalar>>& reference,
                                   Eigen::Ref<Vector<Scalar>> u) {
-  detail::require_no_plant_disturbance(model_);
+  detail::require_no_disturbance_argument(model_.total_disturbances(), -1);
   step(x, reference, Matrix<Scalar>(), u);
 }
 
@@ -150,7 +127,8 @@ void CentralizedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
   detail::require_length(x.size(), law_.states(), "x");
   detail::require_size(reference, law_.outputs(), tuning_.horizon.prediction, "reference");
   if (model_.has_disturbances())
-    detail::check_plant_disturbance(model_, tuning_.horizon.prediction, disturbance);
+    detail::check_disturbance_argument<Scalar>(model_.total_disturbances(),
+                                               tuning_.horizon.prediction, disturbance);
   if (!law_.compute(x.data(), reference.data(), reference.outerStride(), disturbance.data(),
                     disturbance.outerStride(), disturbance.cols()))
     law_.diagnose(x, reference, "x", "reference");
@@ -346,7 +324,7 @@ template <typename Scalar>
 void DistributedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
                                   const Eigen::Ref<const Matrix<Scalar>>& reference,
                                   Eigen::Ref<Vector<Scalar>> u) {
-  detail::require_no_plant_disturbance(model_);
+  detail::require_no_disturbance_argument(model_.total_disturbances(), -1);
   step(x, reference, Matrix<Scalar>(), u);
 }
 
@@ -359,7 +337,8 @@ void DistributedMpc<Scalar>::step(const Eigen::Ref<const Vector<Scalar>>& x,
   detail::require_length(u.size(), model_.total_inputs(), "u");
   detail::require_size(reference, model_.total_outputs(), tuning_.horizon.prediction, "reference");
   if (model_.has_disturbances())
-    detail::check_plant_disturbance(model_, tuning_.horizon.prediction, disturbance);
+    detail::check_disturbance_argument<Scalar>(model_.total_disturbances(),
+                                               tuning_.horizon.prediction, disturbance);
   if (exchange_)
     step_exchange(x, reference, disturbance, u);
   else

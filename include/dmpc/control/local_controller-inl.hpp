@@ -576,7 +576,7 @@ void LocalController<Scalar>::load_held_messages() {
 template <typename Scalar>
 bool LocalController<Scalar>::compute(const Eigen::Ref<const Vector<Scalar>>& x,
                                       const Eigen::Ref<const Matrix<Scalar>>& reference) {
-  require_no_disturbance();
+  detail::require_no_disturbance_argument(nw_, id_);
   detail::require_length(x.size(), states(), "x");
   detail::require_size(reference, outputs(), horizon_.prediction, "reference");
   return compute(x.data(), reference.data(), reference.outerStride());
@@ -588,7 +588,7 @@ bool LocalController<Scalar>::compute(const Eigen::Ref<const Vector<Scalar>>& x,
                                       const Eigen::Ref<const Matrix<Scalar>>& disturbance) {
   detail::require_length(x.size(), states(), "x");
   detail::require_size(reference, outputs(), horizon_.prediction, "reference");
-  check_disturbance(disturbance);
+  detail::check_disturbance_argument<Scalar>(nw_, horizon_.prediction, disturbance);
   return compute(x.data(), reference.data(), reference.outerStride(), disturbance.data(),
                  disturbance.outerStride(), disturbance.cols());
 }
@@ -599,26 +599,6 @@ bool LocalController<Scalar>::compute(const Scalar* x, const Scalar* reference,
                                       Index disturbance_stride, Index disturbance_cols) {
   return compute_in_place(x, reference, reference_stride, disturbance, disturbance_stride,
                           disturbance_cols);
-}
-
-template <typename Scalar>
-void LocalController<Scalar>::check_disturbance(const Eigen::Ref<const Matrix<Scalar>>& w) const {
-  if (w.rows() != nw_ || (w.cols() != 1 && w.cols() != horizon_.prediction))
-    throw InvalidArgument("disturbance",
-                          "must be " + std::to_string(nw_) +
-                              " x 1 (the measurement) "
-                              "or " +
-                              std::to_string(nw_) + " x " + std::to_string(horizon_.prediction) +
-                              " (a forecast over Np), is " + detail::dims(w.rows(), w.cols()));
-  detail::require_finite(w, "disturbance");
-}
-
-template <typename Scalar>
-void LocalController<Scalar>::require_no_disturbance() const {
-  if (nw_ > 0)
-    throw InvalidArgument("disturbance", "subsystem " + std::to_string(id_) + " has " +
-                                             std::to_string(nw_) +
-                                             " measured disturbance(s): step with them");
 }
 
 template <typename Scalar>
@@ -772,7 +752,7 @@ template <typename Scalar>
 const LocalStep<Scalar>& LocalController<Scalar>::step(
     const Eigen::Ref<const Vector<Scalar>>& x, const Eigen::Ref<const Matrix<Scalar>>& reference,
     const Inbox<Scalar>& inbox) {
-  require_no_disturbance();
+  detail::require_no_disturbance_argument(nw_, id_);
   return step(x, reference, Matrix<Scalar>(), inbox);
 }
 
@@ -780,7 +760,7 @@ template <typename Scalar>
 const LocalStep<Scalar>& LocalController<Scalar>::step(
     const Eigen::Ref<const Vector<Scalar>>& x, const Eigen::Ref<const Matrix<Scalar>>& reference,
     const Eigen::Ref<const Matrix<Scalar>>& disturbance, const Inbox<Scalar>& inbox) {
-  if (nw_ > 0) check_disturbance(disturbance);
+  if (nw_ > 0) detail::check_disturbance_argument<Scalar>(nw_, horizon_.prediction, disturbance);
   detail::require_length(x.size(), states(), "x");
   detail::require_size(reference, outputs(), horizon_.prediction, "reference");
   absorb(inbox);
@@ -802,7 +782,7 @@ template <typename Scalar>
 const LocalStep<Scalar>& LocalController<Scalar>::step_augmented(
     const Eigen::Ref<const Vector<Scalar>>& x_aug,
     const Eigen::Ref<const Matrix<Scalar>>& reference, const Inbox<Scalar>& inbox) {
-  require_no_disturbance();
+  detail::require_no_disturbance_argument(nw_, id_);
   return step_augmented(x_aug, reference, Matrix<Scalar>(), inbox);
 }
 
@@ -811,7 +791,7 @@ const LocalStep<Scalar>& LocalController<Scalar>::step_augmented(
     const Eigen::Ref<const Vector<Scalar>>& x_aug,
     const Eigen::Ref<const Matrix<Scalar>>& reference,
     const Eigen::Ref<const Matrix<Scalar>>& disturbance, const Inbox<Scalar>& inbox) {
-  if (nw_ > 0) check_disturbance(disturbance);
+  if (nw_ > 0) detail::check_disturbance_argument<Scalar>(nw_, horizon_.prediction, disturbance);
   detail::require_length(x_aug.size(), aug_.A.rows(), "x_aug");
   detail::require_size(reference, outputs(), horizon_.prediction, "reference");
   absorb(inbox);

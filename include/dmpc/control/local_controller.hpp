@@ -8,10 +8,36 @@
 
 #include <algorithm>
 #include <memory>
+#include <string>
 #include <utility>
 #include <vector>
 
 namespace dmpc {
+
+namespace detail {
+/// Checks a disturbance argument of a step (`what`: a subsystem's or the whole plant's): n_w
+/// rows, 1 column (the measurement) or Np (a forecast), finite; InvalidArgument
+/// "disturbance" otherwise.
+template <typename Scalar>
+void check_disturbance_argument(Index nw, Index Np, const Eigen::Ref<const Matrix<Scalar>>& w) {
+  if (w.rows() != nw || (w.cols() != 1 && w.cols() != Np))
+    throw InvalidArgument("disturbance",
+                          "must be " + std::to_string(nw) + " x 1 (the measurement) or " +
+                              std::to_string(nw) + " x " + std::to_string(Np) +
+                              " (a forecast over Np), is " + dims(w.rows(), w.cols()));
+  require_finite(w, "disturbance");
+}
+/// Throws InvalidArgument("disturbance") for a step without disturbances where subsystem
+/// `subsystem` (-1: the model) has nw > 0 of them. The message is built only then: the online
+/// step allocates nothing.
+inline void require_no_disturbance_argument(Index nw, Index subsystem) {
+  if (nw > 0)
+    throw InvalidArgument(
+        "disturbance",
+        (subsystem < 0 ? std::string("the model") : "subsystem " + std::to_string(subsystem)) +
+            " has " + std::to_string(nw) + " measured disturbance(s): step with them");
+}
+}  // namespace detail
 
 namespace detail {
 /// n rounded up to whole `bytes` (a power of two): where the parts of an online block start.
@@ -402,9 +428,7 @@ class LocalController {
   // Writes [w(k-1); w(k); ...; w(k+Np-1)] into the law's input (n_wi > 0).
   void load_disturbance(const Scalar* w, Index stride, Index cols);
   // Checks a disturbance argument: n_wi rows, 1 or Np columns, finite.
-  void check_disturbance(const Eigen::Ref<const Matrix<Scalar>>& w) const;
   // Throws InvalidArgument("disturbance") when n_wi > 0 (a step without one).
-  void require_no_disturbance() const;
   DMPC_ALWAYS_INLINE bool compute_from_input(bool exchange_path);
   DMPC_ALWAYS_INLINE void commit_in_place(const Scalar* x);
   DMPC_ALWAYS_INLINE void finish();  // u_i += du, keeps the committed decision, sample + 1
