@@ -165,7 +165,8 @@ double building_reference(int i, long k) {
   return 0.0;
 }
 
-// Sorts the per-step times (us) and sets the counters median_us and p90_us.
+// Sorts the per-step times (us) and sets the counters median_us, p90_us, max_us and
+// over_100us (the steps slower than 100 us).
 void step_time_counters(benchmark::State& state, std::vector<double>& times) {
   std::sort(times.begin(), times.end());
   const auto pct = [&](double q) {
@@ -174,6 +175,9 @@ void step_time_counters(benchmark::State& state, std::vector<double>& times) {
   };
   state.counters["median_us"] = pct(0.5);
   state.counters["p90_us"] = pct(0.9);
+  state.counters["max_us"] = times.empty() ? 0.0 : times.back();
+  state.counters["over_100us"] =
+      static_cast<double>(times.end() - std::upper_bound(times.begin(), times.end(), 100.0));
 }
 
 // CMPC of the building with the heater range (hard) and the comfort band 20-24 C (soft, the
@@ -308,9 +312,6 @@ void run_building_plant(benchmark::State& state, dmpc::Scheme scheme) {
     ++k;
   }
   step_time_counters(state, times);
-  state.counters["max_us"] = times.empty() ? 0.0 : times.back();
-  state.counters["over_100us"] =
-      static_cast<double>(times.end() - std::upper_bound(times.begin(), times.end(), 100.0));
   state.counters["at_band"] = benchmark::Counter(at_band, benchmark::Counter::kAvgIterations);
 }
 
