@@ -1119,4 +1119,336 @@ TEST(NeighbourInputs, BadInputNamesTheField) {
   EXPECT_EQ(tracker.sample(), 1);  // the failed updates changed nothing
 }
 
+// -- the neighbours' states from the messages (issue 11) --------------------------------------
+
+// A closed loop of a room chain in one process: the plant, one LocalEstimator and one
+// LocalController per room, every controller stepped on its estimate with the inbox of what
+// arrived of sample k-1 (`lost(k, i, n)`: the message of sample k to receiver i's slot n is not
+// delivered). `rebuilt`: each estimator takes its neighbours' states and inputs from a
+// NeighbourInputs fed the same inbox; else they are fed directly (the applied inputs and the
+// other estimators' previous posteriors). Records what the oracles need.
+struct ChainRun {
+  std::vector<Vec> xhat;                                 // x^(k|k), stacked
+  std::vector<std::vector<dmpc::Message<double>>> sent;  // sent[k][j]: j's message of sample k
+  std::vector<std::vector<Vec>> states;                  // states[k][i]: tracker i's x_j(k-1)
+  std::vector<std::vector<Vec>> inputs;                  // inputs[k][i]: tracker i's u_j(k-1)
+  std::vector<Vec> u;                                    // u(k), stacked
+  std::vector<std::vector<dmpc::Inbox<double>>> inbox;   // inbox[k][i] at sample k
+};
+using LossPattern = std::function<bool(int, Index, size_t)>;
+// The estimators' prior, the controllers' x_prev and the trackers' reset states (stacked).
+Vec chain_prior(Index n) {
+  Vec v(n);
+  for (Index k = 0; k < n; ++k) v(k) = 0.2 + 0.05 * double(k);
+  return v;
+}
+ChainRun chain_run(const dmpc::CoupledModel<double>& m, const dmpc::Tuning<double>& t,
+                   dmpc::Scheme scheme, int K, bool rebuilt, const LossPattern& lost) {
+  const Index N = m.subsystems();
+  const Mat A = m.stacked_A(), B = m.stacked_B(), C = m.stacked_C();
+  std::vector<Estimator> est;
+  std::vector<dmpc::LocalController<double>> ctl;
+  std::vector<dmpc::NeighbourInputs<double>> trk;
+  std::vector<dmpc::Inbox<double>> inbox;
+  Vec x(m.total_states());
+  for (Index k = 0; k < x.size(); ++k) x(k) = 0.6 * std::sin(1.3 * double(k) + 0.4);
+  const Vec prior_all = chain_prior(m.total_states());
+  for (Index i = 0; i < N; ++i) {
+    Settings s;
+    s.W = 0.1 * Mat::Identity(m.states(i), m.states(i));
+    s.V = 0.01 * Mat::Identity(m.outputs(i), m.outputs(i));
+    est.push_back(Estimator::make(m, i, s));
+    const Vec prior = prior_all.segment(m.state_offset(i), m.states(i));
+    est.back().reset(prior);
+    ctl.push_back(dmpc::LocalController<double>::make(m, i, t, scheme));
+    ctl.back().reset(prior, Vec::Zero(m.inputs(i)));  // dx(0) = x^(0|0) - prior
+    inbox.push_back(ctl.back().make_inbox());
+    trk.push_back(dmpc::NeighbourInputs<double>::make(m, i, t, scheme));
+    Vec xs(trk.back().state_size());
+    Index at = 0;
+    for (Index j : trk.back().state_neighbours()) {
+      xs.segment(at, m.states(j)) = prior_all.segment(m.state_offset(j), m.states(j));
+      at += m.states(j);
+    }
+    trk.back().reset(Vec::Zero(trk.back().size()), xs, 0);
+  }
+  ChainRun r;
+  Vec u_prev = Vec::Zero(m.total_inputs()), xhat_prev = prior_all, u(m.total_inputs());
+  Vec xhat(m.total_states());
+  const Vec none(0);
+  for (int k = 0; k < K; ++k) {
+    const Vec y = C * x;
+    r.states.emplace_back();
+    r.inputs.emplace_back();
+    r.inbox.emplace_back();
+    for (Index i = 0; i < N; ++i) {
+      const auto& nb = ctl[size_t(i)].neighbours();
+      for (size_t n = 0; n < nb.size(); ++n)
+        if (k > 0 && !lost(k - 1, i, n)) inbox[size_t(i)][n] = r.sent[size_t(k - 1)][size_t(nb[n])];
+      const Vec yi = y.segment(m.output_offset(i), m.outputs(i));
+      auto& e = est[size_t(i)];
+      if (rebuilt) {
+        auto& tr = trk[size_t(i)];
+        tr.update(inbox[size_t(i)]);
+        e.update(yi, u_prev.segment(m.input_offset(i), m.inputs(i)), tr.inputs(), tr.states(),
+                 none);
+        r.states.back().push_back(tr.states());
+        r.inputs.back().push_back(tr.inputs());
+      } else {
+        e.update_from_plant(yi, u_prev, none, xhat_prev);
+      }
+      xhat.segment(m.state_offset(i), m.states(i)) = e.state();
+    }
+    r.inbox.back() = inbox;
+    r.sent.emplace_back();
+    for (Index i = 0; i < N; ++i) {
+      const Mat ref = Mat::Constant(m.outputs(i), t.horizon.prediction, 1.0 + 0.2 * double(i));
+      const auto& st = ctl[size_t(i)].step(xhat.segment(m.state_offset(i), m.states(i)), ref,
+                                           inbox[size_t(i)]);
+      u.segment(m.input_offset(i), m.inputs(i)) = st.u;
+      r.sent.back().push_back(st.message);
+    }
+    r.xhat.push_back(xhat);
+    r.u.push_back(u);
+    x = A * x + B * u;
+    xhat_prev = xhat;
+    u_prev = u;
+  }
+  return r;
+}
+
+// The stacked blocks of `v` (plant state order) of the subsystems in `which`.
+Vec blocks_of(const dmpc::CoupledModel<double>& m, const Vec& v, const std::vector<Index>& which) {
+  Index n = 0;
+  for (Index j : which) n += m.states(j);
+  Vec out(n);
+  Index at = 0;
+  for (Index j : which) {
+    out.segment(at, m.states(j)) = v.segment(m.state_offset(j), m.states(j));
+    at += m.states(j);
+  }
+  return out;
+}
+
+// StatePlusPlan without loss: the neighbour states rebuilt from the messages are the other
+// estimators' previous posteriors, and the estimates those of the loop fed directly.
+TEST(NeighbourStates, StatePlusPlanGivesTheNeighboursPreviousEstimatesExactly) {
+  const auto m = room_chain(4);
+  const auto t = room_chain_tuning(m, dmpc::StateMessage::StatePlusPlan);
+  const int K = 40;
+  const LossPattern none = [](int, Index, size_t) { return false; };
+  for (const auto scheme : {dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+    const ChainRun a = chain_run(m, t, scheme, K, true, none);
+    const ChainRun b = chain_run(m, t, scheme, K, false, none);
+    double worst = 0, moved = 0;
+    for (int k = 0; k < K; ++k) {
+      for (Index i = 0; i < m.subsystems(); ++i) {
+        const auto tr = dmpc::NeighbourInputs<double>::make(m, i, t, scheme);
+        const Vec prev = k > 0 ? a.xhat[size_t(k - 1)] : chain_prior(m.total_states());
+        const Vec want = blocks_of(m, prev, tr.state_neighbours());
+        worst = std::max(worst, (a.states[size_t(k)][size_t(i)] - want).cwiseAbs().maxCoeff());
+        EXPECT_EQ(a.inputs[size_t(k)][size_t(i)].size(), 0);  // no B_ij in the chain
+      }
+      EXPECT_LE((a.xhat[size_t(k)] - b.xhat[size_t(k)]).cwiseAbs().maxCoeff(), 1e-12)
+          << dmpc::to_string(scheme) << " k " << k;
+      if (k > 0) moved = std::max(moved, (a.xhat[size_t(k)] - a.xhat[0]).cwiseAbs().maxCoeff());
+    }
+    EXPECT_LE(worst, 1e-12) << dmpc::to_string(scheme);
+    EXPECT_GT(moved, 0.1) << dmpc::to_string(scheme);  // the states did move
+  }
+}
+
+// The StatePlusPlan roll-out, by hand: from the newest message s received before k,
+// dx_j(s) is its state part, dx_j(t+1) = A_jj dx_j(t) + B_jj du_j(t|s) up to t + 1 = k-1
+// (du: DMPC plan entry t - s, CP-DMPC beta^(t-s) d, zero from Nu on), and x_j(k-1) adds it up.
+TEST(NeighbourStates, UnderLossFollowTheRollOutOfTheHeldMessage) {
+  const auto m = room_chain(4);
+  const auto t = room_chain_tuning(m, dmpc::StateMessage::StatePlusPlan);
+  const int K = 40;
+  const Index Nu = t.horizon.control;
+  const LossPattern lost = [](int k, Index i, size_t n) {
+    return (k * 5 + 3 * int(i) + int(n)) % 7 < 3;
+  };
+  for (const auto scheme : {dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+    const ChainRun a = chain_run(m, t, scheme, K, true, lost);
+    double worst = 0, off = 0;
+    for (Index i = 0; i < m.subsystems(); ++i) {
+      const auto tr = dmpc::NeighbourInputs<double>::make(m, i, t, scheme);
+      const auto& nb = tr.neighbours();
+      ASSERT_EQ(nb, tr.state_neighbours());  // every peer of the chain is a state neighbour
+      for (size_t n = 0; n < nb.size(); ++n) {
+        const Index j = nb[n], nx = m.states(j), nu = m.inputs(j);
+        const Index plan = scheme == dmpc::Scheme::Distributed ? Nu * nu : nu;
+        const Mat& Ajj = m.subsystem(j).A;
+        const Mat& Bjj = m.own_input(j);
+        Vec x_hand = chain_prior(m.total_states()).segment(m.state_offset(j), nx);
+        int newest = -1;
+        for (int k = 0; k < K; ++k) {
+          if (k > 0 && !lost(k - 1, i, n)) newest = k - 1;
+          if (k > 0 && newest >= 0) {
+            const Vec& msg = a.sent[size_t(newest)][size_t(j)].payload;
+            Vec dx = msg.segment(plan, nx);
+            for (int tt = newest; tt < k - 1; ++tt) {
+              const int l = tt - newest;
+              Vec du = Vec::Zero(nu);
+              if (l < Nu)
+                du = scheme == dmpc::Scheme::Distributed
+                         ? Vec(msg.segment(l * nu, nu))
+                         : Vec(std::pow(t.beta[size_t(j)], double(l)) * msg.head(nu));
+              dx = Ajj * dx + Bjj * du;
+            }
+            x_hand += dx;
+          }
+          const Vec got = a.states[size_t(k)][size_t(i)].segment(Index(n) * nx, nx);
+          worst = std::max(worst, (got - x_hand).cwiseAbs().maxCoeff());
+          if (k > 0) {
+            off = std::max(
+                off,
+                (got - a.xhat[size_t(k - 1)].segment(m.state_offset(j), nx)).cwiseAbs().maxCoeff());
+          }
+        }
+      }
+    }
+    EXPECT_LE(worst, 1e-12) << dmpc::to_string(scheme);
+    EXPECT_GT(off, 1e-6) << dmpc::to_string(scheme);  // a lost message left its error
+    std::printf("[ loss     ] %s: rebuilt neighbour state off by up to %.3g\n",
+                dmpc::to_string(scheme), off);
+  }
+}
+
+// Trajectory without loss: dx_j(k-1) is entry 0 of the trajectory of the message of k-2
+// (dx_j(k-1|k-2), the sender's prediction), 0 at k = 1 (nothing of a sample <= -1).
+TEST(NeighbourStates, TrajectoryTakesThePredictedStepOfTheMessageOfKMinus2) {
+  const auto m = room_chain(3);
+  const auto t = room_chain_tuning(m, dmpc::StateMessage::Trajectory);
+  const int K = 30;
+  const Index Nu = t.horizon.control;
+  const LossPattern none = [](int, Index, size_t) { return false; };
+  for (const auto scheme : {dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+    const ChainRun a = chain_run(m, t, scheme, K, true, none);
+    double worst = 0, off = 0;
+    for (Index i = 0; i < m.subsystems(); ++i) {
+      const auto tr = dmpc::NeighbourInputs<double>::make(m, i, t, scheme);
+      for (size_t n = 0; n < tr.state_neighbours().size(); ++n) {
+        const Index j = tr.state_neighbours()[n], nx = m.states(j);
+        const Index plan = scheme == dmpc::Scheme::Distributed ? Nu * m.inputs(j) : m.inputs(j);
+        ASSERT_EQ(tr.message_size(Index(n)), plan + t.horizon.prediction * nx);
+        for (int k = 1; k < K; ++k) {
+          const Vec step = a.states[size_t(k)][size_t(i)].segment(Index(n) * nx, nx) -
+                           a.states[size_t(k - 1)][size_t(i)].segment(Index(n) * nx, nx);
+          const Vec want = k >= 2 ? Vec(a.sent[size_t(k - 2)][size_t(j)].payload.segment(plan, nx))
+                                  : Vec(Vec::Zero(nx));
+          worst = std::max(worst, (step - want).cwiseAbs().maxCoeff());
+          off = std::max(off, (a.states[size_t(k)][size_t(i)].segment(Index(n) * nx, nx) -
+                               a.xhat[size_t(k - 1)].segment(m.state_offset(j), nx))
+                                  .cwiseAbs()
+                                  .maxCoeff());
+        }
+      }
+    }
+    EXPECT_LE(worst, 1e-12) << dmpc::to_string(scheme);
+    std::printf("[ traj     ] %s: predicted neighbour state off by up to %.3g\n",
+                dmpc::to_string(scheme), off);
+  }
+}
+
+// The slots, sizes and orders are the controller's and the estimator's; an input-coupled
+// model keeps its input neighbours as the slots and has no states.
+TEST(NeighbourStates, SlotsAndSizesAreTheControllersAndTheEstimatorsOrders) {
+  for (const auto msg : {dmpc::StateMessage::StatePlusPlan, dmpc::StateMessage::Trajectory}) {
+    const auto m = room_chain(4);
+    const auto t = room_chain_tuning(m, msg);
+    for (const auto scheme : {dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+      for (Index i = 0; i < m.subsystems(); ++i) {
+        const auto tr = dmpc::NeighbourInputs<double>::make(m, i, t, scheme);
+        const auto ctl = dmpc::LocalController<double>::make(m, i, t, scheme);
+        Settings s;
+        s.W = 0.1 * Mat::Identity(2, 2);
+        s.V = Mat::Identity(1, 1);
+        const auto e = Estimator::make(m, i, s);
+        EXPECT_EQ(tr.neighbours(), ctl.neighbours());
+        EXPECT_EQ(tr.input_neighbours(), e.neighbours());
+        EXPECT_EQ(tr.state_neighbours(), e.state_neighbours());
+        EXPECT_EQ(tr.state_size(), e.neighbour_states());
+        const auto box = ctl.make_inbox();
+        for (size_t n = 0; n < box.size(); ++n) {
+          EXPECT_EQ(tr.message_size(Index(n)), box[n].payload.size());
+        }
+      }
+    }
+  }
+  const auto m = three_subsystems();
+  const auto t = dmpc::Tuning<double>::uniform(m, {.horizon = dmpc::Horizon::make(6, 2)});
+  for (Index i = 0; i < 3; ++i) {
+    const auto tr = dmpc::NeighbourInputs<double>::make(m, i, t, dmpc::Scheme::Distributed);
+    const auto ctl = dmpc::LocalController<double>::make(m, i, t, dmpc::Scheme::Distributed);
+    EXPECT_EQ(tr.neighbours(), tr.input_neighbours());
+    EXPECT_TRUE(tr.state_neighbours().empty());
+    EXPECT_EQ(tr.state_size(), 0);
+    const auto box = ctl.make_inbox();
+    ASSERT_EQ(box.size(), tr.neighbours().size());
+    for (size_t n = 0; n < box.size(); ++n) {
+      EXPECT_EQ(tr.message_size(Index(n)), box[n].payload.size());
+    }
+  }
+}
+
+TEST(NeighbourStates, BadInputNamesTheFieldAndChangesNothing) {
+  const auto m = room_chain(3);
+  const auto t = room_chain_tuning(m, dmpc::StateMessage::StatePlusPlan);
+  auto tr = dmpc::NeighbourInputs<double>::make(m, 1, t, dmpc::Scheme::Distributed);
+  ASSERT_EQ(tr.neighbours(), (std::vector<Index>{0, 2}));
+  expect_field([&] { tr.reset(Vec(), 0); }, "states");  // the input-only reset
+  expect_field([&] { tr.reset(Vec(), Vec::Zero(3), 0); }, "states");
+  expect_field([&] { tr.reset(Vec(), Vec::Constant(4, kNaN), 0); }, "states");
+  tr.reset(Vec(), Vec::Ones(4), 0);
+  const auto ctl = dmpc::LocalController<double>::make(m, 1, t, dmpc::Scheme::Distributed);
+  auto inbox = ctl.make_inbox();
+  expect_field([&] { tr.update(dmpc::Inbox<double>(3)); }, "inbox");
+  tr.update(inbox);  // sample 0: the reset values
+  EXPECT_EQ(tr.states(), Vec::Ones(4));
+  for (auto& msg : inbox) {
+    msg.sample = 0;
+    msg.payload.setConstant(0.5);
+  }
+  auto bad = inbox;
+  bad[0].sender = 2;
+  expect_field([&] { tr.update(bad); }, "inbox[0].sender");
+  bad = inbox;
+  bad[1].payload = Vec::Zero(3 * 1);  // the plan without its state part
+  expect_field([&] { tr.update(bad); }, "inbox[1].payload");
+  bad = inbox;
+  bad[1].payload(bad[1].payload.size() - 1) = kNaN;  // in the state part
+  expect_field([&] { tr.update(bad); }, "inbox[1].payload");
+  EXPECT_EQ(tr.sample(), 1);  // the failed updates changed nothing
+  EXPECT_EQ(tr.states(), Vec::Ones(4));
+  tr.update(inbox);  // dx_j(0) = 0.5: x_j(0) = 1.5
+  EXPECT_EQ(tr.states(), Vec::Constant(4, 1.5));
+}
+
+TEST(NeighbourStates, UpdateAllocatesNothing) {
+  if (!DMPC_COUNT_ALLOCATIONS) GTEST_SKIP() << "allocations are not counted under AddressSanitizer";
+  const auto m = room_chain(3);
+  const LossPattern lost = [](int k, Index i, size_t n) {
+    return (k * 5 + 3 * int(i) + int(n)) % 7 < 3;
+  };
+  for (const auto msg : {dmpc::StateMessage::StatePlusPlan, dmpc::StateMessage::Trajectory}) {
+    const auto t = room_chain_tuning(m, msg);
+    for (const auto scheme : {dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+      const int K = 20;
+      const ChainRun a = chain_run(m, t, scheme, K, true, lost);
+      auto tr = dmpc::NeighbourInputs<double>::make(m, 1, t, scheme);
+      tr.reset(Vec(), Vec::Zero(tr.state_size()), 0);
+      double sum = 0;
+      AllocationWindow w;
+      for (int k = 0; k < K; ++k) {
+        tr.update(a.inbox[size_t(k)][1]);
+        sum += tr.states()(0);
+      }
+      EXPECT_EQ(w.stop(), 0);
+      EXPECT_TRUE(std::isfinite(sum));
+    }
+  }
+}
+
 }  // namespace
