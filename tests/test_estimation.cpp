@@ -16,6 +16,7 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <functional>
@@ -1240,20 +1241,31 @@ TEST(NeighbourStates, StatePlusPlanGivesTheNeighboursPreviousEstimatesExactly) {
   for (const auto scheme : {dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
     const ChainRun a = chain_run(m, t, scheme, K, true, none);
     const ChainRun b = chain_run(m, t, scheme, K, false, none);
-    double worst = 0, moved = 0;
+    double worst = 0, worst_u = 0, moved = 0;
     for (int k = 0; k < K; ++k) {
       for (Index i = 0; i < m.subsystems(); ++i) {
         const auto tr = dmpc::NeighbourInputs<double>::make(m, i, t, scheme);
         const Vec prev = k > 0 ? a.xhat[size_t(k - 1)] : chain_prior(m.total_states());
         const Vec want = blocks_of(m, prev, tr.state_neighbours());
         worst = std::max(worst, (a.states[size_t(k)][size_t(i)] - want).cwiseAbs().maxCoeff());
-        EXPECT_EQ(a.inputs[size_t(k)][size_t(i)].size(), 0);  // no B_ij in the chain
+        // The ZOH chain has input blocks B_ij too: the rebuilt inputs are the applied ones.
+        Vec applied = Vec::Zero(tr.size());
+        Index at = 0;
+        for (Index j : tr.input_neighbours()) {
+          if (k > 0)
+            applied.segment(at, m.inputs(j)) = a.u[size_t(k - 1)].segment(m.input_offset(j),
+                                                                          m.inputs(j));
+          at += m.inputs(j);
+        }
+        worst_u = std::max(worst_u,
+                           (a.inputs[size_t(k)][size_t(i)] - applied).cwiseAbs().maxCoeff());
       }
       EXPECT_LE((a.xhat[size_t(k)] - b.xhat[size_t(k)]).cwiseAbs().maxCoeff(), 1e-12)
           << dmpc::to_string(scheme) << " k " << k;
       if (k > 0) moved = std::max(moved, (a.xhat[size_t(k)] - a.xhat[0]).cwiseAbs().maxCoeff());
     }
     EXPECT_LE(worst, 1e-12) << dmpc::to_string(scheme);
+    EXPECT_LE(worst_u, 1e-12) << dmpc::to_string(scheme);
     EXPECT_GT(moved, 0.1) << dmpc::to_string(scheme);  // the states did move
   }
 }
@@ -1311,8 +1323,19 @@ TEST(NeighbourStates, UnderLossFollowTheRollOutOfTheHeldMessage) {
     }
     EXPECT_LE(worst, 1e-12) << dmpc::to_string(scheme);
     EXPECT_GT(off, 1e-6) << dmpc::to_string(scheme);  // a lost message left its error
-    std::printf("[ loss     ] %s: rebuilt neighbour state off by up to %.3g\n",
-                dmpc::to_string(scheme), off);
+    double range = 0, last = 0;
+    for (const Vec& v : a.xhat) range = std::max(range, v.cwiseAbs().maxCoeff());
+    for (Index i = 0; i < m.subsystems(); ++i) {
+      const auto tr = dmpc::NeighbourInputs<double>::make(m, i, t, scheme);
+      last = std::max(last, (a.states[size_t(K - 1)][size_t(i)] -
+                             blocks_of(m, a.xhat[size_t(K - 2)], tr.state_neighbours()))
+                                .cwiseAbs()
+                                .maxCoeff());
+    }
+    std::printf(
+        "[ loss     ] %s: rebuilt neighbour state off by up to %.3g (%.3g at the end), "
+        "estimates up to %.3g\n",
+        dmpc::to_string(scheme), off, last, range);
   }
 }
 
@@ -1347,8 +1370,12 @@ TEST(NeighbourStates, TrajectoryTakesThePredictedStepOfTheMessageOfKMinus2) {
       }
     }
     EXPECT_LE(worst, 1e-12) << dmpc::to_string(scheme);
-    std::printf("[ traj     ] %s: predicted neighbour state off by up to %.3g\n",
-                dmpc::to_string(scheme), off);
+    double range = 0;
+    for (const Vec& v : a.xhat) range = std::max(range, v.cwiseAbs().maxCoeff());
+    std::printf(
+        "[ traj     ] %s: predicted neighbour state off by up to %.3g, estimates up to "
+        "%.3g\n",
+        dmpc::to_string(scheme), off, range);
   }
 }
 
@@ -1398,10 +1425,13 @@ TEST(NeighbourStates, BadInputNamesTheFieldAndChangesNothing) {
   const auto t = room_chain_tuning(m, dmpc::StateMessage::StatePlusPlan);
   auto tr = dmpc::NeighbourInputs<double>::make(m, 1, t, dmpc::Scheme::Distributed);
   ASSERT_EQ(tr.neighbours(), (std::vector<Index>{0, 2}));
-  expect_field([&] { tr.reset(Vec(), 0); }, "states");  // the input-only reset
-  expect_field([&] { tr.reset(Vec(), Vec::Zero(3), 0); }, "states");
-  expect_field([&] { tr.reset(Vec(), Vec::Constant(4, kNaN), 0); }, "states");
-  tr.reset(Vec(), Vec::Ones(4), 0);
+  ASSERT_EQ(tr.size(), 2);  // the ZOH chain's B_10, B_12
+  const Vec u0 = Vec::Zero(2);
+  expect_field([&] { tr.reset(u0, 0); }, "states");  // the input-only reset
+  expect_field([&] { tr.reset(u0, Vec::Zero(3), 0); }, "states");
+  expect_field([&] { tr.reset(u0, Vec::Constant(4, kNaN), 0); }, "states");
+  expect_field([&] { tr.reset(Vec::Zero(1), Vec::Ones(4), 0); }, "inputs");
+  tr.reset(u0, Vec::Ones(4), 0);
   const auto ctl = dmpc::LocalController<double>::make(m, 1, t, dmpc::Scheme::Distributed);
   auto inbox = ctl.make_inbox();
   expect_field([&] { tr.update(dmpc::Inbox<double>(3)); }, "inbox");
@@ -1438,7 +1468,7 @@ TEST(NeighbourStates, UpdateAllocatesNothing) {
       const int K = 20;
       const ChainRun a = chain_run(m, t, scheme, K, true, lost);
       auto tr = dmpc::NeighbourInputs<double>::make(m, 1, t, scheme);
-      tr.reset(Vec(), Vec::Zero(tr.state_size()), 0);
+      tr.reset(Vec::Zero(tr.size()), Vec::Zero(tr.state_size()), 0);
       double sum = 0;
       AllocationWindow w;
       for (int k = 0; k < K; ++k) {
