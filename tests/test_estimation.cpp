@@ -1379,6 +1379,40 @@ TEST(NeighbourStates, TrajectoryTakesThePredictedStepOfTheMessageOfKMinus2) {
   }
 }
 
+// Trajectory under loss, by hand: dx_j(k-1) is entry k-2-o of the trajectory of the newest
+// message o <= k-2 that arrived (zero beyond Np, and before any).
+TEST(NeighbourStates, TrajectoryUnderLossTakesTheNewestMessageOfKMinus2OrOlder) {
+  const auto m = room_chain(3);
+  const auto t = room_chain_tuning(m, dmpc::StateMessage::Trajectory);
+  const int K = 40;
+  const Index Nu = t.horizon.control, Np = t.horizon.prediction;
+  const LossPattern lost = [](int k, Index i, size_t n) {
+    return (k > 10 && k < 26) || (k * 5 + 3 * int(i) + int(n)) % 7 < 3;  // also a long gap
+  };
+  for (const auto scheme : {dmpc::Scheme::Distributed, dmpc::Scheme::PlanningSet}) {
+    const ChainRun a = chain_run(m, t, scheme, K, true, lost);
+    double worst = 0;
+    for (Index i = 0; i < m.subsystems(); ++i) {
+      const auto tr = dmpc::NeighbourInputs<double>::make(m, i, t, scheme);
+      for (size_t n = 0; n < tr.neighbours().size(); ++n) {
+        const Index j = tr.neighbours()[n], nx = m.states(j);
+        const Index plan = scheme == dmpc::Scheme::Distributed ? Nu * m.inputs(j) : m.inputs(j);
+        Vec x_hand = chain_prior(m.total_states()).segment(m.state_offset(j), nx);
+        for (int k = 0; k < K; ++k) {
+          int o = -1;
+          for (int q = 0; q <= k - 2; ++q)
+            if (!lost(q, i, n)) o = q;
+          if (k > 0 && o >= 0 && k - 2 - o < Np)
+            x_hand += a.sent[size_t(o)][size_t(j)].payload.segment(plan + (k - 2 - o) * nx, nx);
+          const Vec got = a.states[size_t(k)][size_t(i)].segment(Index(n) * nx, nx);
+          worst = std::max(worst, (got - x_hand).cwiseAbs().maxCoeff());
+        }
+      }
+    }
+    EXPECT_LE(worst, 1e-12) << dmpc::to_string(scheme);
+  }
+}
+
 // The slots, sizes and orders are the controller's and the estimator's; an input-coupled
 // model keeps its input neighbours as the slots and has no states.
 TEST(NeighbourStates, SlotsAndSizesAreTheControllersAndTheEstimatorsOrders) {
