@@ -1438,6 +1438,37 @@ TEST(NeighbourStates, SlotsAndSizesAreTheControllersAndTheEstimatorsOrders) {
       }
     }
   }
+  {  // x_1 acts on 0, u_1 on 2: 1 sends its state part (for 0) to 2 as well; 2 has no states
+    std::vector<dmpc::Subsystem<double>> subs(3);
+    for (Index i = 0; i < 3; ++i) {
+      subs[size_t(i)].A = Mat::Identity(2, 2) * 0.8;
+      subs[size_t(i)].C = (Mat(1, 2) << 1, 0).finished();
+      subs[size_t(i)].couplings.push_back({i, (Mat(2, 1) << 1, 0.5).finished()});
+    }
+    subs[0].state_couplings.push_back({1, (Mat(2, 2) << 0, 0, 0.1, 0).finished()});
+    subs[2].couplings.push_back({1, (Mat(2, 1) << 0.2, 0).finished()});
+    const auto mm = dmpc::make_model(std::move(subs), 1.0);
+    for (const auto msg : {dmpc::StateMessage::StatePlusPlan, dmpc::StateMessage::Trajectory}) {
+      auto tt = dmpc::Tuning<double>::uniform(mm, {.horizon = dmpc::Horizon::make(5, 2)});
+      tt.state_message = msg;
+      for (Index i = 0; i < 3; ++i) {
+        const auto tr = dmpc::NeighbourInputs<double>::make(mm, i, tt, dmpc::Scheme::Distributed);
+        const auto ctl = dmpc::LocalController<double>::make(mm, i, tt, dmpc::Scheme::Distributed);
+        EXPECT_EQ(tr.neighbours(), ctl.neighbours());
+        const auto box = ctl.make_inbox();
+        for (size_t n = 0; n < box.size(); ++n) {
+          EXPECT_EQ(tr.message_size(Index(n)), box[n].payload.size());
+        }
+      }
+      const auto t0 = dmpc::NeighbourInputs<double>::make(mm, 0, tt, dmpc::Scheme::Distributed);
+      const auto t2 = dmpc::NeighbourInputs<double>::make(mm, 2, tt, dmpc::Scheme::Distributed);
+      EXPECT_TRUE(t0.input_neighbours().empty());
+      EXPECT_EQ(t0.state_neighbours(), std::vector<Index>{1});
+      EXPECT_EQ(t2.input_neighbours(), std::vector<Index>{1});
+      EXPECT_TRUE(t2.state_neighbours().empty());
+      EXPECT_EQ(t2.message_size(0), 2 + (msg == dmpc::StateMessage::Trajectory ? 5 * 2 : 2));
+    }
+  }
   const auto m = three_subsystems();
   const auto t = dmpc::Tuning<double>::uniform(m, {.horizon = dmpc::Horizon::make(6, 2)});
   for (Index i = 0; i < 3; ++i) {
