@@ -34,6 +34,7 @@ namespace dmpc {
   template CoupledModel<S> make_model(std::vector<Subsystem<S>>, std::optional<S>);                \
   template CoupledModel<S> make_single_model(const Matrix<S>&, const Matrix<S>&, const Matrix<S>&, \
                                              std::optional<S>);                                    \
+  template CoupledModel<S> merge_subsystems(const CoupledModel<S>&);                               \
   template struct AugmentedModel<S>;                                                               \
   template AugmentedSubsystem<S> augment(const CoupledModel<S>&, Index);                           \
   template AugmentedModel<S> augment(const CoupledModel<S>&);                                      \
@@ -69,7 +70,6 @@ namespace dmpc {
   template std::unique_ptr<Controller<S>> make_controller(const CoupledModel<S>&,                  \
                                                           const Tuning<S>&, Scheme,                \
                                                           const ControllerOptions<S>&);            \
-  template CoupledModel<S> merge_subsystems(const CoupledModel<S>&);                               \
   template Tuning<S> merge_tuning(const Tuning<S>&);                                               \
   template Bounds<S> merge_bounds(const std::vector<Bounds<S>>&, const std::vector<Weights<S>>&);  \
   /* solvers/active_set (issue 12) */                                                              \

@@ -238,9 +238,8 @@ std::unique_ptr<Controller<Scalar>> make_controller(const CoupledModel<Scalar>& 
                                                     const Tuning<Scalar>& tuning, Scheme scheme,
                                                     const ControllerOptions<Scalar>& options = {});
 
-/// The merged one-subsystem model and tuning that CMPC solves (Q, R block-diagonal).
-template <typename Scalar>
-CoupledModel<Scalar> merge_subsystems(const CoupledModel<Scalar>& model);
+// merge_subsystems, the merged one-subsystem model CMPC solves, is in the model layer.
+
 /// The bounds of merge_subsystems' model: the subsystems' bounds stacked, a kind missing in one
 /// subsystem -inf/+inf there, the strictest output penalties for all (`weights` give the sizes).
 template <typename Scalar>
@@ -261,8 +260,6 @@ extern template std::unique_ptr<Controller<double>> make_controller(
 extern template std::unique_ptr<Controller<float>> make_controller(const CoupledModel<float>&,
                                                                    const Tuning<float>&, Scheme,
                                                                    const ControllerOptions<float>&);
-extern template CoupledModel<double> merge_subsystems(const CoupledModel<double>&);
-extern template CoupledModel<float> merge_subsystems(const CoupledModel<float>&);
 extern template Bounds<double> merge_bounds(const std::vector<Bounds<double>>&,
                                             const std::vector<Weights<double>>&);
 extern template Bounds<float> merge_bounds(const std::vector<Bounds<float>>&,

@@ -129,13 +129,9 @@ LocalController<Scalar> LocalController<Scalar>::make(const CoupledModel<Scalar>
 
   // The state part of a broadcast (state coupling, issue 11 part 2): what subsystem j sends
   // after its plan when a listener's dynamics contain x_m,j.
-  const auto& graph = model.graph();
   const bool trajectory = tuning.state_message == StateMessage::Trajectory;
-  auto extra_rows_of = [&](Index j) -> Index {
-    for (Index l : graph.out(j))
-      if (model.state_block(l, j) != nullptr)
-        return trajectory ? Np * model.states(j) : model.states(j);
-    return 0;
+  auto extra_rows_of = [&](Index j) {
+    return detail::state_message_rows(model, j, tuning.state_message, Np);
   };
   c.extra_rows_ = c.listeners_.empty() ? 0 : extra_rows_of(id);
   if (c.extra_rows_ > 0) c.message_size_ += c.extra_rows_;

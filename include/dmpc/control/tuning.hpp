@@ -203,6 +203,20 @@ template <typename Scalar>
 void check_work(const CoupledModel<Scalar>& model, const Tuning<Scalar>& tuning, Scheme scheme,
                 const WorkLimits& limits);
 
+namespace detail {
+/// The numbers subsystem j sends after its plan (state coupling, issue 11 part 2): Np n_x,j
+/// (StateMessage::Trajectory) or n_x,j (StatePlusPlan) when some listener's dynamics contain
+/// x_j, else 0. The one sizing the controllers and the receivers' trackers both use.
+template <typename Scalar>
+Index state_message_rows(const CoupledModel<Scalar>& model, Index j, StateMessage message,
+                         Index Np) {
+  for (Index l : model.graph().out(j))
+    if (model.state_block(l, j) != nullptr)
+      return message == StateMessage::Trajectory ? Np * model.states(j) : model.states(j);
+  return 0;
+}
+}  // namespace detail
+
 #ifndef DMPC_HEADER_ONLY
 extern template struct Weights<double>;
 extern template struct Weights<float>;

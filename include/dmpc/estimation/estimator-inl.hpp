@@ -119,15 +119,7 @@ LocalEstimator<Scalar> LocalEstimator<Scalar>::centralized(
   detail::require_discrete(model);
   // The stacked plant as one subsystem: its A holds the state couplings, its F = blkdiag F_i
   // takes the stacked w.
-  Subsystem<Scalar> s;
-  s.A = model.stacked_A();
-  s.couplings.push_back({0, model.stacked_B()});
-  s.C = model.stacked_C();
-  if (model.has_disturbances()) s.F = Matrix<Scalar>(model.sparse_F());
-  std::vector<Subsystem<Scalar>> subs;
-  subs.push_back(std::move(s));
-  const CoupledModel<Scalar> single = make_model(std::move(subs), model.sample_time());
-  return make(single, 0, settings, field);
+  return make(merge_subsystems(model), 0, settings, field);
 }
 
 template <typename Scalar>
@@ -252,18 +244,17 @@ const Vector<Scalar>& LocalEstimator<Scalar>::from_plant(
   if (w_plant) check_known(*w_plant, total_w_, "w_plant");
   if (xhat_prev) check_known(*xhat_prev, total_states_, "xhat_prev");
   check_online(y, u_plant.segment(own_offset_, nu_));
-  Index at = 0;
-  for (const auto& slice : nbr_slices_) {
-    nbr_u_.segment(at, slice.second) = u_plant.segment(slice.first, slice.second);
-    at += slice.second;
-  }
-  if (xhat_prev) {
-    at = 0;
-    for (const auto& slice : state_slices_) {
-      nbr_x_.segment(at, slice.second) = xhat_prev->segment(slice.first, slice.second);
+  // The neighbours' parts of a stacked plant vector, side by side.
+  auto gather = [](const Eigen::Ref<const Vector<Scalar>>& plant,
+                   const std::vector<std::pair<Index, Index>>& slices, Vector<Scalar>& out) {
+    Index at = 0;
+    for (const auto& slice : slices) {
+      out.segment(at, slice.second) = plant.segment(slice.first, slice.second);
       at += slice.second;
     }
-  }
+  };
+  gather(u_plant, nbr_slices_, nbr_u_);
+  if (xhat_prev) gather(*xhat_prev, state_slices_, nbr_x_);
   if (w_plant && w_.size() > 0) w_ = w_plant->segment(w_offset_, w_.size());
   return predict_correct(y, u_plant.segment(own_offset_, nu_));
 }

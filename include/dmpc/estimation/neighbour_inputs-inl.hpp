@@ -23,14 +23,9 @@ NeighbourInputs<Scalar> NeighbourInputs<Scalar>::make(const CoupledModel<Scalar>
   n.prediction_horizon_ = tuning.horizon.prediction;
   n.trajectory_ = tuning.state_message == StateMessage::Trajectory;
   n.neighbours_ = model.graph().in(id);
-  const auto& graph = model.graph();
-  // The state part of j's broadcast, as LocalController::make sizes it: present when some
-  // listener's dynamics contain x_j.
-  auto extra_rows_of = [&](Index j) -> Index {
-    for (Index l : graph.out(j))
-      if (model.state_block(l, j) != nullptr)
-        return n.trajectory_ ? n.prediction_horizon_ * model.states(j) : model.states(j);
-    return 0;
+  // The state part of j's broadcast, as LocalController::make sizes it.
+  auto extra_rows_of = [&](Index j) {
+    return detail::state_message_rows(model, j, tuning.state_message, n.prediction_horizon_);
   };
   Index offset = 0, state_offset = 0;
   for (Index j : n.neighbours_) {

@@ -318,4 +318,17 @@ CoupledModel<Scalar> make_single_model(const Matrix<Scalar>& A, const Matrix<Sca
   return make_model<Scalar>({std::move(s)}, sample_time);
 }
 
+template <typename Scalar>
+CoupledModel<Scalar> merge_subsystems(const CoupledModel<Scalar>& model) {
+  if (!model.has_disturbances())
+    return make_single_model<Scalar>(model.stacked_A(), model.stacked_B(), model.stacked_C(),
+                                     model.sample_time());
+  Subsystem<Scalar> s;  // with the stacked measured disturbances, blkdiag(F_m,i)
+  s.A = model.stacked_A();
+  s.C = model.stacked_C();
+  s.F = Matrix<Scalar>(model.sparse_F());
+  s.couplings.push_back(Coupling<Scalar>{0, model.stacked_B()});
+  return make_model<Scalar>({std::move(s)}, model.sample_time());
+}
+
 }  // namespace dmpc

@@ -277,6 +277,12 @@ CoupledModel<Scalar> make_single_model(const Matrix<Scalar>& A, const Matrix<Sca
                                        const Matrix<Scalar>& C,
                                        std::optional<detail::NonDeduced<Scalar>> sample_time = {});
 
+/// The whole plant as one subsystem that owns every input (what CMPC and the centralized
+/// estimator work on): the stacked A (with any state couplings), B, C and, with measured
+/// disturbances, F = blkdiag(F_i) on the stacked w; the model's sample time.
+template <typename Scalar>
+CoupledModel<Scalar> merge_subsystems(const CoupledModel<Scalar>& model);
+
 namespace detail {
 /// Throws InvalidArgument("<field>.sample_time") unless `model` carries a sample time: what the
 /// controllers and estimators check, so that a continuous-time model is never controlled or
@@ -327,6 +333,8 @@ extern template CoupledModel<double> make_single_model(const Matrix<double>&, co
                                                        std::optional<double>);
 extern template CoupledModel<float> make_single_model(const Matrix<float>&, const Matrix<float>&,
                                                       const Matrix<float>&, std::optional<float>);
+extern template CoupledModel<double> merge_subsystems(const CoupledModel<double>&);
+extern template CoupledModel<float> merge_subsystems(const CoupledModel<float>&);
 #endif
 
 }  // namespace dmpc
